@@ -1,0 +1,3 @@
+from ldvtool.cli.main import main
+
+main()

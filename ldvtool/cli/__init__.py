@@ -1,0 +1,1 @@
+"""The ``ldvtool`` command line: one thin module per command over the library."""

@@ -1,0 +1,117 @@
+"""What every command shares: error handling, output streams, JSON, common options."""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any, TypeVar
+
+import typer
+
+from ldvtool.errors import LdvError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+CalibrationOption = Annotated[
+    Path,
+    typer.Option(
+        "--calibration",
+        "-c",
+        help="Calibration file (rig.yaml): beams and computation origin, mm.",
+        show_default=False,
+        dir_okay=False,
+    ),
+]
+JsonOption = Annotated[
+    bool,
+    typer.Option(
+        "--json",
+        help="Print one JSON object with the result on stdout (human output goes to stderr).",
+    ),
+]
+QuietOption = Annotated[
+    bool, typer.Option("--quiet", "-q", help="No progress bars or tables; errors only.")
+]
+
+
+def fail(message: str) -> typer.Exit:
+    """Print ``error: message`` on stderr and return the exit to raise (status 1)."""
+    print(f"error: {message}", file=sys.stderr, flush=True)
+    return typer.Exit(1)
+
+
+def handle_errors(func: F) -> F:
+    """Turn :class:`LdvError` raised by a command into one ``error:`` line and exit 1."""
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return func(*args, **kwargs)
+        except LdvError as exc:
+            raise fail(str(exc)) from None
+
+    return wrapper  # type: ignore[return-value]
+
+
+def json_safe(value: Any) -> Any:
+    """Replace NaN and infinities by None, numpy values by plain ones, recursively."""
+    try:
+        import numpy as np
+    except ImportError:  # pragma: no cover
+        np = None  # type: ignore[assignment]
+    if np is not None and isinstance(value, np.ndarray):
+        return json_safe(value.tolist())
+    if np is not None and isinstance(value, np.generic):
+        return json_safe(value.item())
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+class Output:
+    """Where a command's human output and its JSON go.
+
+    With ``--json`` the JSON object is the only thing on stdout and tables go to stderr;
+    ``--quiet`` drops tables and progress, keeping warnings and errors.
+    """
+
+    def __init__(self, json_mode: bool = False, quiet: bool = False) -> None:
+        from rich.console import Console
+
+        self.json_mode = json_mode
+        self.quiet = quiet
+        self.console = Console(stderr=json_mode, highlight=False, soft_wrap=False)
+        self.err = Console(stderr=True, highlight=False)
+
+    def print(self, *objects: Any, **kwargs: Any) -> None:
+        if not self.quiet:
+            self.console.print(*objects, **kwargs)
+
+    def warn(self, message: str) -> None:
+        self.err.print(f"[yellow]warning:[/yellow] {message}", highlight=False)
+
+    def emit_json(self, obj: dict[str, Any]) -> None:
+        if self.json_mode:
+            sys.stdout.write(json.dumps(json_safe(obj), indent=2, allow_nan=False) + "\n")
+            sys.stdout.flush()
+
+    @property
+    def progress_enabled(self) -> bool:
+        return not self.quiet and sys.stderr.isatty()
+
+
+def fmt_vec(values: Any, digits: int = 2) -> str:
+    """``[x, y, z]`` with ``digits`` decimals (no ``-0.00``)."""
+    half = 0.5 * 10.0**-digits
+    shown = [0.0 if abs(float(x)) < half else float(x) for x in values]
+    return "[" + ", ".join(f"{v:.{digits}f}" for v in shown) + "]"

@@ -1,0 +1,176 @@
+"""``ldvtool inspect``: can this rig sense 6 DOF, how well conditioned, what noise to expect."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from ldvtool.cli.common import (
+    CalibrationOption,
+    JsonOption,
+    Output,
+    fail,
+    fmt_vec,
+    handle_errors,
+)
+
+
+def report_dict(report: Any, rig: Any) -> dict[str, Any]:
+    """The ``--json`` form of a :class:`~ldvtool.core.conditions.RigReport`."""
+    sigma = {}
+    for name in ("wx", "wy", "wz"):
+        sigma[f"{name}_deg_s"] = math.degrees(report.sigma[name])
+    for name in ("vx", "vy", "vz"):
+        sigma[f"{name}_mm_s"] = report.sigma[name]
+    return {
+        "beams": report.n_beams,
+        "distinct_beams": report.n_distinct_beams,
+        "viewpoints": len(report.viewpoints),
+        "rank": report.rank,
+        "can_sense_6dof": report.can_sense_6dof,
+        "conditions": report.conditions,
+        "condition_number": report.condition_number,
+        "origin": report.origin_mm.tolist(),
+        "noise_mm_s": report.noise_mm_s,
+        "sigma": sigma,
+        "viewpoint_list": [
+            {
+                "point_mm": vp.point_mm.tolist(),
+                "beam_ids": list(vp.beam_ids),
+                "spread_mm": vp.spread_mm,
+            }
+            for vp in report.viewpoints
+        ],
+        "beam_list": [
+            {
+                "id": b.id,
+                "origin_mm": b.origin_mm.tolist(),
+                "direction": b.direction.tolist(),
+                "viewpoint": report.viewpoint_of(b.id),
+            }
+            for b in rig.beams
+        ],
+        "overlapping": [list(p) for p in report.overlapping],
+    }
+
+
+def print_report(out: Output, report: Any, rig: Any, title: str) -> None:
+    """Rich tables of beams, viewpoints, conditions, kappa and predicted sigmas."""
+    from rich.table import Table
+
+    beams = Table(title=title, title_justify="left")
+    beams.add_column("beam", justify="right")
+    beams.add_column("origin o_i (mm)")
+    beams.add_column("direction l_i")
+    beams.add_column("viewpoint", justify="right")
+    for b in rig.beams:
+        beams.add_row(
+            str(b.id),
+            fmt_vec(b.origin_mm, 1),
+            fmt_vec(b.direction, 4),
+            str(report.viewpoint_of(b.id) + 1),
+        )
+    out.print(beams)
+
+    vps = Table(title="Equivalent viewpoints", title_justify="left")
+    vps.add_column("viewpoint", justify="right")
+    vps.add_column("point (mm)")
+    vps.add_column("beams")
+    vps.add_column("spread (mm)", justify="right")
+    for k, vp in enumerate(report.viewpoints):
+        vps.add_row(
+            str(k + 1),
+            fmt_vec(vp.point_mm, 1),
+            ", ".join(map(str, vp.beam_ids)),
+            f"{vp.spread_mm:.3f}",
+        )
+    out.print(vps)
+
+    cond = Table(title="Conditions for 6-DOF sensing (Sec. 2.2.1)", title_justify="left")
+    cond.add_column("condition")
+    cond.add_column("value", justify="right")
+    cond.add_column("result")
+
+    def mark(ok: bool) -> str:
+        return "[green]pass[/green]" if ok else "[red]FAIL[/red]"
+
+    cond.add_row(
+        "at least six non-overlapping beams", str(report.n_distinct_beams), mark(report.six_beams)
+    )
+    cond.add_row(
+        "at least three viewpoints", str(len(report.viewpoints)), mark(report.three_viewpoints)
+    )
+    cond.add_row("viewpoints not collinear", "", mark(report.non_collinear))
+    cond.add_row("rank of A", str(report.rank), mark(report.rank == 6))
+    out.print(cond)
+
+    kappa = report.condition_number
+    kappa_text = f"{kappa:.1f}" if math.isfinite(kappa) else "inf"
+    out.print(
+        f"condition number kappa(A(c)) = [bold]{kappa_text}[/bold]  "
+        f"(mm, rad/s; c = {fmt_vec(report.origin_mm, 1)} mm)"
+    )
+    if report.can_sense_6dof:
+        sig = Table(
+            title=f"Predicted 1-sigma error for {report.noise_mm_s:g} mm/s noise per beam",
+            title_justify="left",
+        )
+        for name in ("wx", "wy", "wz"):
+            sig.add_column(f"{name} (deg/s)", justify="right")
+        for name in ("vx", "vy", "vz"):
+            sig.add_column(f"{name} (mm/s)", justify="right")
+        sig.add_row(
+            *[f"{math.degrees(report.sigma[n]):.4g}" for n in ("wx", "wy", "wz")],
+            *[f"{report.sigma[n]:.4g}" for n in ("vx", "vy", "vz")],
+        )
+        out.print(sig)
+
+
+@handle_errors
+def inspect(
+    calibration: CalibrationOption,
+    noise: Annotated[
+        float, typer.Option("--noise", help="1-sigma noise of each beam, mm/s.")
+    ] = 1.0,
+    viewpoint_tol: Annotated[
+        float,
+        typer.Option(
+            "--viewpoint-tol", help="Lines passing within this distance (mm) share a viewpoint."
+        ),
+    ] = 2.0,
+    json_out: JsonOption = False,
+) -> None:
+    """Check whether the rig can sense 6 DOF, its conditioning (kappa) and the noise to expect.
+
+    Reports the beams and their equivalent viewpoints, the three conditions of the paper's
+    Sec. 2.2.1 each on its own, the rank of A, kappa(A(c)) at the stored origin c, and the
+    predicted 1-sigma error of each DOF (deg/s, mm/s) for --noise mm/s per beam. Exits with
+    status 1 when 6-DOF sensing is impossible.
+    """
+    from ldvtool.core.conditions import analyse_rig
+    from ldvtool.errors import OptionError
+    from ldvtool.io.calibration import load_calibration
+
+    if not (math.isfinite(noise) and noise > 0):
+        raise OptionError(f"--noise must be a positive number of mm/s, got {noise}")
+    if not (math.isfinite(viewpoint_tol) and viewpoint_tol > 0):
+        raise OptionError(f"--viewpoint-tol must be a positive number of mm, got {viewpoint_tol}")
+    cal = load_calibration(Path(calibration))
+    report = analyse_rig(cal.rig, noise_mm_s=noise, viewpoint_tol_mm=viewpoint_tol)
+    out = Output(json_out)
+    print_report(out, report, cal.rig, f"Rig {calibration}: {report.n_beams} beams")
+    out.emit_json(report_dict(report, cal.rig))
+    if not report.can_sense_6dof:
+        failed = ", ".join(report.failed_conditions()) or "the beams are degenerate"
+        raise fail(
+            f"{calibration}: this rig cannot sense 6 DOF: "
+            f"rank(A) = {report.rank} < 6 (failed: {failed})"
+        )
+    if report.failed_conditions():
+        out.warn(
+            "rank(A) is 6 only through small deviations from a degenerate layout "
+            f"({', '.join(report.failed_conditions())}); expect poor conditioning"
+        )

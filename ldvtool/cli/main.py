@@ -1,0 +1,54 @@
+"""The ``ldvtool`` Typer app and its entry point."""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+
+from ldvtool import __version__
+from ldvtool.cli import inspect_cmd
+
+app = typer.Typer(
+    name="ldvtool",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode="rich",
+    help=(
+        "Non-contact 6-DOF motion sensing with multi-view laser Doppler velocimeters.\n\n"
+        "Units everywhere: mm, s, mm/s, rad/s (degrees only in human output). "
+        "Frame: the calibration camera's (x right, y down, z forward)."
+    ),
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        print(f"ldvtool {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Show the version and exit."
+    ),
+) -> None:
+    """ldvtool: calibrate, inspect, measure and replay multi-view LDV rigs."""
+
+
+app.command("inspect")(inspect_cmd.inspect)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    try:
+        app()
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        sys.exit(130)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,1 @@
+"""Files: the calibration file, recordings and result tables. Every writer is atomic."""
