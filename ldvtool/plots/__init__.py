@@ -1,0 +1,1 @@
+"""Figures for papers: matplotlib (imported lazily, Agg backend), PNG or PDF by file extension."""
