@@ -14,8 +14,8 @@ from ldvtool import __version__
 def command_line(argv: Sequence[str] | None = None) -> str:
     """The command line as a shell would need it typed (defaults to ``sys.argv``)."""
     args = list(sys.argv if argv is None else argv)
-    if args:
-        args[0] = "ldvtool" if args[0].endswith(("ldvtool", "__main__.py")) else args[0]
+    if args and args[0].replace("\\", "/").endswith(("/ldvtool", "ldvtool/__main__.py")):
+        args[0] = "ldvtool"
     return " ".join(shlex.quote(a) for a in args)
 
 

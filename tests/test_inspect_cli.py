@@ -1,0 +1,147 @@
+"""`ldvtool inspect` through the CLI: tables, JSON, exit codes and error lines."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from conftest import make_random_rig
+from typer.testing import CliRunner
+
+from ldvtool.cli.main import app
+from ldvtool.core.conditions import analyse_rig
+from ldvtool.core.model import Rig
+from ldvtool.io.calibration import build_document, load_rig, save_calibration
+from ldvtool.io.examples import example_rig_path
+
+runner = CliRunner()
+
+
+def test_inspect_example_rig_table() -> None:
+    res = runner.invoke(app, ["inspect", "-c", str(example_rig_path())])
+    assert res.exit_code == 0, res.output
+    for text in (
+        "at least six non-overlapping beams",
+        "Equivalent viewpoints",
+        "kappa",
+        "wx (deg/s)",
+    ):
+        assert text in res.output
+    assert "465.8" in res.output
+
+
+def test_inspect_json_keys_and_values() -> None:
+    res = runner.invoke(app, ["inspect", "-c", str(example_rig_path()), "--noise", "2.5", "--json"])
+    assert res.exit_code == 0
+    data = json.loads(res.stdout)
+    assert data["beams"] == 6 and data["viewpoints"] == 3 and data["rank"] == 6
+    assert data["conditions"] == {
+        "six_beams": True,
+        "three_viewpoints": True,
+        "non_collinear": True,
+    }
+    rig = load_rig(example_rig_path())
+    rep = analyse_rig(rig, noise_mm_s=2.5)
+    assert data["condition_number"] == pytest.approx(rep.condition_number)
+    assert data["origin"] == pytest.approx(rig.origin_mm.tolist())
+    assert data["sigma"]["wx_deg_s"] == pytest.approx(math.degrees(rep.sigma["wx"]))
+    assert data["sigma"]["vz_mm_s"] == pytest.approx(rep.sigma["vz"])
+    assert set(data["sigma"]) == {
+        "wx_deg_s",
+        "wy_deg_s",
+        "wz_deg_s",
+        "vx_mm_s",
+        "vy_mm_s",
+        "vz_mm_s",
+    }
+    # noise scales the sigmas linearly
+    res1 = json.loads(
+        runner.invoke(app, ["inspect", "-c", str(example_rig_path()), "--json"]).stdout
+    )
+    assert data["sigma"]["vx_mm_s"] == pytest.approx(2.5 * res1["sigma"]["vx_mm_s"])
+
+
+def test_inspect_degenerate_rig_exits_1_with_reason(tmp_path: Path) -> None:
+    rng = np.random.default_rng(3)
+    vp = np.array([50.0, 0, 0])
+    spots = np.column_stack([rng.uniform(-100, 100, (6, 2)), np.full(6, 1500.0)])
+    rig = Rig.from_arrays(np.tile(vp, (6, 1)), spots - vp)
+    path = tmp_path / "one_vp.yaml"
+    save_calibration(path, rig)
+    res = runner.invoke(app, ["inspect", "-c", str(path), "--json"])
+    assert res.exit_code == 1
+    data = json.loads(res.stdout)
+    assert data["rank"] == 3 and data["conditions"]["three_viewpoints"] is False
+    assert data["condition_number"] is None  # inf is not JSON
+    err_lines = [ln for ln in res.stderr.splitlines() if ln.startswith("error:")]
+    assert len(err_lines) == 1
+    assert "cannot sense 6 DOF" in err_lines[0] and "three_viewpoints" in err_lines[0]
+    assert str(path) in err_lines[0]
+
+
+@pytest.mark.parametrize(
+    ("content", "fragment"),
+    [
+        (None, "no such file"),
+        ("beams: [\n", "line 2, column 1"),
+        ("format: other\n", "format"),
+        ("DIRECTION", "beams[3].direction: not a unit vector"),
+        ("NAN", "beams[1].origin: contains NaN"),
+        ("DUP", "duplicate id"),
+        ("FIVE", "at least 6"),
+    ],
+)
+def test_inspect_bad_files_give_one_error_line(
+    tmp_path: Path, content: str | None, fragment: str
+) -> None:
+    path = tmp_path / "rig.yaml"
+    doc = build_document(make_random_rig(np.random.default_rng(0)), command="t")
+    if content == "DIRECTION":
+        doc["beams"][3]["direction"] = [0, 0, 2]
+    elif content == "NAN":
+        doc["beams"][1]["origin"] = [0, float("nan"), 0]
+    elif content == "DUP":
+        doc["beams"][1]["id"] = doc["beams"][0]["id"]
+    elif content == "FIVE":
+        doc["beams"] = doc["beams"][:5]
+    if content in ("DIRECTION", "NAN", "DUP", "FIVE"):
+        path.write_text(yaml.safe_dump(doc))
+    elif content is not None:
+        path.write_text(content)
+    res = runner.invoke(app, ["inspect", "-c", str(path)])
+    assert res.exit_code == 1
+    assert res.stdout == ""
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1, res.stderr
+    assert lines[0].startswith(f"error: {path}: ")
+    assert fragment in lines[0]
+    assert "Traceback" not in res.output
+
+
+def test_bad_option_values_are_errors_not_tracebacks() -> None:
+    res = runner.invoke(app, ["inspect", "-c", str(example_rig_path()), "--noise", "-1"])
+    assert res.exit_code == 1 and res.stderr.startswith("error: --noise")
+    res = runner.invoke(app, ["inspect", "-c", str(example_rig_path()), "--noise", "abc"])
+    assert res.exit_code == 2  # Click's own usage error
+    res = runner.invoke(app, ["inspect"])
+    assert res.exit_code == 2
+
+
+def test_console_script_runs_and_help_is_fast() -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "ldvtool", "--help"], capture_output=True, text=True, check=True
+    )
+    assert "inspect" in out.stdout
+    # --help must not import the heavy libraries
+    code = (
+        "import sys; from ldvtool.cli.main import app; "
+        "print(','.join(m for m in ('cv2', 'scipy', 'matplotlib', 'h5py') if m in sys.modules))"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert res.stdout.strip() == ""

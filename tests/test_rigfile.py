@@ -1,0 +1,268 @@
+"""The calibration file: round trip, validation with places, atomic writes, provenance."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from conftest import make_random_rig
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from ldvtool.errors import CalibrationError, InputFileError, LdvError
+from ldvtool.io.calibration import (
+    build_document,
+    dump_document,
+    load_calibration,
+    parse_calibration,
+    save_calibration,
+)
+from ldvtool.io.examples import example_rig_path
+
+
+def good_doc() -> dict:
+    rig = make_random_rig(np.random.default_rng(0))
+    return build_document(rig, command="test")
+
+
+def problems_of(doc: object) -> list[tuple[str, str]]:
+    with pytest.raises(CalibrationError) as info:
+        parse_calibration(yaml.safe_dump(doc), "rig.yaml")
+    return info.value.problems
+
+
+def test_round_trip_keeps_lines_and_unknown_sections(tmp_path: Path) -> None:
+    rng = np.random.default_rng(1)
+    rig = make_random_rig(rng)
+    base = {"camera": {"image_size": [1280, 1024]}, "lab_notes": {"operator": "A. B.", "run": 3}}
+    path = tmp_path / "rig.yaml"
+    save_calibration(path, rig, base, command="ldvtool test")
+    cal = load_calibration(path)
+    np.testing.assert_allclose(cal.rig.origin_mm, rig.origin_mm, atol=1e-8)
+    np.testing.assert_allclose(cal.rig.matrix(), rig.matrix(), rtol=1e-9, atol=1e-7)
+    assert np.allclose(cal.rig.origins_mm[:, 2], 0.0)  # stored at the z = 0 crossing
+    assert cal.document["lab_notes"] == {"operator": "A. B.", "run": 3}
+    assert cal.camera == {"image_size": [1280, 1024]}
+    prov = cal.document["provenance"]
+    assert prov["tool"] == "ldvtool" and prov["command"] == "ldvtool test"
+    assert prov["written_utc"].endswith("Z")
+    # a second write keeps the first in the history
+    save_calibration(
+        path, cal.rig.with_origin([1, 2, 3]), cal.document, command="second", details={"k": 1}
+    )
+    again = load_calibration(path)
+    assert again.document["provenance"]["command"] == "second"
+    assert again.document["provenance"]["details"] == {"k": 1}
+    assert again.document["provenance"]["history"][-1]["command"] == "ldvtool test"
+    assert again.document["lab_notes"]["run"] == 3
+    assert again.rig.origin_mm.tolist() == [1.0, 2.0, 3.0]
+
+
+def test_beam_extras_survive(tmp_path: Path) -> None:
+    cal = load_calibration(example_rig_path())
+    assert cal.rig.beams[0].extra["scan"] == [-1.2061, -0.3819]
+    out = tmp_path / "copy.yaml"
+    save_calibration(out, cal.rig, cal.document)
+    assert load_calibration(out).rig.beams[0].extra["scan"] == [-1.2061, -0.3819]
+    assert load_calibration(out).acquisition["mode"] == "time-division"
+
+
+@pytest.mark.parametrize(
+    ("mutate", "place", "text"),
+    [
+        (lambda d: d.update(format="something-else"), "format", "expected 'ldvtool-calibration'"),
+        (lambda d: d.pop("format"), "format", "missing"),
+        (lambda d: d.pop("origin"), "origin", "missing"),
+        (lambda d: d.update(origin=[0, 0]), "origin", "expected 3 numbers"),
+        (lambda d: d.update(origin=[0, float("nan"), 0]), "origin", "NaN"),
+        (lambda d: d.update(origin=[0, float("inf"), 0]), "origin", "infinite"),
+        (lambda d: d.update(units={"length": "m"}), "units.length", "expected 'mm'"),
+        (
+            lambda d: d["beams"][3].update(direction=[0.0, 0.0, 1.2]),
+            "beams[3].direction",
+            "not a unit vector",
+        ),
+        (
+            lambda d: d["beams"][2].update(direction=[0.0, 0.0, 0.0]),
+            "beams[2].direction",
+            "zero vector",
+        ),
+        (lambda d: d["beams"][1].update(origin="here"), "beams[1].origin", "expected a list"),
+        (
+            lambda d: d["beams"][1].update(origin=[0, "x", 0]),
+            "beams[1].origin[1]",
+            "expected a number",
+        ),
+        (lambda d: d["beams"][0].pop("id"), "beams[0].id", "missing"),
+        (lambda d: d["beams"][0].update(id="one"), "beams[0].id", "expected an integer"),
+        (lambda d: d["beams"][0].update(id=True), "beams[0].id", "expected an integer"),
+        (lambda d: d["beams"][4].update(id=d["beams"][1]["id"]), "beams[4].id", "duplicate id"),
+        (lambda d: d.update(beams=d["beams"][:5]), "beams", "at least 6"),
+        (lambda d: d.update(beams={"a": 1}), "beams", "expected a list"),
+        (lambda d: d["beams"].__setitem__(2, 7), "beams[2]", "expected a mapping"),
+        (lambda d: d.update(acquisition={"mode": "burst"}), "acquisition.mode", "time-division"),
+        (lambda d: d.update(camera={"matrix": [[1, 0, 0]]}), "camera.matrix", "3 x 3"),
+    ],
+)
+def test_each_problem_is_reported_with_its_place(mutate, place: str, text: str) -> None:
+    doc = good_doc()
+    mutate(doc)
+    problems = problems_of(doc)
+    assert any(p == place and text in m for p, m in problems), problems
+
+
+def test_every_problem_is_reported_at_once() -> None:
+    doc = good_doc()
+    doc["beams"][0]["direction"] = [1, 1, 1]
+    doc["beams"][2]["origin"] = [0, float("nan"), 0]
+    doc["beams"][5]["id"] = doc["beams"][4]["id"]
+    with pytest.raises(CalibrationError) as info:
+        parse_calibration(yaml.safe_dump(doc), "lab/rig.yaml")
+    msg = str(info.value)
+    assert msg.startswith("lab/rig.yaml: 3 problems: ")
+    assert "beams[0].direction" in msg and "beams[2].origin" in msg and "beams[5].id" in msg
+    assert "\n" not in msg
+
+
+def test_near_unit_directions_are_normalised() -> None:
+    doc = good_doc()
+    d = np.array(doc["beams"][0]["direction"]) * 1.0005
+    doc["beams"][0]["direction"] = d.tolist()
+    rig = parse_calibration(yaml.safe_dump(doc)).rig
+    assert np.linalg.norm(rig.beams[0].direction) == pytest.approx(1.0, abs=1e-12)
+
+
+def test_versions(tmp_path: Path) -> None:
+    doc = good_doc()
+    doc["version"] = 2
+    with pytest.raises(CalibrationError, match="newer than this ldvtool"):
+        parse_calibration(yaml.safe_dump(doc))
+    for bad in (0, "one", None, 1.5):
+        doc["version"] = bad
+        with pytest.raises(CalibrationError, match="version"):
+            parse_calibration(yaml.safe_dump(doc))
+
+
+def test_not_yaml_reports_line_and_column(tmp_path: Path) -> None:
+    p = tmp_path / "rig.yaml"
+    p.write_text("format: ldvtool-calibration\nbeams: [1, 2\norigin: {\n")
+    with pytest.raises(InputFileError) as info:
+        load_calibration(p)
+    assert str(info.value).startswith(f"{p}: line ")
+    assert "column" in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("content", "text"),
+    [
+        (b"", "empty"),
+        (b"- 1\n- 2\n", "mapping at the top level"),
+        (b"\x89PNG\r\n\x1a\n\x00\x00\xff\xfe", "not UTF-8"),
+        (b"just some words", "mapping at the top level"),
+    ],
+)
+def test_wrong_kinds_of_file(tmp_path: Path, content: bytes, text: str) -> None:
+    p = tmp_path / "rig.yaml"
+    p.write_bytes(content)
+    with pytest.raises(InputFileError, match=text):
+        load_calibration(p)
+
+
+def test_missing_file_and_folder(tmp_path: Path) -> None:
+    with pytest.raises(InputFileError, match="no such file"):
+        load_calibration(tmp_path / "nope.yaml")
+    with pytest.raises(InputFileError, match="folder"):
+        load_calibration(tmp_path)
+
+
+def test_failed_write_leaves_the_old_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = tmp_path / "rig.yaml"
+    rig = make_random_rig(np.random.default_rng(2))
+    save_calibration(path, rig)
+    before = path.read_bytes()
+
+    def boom(*args: object, **kwargs: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr("ldvtool.io.atomic.os.replace", boom)
+    with pytest.raises(InputFileError, match="cannot write: No space left on device"):
+        save_calibration(path, rig.with_origin([5, 5, 5]))
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["rig.yaml"]  # no temporary file left
+
+
+def test_invalid_rig_is_never_written(tmp_path: Path) -> None:
+    path = tmp_path / "rig.yaml"
+    rig = make_random_rig(np.random.default_rng(2))
+    with pytest.raises(LdvError):
+        save_calibration(path, rig.with_origin([np.nan, 0, 0]))
+    assert not path.exists()
+
+
+def test_dumped_text_is_readable_yaml() -> None:
+    text = dump_document(good_doc())
+    assert text.startswith("# ldvtool calibration file")
+    assert "origin: [" in text  # short lists in flow style
+    assert parse_calibration(text).rig.n_beams == 6
+
+
+yaml_scalars = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-(10**6), 10**6),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=8),
+)
+yaml_values = st.recursive(
+    yaml_scalars,
+    lambda children: (
+        st.lists(children, max_size=4) | st.dictionaries(st.text(max_size=6), children, max_size=4)
+    ),
+    max_leaves=12,
+)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(garbage=yaml_values)
+def test_garbage_documents_give_clean_errors(garbage: object) -> None:
+    try:
+        parse_calibration(yaml.safe_dump(garbage), "g.yaml")
+    except LdvError:
+        pass
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    key=st.sampled_from(
+        ["origin", "beams", "units", "version", "camera", "acquisition", "provenance"]
+    ),
+    value=yaml_values,
+    beam=st.integers(0, 5),
+    beam_key=st.sampled_from(["id", "origin", "direction", "scan"]),
+    beam_value=yaml_values,
+)
+def test_corrupted_good_documents_give_clean_errors(
+    key: str, value: object, beam: int, beam_key: str, beam_value: object
+) -> None:
+    doc = good_doc()
+    variant = copy.deepcopy(doc)
+    variant[key] = value
+    variant2 = copy.deepcopy(doc)
+    variant2["beams"][beam][beam_key] = beam_value
+    for d in (variant, variant2):
+        try:
+            parse_calibration(yaml.safe_dump(d), "g.yaml")
+        except LdvError:
+            pass
+
+
+@settings(max_examples=300, deadline=None)
+@given(text=st.text(max_size=200))
+def test_garbage_text_gives_clean_errors(text: str) -> None:
+    try:
+        parse_calibration(text, "t.yaml")
+    except LdvError:
+        pass
