@@ -18,8 +18,8 @@ demo: $(STAMP)
 	$(BIN)/ldvtool inspect -c calib_data/paper_rig.yaml
 
 lint: $(STAMP)
-	$(BIN)/ruff check ldvtool tests benchmarks
-	$(BIN)/ruff format --check ldvtool tests benchmarks
+	$(BIN)/ruff check ldvtool tests benchmarks calib_data
+	$(BIN)/ruff format --check ldvtool tests benchmarks calib_data
 
 typecheck: $(STAMP)
 	$(BIN)/mypy
