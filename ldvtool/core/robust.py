@@ -1,0 +1,134 @@
+"""Speckle-robust least squares for over-determined rigs: Huber M-estimation by IRLS.
+
+With N > 6 beams each instant's solve has N - 6 redundant beams, so a beam hit by a speckle
+spike can be down-weighted. For residuals ``e_i = b_i - a_i^T X`` scaled by the beam noise
+``sigma_i``, the Huber weight is ``w_i = min(1, k / |e_i / sigma_i|)`` (``k = 1.345`` gives 95 %
+efficiency on Gaussian noise). Iteratively reweighted least squares starts from the ordinary
+solution and re-solves ``(A^T W A) X = A^T W b`` until the twist stops changing. With N = 6
+there is no redundancy and the result is the ordinary solution.
+
+A residual beyond ``reject`` sigmas after convergence marks that beam's value as an outlier
+(weight 0) for the count reported to the user.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+HUBER_K = 1.345
+
+
+def huber_solve_rows(
+    values_mm_s: ArrayLike,
+    available: ArrayLike,
+    A: ArrayLike,
+    sigma_mm_s: ArrayLike = 1.0,
+    k: float = HUBER_K,
+    reject: float = 5.0,
+    max_iter: int = 20,
+    tol: float = 1e-9,
+) -> tuple[FloatArray, BoolArray, NDArray[np.int64]]:
+    """Huber IRLS twist for many instants at once.
+
+    Parameters
+    ----------
+    values_mm_s:
+        (K, N) beam velocities at each instant, mm/s (anything where not available).
+    available:
+        (K, N) which beams are known at each instant.
+    A:
+        (N, 6) measurement matrix.
+    sigma_mm_s:
+        Beam noise 1-sigma, scalar or (N,), mm/s.
+    k:
+        Huber threshold in sigmas.
+    reject:
+        Residuals beyond this many sigmas count as outliers.
+    max_iter, tol:
+        IRLS stops after ``max_iter`` iterations or when no twist component changes by more
+        than ``tol`` (relative to its size plus one).
+
+    Returns
+    -------
+    twist:
+        (K, 6) rad/s, mm/s; NaN where the available beams have rank < 6.
+    ok:
+        (K,) rows that could be solved.
+    n_outliers:
+        (K,) beams whose final residual exceeds ``reject`` sigmas.
+    """
+    B = np.asarray(values_mm_s, dtype=np.float64)
+    avail = np.asarray(available, dtype=bool)
+    A_ = np.asarray(A, dtype=np.float64)
+    K, N = B.shape
+    sig = np.broadcast_to(np.asarray(sigma_mm_s, dtype=np.float64), (N,))
+    if A_.shape != (N, 6):
+        raise ValueError(f"A must have shape ({N}, 6), got {A_.shape}")
+    if not (k > 0 and reject > 0):
+        raise ValueError("k and reject must be positive")
+    Bz = np.where(avail, B, 0.0)
+    w = avail / sig**2  # (K, N) weights: inverse variance, 0 where missing or rejected
+
+    def wls(weights: FloatArray) -> tuple[FloatArray, FloatArray, BoolArray]:
+        return _subset_wls(A_, weights, Bz)
+
+    X, Minv, ok = wls(w)
+    # 1. backward elimination: drop the beam with the largest studentised residual while it
+    #    exceeds `reject` and at least six beams remain (a single spike is removed exactly)
+    removed = np.zeros(K, dtype=np.int64)
+    rows = np.flatnonzero(ok)
+    for _ in range(max(N - 6, 0)):
+        if rows.size == 0:
+            break
+        wr = w[rows]
+        h = wr * np.einsum("ni,kij,nj->kn", A_, Minv[rows], A_)  # leverage of each beam
+        e = (Bz[rows] - X[rows] @ A_.T) / sig
+        t = np.where(wr > 0, np.abs(e) / np.sqrt(np.maximum(1.0 - h, 1e-12)), 0.0)
+        worst = np.argmax(t, axis=1)
+        n_active = np.count_nonzero(wr > 0, axis=1)
+        drop = (t[np.arange(rows.size), worst] > reject) & (n_active > 6)
+        if not np.any(drop):
+            break
+        rows, cols = rows[drop], worst[drop]
+        kept = w[rows, cols].copy()
+        w[rows, cols] = 0.0
+        X_r, Minv_r, good_r = _subset_wls(A_, w[rows], Bz[rows])
+        # a drop that would leave the twist undetermined is undone, and that row stops
+        w[rows[~good_r], cols[~good_r]] = kept[~good_r]
+        rows = rows[good_r]
+        X[rows], Minv[rows] = X_r[good_r], Minv_r[good_r]
+        removed[rows] += 1
+    # 2. Huber IRLS on what remains, for milder outliers
+    for _ in range(max_iter):
+        r = np.where(w > 0, (Bz - np.where(ok[:, None], X, 0.0) @ A_.T) / sig, 0.0)
+        hw = np.minimum(1.0, k / np.maximum(np.abs(r), 1e-300))
+        X_new, _, good = wls(w * hw)
+        X_new = np.where((ok & good)[:, None], X_new, X)
+        change = np.abs(X_new - X) / (np.abs(X) + 1.0)
+        X = X_new
+        if not np.any(np.where(np.isfinite(change), change, 0.0) > tol):
+            break
+    X = np.where(ok[:, None], X, np.nan)
+    r = np.abs((Bz - np.where(ok[:, None], X, 0.0) @ A_.T) / sig)
+    n_out = removed + np.sum((w > 0) & (r > reject), axis=1).astype(np.int64)
+    n_out[~ok] = 0
+    return X, ok, n_out
+
+
+def _subset_wls(
+    A: FloatArray, weights: FloatArray, Bz: FloatArray
+) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """Weighted solves of many rows: twist (K, 6), inverse normal matrix (K, 6, 6), solvable."""
+    K = weights.shape[0]
+    M = np.einsum("kn,ni,nj->kij", weights, A, A)
+    rhs = np.einsum("kn,ni,kn->ki", weights, A, Bz)
+    ev = np.linalg.eigvalsh(M) if K else np.zeros((0, 6))
+    good = ev[:, 0] > np.abs(ev[:, -1]) * 1e-20
+    Minv = np.zeros((K, 6, 6))
+    if np.any(good):
+        Minv[good] = np.linalg.inv(M[good])
+    return np.einsum("kij,kj->ki", Minv, rhs), Minv, good
