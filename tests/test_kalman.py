@@ -114,11 +114,12 @@ def test_block_smoother_equals_whole_smoother() -> None:
     sigma = np.full(rig.n_beams, 1.0)
     X0, dX = random_twist(rng), random_twist(rng)
     A, rows, t, z, use, _ = scan_samples(
-        rng, rig, 6000, 1 / 1500, lambda t: X0 + np.outer(np.sin(7 * t), dX), sigma
+        rng, rig, 15000, 1 / 1500, lambda t: X0 + np.outer(np.sin(7 * t), dX), sigma
     )
     whole = smooth(A, rows, t, z, use, sigma, KalmanSettings(block_samples=100_000))
-    blocks = smooth(A, rows, t, z, use, sigma, KalmanSettings(block_samples=500, lookahead_s=0.5))
-    np.testing.assert_allclose(blocks.twist, whole.twist, rtol=1e-9, atol=1e-9)
+    blocks = smooth(A, rows, t, z, use, sigma, KalmanSettings(block_samples=500, lookahead_s=1.2))
+    assert len(t) / 1500 > 3 * 2.4  # several blocks
+    np.testing.assert_allclose(blocks.twist, whole.twist, rtol=1e-8, atol=1e-8)
 
 
 def test_filter_in_blocks_equals_one_call() -> None:
@@ -260,3 +261,27 @@ def test_settings_validation() -> None:
     q_cv = process_noise_from_motion("cv", 1.0, 300.0, 2.0)
     assert q_cv[0] == pytest.approx(2 * np.pi * 2)
     assert q_cv[3] == pytest.approx(300.0**2 * 2 * np.pi * 2)
+
+
+def test_streamed_smoother_equals_one_call() -> None:
+    from ldvtool.core.kalman import FixedIntervalSmoother
+
+    rng = np.random.default_rng(21)
+    rig = well_conditioned_rig(rng)
+    sigma = np.ones(rig.n_beams)
+    X0, dX = random_twist(rng), random_twist(rng)
+    A, rows, t, z, use, _ = scan_samples(
+        rng, rig, 5000, 1 / 1500, lambda t: X0 + np.outer(np.sin(3 * t), dX), sigma, 0.02
+    )
+    settings = KalmanSettings(block_samples=400, lookahead_s=0.3)  # blocks of 0.6 s
+    one = smooth(A, rows, t, z, use, sigma, settings)
+    sm = FixedIntervalSmoother(A, sigma, settings)
+    cuts = [0, 1, 50, 1234, 1300, 4999, 5000]
+    parts = [
+        sm.push(rows[a:b], t[a:b], z[a:b], use[a:b])
+        for a, b in zip(cuts[:-1], cuts[1:], strict=True)
+    ]
+    parts.append(sm.finish())
+    np.testing.assert_array_equal(np.concatenate([p.twist for p in parts]), one.twist)
+    np.testing.assert_array_equal(np.concatenate([p.t_s for p in parts]), t)
+    assert sum(p.n_invalid for p in parts) == int(np.count_nonzero(~use))

@@ -23,9 +23,12 @@ components of typical size ``W`` (rad/s) and ``V`` (mm/s) that change over a ban
 the time ``1 / omega`` in which the motion changes; matching that to the expected change of the
 modelled random-walk quantity over that time (``W`` for the twist itself in the CV model,
 ``W omega`` for its rate in the CA model) gives ``q = W^2 omega`` (CV) and ``q = W^2 omega^3``
-(CA), and the same with ``V`` for the linear components.
-The defaults, ``W = 1 rad/s``, ``V = 300 mm/s``, ``f = 2 Hz``, describe a hand-held object,
-as in the paper's six motion patterns. Larger ``q`` follows faster motion with more noise.
+(CA), and the same with ``V`` for the linear components. The defaults, ``W = 1 rad/s``,
+``V = 300 mm/s``, ``f = 0.5 Hz``, describe an object moved by hand, as in the paper's six
+motion patterns (a few back-and-forth cycles in 10 s, peak rates near 1 rad/s and 300 mm/s).
+Faster motion needs a larger ``f`` (the filter then follows it more closely and averages less
+noise); slower motion, a smaller one. The beam noise ``sigma`` must be the real one:
+:func:`estimate_beam_noise` measures it from a recording.
 
 Outliers (speckle spikes). A sample whose innovation ``nu = z - a^T x`` exceeds ``gate``
 standard deviations (``nu^2 > gate^2 S``) is not used; after ``2 N`` rejections in a row (N
@@ -35,11 +38,12 @@ itself out after a sudden change of motion. Samples marked invalid are skipped.
 Smoother. The Rauch-Tung-Striebel fixed-interval smoother is computed in its modified
 Bryson-Frazier form (no matrix inverse per step) over blocks: each block is smoothed with a
 look-ahead of ``lookahead_s`` seconds of later samples, whose influence on the block decays
-exponentially with the filter's time constant (milliseconds for the defaults), so the result
-equals the whole-recording smoother to rounding while memory stays bounded.
+exponentially with the filter's time constant, so the result equals the whole-recording
+smoother to rounding while memory stays bounded.
 
 Speed. The per-sample recursions are sequential by nature; they run as compiled loops
-(numba) over preallocated arrays: about a microsecond per sample for the CA model.
+(numba, compiled on first use and cached) over preallocated arrays, and the smoother's
+backward pass of one block runs on a second thread while the filter goes on with the next.
 """
 
 from __future__ import annotations
@@ -58,7 +62,7 @@ NDOF = 6
 
 
 def process_noise_from_motion(
-    model: str = "ca", w_rad_s: float = 1.0, v_mm_s: float = 300.0, bandwidth_hz: float = 2.0
+    model: str = "ca", w_rad_s: float = 1.0, v_mm_s: float = 300.0, bandwidth_hz: float = 0.5
 ) -> FloatArray:
     """Process-noise PSD per DOF (6,) for the expected motion (see the module docstring).
 
@@ -103,16 +107,19 @@ class KalmanSettings:
         (2,) prior 1-sigma of the twist: rad/s for w and mm/s for v. The rates' prior is that
         divided by 0.1 s.
     lookahead_s:
-        Smoother look-ahead beyond each block, s.
+        Smoother look-ahead beyond each block, s: many times the filter's time constant (tens
+        of milliseconds for the defaults), so that cutting the recording into blocks changes
+        nothing measurable.
     block_samples:
-        Smoother block length in samples (memory: about 1.3 kB per sample for ``"ca"``).
+        Smallest smoother block, in samples; a block also spans at least twice the look-ahead
+        (working memory: about 0.7 kB per sample of block plus look-ahead, twice).
     """
 
     model: str = "ca"
     process_psd: tuple[float, ...] | None = None
     gate: float = 5.0
     initial_sigma: tuple[float, float] = (10.0, 3000.0)
-    lookahead_s: float = 1.0
+    lookahead_s: float = 3.0
     block_samples: int = 65536
 
     def __post_init__(self) -> None:
@@ -552,6 +559,140 @@ def kalman_filter(
     return TwistKalman(A, sigma_mm_s, settings).update(rows, t_s, z_mm_s, valid, covariance)
 
 
+class FixedIntervalSmoother:
+    """The fixed-interval (RTS) smoother, fed block by block with bounded memory.
+
+    Samples are filtered forward as they come; every ``settings.block_samples`` samples, once
+    ``settings.lookahead_s`` of later samples have arrived too, the block is smoothed by a
+    backward pass over the block and its look-ahead, on a worker thread while the filter goes
+    on. :meth:`push` returns the smoothed estimates that became final, :meth:`finish` the rest.
+
+    Parameters are those of :class:`TwistKalman`.
+    """
+
+    def __init__(
+        self,
+        A: ArrayLike,
+        sigma_mm_s: ArrayLike = 1.0,
+        settings: KalmanSettings | None = None,
+        covariance: bool = True,
+    ) -> None:
+        self.kf = TwistKalman(A, sigma_mm_s, settings)
+        self.settings = self.kf.settings
+        self.covariance = covariance
+        self._buf: list[Any] = [np.empty(0), np.empty((0, NDOF)), np.empty(0), np.empty(0)]
+        self._use = np.empty(0, dtype=bool)
+        self.n_invalid = 0
+        self._pool: list[tuple[Any, ...]] = []
+
+    @property
+    def n_rejected(self) -> int:
+        return self.kf.n_rejected
+
+    def push(
+        self, rows: ArrayLike, t_s: ArrayLike, z_mm_s: ArrayLike, valid: ArrayLike | None = None
+    ) -> FilterResult:
+        """Add samples; return the smoothed estimates of the blocks that became complete."""
+        t, H, z, r, use = _prepare(self.kf.A, rows, t_s, z_mm_s, valid, self.kf.sigma)
+        if t.size and self._buf[0].size and t[0] < self._buf[0][-1]:
+            raise ValueError(f"sample time {t[0]} s is before the previous sample's")
+        self.n_invalid += int(np.count_nonzero(~use))
+        self._buf = [np.concatenate([a, b]) for a, b in zip(self._buf, (t, H, z, r), strict=True)]
+        self._use = np.concatenate([self._use, use])
+        return self._process(final=False)
+
+    def finish(self) -> FilterResult:
+        """Smooth what is left (the end of the recording has no look-ahead)."""
+        return self._process(final=True)
+
+    def _buffers(self, cap: int) -> tuple[Any, ...]:
+        n = self.settings.n_states
+        return (
+            np.empty((cap, NDOF)),
+            np.empty((cap, NDOF, n)),
+            np.ones(cap),
+            np.zeros(cap),
+            np.zeros(cap, dtype=bool),
+        )
+
+    def _process(self, final: bool) -> FilterResult:
+        from concurrent.futures import Future, ThreadPoolExecutor
+
+        cfg = self.settings
+        t, H, z, r = self._buf
+        use = self._use
+        m = t.size
+        spans = []
+        start = 0
+        while start < m:
+            stop = min(start + cfg.block_samples, m)
+            # a block spans at least twice the look-ahead, so that recomputing the look-ahead
+            # costs at most half as much again
+            stop = max(stop, min(m, int(np.searchsorted(t, t[start] + 2 * cfg.lookahead_s))))
+            if stop == m and not final:
+                break  # wait for a full block
+            ahead = int(np.searchsorted(t, t[stop - 1] + cfg.lookahead_s, side="right"))
+            if ahead >= m and not final:
+                break  # wait for the look-ahead
+            spans.append((start, stop, max(stop, min(ahead, m))))
+            start = stop
+        done = start
+        cov = self.covariance
+        out_x = np.empty((done, NDOF))
+        out_cov = np.empty((done, NDOF, NDOF) if cov else (0, NDOF, NDOF))
+        out_ok = np.empty(done, dtype=bool)
+        if not spans:
+            return FilterResult(t[:0], out_x, out_cov if cov else None, out_ok, 0, 0)
+        cap = max(c - a for a, _, c in spans)
+        while len(self._pool) < 2 or self._pool[0][0].shape[0] < cap:
+            self._pool = [self._buffers(cap), self._buffers(cap)]
+        n = cfg.n_states
+        no_cov = np.empty((0, NDOF, NDOF))
+        fx = np.empty((cap, NDOF))
+        fok = np.empty(cap, dtype=bool)
+        backward = _kernels()["backward"]
+        kf = self.kf
+        rejected_before = kf.n_rejected
+
+        def run_backward(span: tuple[int, int, int], buf: tuple[Any, ...]) -> None:
+            a, b, c = span
+            ms = c - a
+            backward(
+                t[a:c], H[a:c], cfg.order, *(arr[:ms] for arr in buf), np.zeros(n),
+                np.zeros((n, n)), out_x[a:b], out_cov[a:b] if cov else no_cov, b - a, cov,
+            )  # fmt: skip
+            out_ok[a:b] = buf[4][: b - a]
+
+        pending: Future[None] | None = None
+        with ThreadPoolExecutor(max_workers=1) as executor:
+            for k, (a, b, c) in enumerate(spans):
+                # pool[k % 2] was last used by block k - 2, whose backward pass has finished
+                buf = self._pool[k % 2]
+                checkpoint: tuple[Any, ...] = ()
+                for lo, hi, off in ((a, b, 0), (b, c, b - a)):
+                    if hi > lo:
+                        part = tuple(arr[off : off + hi - lo] for arr in buf)
+                        kf._run(t[lo:hi], H[lo:hi], z[lo:hi], r[lo:hi], use[lo:hi],
+                                fx[off:], no_cov, fok[off:], False, part)  # fmt: skip
+                    if off == 0:
+                        checkpoint = (kf.x.copy(), kf.P.copy(), kf.t_last_s.copy(),
+                                      kf._reject_run.copy(), kf.n_rejected)  # fmt: skip
+                if pending is not None:
+                    pending.result()
+                pending = executor.submit(run_backward, (a, b, c), buf)
+                kf.x, kf.P, kf.t_last_s, kf._reject_run, kf.n_rejected = checkpoint
+            if pending is not None:
+                pending.result()
+        n_inv = int(np.count_nonzero(~use[:done]))
+        res = FilterResult(
+            t[:done].copy(), out_x, out_cov if cov else None, out_ok,
+            kf.n_rejected - rejected_before, n_inv,
+        )  # fmt: skip
+        self._buf = [arr[done:] for arr in self._buf]
+        self._use = use[done:]
+        return res
+
+
 def smooth(
     A: ArrayLike,
     rows: ArrayLike,
@@ -564,97 +705,21 @@ def smooth(
 ) -> FilterResult:
     """Forward filter plus backward (Rauch-Tung-Striebel) pass: the fixed-interval smoother.
 
-    Same parameters as :func:`kalman_filter`. Works block by block with a look-ahead (see the
-    module docstring), so the working memory is bounded by ``settings.block_samples``; the
-    backward pass of one block runs on a second thread while the filter moves on to the next.
+    Same parameters as :func:`kalman_filter`; see :class:`FixedIntervalSmoother`.
     """
-    from concurrent.futures import Future, ThreadPoolExecutor
-
-    cfg = settings or KalmanSettings()
-    kf = TwistKalman(A, sigma_mm_s, cfg)
-    t, H, z, r, use = _prepare(kf.A, rows, t_s, z_mm_s, valid, kf.sigma)
-    m = t.size
-    n = cfg.n_states
-    out_x = np.empty((m, NDOF))
-    out_cov = np.empty((m, NDOF, NDOF) if covariance else (0, NDOF, NDOF))
-    out_ok = np.empty(m, dtype=bool)
-    no_cov = np.empty((0, NDOF, NDOF))
-    backward = _kernels()["backward"]
-
-    # block boundaries and their look-ahead ends
-    spans = []
-    start = 0
-    while start < m:
-        stop = min(start + cfg.block_samples, m)
-        ahead = m
-        if stop < m:
-            ahead = max(stop, int(np.searchsorted(t, t[stop - 1] + cfg.lookahead_s, side="right")))
-        spans.append((start, stop, ahead))
-        start = stop
-    cap = max((ahead - start for start, _, ahead in spans), default=0)
-
-    def buffers() -> tuple[Any, ...]:
-        return (
-            np.empty((cap, NDOF)),
-            np.empty((cap, NDOF, n)),
-            np.ones(cap),
-            np.zeros(cap),
-            np.zeros(cap, dtype=bool),
-            np.empty((cap, NDOF)),
-            np.empty(cap, dtype=bool),
-        )
-
-    pool = [buffers(), buffers()]  # one being filled while the other is smoothed
-
-    def run_backward(span: tuple[int, int, int], buf: tuple[Any, ...]) -> None:
-        a, b, c = span
-        ms = c - a
-        backward(
-            t[a:c], H[a:c], cfg.order, *(arr[:ms] for arr in buf[:5]), np.zeros(n),
-            np.zeros((n, n)), out_x[a:b], out_cov[a:b] if covariance else no_cov, b - a, covariance,
-        )  # fmt: skip
-        out_ok[a:b] = buf[4][: b - a]
-
-    pending: Future[None] | None = None
-    with ThreadPoolExecutor(max_workers=1) as executor:
-        for k, (start, stop, ahead) in enumerate(spans):
-            buf = pool[k % 2]
-            # pool[k % 2] was last used by block k - 2, whose backward pass has finished: only
-            # block k - 1's can still be running
-            n_blk = stop - start
-            fx, fok = buf[5], buf[6]
-            for a, b, off in ((start, stop, 0), (stop, ahead, n_blk)):
-                if b > a:
-                    part = tuple(arr[off : off + b - a] for arr in buf[:5])
-                    kf._run(
-                        t[a:b],
-                        H[a:b],
-                        z[a:b],
-                        r[a:b],
-                        use[a:b],
-                        fx[off:],
-                        no_cov,
-                        fok[off:],
-                        False,
-                        part,
-                    )
-                if off == 0:
-                    checkpoint = (
-                        kf.x.copy(),
-                        kf.P.copy(),
-                        kf.t_last_s.copy(),
-                        kf._reject_run.copy(),
-                    )
-                    rejected = kf.n_rejected
-            if pending is not None:
-                pending.result()
-            pending = executor.submit(run_backward, (start, stop, ahead), buf)
-            kf.x, kf.P, kf.t_last_s, kf._reject_run = checkpoint
-            kf.n_rejected = rejected
-        if pending is not None:
-            pending.result()
-    n_inv = int(np.count_nonzero(~use))
-    return FilterResult(t, out_x, out_cov if covariance else None, out_ok, kf.n_rejected, n_inv)
+    sm = FixedIntervalSmoother(A, sigma_mm_s, settings, covariance)
+    parts = [sm.push(rows, t_s, z_mm_s, valid), sm.finish()]
+    cov = None
+    if covariance:
+        cov = np.concatenate([p.covariance for p in parts if p.covariance is not None])
+    return FilterResult(
+        np.concatenate([p.t_s for p in parts]),
+        np.concatenate([p.twist for p in parts]),
+        cov,
+        np.concatenate([p.used for p in parts]),
+        sm.n_rejected,
+        sm.n_invalid,
+    )
 
 
 def estimate_beam_noise(
