@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from conftest import random_twist, well_conditioned_rig
@@ -277,10 +279,7 @@ def test_streamed_smoother_equals_one_call() -> None:
     one = smooth(A, rows, t, z, use, sigma, settings)
     sm = FixedIntervalSmoother(A, sigma, settings)
     cuts = [0, 1, 50, 1234, 1300, 4999, 5000]
-    parts = [
-        sm.push(rows[a:b], t[a:b], z[a:b], use[a:b])
-        for a, b in zip(cuts[:-1], cuts[1:], strict=True)
-    ]
+    parts = [sm.push(rows[a:b], t[a:b], z[a:b], use[a:b]) for a, b in itertools.pairwise(cuts)]
     parts.append(sm.finish())
     np.testing.assert_array_equal(np.concatenate([p.twist for p in parts]), one.twist)
     np.testing.assert_array_equal(np.concatenate([p.t_s for p in parts]), t)
