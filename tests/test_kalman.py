@@ -92,7 +92,9 @@ def test_filter_and_smoother_match_dense_reference(model: str, seed: int) -> Non
     sigma = rng.uniform(0.5, 2.0, rig.n_beams)
     X0 = random_twist(rng)
     dX = random_twist(rng)
-    settings = KalmanSettings(model=model, block_samples=37, lookahead_s=0.05, gate=np.inf)
+    settings = KalmanSettings(
+        model=model, block_samples=37, lookahead_s=0.05, gate=np.inf, huber=np.inf
+    )
     A, rows, t, z, use, _ = scan_samples(
         rng, rig, 150, 1 / 1500, lambda t: X0 + np.outer(np.sin(5 * t), dX), sigma, p_invalid=0.1
     )
@@ -101,7 +103,7 @@ def test_filter_and_smoother_match_dense_reference(model: str, seed: int) -> Non
     np.testing.assert_allclose(res_f.twist, xf, rtol=1e-7, atol=1e-7)
     np.testing.assert_allclose(res_f.covariance, Pf, rtol=1e-6, atol=1e-9)
     # whole-sequence smoother (one block) matches the dense RTS
-    whole = KalmanSettings(model=model, block_samples=10_000, gate=np.inf)
+    whole = KalmanSettings(model=model, block_samples=10_000, gate=np.inf, huber=np.inf)
     res_s = smooth(A, rows, t, z, use, sigma, whole)
     np.testing.assert_allclose(res_s.twist, xs, rtol=1e-6, atol=1e-6)
     # the first samples, under the diffuse prior, lose digits to cancellation in both forms

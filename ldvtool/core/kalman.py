@@ -31,9 +31,13 @@ noise); slower motion, a smaller one. The beam noise ``sigma`` must be the real 
 :func:`estimate_beam_noise` measures it from a recording.
 
 Outliers (speckle spikes). A sample whose innovation ``nu = z - a^T x`` exceeds ``gate``
-standard deviations (``nu^2 > gate^2 S``) is not used; after ``2 N`` rejections in a row (N
-beams) the next sample is accepted whatever its innovation, so that the filter cannot lock
-itself out after a sudden change of motion. Samples marked invalid are skipped.
+standard deviations (``nu^2 > gate^2 S``) is not used, unless the same beam's previous sample
+was rejected too and the two agree within ``gate * sqrt(2) * sigma``: speckle spikes do not
+repeat themselves, so two agreeing samples mean that the motion changed faster than the model
+expected. Within the gate, innovations beyond ``huber`` standard deviations are clipped to it
+(a Huber-type update), so that a small spike that passes the gate moves the estimate little.
+After ``2 N`` rejections in a row (N beams) the next sample is accepted whatever its
+innovation. Samples marked invalid are skipped.
 
 Smoother. The Rauch-Tung-Striebel fixed-interval smoother is computed in its modified
 Bryson-Frazier form (no matrix inverse per step) over blocks: each block is smoothed with a
@@ -103,6 +107,9 @@ class KalmanSettings:
         (6,) process-noise PSD per DOF; ``None`` takes :func:`process_noise_from_motion`.
     gate:
         Innovation test threshold in standard deviations (``inf`` disables rejection).
+    huber:
+        Innovations beyond this many standard deviations (but within the gate) are clipped to
+        it before the update (``inf``: plain Kalman update).
     initial_sigma:
         (2,) prior 1-sigma of the twist: rad/s for w and mm/s for v. The rates' prior is that
         divided by 0.1 s.
@@ -118,6 +125,7 @@ class KalmanSettings:
     model: str = "ca"
     process_psd: tuple[float, ...] | None = None
     gate: float = 5.0
+    huber: float = 3.0
     initial_sigma: tuple[float, float] = (10.0, 3000.0)
     lookahead_s: float = 3.0
     block_samples: int = 65536
@@ -131,6 +139,8 @@ class KalmanSettings:
                 raise ValueError("process_psd must be 6 finite positive numbers")
         if not (self.gate > 0):
             raise ValueError(f"gate must be positive, got {self.gate}")
+        if not (self.huber > 0):
+            raise ValueError(f"huber must be positive, got {self.huber}")
         if not (self.lookahead_s >= 0 and math.isfinite(self.lookahead_s)):
             raise ValueError("lookahead_s must be finite and >= 0")
         if self.block_samples < 16:
@@ -206,8 +216,11 @@ def _kernels() -> dict[str, Any]:
         q: Any,
         order: int,
         gate: float,
+        huber: float,
         max_reject: int,
         reject_run: Any,
+        beam_row: Any,
+        rej_z: Any,
         out_x: Any,
         out_cov: Any,
         out_ok: Any,
@@ -252,12 +265,31 @@ def _kernels() -> dict[str, Any]:
                     s += H[k, j] * ph[j]
                     hx += H[k, j] * x[j]
                 nu = z[k] - hx
-                if nu * nu > gate * gate * s and reject_run[0] < max_reject:
+                b = beam_row[k]
+                outlier = nu * nu > gate * gate * s and reject_run[0] < max_reject
+                if outlier and reject_run[1 + b] > 0:
+                    # the beam's previous sample was rejected too: if the two agree, the
+                    # motion changed faster than the model expected; speckle spikes do not
+                    # repeat themselves
+                    dz = z[k] - rej_z[b]
+                    if dz * dz <= 2.0 * gate * gate * r[k]:
+                        outlier = False
+                if outlier:
                     reject_run[0] += 1
+                    reject_run[1 + b] = 1
+                    rej_z[b] = z[k]
                     n_rej += 1
                 else:
                     reject_run[0] = 0
+                    reject_run[1 + b] = 0
                     used = True
+                    # Huber-clipped innovation: a sample far out in the tail (a small spike
+                    # that passed the gate) moves the estimate no more than ``huber`` sigmas
+                    lim = huber * math.sqrt(s)
+                    if nu > lim:
+                        nu = lim
+                    elif nu < -lim:
+                        nu = -lim
                     for i in range(n):
                         x[i] += ph[i] * nu / s
                     # rank-one downdate P - ph ph^T / s, computed on one triangle and mirrored
@@ -418,7 +450,7 @@ def _prepare(
     z: ArrayLike,
     valid: ArrayLike | None,
     sigma: ArrayLike,
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, NDArray[np.bool_]]:
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, NDArray[np.bool_], NDArray[np.int64]]:
     A_ = np.asarray(A, dtype=np.float64)
     if A_.ndim != 2 or A_.shape[1] != NDOF:
         raise ValueError(f"A must have shape (N, 6), got {A_.shape}")
@@ -442,7 +474,7 @@ def _prepare(
         raise ValueError("sample times must be non-decreasing")
     H = np.ascontiguousarray(A_[idx])
     r = np.ascontiguousarray((sig**2)[idx])
-    return t, H, zz, r, use
+    return t, H, zz, r, use, np.ascontiguousarray(idx)
 
 
 class TwistKalman:
@@ -470,7 +502,9 @@ class TwistKalman:
         self.settings = settings or KalmanSettings()
         self.x, self.P = self.settings.prior()
         self.t_last_s = np.array([np.nan])
-        self._reject_run = np.zeros(1, dtype=np.int64)
+        # [0]: rejections in a row; [1 + i]: 1 if beam i's last sample was rejected
+        self._reject_run = np.zeros(1 + n_beams, dtype=np.int64)
+        self._rejected_z = np.zeros(n_beams)
         self._q = self.settings.psd()
         self.n_rejected = 0
         self.n_invalid = 0
@@ -486,6 +520,7 @@ class TwistKalman:
         z: FloatArray,
         r: FloatArray,
         use: NDArray[np.bool_],
+        idx: NDArray[np.int64],
         out_x: FloatArray,
         out_cov: FloatArray,
         out_ok: NDArray[np.bool_],
@@ -497,7 +532,8 @@ class TwistKalman:
             store = (e2, e3, e1, e1, np.empty(0, dtype=bool))
         n_rej = _kernels()["forward"](
             t, H, z, r, use, self.x, self.P, self.t_last_s, self._q, self.settings.order,
-            float(self.settings.gate), self.max_reject, self._reject_run,
+            float(self.settings.gate), float(self.settings.huber), self.max_reject,
+            self._reject_run, idx, self._rejected_z,
             out_x, out_cov, out_ok, want_cov, store[0].size > 0, *store,
         )  # fmt: skip
         self.n_rejected += int(n_rej)
@@ -515,7 +551,7 @@ class TwistKalman:
 
         ``covariance=False`` skips the (M, 6, 6) covariance output (faster).
         """
-        t, H, z, r, use = _prepare(self.A, rows, t_s, z_mm_s, valid, self.sigma)
+        t, H, z, r, use, idx = _prepare(self.A, rows, t_s, z_mm_s, valid, self.sigma)
         last = self.t_last_s[0]
         if t.size and not math.isnan(last) and t[0] < last:
             raise ValueError(f"sample time {t[0]} s is before the previous sample's {last} s")
@@ -523,7 +559,7 @@ class TwistKalman:
         out_x = np.empty((m, NDOF))
         out_cov = np.empty((m, NDOF, NDOF) if covariance else (0, NDOF, NDOF))
         out_ok = np.empty(m, dtype=bool)
-        n_rej = self._run(t, H, z, r, use, out_x, out_cov, out_ok, covariance, None)
+        n_rej = self._run(t, H, z, r, use, idx, out_x, out_cov, out_ok, covariance, None)
         n_inv = int(np.count_nonzero(~use))
         self.n_invalid += n_inv
         return FilterResult(t, out_x, out_cov if covariance else None, out_ok, n_rej, n_inv)
@@ -580,7 +616,13 @@ class FixedIntervalSmoother:
         self.kf = TwistKalman(A, sigma_mm_s, settings)
         self.settings = self.kf.settings
         self.covariance = covariance
-        self._buf: list[Any] = [np.empty(0), np.empty((0, NDOF)), np.empty(0), np.empty(0)]
+        self._buf: list[Any] = [
+            np.empty(0),
+            np.empty((0, NDOF)),
+            np.empty(0),
+            np.empty(0),
+            np.empty(0, dtype=np.int64),
+        ]
         self._use = np.empty(0, dtype=bool)
         self.n_invalid = 0
         self._pool: list[tuple[Any, ...]] = []
@@ -593,11 +635,12 @@ class FixedIntervalSmoother:
         self, rows: ArrayLike, t_s: ArrayLike, z_mm_s: ArrayLike, valid: ArrayLike | None = None
     ) -> FilterResult:
         """Add samples; return the smoothed estimates of the blocks that became complete."""
-        t, H, z, r, use = _prepare(self.kf.A, rows, t_s, z_mm_s, valid, self.kf.sigma)
+        t, H, z, r, use, idx = _prepare(self.kf.A, rows, t_s, z_mm_s, valid, self.kf.sigma)
         if t.size and self._buf[0].size and t[0] < self._buf[0][-1]:
             raise ValueError(f"sample time {t[0]} s is before the previous sample's")
         self.n_invalid += int(np.count_nonzero(~use))
-        self._buf = [np.concatenate([a, b]) for a, b in zip(self._buf, (t, H, z, r), strict=True)]
+        new = (t, H, z, r, idx)
+        self._buf = [np.concatenate([a, b]) for a, b in zip(self._buf, new, strict=True)]
         self._use = np.concatenate([self._use, use])
         return self._process(final=False)
 
@@ -619,7 +662,7 @@ class FixedIntervalSmoother:
         from concurrent.futures import Future, ThreadPoolExecutor
 
         cfg = self.settings
-        t, H, z, r = self._buf
+        t, H, z, r, idx = self._buf
         use = self._use
         m = t.size
         spans = []
@@ -672,15 +715,17 @@ class FixedIntervalSmoother:
                 for lo, hi, off in ((a, b, 0), (b, c, b - a)):
                     if hi > lo:
                         part = tuple(arr[off : off + hi - lo] for arr in buf)
-                        kf._run(t[lo:hi], H[lo:hi], z[lo:hi], r[lo:hi], use[lo:hi],
+                        kf._run(t[lo:hi], H[lo:hi], z[lo:hi], r[lo:hi], use[lo:hi], idx[lo:hi],
                                 fx[off:], no_cov, fok[off:], False, part)  # fmt: skip
                     if off == 0:
                         checkpoint = (kf.x.copy(), kf.P.copy(), kf.t_last_s.copy(),
-                                      kf._reject_run.copy(), kf.n_rejected)  # fmt: skip
+                                      kf._reject_run.copy(), kf._rejected_z.copy(),
+                                      kf.n_rejected)  # fmt: skip
                 if pending is not None:
                     pending.result()
                 pending = executor.submit(run_backward, (a, b, c), buf)
-                kf.x, kf.P, kf.t_last_s, kf._reject_run, kf.n_rejected = checkpoint
+                (kf.x, kf.P, kf.t_last_s, kf._reject_run, kf._rejected_z,
+                 kf.n_rejected) = checkpoint  # fmt: skip
             if pending is not None:
                 pending.result()
         n_inv = int(np.count_nonzero(~use[:done]))
