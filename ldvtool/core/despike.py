@@ -1,0 +1,168 @@
+"""A causal speckle-spike test on each beam's own samples, for the paper's pipeline.
+
+A 6-beam rig has no redundancy at an instant, so a spike cannot be seen in the solve's
+residual. It can be seen in time: a beam's velocity changes smoothly between its samples, so
+each sample is compared with the straight-line extrapolation of the beam's two previous
+accepted samples. The prediction error of white noise of 1-sigma ``sigma`` is
+``sigma * sqrt(1 + (1 + a)^2 + a^2)`` for a step ``a`` (in units of the previous interval;
+``sqrt(6)`` for evenly spaced samples), and a sample further than ``threshold`` times that from
+the prediction is marked invalid, so that the pipeline leaves it out (interpolating across it,
+as across a detected dropout). When three rejected samples in a row lie on one line (the second
+within ``threshold * sqrt(2) * sigma`` of the first, the third passing the same extrapolation
+test from those two), the motion really changed, since random spikes do not line up: the third
+is accepted and the beam's history starts again from the last two.
+
+A beam's first sample cannot be tested and is left out; the second is used once it agrees with
+the first, and so on until two agreeing samples start the beam's history. The test is causal
+(it needs no later sample), so ``replay`` and ``measure`` flag the same samples, and it runs as
+a compiled loop. Only samples that fail the test are counted as rejected.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ldvtool.core.samples import BeamSamples
+
+_KERNEL: Any = None
+
+
+def _kernel() -> Any:
+    global _KERNEL
+    if _KERNEL is None:
+        import numba
+
+        @numba.njit(cache=True, nogil=True)
+        def run(
+            t: Any, rows: Any, v: Any, valid: Any, sigma: Any, thr: float,
+            h_t: Any, h_v: Any, h_n: Any, rej_t: Any, rej_v: Any, rej_n: Any, out_valid: Any,
+        ) -> int:  # fmt: skip
+            n_rej = 0
+            sq2 = math.sqrt(2.0)
+            for k in range(t.shape[0]):
+                b = rows[k]
+                if not valid[k] or math.isnan(v[k]):
+                    out_valid[k] = False
+                    continue
+                agree_tol = thr * sq2 * sigma[b]
+                if h_n[b] == 0:
+                    # nothing to compare with yet: remember it, but do not vouch for it
+                    h_t[b, 1] = t[k]
+                    h_v[b, 1] = v[k]
+                    h_n[b] = 1
+                    out_valid[k] = False
+                    continue
+                if h_n[b] == 1:
+                    if abs(v[k] - h_v[b, 1]) <= agree_tol:
+                        h_t[b, 0] = h_t[b, 1]
+                        h_v[b, 0] = h_v[b, 1]
+                        h_t[b, 1] = t[k]
+                        h_v[b, 1] = v[k]
+                        h_n[b] = 2
+                        out_valid[k] = True
+                    else:
+                        h_t[b, 1] = t[k]
+                        h_v[b, 1] = v[k]
+                        out_valid[k] = False
+                        n_rej += 1
+                    continue
+                dt1 = h_t[b, 1] - h_t[b, 0]
+                a = (t[k] - h_t[b, 1]) / dt1 if dt1 > 0.0 else 0.0
+                pred = h_v[b, 1] + (h_v[b, 1] - h_v[b, 0]) * a
+                tol = thr * sigma[b] * math.sqrt(1.0 + (1.0 + a) ** 2 + a * a)
+                accept = abs(v[k] - pred) <= tol
+                if not accept and rej_n[b] == 2:
+                    # a third rejected sample on the line of the two before it: the motion
+                    # really changed (random spikes do not line up); restart from them
+                    dr = rej_t[b, 1] - rej_t[b, 0]
+                    ar = (t[k] - rej_t[b, 1]) / dr if dr > 0.0 else 0.0
+                    pr = rej_v[b, 1] + (rej_v[b, 1] - rej_v[b, 0]) * ar
+                    if abs(v[k] - pr) <= thr * sigma[b] * math.sqrt(
+                        1.0 + (1.0 + ar) ** 2 + ar * ar
+                    ):
+                        accept = True
+                        h_t[b, 1] = rej_t[b, 1]
+                        h_v[b, 1] = rej_v[b, 1]
+                if accept:
+                    rej_n[b] = 0
+                    h_t[b, 0] = h_t[b, 1]
+                    h_v[b, 0] = h_v[b, 1]
+                    h_t[b, 1] = t[k]
+                    h_v[b, 1] = v[k]
+                    out_valid[k] = True
+                else:
+                    if rej_n[b] >= 1 and abs(v[k] - rej_v[b, 1]) <= agree_tol:
+                        rej_t[b, 0] = rej_t[b, 1]
+                        rej_v[b, 0] = rej_v[b, 1]
+                        rej_n[b] = 2
+                    else:
+                        rej_n[b] = 1
+                    rej_t[b, 1] = t[k]
+                    rej_v[b, 1] = v[k]
+                    out_valid[k] = False
+                    n_rej += 1
+            return n_rej
+
+        _KERNEL = run
+    return _KERNEL
+
+
+class Despiker:
+    """Flags speckle spikes in a stream of beam samples (see the module docstring).
+
+    Parameters
+    ----------
+    beam_ids:
+        The rig's beam ids.
+    sigma_mm_s:
+        Beam noise 1-sigma, scalar or one per beam (in ``beam_ids`` order), mm/s.
+    threshold:
+        Test threshold in standard deviations of the prediction error.
+    """
+
+    def __init__(
+        self, beam_ids: ArrayLike, sigma_mm_s: ArrayLike = 1.0, threshold: float = 5.0
+    ) -> None:
+        ids = np.asarray(beam_ids, dtype=np.int64).reshape(-1)
+        n = ids.size
+        self._ids_sorted = np.sort(ids)
+        self._row_of_sorted = np.argsort(ids).astype(np.int64)
+        sig = np.broadcast_to(np.asarray(sigma_mm_s, dtype=np.float64), (n,))
+        if not np.all(np.isfinite(sig)) or np.any(sig <= 0):
+            raise ValueError("sigma_mm_s must be finite and positive")
+        if not (math.isfinite(threshold) and threshold > 0):
+            raise ValueError(f"threshold must be a positive number, got {threshold}")
+        self.sigma = np.ascontiguousarray(sig, dtype=np.float64)
+        self.threshold = float(threshold)
+        self._h_t = np.zeros((n, 2))
+        self._h_v = np.zeros((n, 2))
+        self._h_n = np.zeros(n, dtype=np.int64)
+        self._rej_t = np.zeros((n, 2))
+        self._rej_v = np.zeros((n, 2))
+        self._rej_n = np.zeros(n, dtype=np.int64)
+        self.n_rejected = 0
+
+    def _rows(self, beam: NDArray[np.int64]) -> NDArray[np.int64]:
+        pos = np.minimum(np.searchsorted(self._ids_sorted, beam), len(self._ids_sorted) - 1)
+        bad = self._ids_sorted[pos] != beam
+        if np.any(bad):
+            raise ValueError(f"unknown beam id {int(beam[np.argmax(bad)])}")
+        return np.ascontiguousarray(self._row_of_sorted[pos])
+
+    def apply(self, block: BeamSamples) -> BeamSamples:
+        """The block with the spikes it finds marked ``valid = False`` (a new object)."""
+        if len(block) == 0:
+            return block
+        out_valid = np.empty(len(block), dtype=np.bool_)
+        n = _kernel()(
+            np.ascontiguousarray(block.t_s), self._rows(block.beam),
+            np.ascontiguousarray(block.velocity_mm_s), np.ascontiguousarray(block.valid),
+            self.sigma, self.threshold, self._h_t, self._h_v, self._h_n, self._rej_t,
+            self._rej_v, self._rej_n, out_valid,
+        )  # fmt: skip
+        self.n_rejected += int(n)
+        return BeamSamples(block.t_s, block.beam, block.velocity_mm_s, out_valid)
