@@ -266,3 +266,16 @@ def test_garbage_text_gives_clean_errors(text: str) -> None:
         parse_calibration(text, "t.yaml")
     except LdvError:
         pass
+
+
+def test_written_files_get_ordinary_permissions(tmp_path: Path) -> None:
+    import os
+
+    path = tmp_path / "rig.yaml"
+    save_calibration(path, make_random_rig(np.random.default_rng(0)))
+    umask = os.umask(0)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask
+    os.chmod(path, 0o640)
+    save_calibration(path, make_random_rig(np.random.default_rng(1)))
+    assert path.stat().st_mode & 0o777 == 0o640  # an update keeps the file's permissions
