@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/ldvtool inspect -c calib_data/paper_rig.yaml
+	$(BIN)/ldvtool measure -c calib_data/paper_rig.yaml --duration 5
 
 lint: $(STAMP)
 	$(BIN)/ruff check ldvtool tests benchmarks calib_data

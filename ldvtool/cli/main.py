@@ -7,14 +7,21 @@ import sys
 import typer
 
 from ldvtool import __version__
-from ldvtool.cli import inspect_cmd
+from ldvtool.cli import (
+    design_cmd,
+    inspect_cmd,
+    measure_cmd,
+    optimize_cmd,
+    replay_cmd,
+    simulate_cmd,
+)
 
 app = typer.Typer(
     name="ldvtool",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
-    rich_markup_mode="rich",
+    rich_markup_mode="markdown",
     help=(
         "Non-contact 6-DOF motion sensing with multi-view laser Doppler velocimeters.\n\n"
         "Units everywhere: mm, s, mm/s, rad/s (degrees only in human output). "
@@ -39,6 +46,11 @@ def _root(
 
 
 app.command("inspect")(inspect_cmd.inspect)
+app.command("measure")(measure_cmd.measure)
+app.command("optimize-origin")(optimize_cmd.optimize_origin)
+app.add_typer(design_cmd.design_app, name="design")
+app.command("replay")(replay_cmd.replay)
+app.add_typer(simulate_cmd.simulate_app, name="simulate")
 
 
 def main() -> None:

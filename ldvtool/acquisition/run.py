@@ -1,0 +1,352 @@
+"""The measurement loop: source -> checks -> recorder -> estimator -> twist file, UDP, display.
+
+:func:`run_measurement` is what ``ldvtool measure`` does once the pieces are built; it returns a
+:class:`MeasureSummary`. Library code: it never prints; the display is a callback.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ldvtool.acquisition.base import BlockChecker, Source, check_source_matches_rig
+from ldvtool.core.samples import BeamSamples, TwistSeries
+from ldvtool.core.streaming import StreamingEstimator
+from ldvtool.errors import SourceError
+
+FloatArray = NDArray[np.float64]
+
+#: Points kept per trend line of the live view.
+TREND_POINTS = 48
+#: Time between two trend points, s (of data).
+TREND_STEP_S = 0.1
+#: The live pose is integrated from twists averaged over windows of this length, s.
+POSE_STEP_S = 1e-3
+#: Window of the rate estimates, s (wall clock).
+RATE_WINDOW_S = 1.0
+
+
+class _Rate:
+    """Events per second over the last :data:`RATE_WINDOW_S` of wall-clock time."""
+
+    def __init__(self) -> None:
+        self._events: deque[tuple[float, int]] = deque()
+        self._total = 0
+
+    def add(self, now: float, count: int) -> None:
+        self._events.append((now, count))
+        self._total += count
+        while self._events and now - self._events[0][0] > RATE_WINDOW_S:
+            self._total -= self._events.popleft()[1]
+
+    def rate(self, now: float) -> float:
+        if not self._events:
+            return 0.0
+        span = max(now - self._events[0][0], 1e-3)
+        return self._total / span if span >= 0.2 else math.nan
+
+
+@dataclass
+class LiveState:
+    """What the live view shows; updated by the loop after every block.
+
+    Attributes
+    ----------
+    twist:
+        (6,) the latest estimated twist (rad/s, mm/s), NaN before the first.
+    t_s:
+        Its time, s (source clock).
+    trend:
+        (P, 6) recent twists, one every :data:`TREND_STEP_S` s of data, oldest first.
+    pose:
+        (4, 4) integrated pose since the first estimate (mm), SE(3).
+    samples, estimates, invalid, not_estimated, malformed, overruns:
+        Counters since the start.
+    input_rate_hz, output_rate_hz:
+        Beam samples and estimates per second over the last second (wall clock).
+    delay_ms:
+        Processing delay of recent blocks (block received -> outputs written), ms.
+    latency_s:
+        Algorithmic latency of the estimator, s.
+    kappa:
+        Condition number of the rig's A(c).
+    """
+
+    kappa: float
+    latency_s: float
+    source: str
+    estimator: str
+    twist: FloatArray = field(default_factory=lambda: np.full(6, np.nan))
+    t_s: float = math.nan
+    trend: deque[FloatArray] = field(default_factory=lambda: deque(maxlen=TREND_POINTS))
+    pose: FloatArray = field(default_factory=lambda: np.eye(4))
+    samples: int = 0
+    estimates: int = 0
+    invalid: int = 0
+    not_estimated: int = 0
+    malformed: int = 0
+    overruns: int = 0
+    input_rate_hz: float = 0.0
+    output_rate_hz: float = 0.0
+    delay_ms: deque[float] = field(default_factory=lambda: deque(maxlen=1000))
+    wall_s: float = 0.0
+    recording: str | None = None
+    twist_file: str | None = None
+
+    def delay_percentile_ms(self, q: float) -> float:
+        return float(np.percentile(np.asarray(self.delay_ms), q)) if self.delay_ms else math.nan
+
+
+@dataclass
+class MeasureSummary:
+    """The result of a measurement (the ``--json`` object of ``ldvtool measure``)."""
+
+    stop_reason: str
+    state: LiveState
+    delays_ms: FloatArray
+    data_s: float
+    pose_final: FloatArray
+    pose_integrated: bool = True
+
+    def as_dict(self) -> dict[str, Any]:
+        from ldvtool.core.se3 import pose_components
+
+        st = self.state
+        d = self.delays_ms
+        rot, trans = np.split(pose_components(self.pose_final)[0], 2)
+        pose = (
+            {"rotation_deg": np.degrees(rot).tolist(), "translation_mm": trans.tolist()}
+            if self.pose_integrated
+            else None
+        )
+        return {
+            "stop_reason": self.stop_reason,
+            "source": st.source,
+            "estimator": st.estimator,
+            "samples": st.samples,
+            "invalid_samples": st.invalid,
+            "malformed_lines": st.malformed,
+            "overruns": st.overruns,
+            "estimates": st.estimates,
+            "not_estimated": st.not_estimated,
+            "wall_s": st.wall_s,
+            "data_s": self.data_s,
+            "input_rate_hz": st.samples / st.wall_s if st.wall_s > 0 else None,
+            "output_rate_hz": st.estimates / st.wall_s if st.wall_s > 0 else None,
+            "latency": {
+                "algorithmic_s": st.latency_s,
+                "processing_p50_ms": float(np.percentile(d, 50)) if len(d) else None,
+                "processing_p99_ms": float(np.percentile(d, 99)) if len(d) else None,
+                "processing_max_ms": float(d.max()) if len(d) else None,
+            },
+            "kappa": st.kappa,
+            "last_twist": {
+                "t_s": st.t_s,
+                "w_deg_s": np.degrees(st.twist[:3]).tolist(),
+                "v_mm_s": st.twist[3:].tolist(),
+            },
+            "pose": pose,
+            "recording": st.recording,
+            "twist_file": st.twist_file,
+        }
+
+
+class _PoseIntegrator:
+    """Integrates the estimated twists on SE(3) block by block, for the live view.
+
+    Rows with ``ok = False`` are skipped. At high rates the twists are first averaged over
+    windows of :data:`POSE_STEP_S` (each window's mean twist at its mean time), which keeps the
+    cost at most ~1000 exponentials a second; the integration itself is the trapezoid rule
+    with exact exponentials of :func:`ldvtool.core.se3.integrate_twists`, so a constant twist
+    is integrated exactly either way. (``replay --pose-out`` integrates every estimate.)
+    """
+
+    def __init__(self) -> None:
+        self.G = np.eye(4)
+        self._t_last: float | None = None
+        self._X_last: FloatArray | None = None
+
+    def add(self, series: TwistSeries) -> None:
+        from ldvtool.core.se3 import integrate_twists
+
+        ok = series.ok
+        if not np.any(ok):
+            return
+        t, X = series.t_s[ok], series.twist[ok]
+        if len(t) > 2 and t[-1] - t[0] > POSE_STEP_S:
+            window = np.floor((t - t[0]) / POSE_STEP_S).astype(np.int64)
+            counts = np.bincount(window)
+            used = counts > 0
+            t_mean = np.bincount(window, weights=t)[used] / counts[used]
+            X_mean = (
+                np.column_stack([np.bincount(window, weights=X[:, k])[used] for k in range(6)])
+                / counts[used][:, None]
+            )
+            # keep the first and last estimate so the integral spans exactly their times
+            t = np.concatenate([t[:1], t_mean, t[-1:]]).astype(np.float64)
+            X = np.vstack([X[:1], X_mean, X[-1:]])
+        if self._t_last is None or self._X_last is None:
+            poses = integrate_twists(t, X, self.G)
+        else:
+            poses = integrate_twists(
+                np.concatenate([[self._t_last], t]), np.vstack([self._X_last, X]), self.G
+            )[1:]
+        self.G = poses[-1]
+        self._t_last, self._X_last = float(t[-1]), X[-1].copy()
+
+
+class Outputs:
+    """Where estimates and samples go (all optional): recorders and the UDP publisher."""
+
+    def __init__(self, samples: Any = None, twists: Any = None, publisher: Any = None) -> None:
+        self.samples = samples
+        self.twists = twists
+        self.publisher = publisher
+
+    def write_samples(self, block: BeamSamples) -> None:
+        if self.samples is not None:
+            self.samples.append_samples(block)
+
+    def write_twists(self, series: TwistSeries) -> None:
+        if len(series) == 0:
+            return
+        if self.twists is not None:
+            self.twists.append_twists(series)
+        if self.publisher is not None:
+            self.publisher.publish(series)
+
+
+def run_measurement(
+    source: Source,
+    estimator: StreamingEstimator,
+    outputs: Outputs,
+    *,
+    rig_ids: list[int],
+    kappa: float,
+    duration_s: float | None = None,
+    stop: threading.Event | None = None,
+    on_update: Callable[[LiveState], None] | None = None,
+    integrate_pose: bool = True,
+    clock: Callable[[], float] = time.perf_counter,
+) -> MeasureSummary:
+    """Run the loop until the source ends, ``duration_s`` of wall time, or ``stop`` is set.
+
+    The source must be open. Every block is checked (time order, known beam ids, finite
+    values), recorded, and fed to the estimator, whose estimates are written and published.
+    Errors (:class:`~ldvtool.errors.SourceError`, :class:`~ldvtool.errors.RecordingError`)
+    propagate after nothing more is written; the caller closes the files.
+
+    Parameters
+    ----------
+    rig_ids:
+        The calibration's beam ids (checked against the source's and every sample's).
+    kappa:
+        kappa(A(c)) of the rig, for the display.
+    duration_s:
+        Wall-clock limit, s (sources with a data-time limit stop by themselves).
+    stop:
+        Set by a signal handler (Ctrl-C, SIGTERM) to end the run cleanly.
+    on_update:
+        Called with the :class:`LiveState` after every block (the display).
+    integrate_pose:
+        Integrate the twists into a pose (shown live and in the summary).
+    """
+    check_source_matches_rig(source.beam_ids, rig_ids)
+    checker = BlockChecker(rig_ids)
+    state = LiveState(
+        kappa=kappa, latency_s=estimator.latency_s, source=source.name, estimator=estimator.name
+    )
+    pose = _PoseIntegrator() if integrate_pose else None
+    in_rate, out_rate = _Rate(), _Rate()
+    delays: list[float] = []
+    next_trend_t = -math.inf
+    t_first = math.nan
+    t_last = math.nan
+    start = clock()
+    reason = "end of input"
+
+    def emit(series: TwistSeries) -> None:
+        nonlocal next_trend_t
+        outputs.write_twists(series)
+        if len(series) == 0:
+            return
+        if pose is not None:
+            pose.add(series)
+        state.estimates += len(series)
+        state.not_estimated += int(np.count_nonzero(~series.ok))
+        okrows = np.flatnonzero(series.ok)
+        if len(okrows):
+            state.twist = series.twist[okrows[-1]].copy()
+            state.t_s = float(series.t_s[okrows[-1]])
+            for k in okrows.tolist():
+                if series.t_s[k] >= next_trend_t:
+                    state.trend.append(series.twist[k].copy())
+                    next_trend_t = float(series.t_s[k]) + TREND_STEP_S
+
+    try:
+        for block in source.blocks():
+            received = clock()
+            try:
+                checker.check(block)
+            except SourceError as exc:
+                # keep what came before the bad sample, then stop
+                good = block.slice(0, getattr(exc, "good_rows", 0))
+                if len(good):
+                    outputs.write_samples(good)
+                    emit(estimator.update(good))
+                raise
+            outputs.write_samples(block)
+            series = estimator.update(block)
+            emit(series)
+            done = clock()
+            delays.append((done - received) * 1e3)
+            state.delay_ms.append(delays[-1])
+            if math.isnan(t_first):
+                t_first = float(block.t_s[0])
+            t_last = float(block.t_s[-1])
+            state.samples += len(block)
+            state.invalid = source.stats.invalid
+            state.malformed = source.stats.malformed
+            state.overruns = source.stats.overruns
+            in_rate.add(done, len(block))
+            out_rate.add(done, len(series))
+            state.input_rate_hz = in_rate.rate(done)
+            state.output_rate_hz = out_rate.rate(done)
+            state.wall_s = done - start
+            if pose is not None:
+                state.pose = pose.G
+            if on_update is not None:
+                on_update(state)
+            if stop is not None and stop.is_set():
+                reason = "stopped"
+                break
+            if duration_s is not None and done - start >= duration_s:
+                reason = "duration"
+                break
+        else:
+            if stop is not None and stop.is_set():
+                reason = "stopped"
+            elif source.ended_by_duration:
+                reason = "duration"
+    except SourceError:
+        # the source failed: the estimates the samples so far allow are still written, so the
+        # twist file matches the recording
+        emit(estimator.finish())
+        raise
+    emit(estimator.finish())
+    state.wall_s = clock() - start
+    state.malformed = source.stats.malformed
+    if pose is not None:
+        state.pose = pose.G
+    data_s = t_last - t_first if not math.isnan(t_first) else 0.0
+    return MeasureSummary(
+        reason, state, np.asarray(delays), data_s, state.pose.copy(), pose is not None
+    )

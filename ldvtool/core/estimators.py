@@ -1,0 +1,233 @@
+"""Estimators beyond the paper, behind the streaming-estimator interface.
+
+- ``kalman``: :class:`KalmanEstimator`, the causal twist filter of :mod:`ldvtool.core.kalman`:
+  one estimate per sample (per instant for simultaneous acquisition) with no added latency,
+  and its covariance.
+- ``smoother``: :class:`SmootherEstimator`, the filter plus the backward (RTS) pass, for
+  offline use (``replay``): its estimates come out a block plus ``lookahead_s`` late.
+
+Importing this module registers both in :data:`ldvtool.core.streaming.ESTIMATORS`, next to the
+paper's ``interp``; :func:`make_estimator` builds any of them by name.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ldvtool.core.kalman import FilterResult, FixedIntervalSmoother, KalmanSettings, TwistKalman
+from ldvtool.core.model import Rig
+from ldvtool.core.samples import BeamSamples, TwistSeries
+from ldvtool.core.streaming import StreamingEstimator, register_estimator
+from ldvtool.core.streaming import make_estimator as _make
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+#: Names of the estimators that can run live (``measure``); ``smoother`` needs the future.
+CAUSAL_ESTIMATORS = ("interp", "kalman")
+ALL_ESTIMATORS = ("interp", "kalman", "smoother")
+
+
+def _empty_series(origin_mm: FloatArray) -> TwistSeries:
+    return TwistSeries(np.zeros(0), np.zeros((0, 6)), origin_mm, np.zeros(0, dtype=bool))
+
+
+def _join(parts: list[TwistSeries], origin_mm: FloatArray, with_cov: bool) -> TwistSeries:
+    parts = [p for p in parts if len(p)]
+    if not parts:
+        return _empty_series(origin_mm)
+    cov = None
+    if with_cov and all(p.covariance is not None for p in parts):
+        cov = np.concatenate([p.covariance for p in parts])  # type: ignore[misc]
+    return TwistSeries(
+        np.concatenate([p.t_s for p in parts]),
+        np.concatenate([p.twist for p in parts]),
+        origin_mm,
+        np.concatenate([p.ok for p in parts]),
+        cov,
+    )
+
+
+class _KalmanBase(StreamingEstimator):
+    """Common parts: beam-id to row mapping, instants, the 'all beams seen' flag, counters."""
+
+    def __init__(
+        self,
+        rig: Rig,
+        mode: str = "time-division",
+        slot_rate_hz: float | None = None,
+        sigma_mm_s: ArrayLike = 1.0,
+        settings: KalmanSettings | None = None,
+        covariance: bool = True,
+    ) -> None:
+        super().__init__(rig, mode, slot_rate_hz)
+        self.settings = settings or KalmanSettings()
+        n = rig.n_beams
+        self.sigma_mm_s = np.broadcast_to(np.asarray(sigma_mm_s, dtype=np.float64), (n,)).copy()
+        self.covariance = covariance
+        ids = np.asarray(rig.ids, dtype=np.int64)
+        self._ids_sorted = np.sort(ids)
+        self._row_of_sorted = np.argsort(ids).astype(np.int64)
+        self._seen = np.zeros(n, dtype=bool)  # beams that have updated the filter
+        self.n_rejected = 0
+        self.n_invalid = 0
+        self._held: TwistSeries | None = None  # simultaneous: an instant not yet complete
+        self._held_rows = 0
+
+    def _rows(self, beam: IntArray) -> IntArray:
+        pos = np.minimum(np.searchsorted(self._ids_sorted, beam), len(self._ids_sorted) - 1)
+        bad = self._ids_sorted[pos] != beam
+        if np.any(bad):
+            raise ValueError(f"unknown beam id {int(beam[np.argmax(bad)])}")
+        return np.asarray(self._row_of_sorted[pos], dtype=np.int64)
+
+    def metadata(self) -> dict[str, Any]:
+        md = super().metadata()
+        md.update(
+            {
+                "model": self.settings.model,
+                "process_psd": self.settings.psd().tolist(),
+                "gate_sigma": self.settings.gate,
+                "huber_sigma": self.settings.huber,
+                "beam_noise_mm_s": self.sigma_mm_s.tolist(),
+                "rejected": self.n_rejected,
+                "invalid": self.n_invalid,
+            }
+        )
+        return md
+
+    def _to_series(self, res: FilterResult, rows: IntArray) -> TwistSeries:
+        """Estimates as a series, ``ok`` once every beam has updated the filter at least once.
+
+        In simultaneous acquisition only the last row of each sample time is output, and an
+        instant whose samples are not all in yet is held back until the next block shows
+        whether more of its samples follow.
+        """
+        m = len(res.t_s)
+        ok = np.ones(m, dtype=bool)
+        if m and not self._seen.all():
+            used = np.flatnonzero(res.used)
+            first_use = np.full(self.rig.n_beams, -1, dtype=np.int64)
+            for b in np.flatnonzero(~self._seen):
+                hit = used[rows[used] == b]
+                first_use[b] = hit[0] if hit.size else m
+            ok[: int(first_use.max())] = False
+            self._seen |= first_use < m
+        cov = res.covariance if self.covariance else None
+        series = TwistSeries(res.t_s, res.twist, self.origin_mm, ok, cov)
+        if self.mode != "simultaneous":
+            self.stats.estimates += m
+            return series
+        keep = np.zeros(m, dtype=bool)
+        if m:
+            keep[:-1] = res.t_s[1:] != res.t_s[:-1]
+            keep[-1] = True
+        out = [_select(series, keep)]
+        held, self._held = self._held, None
+        if held is not None and (m == 0 or res.t_s[0] != held.t_s[0]):
+            out.insert(0, held)  # no more samples of the held instant came: it is complete
+        if m:
+            n_last = int(np.count_nonzero(res.t_s == res.t_s[-1]))
+            if held is not None and held.t_s[0] == res.t_s[-1]:
+                n_last += self._held_rows
+            if n_last < self.rig.n_beams:
+                last = np.zeros(m, dtype=bool)
+                last[-1] = True
+                self._held, self._held_rows = _select(series, last), n_last
+                out[-1] = _select(out[-1], np.arange(len(out[-1])) < len(out[-1]) - 1)
+        joined = _join(out, self.origin_mm, self.covariance)
+        self.stats.estimates += len(joined)
+        return joined
+
+    def _flush(self) -> TwistSeries:
+        held, self._held = self._held, None
+        if held is None:
+            return _empty_series(self.origin_mm)
+        self.stats.estimates += 1
+        return held
+
+
+def _select(series: TwistSeries, mask: NDArray[np.bool_]) -> TwistSeries:
+    cov = series.covariance[mask] if series.covariance is not None else None
+    return TwistSeries(series.t_s[mask], series.twist[mask], series.origin_mm, series.ok[mask], cov)
+
+
+@register_estimator("kalman")
+class KalmanEstimator(_KalmanBase):
+    """Causal Kalman filter over the twist (no added latency; see :mod:`ldvtool.core.kalman`).
+
+    Time-division: one estimate right after each sample. Simultaneous: one per instant, once
+    all of its samples are in.
+
+    Parameters
+    ----------
+    rig, mode, slot_rate_hz:
+        See :class:`~ldvtool.core.streaming.StreamingEstimator`.
+    sigma_mm_s:
+        Beam noise 1-sigma, scalar or (N,), mm/s.
+    settings:
+        Process model, process noise, gates (:class:`~ldvtool.core.kalman.KalmanSettings`).
+    covariance:
+        Attach each estimate's (6, 6) covariance to the output series.
+    """
+
+    def __init__(self, rig: Rig, **kwargs: Any) -> None:
+        super().__init__(rig, **kwargs)
+        self.filter = TwistKalman(rig.matrix(), self.sigma_mm_s, self.settings)
+
+    def update(self, block: BeamSamples) -> TwistSeries:
+        self.stats.samples += len(block)
+        rows = self._rows(block.beam)
+        res = self.filter.update(rows, block.t_s, block.velocity_mm_s, block.valid, self.covariance)
+        self.n_rejected = self.filter.n_rejected
+        self.n_invalid = self.filter.n_invalid
+        return self._to_series(res, rows)
+
+    def finish(self) -> TwistSeries:
+        return self._flush()
+
+
+@register_estimator("smoother")
+class SmootherEstimator(_KalmanBase):
+    """Forward filter plus backward (Rauch-Tung-Striebel) pass, for offline use.
+
+    Same parameters as :class:`KalmanEstimator`. Estimates are released a block plus
+    ``settings.lookahead_s`` after their time, so this is for ``replay``, not for live use.
+    """
+
+    def __init__(self, rig: Rig, **kwargs: Any) -> None:
+        super().__init__(rig, **kwargs)
+        self.smoother = FixedIntervalSmoother(
+            rig.matrix(), self.sigma_mm_s, self.settings, self.covariance
+        )
+        self._rows_pending = np.zeros(0, dtype=np.int64)
+
+    @property
+    def latency_s(self) -> float:
+        return float("inf")
+
+    def _emit(self, res: FilterResult) -> TwistSeries:
+        m = len(res.t_s)
+        rows = self._rows_pending[:m]
+        self._rows_pending = self._rows_pending[m:]
+        self.n_rejected = self.smoother.n_rejected
+        self.n_invalid = self.smoother.n_invalid
+        return self._to_series(res, rows)
+
+    def update(self, block: BeamSamples) -> TwistSeries:
+        self.stats.samples += len(block)
+        rows = self._rows(block.beam)
+        self._rows_pending = np.concatenate([self._rows_pending, rows])
+        return self._emit(self.smoother.push(rows, block.t_s, block.velocity_mm_s, block.valid))
+
+    def finish(self) -> TwistSeries:
+        last = self._emit(self.smoother.finish())
+        return _join([last, self._flush()], self.origin_mm, self.covariance)
+
+
+def make_estimator(name: str, rig: Rig, **kwargs: Any) -> StreamingEstimator:
+    """Build an estimator by name: ``interp``, ``kalman`` or ``smoother``."""
+    return _make(name, rig, **kwargs)

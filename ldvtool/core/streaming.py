@@ -1,0 +1,335 @@
+"""Streaming twist estimators: the paper's pipeline, incremental and in bounded memory.
+
+An estimator takes blocks of beam samples as they arrive and returns the estimates that became
+final with each block (:class:`StreamingEstimator`)::
+
+    est = make_estimator("interp", rig, mode="time-division", slot_rate_hz=1500.0)
+    for block in blocks:                 # BeamSamples, in time order
+        twists = est.update(block)       # TwistSeries: 0 or more new estimates
+    twists = est.finish()                # the estimates still waiting for samples
+
+Every estimator states its algorithmic latency (:attr:`StreamingEstimator.latency_s`): how long
+after its time an estimate can be made, because of the samples it waits for. Estimators are
+registered by name in :data:`ESTIMATORS` (:func:`register_estimator`), so others (a Kalman
+filter that implements ``update`` with one estimate per sample and its covariance) plug into
+``ldvtool measure --estimator NAME`` without changing the command.
+
+The ``interp`` estimator is the paper's pipeline (Sec. 3.5, Fig. 6), computed exactly as the
+batch pipeline of :mod:`ldvtool.core.pipeline` (``replay``) computes it, so that on the same
+samples both give the same twists; see :class:`InterpolationEstimator`.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ldvtool.core.model import Rig
+from ldvtool.core.samples import BeamSamples, TwistSeries
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+
+@dataclass
+class EstimatorStats:
+    """Counters of an estimator.
+
+    Attributes
+    ----------
+    estimates:
+        Rows output so far.
+    not_estimated:
+        Of those, rows flagged ``ok = False`` (too few valid beams).
+    samples:
+        Beam samples taken in.
+    """
+
+    estimates: int = 0
+    not_estimated: int = 0
+    samples: int = 0
+
+
+class StreamingEstimator(abc.ABC):
+    """A causal twist estimator fed block by block.
+
+    Subclasses implement :meth:`update` and :meth:`finish`; both return a
+    :class:`~ldvtool.core.samples.TwistSeries` (possibly empty) of the estimates made final, in
+    time order, at :attr:`origin_mm`. The input must be in time order with the rig's beam ids
+    (``ldvtool.acquisition.base.BlockChecker`` checks it); memory stays bounded however long
+    the stream.
+
+    Parameters
+    ----------
+    rig:
+        Beams (rows of A) and the computation origin c.
+    mode:
+        ``time-division`` or ``simultaneous``.
+    slot_rate_hz:
+        Time-division: beam slots per second; simultaneous: sample instants per second; used to
+        state the latency (``None``: estimated from the data).
+    """
+
+    #: The name of the estimator (``--estimator``).
+    name: str = ""
+
+    def __init__(self, rig: Rig, mode: str = "time-division", slot_rate_hz: float | None = None):
+        if mode not in ("time-division", "simultaneous"):
+            raise ValueError(f"mode must be time-division or simultaneous, got {mode!r}")
+        self.rig = rig
+        self.mode = mode
+        self.slot_rate_hz = slot_rate_hz
+        self.origin_mm = np.array(rig.origin_mm, dtype=np.float64)
+        self.stats = EstimatorStats()
+
+    @property
+    def latency_slots(self) -> int:
+        """Algorithmic latency in slots (sample periods of the source)."""
+        return 0
+
+    @property
+    def latency_s(self) -> float:
+        """Algorithmic latency, s: how long after its time stamp an estimate can be made."""
+        if self.latency_slots == 0:
+            return 0.0
+        if self.slot_rate_hz:
+            return self.latency_slots / self.slot_rate_hz
+        return math.nan
+
+    @abc.abstractmethod
+    def update(self, block: BeamSamples) -> TwistSeries:
+        """Take a block (M rows) and return the estimates that became final (K rows)."""
+
+    @abc.abstractmethod
+    def finish(self) -> TwistSeries:
+        """The end of the stream: return the estimates still pending (K rows)."""
+
+    def metadata(self) -> dict[str, Any]:
+        """What a twist file should say about the estimator."""
+        return {
+            "estimator": self.name,
+            "latency_slots": self.latency_slots,
+            "latency_s": self.latency_s,
+        }
+
+    def _series(self, t: FloatArray, X: FloatArray, ok: BoolArray) -> TwistSeries:
+        self.stats.estimates += len(t)
+        self.stats.not_estimated += int(np.count_nonzero(~ok))
+        return TwistSeries(t, X, self.origin_mm, ok)
+
+
+#: The interpolation estimator trims its memory after at least this many released rows.
+TRIM_MIN_ROWS = 64
+
+EstimatorFactory = Callable[..., StreamingEstimator]
+#: Estimators by name; ``make_estimator`` builds one. Add more with :func:`register_estimator`.
+ESTIMATORS: dict[str, EstimatorFactory] = {}
+
+
+def register_estimator(name: str) -> Callable[[type[StreamingEstimator]], type[StreamingEstimator]]:
+    """Class decorator: make an estimator available as ``--estimator name``."""
+
+    def deco(cls: type[StreamingEstimator]) -> type[StreamingEstimator]:
+        cls.name = name
+        ESTIMATORS[name] = cls
+        return cls
+
+    return deco
+
+
+def make_estimator(name: str, rig: Rig, **kwargs: Any) -> StreamingEstimator:
+    """Build the estimator registered as ``name`` (``ValueError`` for an unknown name)."""
+    try:
+        factory = ESTIMATORS[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown estimator {name!r}; expected one of {', '.join(sorted(ESTIMATORS))}"
+        ) from None
+    return factory(rig, **kwargs)
+
+
+@register_estimator("interp")
+class InterpolationEstimator(StreamingEstimator):
+    """The paper's interpolation pipeline (Sec. 3.5, Fig. 6), incremental, minimum latency.
+
+    The estimates are those of the batch pipeline's exact definition
+    (:mod:`ldvtool.core.pipeline`): one twist per distinct sample time ``t_k``; each beam's
+    value at ``t_k`` is its valid sample at ``t_k``, or the linear interpolation between its
+    last valid sample at or before and its first valid sample after ``t_k`` when those are at
+    most ``max_gap_s`` apart, or missing; then Eq. 6 with the beams present (``ok = False``
+    when they do not determine the twist). The very functions of the batch pipeline
+    (:func:`~ldvtool.core.pipeline.beam_values_at`, :func:`~ldvtool.core.pipeline.solve_rows`)
+    compute them, on the samples held here, so the numbers are bit for bit the same.
+
+    What differs is *when* an estimate is released: as soon as no later sample can change it,
+    i.e. when, for every beam, the sample after ``t_k`` has arrived, or the beam has no valid
+    sample before ``t_k`` within ``max_gap_s`` of the newest sample seen, or more than
+    ``max_gap_s`` has passed since its last valid sample (it will be missing). In time-division
+    that is N - 1 slots after ``t_k`` (five slots for six beams); in simultaneous acquisition,
+    as soon as every beam of the instant has arrived.
+
+    Memory holds the pending samples, per beam the valid sample before them, and the rows
+    released since the last trim (trimming runs once as many rows were released as are kept,
+    and at least :data:`TRIM_MIN_ROWS`): bounded by about twice ``max_gap_s`` of data plus one
+    block, however long the stream.
+
+    Parameters
+    ----------
+    rig, mode, slot_rate_hz:
+        See :class:`StreamingEstimator`.
+    max_gap_s:
+        Longest span between two valid samples of a beam that is interpolated across, s.
+        Default: :func:`ldvtool.core.pipeline.default_max_gap_s` (2.5 beam periods), which
+        needs ``slot_rate_hz``.
+    """
+
+    def __init__(
+        self,
+        rig: Rig,
+        mode: str = "time-division",
+        slot_rate_hz: float | None = None,
+        max_gap_s: float | None = None,
+    ) -> None:
+        from ldvtool.core.pipeline import SubsetSolver, default_max_gap_s
+
+        super().__init__(rig, mode, slot_rate_hz)
+        n = rig.n_beams
+        if max_gap_s is None:
+            if not slot_rate_hz:
+                raise ValueError("max_gap_s or slot_rate_hz is needed")
+            max_gap_s = default_max_gap_s(n, mode, slot_rate_hz)
+        if not (math.isfinite(max_gap_s) and max_gap_s > 0):
+            raise ValueError(f"max_gap_s must be a positive number, got {max_gap_s}")
+        self.max_gap_s = float(max_gap_s)
+        self.solver = SubsetSolver(rig.matrix())
+        ids = np.asarray(rig.ids, dtype=np.int64)
+        self._ids_sorted = np.sort(ids)
+        self._col_of_sorted = np.argsort(ids).astype(np.int64)
+        self.n = n
+        # the samples still needed; rows from index ``_next`` on are not yet estimated
+        self._t = np.zeros(0)
+        self._col = np.zeros(0, dtype=np.int64)
+        self._v = np.zeros(0)
+        self._valid = np.zeros(0, dtype=bool)
+        self._next = 0
+        # latest valid sample time of each beam (-inf: none yet), and when to trim next
+        self._last_valid_t = np.full(n, -math.inf)
+        self._trim_at = TRIM_MIN_ROWS
+
+    @property
+    def latency_slots(self) -> int:
+        return self.n - 1 if self.mode == "time-division" else 0
+
+    def metadata(self) -> dict[str, Any]:
+        md = super().metadata()
+        md["max_gap_s"] = self.max_gap_s
+        return md
+
+    @property
+    def buffered_samples(self) -> int:
+        """Samples held in memory now."""
+        return len(self._t)
+
+    def _columns(self, beam: IntArray) -> IntArray:
+        pos = np.searchsorted(self._ids_sorted, beam)
+        pos = np.minimum(pos, len(self._ids_sorted) - 1)
+        bad = self._ids_sorted[pos] != beam
+        if np.any(bad):
+            raise ValueError(f"unknown beam id {int(beam[np.argmax(bad)])}")
+        return np.asarray(self._col_of_sorted[pos], dtype=np.int64)
+
+    def update(self, block: BeamSamples) -> TwistSeries:
+        if len(block):
+            self.stats.samples += len(block)
+            cols = self._columns(block.beam)
+            self._t = np.concatenate([self._t, block.t_s])
+            self._col = np.concatenate([self._col, cols])
+            self._v = np.concatenate([self._v, block.velocity_mm_s])
+            self._valid = np.concatenate([self._valid, block.valid])
+            good = block.valid
+            np.maximum.at(self._last_valid_t, cols[good], block.t_s[good])
+        return self._release(final=False)
+
+    def finish(self) -> TwistSeries:
+        return self._release(final=True)
+
+    def _ready_count(self, t_rows: FloatArray, t_latest: float) -> int:
+        """How many pending rows no later sample can change.
+
+        Later samples have times >= ``t_latest``. For beam j with latest valid sample
+        ``L_j``, a row ``t_k <= L_j`` has its value fixed (the sample at or after it is in);
+        a row ``t_k > L_j`` waits for the next valid sample of j, unless j has been silent for
+        more than ``max_gap_s`` (then it is missing for good). So rows up to the smallest
+        ``L_j`` of the beams not silent are final, except that rows at ``t_latest`` also need
+        every beam's sample of that instant (simultaneous acquisition).
+        """
+        L = self._last_valid_t
+        waiting = (t_latest - L) <= self.max_gap_s
+        t_ready = float(L[waiting].min()) if np.any(waiting) else math.inf
+        n = int(np.searchsorted(t_rows, t_ready, side="right"))
+        if n and t_rows[n - 1] == t_latest:
+            at_latest = t_rows == t_latest
+            if len(np.unique(self._col[self._next :][at_latest])) < self.n:
+                n = int(np.searchsorted(t_rows, t_latest, side="left"))
+        return n
+
+    def _release(self, final: bool) -> TwistSeries:
+        from ldvtool.core.pipeline import beam_values_at, solve_rows
+
+        t_all = self._t
+        start = self._next
+        if len(t_all) == start:
+            return self._series(np.zeros(0), np.zeros((0, 6)), np.zeros(0, dtype=bool))
+        t_rows = t_all[start:]
+        t_latest = float(t_all[-1])
+        n_ready = len(t_rows) if final else self._ready_count(t_rows, t_latest)
+        if n_ready == 0:
+            return self._series(np.zeros(0), np.zeros((0, 6)), np.zeros(0, dtype=bool))
+        seg = t_rows[:n_ready]
+        distinct = np.empty(n_ready, dtype=bool)
+        distinct[0] = True
+        distinct[1:] = seg[1:] != seg[:-1]
+        t_out = seg[distinct]
+        values, available = beam_values_at(
+            t_out, t_all, self._col, self._v, self._valid, self.n, self.max_gap_s
+        )
+        X, ok, n_used = solve_rows(values, available, self.solver)
+        self._next = start + n_ready
+        if self._next >= self._trim_at:
+            self._trim(t_latest)
+        out = self._series(t_out, X, ok)
+        out.n_used = n_used  # type: ignore[attr-defined]
+        return out
+
+    def _trim(self, t_latest: float) -> None:
+        """Drop the samples no pending or future estimate can use."""
+        keep_from = self._next
+        t_ref = float(self._t[self._next]) if self._next < len(self._t) else math.inf
+        for j in range(self.n):
+            sel = np.flatnonzero((self._col[: self._next] == j) & self._valid[: self._next])
+            if len(sel) == 0:
+                continue
+            # the beam's latest valid sample before the first pending row is the earlier end
+            # of an interpolation only if the later end is (or may still be) within max_gap_s
+            p = int(sel[-1])
+            if float(self._t[p]) >= t_ref:
+                continue
+            later = np.flatnonzero((self._col[self._next :] == j) & self._valid[self._next :])
+            t_after = float(self._t[self._next + later[0]]) if len(later) else t_latest
+            if t_after - float(self._t[p]) <= self.max_gap_s:
+                keep_from = min(keep_from, p)
+        if keep_from:
+            self._t = self._t[keep_from:]
+            self._col = self._col[keep_from:]
+            self._v = self._v[keep_from:]
+            self._valid = self._valid[keep_from:]
+            self._next -= keep_from
+        # trim again once as many rows as are kept now have been released (amortised)
+        self._trim_at = max(self._next + TRIM_MIN_ROWS, 2 * self._next)

@@ -1,0 +1,348 @@
+"""Result files: twist tables (estimates and ground truth) and integrated poses.
+
+Twist table (``.csv``)::
+
+    # format: "ldvtool-twist"
+    # origin_mm: [8.3, 3.9, 1540.4]
+    # latency_slots: 5
+    t_s,wx_rad_s,wy_rad_s,wz_rad_s,vx_mm_s,vy_mm_s,vz_mm_s,ok,beams_used
+    0.0042,0.0123,...,1,6
+
+The first seven columns are required (the design contract's twist columns, expressed at the
+calibration's ``origin``); ``ok`` (0/1; rows with ``ok = 0`` have empty twist fields, read back
+as NaN) and ``beams_used`` are extra columns the replay writes. Ground truth written by
+``ldvtool simulate recording`` uses the same layout without the extras. ``.h5`` holds the same
+columns as 1-D root datasets, metadata as root attributes (as for recordings).
+
+Pose (``.tum``): ``t tx ty tz qx qy qz qw`` separated by spaces, translation in **metres**,
+quaternion of the rotation (x, y, z, w), ``#`` comment lines first. Pose (``.csv``):
+``t_s,x_mm,y_mm,z_mm,qx,qy,qz,qw`` in mm. Rows where no pose exists are left out.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ldvtool.core.model import DOF_COLUMNS
+from ldvtool.core.samples import TwistSeries
+from ldvtool.core.se3 import rotation_to_quaternion
+from ldvtool.errors import InputFileError, RecordingError
+from ldvtool.io.atomic import atomic_path
+from ldvtool.io.recording import (
+    file_kind,
+    h5_attr_value,
+    h5_read_attrs,
+    metadata_lines,
+    parse_metadata_line,
+)
+
+TWIST_FORMAT = "ldvtool-twist"
+TWIST_COLUMNS = ("t_s", *DOF_COLUMNS)
+POSE_CSV_COLUMNS = ("t_s", "x_mm", "y_mm", "z_mm", "qx", "qy", "qz", "qw")
+
+
+def _write_failed(path: Path, exc: OSError) -> InputFileError:
+    return InputFileError(path, f"cannot write: {exc.strerror or exc}")
+
+
+class TwistTableWriter:
+    """Write a twist table block by block; the file appears (atomically) only on success.
+
+    Parameters
+    ----------
+    path:
+        ``.csv`` or ``.h5`` output.
+    origin_mm:
+        (3,) computation origin of the twists, mm (stored as metadata ``origin_mm``).
+    metadata:
+        Extra metadata.
+    extras:
+        Add the ``ok`` and ``beams_used`` columns (``beams_used`` from a ``n_used`` attribute
+        of the series written).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        origin_mm: Any,
+        metadata: dict[str, Any] | None = None,
+        extras: bool = True,
+    ) -> None:
+        self.path = Path(path)
+        self.kind = file_kind(self.path)
+        self.metadata = {
+            "format": TWIST_FORMAT,
+            "origin_mm": np.asarray(origin_mm, dtype=np.float64).tolist(),
+            **(metadata or {}),
+        }
+        self.extras = extras
+        self.rows = 0
+        self._ctx: Any = None
+        self._fh: Any = None
+        self._header_done = False
+        self._datasets: dict[str, Any] = {}
+
+    def __enter__(self) -> TwistTableWriter:
+        self._ctx = atomic_path(self.path)
+        tmp = self._ctx.__enter__()
+        if self.kind == "csv":
+            self._fh = open(tmp, "w", encoding="utf-8", newline="\n")
+        else:
+            import h5py
+
+            self._fh = h5py.File(tmp, "w")
+            names = list(TWIST_COLUMNS) + (["ok", "beams_used"] if self.extras else [])
+            for name in names:
+                dtype = "u1" if name == "ok" else "i4" if name == "beams_used" else "f8"
+                self._fh.create_dataset(
+                    name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(1 << 15,)
+                )
+        return self
+
+    def write(self, series: TwistSeries) -> None:
+        """Append rows."""
+        n = len(series)
+        n_used = getattr(series, "n_used", None)
+        if self.kind == "csv":
+            if not self._header_done:
+                self._fh.write(metadata_lines(self.metadata))
+                cols = list(TWIST_COLUMNS)
+                if self.extras:
+                    cols += ["ok", "beams_used"]
+                self._fh.write(",".join(cols) + "\n")
+                self._header_done = True
+            if n == 0:
+                return
+            used = n_used if n_used is not None else np.full(n, -1)
+            step = 1 << 16
+            for lo in range(0, n, step):
+                hi = min(n, lo + step)
+                self._fh.write(_twist_rows(series, lo, hi, self.extras, used))
+        elif n:
+            data: list[tuple[str, Any]] = [("t_s", series.t_s)]
+            cols_t = np.ascontiguousarray(series.twist.T)
+            data += [(name, cols_t[k]) for k, name in enumerate(DOF_COLUMNS)]
+            if self.extras:
+                used = n_used if n_used is not None else np.full(n, -1)
+                data += [("ok", series.ok.astype(np.uint8)), ("beams_used", used)]
+            for name, col in data:
+                ds = self._datasets.get(name)
+                if ds is None:
+                    ds = self._datasets[name] = self._fh[name]
+                ds.resize((self.rows + n,))
+                ds[self.rows :] = col
+        self.rows += n
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        try:
+            if exc_type is None:
+                if self.kind == "csv" and not self._header_done:
+                    self.write(TwistSeries(np.zeros(0), np.zeros((0, 6))))
+                if self.kind == "h5":
+                    for k, v in self.metadata.items():
+                        self._fh.attrs[k] = h5_attr_value(v)
+            self._fh.close()
+        except BaseException as err:
+            self._ctx.__exit__(type(err), err, err.__traceback__)
+            raise
+        try:
+            self._ctx.__exit__(exc_type, exc, tb)
+        except OSError as err:
+            raise _write_failed(self.path, err) from err
+
+
+def write_twist_table(
+    path: str | os.PathLike[str],
+    series: TwistSeries,
+    metadata: dict[str, Any] | None = None,
+    extras: bool = True,
+) -> None:
+    """Write a whole twist table atomically (``.csv`` or ``.h5``); see :class:`TwistTableWriter`.
+
+    NaN rows are written with ``ok = 0`` and empty twist fields (CSV).
+    """
+    with TwistTableWriter(path, series.origin_mm, metadata, extras) as w:
+        w.write(series)
+
+
+def _twist_rows(
+    series: TwistSeries, lo: int, hi: int, extras: bool, n_used: NDArray[Any] | None
+) -> str:
+    """CSV text of rows [lo, hi): 17 significant digits, empty fields for NaN."""
+    buf = io.StringIO()
+    cols: list[NDArray[Any]] = [series.t_s[lo:hi, None], series.twist[lo:hi]]
+    fmt = ["%.17g"] * 7
+    if extras:
+        cols.append(series.ok[lo:hi, None].astype(np.float64))
+        fmt.append("%d")
+        if n_used is not None:
+            cols.append(np.asarray(n_used[lo:hi], np.float64)[:, None])
+            fmt.append("%d")
+    table = np.hstack(cols)
+    if np.all(np.isfinite(table)):
+        np.savetxt(buf, table, fmt=fmt, delimiter=",")
+        return buf.getvalue()
+    lines = []
+    for row in table:
+        lines.append(
+            ",".join("" if not math.isfinite(x) else (f % x) for f, x in zip(fmt, row, strict=True))
+        )
+    return "\n".join(lines) + "\n"
+
+
+def read_twist_table(path: str | os.PathLike[str]) -> tuple[TwistSeries, dict[str, Any]]:
+    """Read a twist table (estimates or ground truth): (series, metadata).
+
+    The seven required columns must be present; empty fields read as NaN (``ok`` False).
+    Raises :class:`RecordingError` naming the file, row and problem.
+    """
+    path = Path(path)
+    kind = file_kind(path)
+    if not path.is_file():
+        raise InputFileError(path, "no such file")
+    if kind == "h5":
+        return _read_twist_h5(path)
+    md: dict[str, Any] = {}
+    header: list[str] | None = None
+    rows: list[str] = []
+    line_nos: list[int] = []
+    with open(path, encoding="utf-8") as fh:
+        for k, line in enumerate(fh, start=1):
+            s = line.strip()
+            if not s:
+                continue
+            if s.startswith("#"):
+                item = parse_metadata_line(s)
+                if item is not None:
+                    md[item[0]] = item[1]
+                continue
+            if header is None:
+                header = [c.strip() for c in s.split(",")]
+                header_line = k
+                continue
+            rows.append(s)
+            line_nos.append(k)
+    if header is None:
+        raise RecordingError(path, "empty file: expected a header line " + ",".join(TWIST_COLUMNS))
+    missing = [c for c in TWIST_COLUMNS if c not in header]
+    if missing:
+        raise RecordingError(
+            path, f"line {header_line}: header lacks column(s) {', '.join(missing)}"
+        )
+    if not rows:
+        raise RecordingError(path, "no rows after the header")
+    cols = [header.index(c) for c in TWIST_COLUMNS]
+    data = np.empty((len(rows), 7))
+    for r, (s, ln) in enumerate(zip(rows, line_nos, strict=True)):
+        fields = s.split(",")
+        if len(fields) != len(header):
+            raise RecordingError(
+                path,
+                f"row {r + 1} (line {ln}): expected {len(header)} values, got {len(fields)}",
+            )
+        for j, c in enumerate(cols):
+            text = fields[c].strip()
+            if text == "" and j > 0:
+                data[r, j] = np.nan
+                continue
+            try:
+                data[r, j] = float(text)
+            except ValueError:
+                raise RecordingError(
+                    path, f"row {r + 1} (line {ln}): {header[c]}: {text!r} is not a number"
+                ) from None
+    return _series_from(path, data, md, line_nos), md
+
+
+def _read_twist_h5(path: Path) -> tuple[TwistSeries, dict[str, Any]]:
+    import h5py
+
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise RecordingError(path, f"not a readable HDF5 file ({exc})") from exc
+    with f:
+        missing = [c for c in TWIST_COLUMNS if c not in f]
+        if missing:
+            raise RecordingError(path, f"missing dataset(s) {', '.join(missing)}")
+        data = np.column_stack([np.asarray(f[c][:], dtype=np.float64) for c in TWIST_COLUMNS])
+        md = h5_read_attrs(f.attrs)
+    if len(data) == 0:
+        raise RecordingError(path, "no rows")
+    return _series_from(path, data, md, None), md
+
+
+def _series_from(
+    path: Path, data: NDArray[np.float64], md: dict[str, Any], lines: list[int] | None
+) -> TwistSeries:
+    t = data[:, 0]
+
+    def where(k: int) -> str:
+        return f"row {k + 1}" + ("" if lines is None else f" (line {lines[k]})")
+
+    if not np.all(np.isfinite(t)):
+        k = int(np.argmax(~np.isfinite(t)))
+        raise RecordingError(path, f"{where(k)}: t_s is not a finite number")
+    back = np.flatnonzero(np.diff(t) < 0)
+    if len(back):
+        k = int(back[0]) + 1
+        raise RecordingError(
+            path, f"{where(k)}: t_s goes backwards ({float(t[k])!r} after {float(t[k - 1])!r})"
+        )
+    origin = md.get("origin_mm", [0.0, 0.0, 0.0])
+    try:
+        origin_arr = np.asarray(origin, dtype=np.float64).reshape(3)
+    except (TypeError, ValueError):
+        raise RecordingError(
+            path, f"metadata origin_mm must be 3 numbers, got {origin!r}"
+        ) from None
+    tw = data[:, 1:]
+    return TwistSeries(t, tw, origin_arr, np.all(np.isfinite(tw), axis=1))
+
+
+def write_pose(
+    path: str | os.PathLike[str],
+    t_s: NDArray[np.float64],
+    poses: NDArray[np.float64],
+    metadata: dict[str, Any] | None = None,
+) -> None:
+    """Write poses atomically: ``.tum`` (metres, TUM order) or ``.csv`` (mm).
+
+    Parameters
+    ----------
+    t_s:
+        (K,) times, s.
+    poses:
+        (K, 4, 4) poses, translation in mm (see :mod:`ldvtool.core.se3`).
+    metadata:
+        Written as ``# key: value`` comment lines.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".tum", ".csv"):
+        raise InputFileError(path, f"unknown pose file type {suffix!r}: use .tum or .csv")
+    q = rotation_to_quaternion(poses[:, :3, :3])
+    p_mm = poses[:, :3, 3]
+    head = metadata_lines(metadata or {})
+    try:
+        with atomic_path(path) as tmp:
+            with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+                if suffix == ".tum":
+                    fh.write("# TUM trajectory: t tx ty tz qx qy qz qw (translation in metres)\n")
+                    fh.write(head)
+                    table = np.column_stack([t_s, p_mm / 1000.0, q])
+                    np.savetxt(fh, table, fmt="%.9f", delimiter=" ")
+                else:
+                    fh.write(head)
+                    fh.write(",".join(POSE_CSV_COLUMNS) + "\n")
+                    table = np.column_stack([t_s, p_mm, q])
+                    np.savetxt(fh, table, fmt="%.9g", delimiter=",")
+    except OSError as exc:
+        raise _write_failed(path, exc) from exc

@@ -1,0 +1,402 @@
+"""``ldvtool measure`` end to end: CLI runs, bad input and faults, kill -9, SIGTERM, UDP out."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from ldvtool.cli.main import app
+from ldvtool.core.pipeline import solve_samples
+from ldvtool.io.calibration import load_calibration
+from ldvtool.io.examples import example_rig_path
+from ldvtool.io.recording import read_recording
+from ldvtool.io.results import read_twist_table
+
+runner = CliRunner()
+IDS = [1, 2, 3, 4, 5, 6]
+
+
+def _run(*args: str, input: str | None = None):
+    return runner.invoke(app, ["measure", *args], input=input)
+
+
+def _error_line(result) -> str:
+    lines = [ln for ln in result.output.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1, result.output
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return load_calibration(example_rig_path()).rig
+
+
+def test_fast_run_json_summary(tmp_path):
+    res = _run("--fast", "--duration", "0.5", "--quiet", "--json", "--noise", "1")
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert out["stop_reason"] == "duration"
+    assert out["samples"] == 750 and out["estimates"] == 750
+    assert out["not_estimated"] == 10  # N - 1 rows at each end
+    assert out["latency"]["algorithmic_s"] == pytest.approx(5 / 1500)
+    assert out["latency"]["processing_p99_ms"] > 0
+    assert out["kappa"] == pytest.approx(465.8, abs=0.1)
+
+
+@pytest.mark.parametrize("ext", ["csv", "h5"])
+def test_recorded_samples_replay_to_the_live_twists(tmp_path, rig, ext):
+    rec, tw = tmp_path / f"rec.{ext}", tmp_path / f"tw.{ext}"
+    res = _run(
+        "--fast",
+        "--duration",
+        "0.4",
+        "-q",
+        "--record",
+        str(rec),
+        "-o",
+        str(tw),
+        "--dropout-rate",
+        "3",
+        "--noise",
+        "1",
+        "--pattern",
+        "vy",
+    )
+    assert res.exit_code == 0, res.output
+    samples, md = read_recording(rec, IDS)
+    live, tmd = read_twist_table(tw)
+    assert md["mode"] == "time-division" and md["slot_rate_hz"] == 1500.0
+    assert tmd["latency_slots"] == 5
+    batch = solve_samples(samples, rig, tmd["max_gap_s"])
+    np.testing.assert_array_equal(live.t_s, batch.t_s)
+    np.testing.assert_array_equal(live.ok, batch.ok)
+    np.testing.assert_array_equal(live.twist, batch.twist)
+
+
+def test_plain_status_lines_when_not_a_terminal():
+    res = _run("--duration", "1.1", "--block-ms", "50")
+    assert res.exit_code == 0, res.output
+    assert "in " in res.stderr and "deg/s" in res.stderr and "latency 3.33 ms" in res.stderr
+    assert "duration: 1650 samples -> 1650 twists" in res.output
+
+
+def _lines(rows) -> str:
+    return "".join(f"{t!r},{b},{v!r}\n" for t, b, v in rows)
+
+
+def test_stdin_source_counts_malformed_lines(tmp_path):
+    t = (np.arange(60) / 1500.0).tolist()
+    rows = [(ti, k % 6 + 1, 10.0) for k, ti in enumerate(t)]
+    text = _lines(rows[:30]) + "this is not a sample\n1,2\n" + _lines(rows[30:])
+    res = _run("--source", "stdin", "-q", "--json", input=text)
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert out["stop_reason"] == "end of input"
+    assert out["samples"] == 60 and out["malformed_lines"] == 2
+
+
+@pytest.mark.parametrize(
+    ("bad_row", "message"),
+    [
+        ((0.0, 3, 1.0), r"samples out of order: sample 31 \(beam 3\) has t = 0\.000000 s"),
+        ((0.5, 42, 1.0), r"sample 31 \(t = 0\.500000 s\): unknown beam id 42"),
+    ],
+)
+def test_bad_samples_stop_with_one_error_and_a_readable_recording(tmp_path, bad_row, message):
+    rec, tw = tmp_path / "rec.csv", tmp_path / "tw.csv"
+    rows = [(k / 1500.0, k % 6 + 1, 10.0) for k in range(30)]
+    rows_after = [((30 + k) / 1500.0, k % 6 + 1, 10.0) for k in range(30)]
+    res = _run(
+        "--source",
+        "stdin",
+        "-q",
+        "--record",
+        str(rec),
+        "-o",
+        str(tw),
+        input=_lines(rows) + _lines([bad_row]) + _lines(rows_after),
+    )
+    assert res.exit_code == 1
+    import re
+
+    assert re.search(message, _error_line(res)), res.output
+    samples, _ = read_recording(rec, IDS)
+    assert len(samples) == 30  # everything before the bad sample
+    assert len(read_twist_table(tw)[0]) == 30  # and every estimate those samples allow
+
+
+def test_calibration_not_matching_the_source(tmp_path):
+    doc = yaml.safe_load(example_rig_path().read_text())
+    doc["beams"][5]["id"] = 60
+    other = tmp_path / "other.yaml"
+    other.write_text(yaml.safe_dump(doc))
+    res = _run("--fast", "--duration", "0.1", "-q", "--sim-calibration", str(other))
+    assert res.exit_code == 1
+    line = _error_line(res)
+    assert "do not match the calibration's [1, 2, 3, 4, 5, 6]" in line
+    assert "beams [60] are not in the calibration" in line
+
+
+def test_nidaqmx_without_a_daq_section_or_driver(tmp_path):
+    res = _run("--source", "nidaqmx", "--duration", "0.1", "-q")
+    assert res.exit_code == 1
+    assert "acquisition.daq: missing" in _error_line(res)
+    doc = yaml.safe_load(example_rig_path().read_text())
+    doc["acquisition"]["daq"] = {"device": "Dev1", "clock_rate_hz": 30000.0}
+    cal = tmp_path / "rig.yaml"
+    cal.write_text(yaml.safe_dump(doc))
+    res = _run("-c", str(cal), "--source", "nidaqmx", "--duration", "0.1", "-q")
+    assert res.exit_code == 1
+    assert "needs NI's Python package and driver" in _error_line(res)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--duration", "-1"], "--duration must be a positive number"),
+        (["--source", "serial"], "expected sim, stdin, udp:HOST:PORT or nidaqmx"),
+        (["--record", "rec.txt"], "use .csv or .h5"),
+        (["--udp-out", "localhost"], "--udp-out must be HOST:PORT"),
+        (["--estimator", "magic"], "unknown estimator 'magic'"),
+        (["--pattern", "zigzag"], "unknown motion 'zigzag'"),
+        (["--source", "udp:nowhere"], "HOST:PORT"),
+    ],
+)
+def test_bad_options(tmp_path, args, message):
+    res = _run(
+        "--fast",
+        "--duration",
+        "0.1",
+        "-q",
+        *[a.replace("rec.txt", str(tmp_path / "r.txt")) for a in args],
+    )
+    assert res.exit_code == 1, res.output
+    assert message in _error_line(res)
+
+
+def test_udp_out_publishes_every_twist_on_loopback():
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    port = sock.getsockname()[1]
+    try:
+        res = _run("--fast", "--duration", "0.1", "-q", "--json", "--udp-out", f"127.0.0.1:{port}")
+        assert res.exit_code == 0, res.output
+        summary = json.loads(res.stdout)
+        assert summary["udp_out"] == {"sent": 150, "dropped": 0}
+        sock.settimeout(1.0)
+        packets = [json.loads(sock.recv(4096)) for _ in range(150)]
+    finally:
+        sock.close()
+    assert [p["seq"] for p in packets] == list(range(150))
+    assert packets[0]["ok"] is False and packets[0]["wx_rad_s"] is None
+    good = packets[20]
+    assert good["ok"] is True
+    assert set(good) == {
+        "seq",
+        "t_s",
+        "ok",
+        "wx_rad_s",
+        "wy_rad_s",
+        "wz_rad_s",
+        "vx_mm_s",
+        "vy_mm_s",
+        "vz_mm_s",
+    }
+
+
+# -- real processes: kill -9, SIGTERM, a silent source ---------------------------------------
+def _ldvtool() -> list[str]:
+    return [sys.executable, "-m", "ldvtool"]
+
+
+def _wait_for_rows(path: Path, rows: int, proc: subprocess.Popen, timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        if path.exists() and path.read_bytes().count(b"\n") > rows + 12:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"{path} did not grow")
+
+
+@pytest.mark.parametrize("ext", ["csv", "h5"])
+def test_kill_9_leaves_recordings_replay_can_read(tmp_path, rig, ext):
+    rec, tw = tmp_path / f"rec.{ext}", tmp_path / "tw.csv"
+    proc = subprocess.Popen(
+        [*_ldvtool(), "measure", "--duration", "60", "-q", "--record", str(rec), "-o", str(tw)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        _wait_for_rows(tw, 300, proc)
+        if ext == "h5":
+            time.sleep(0.3)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    samples, _ = read_recording(rec, IDS)
+    live, md = read_twist_table(tw)
+    assert len(live) >= 300 and len(samples) >= 150
+    # everything the twist file holds was computed from samples the recording holds
+    batch = solve_samples(samples, rig, md["max_gap_s"])
+    n = min(len(live), len(batch) - 5)
+    np.testing.assert_array_equal(live.twist[5:n], batch.twist[5:n])
+
+
+def test_sigterm_flushes_and_closes_cleanly(tmp_path):
+    rec, tw = tmp_path / "rec.h5", tmp_path / "tw.csv"
+    proc = subprocess.Popen(
+        [*_ldvtool(), "measure", "--duration", "60", "--record", str(rec), "-o", str(tw)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        _wait_for_rows(tw, 150, proc)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    assert "stopped:" in out
+    samples, _ = read_recording(rec, IDS)
+    live, _ = read_twist_table(tw)
+    assert len(live) == len(samples)  # the pending estimates were written too
+
+
+def test_silent_source_times_out(tmp_path):
+    rec = tmp_path / "rec.csv"
+    proc = subprocess.Popen(
+        [
+            *_ldvtool(),
+            "measure",
+            "--source",
+            "stdin",
+            "--timeout",
+            "0.5",
+            "-q",
+            "--record",
+            str(rec),
+        ],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdin is not None
+    proc.stdin.write("".join(f"{k / 1500.0!r},{k % 6 + 1},1.0\n" for k in range(40)))
+    proc.stdin.flush()
+    try:
+        proc.wait(timeout=30)  # stdin stays open: the sender is silent, not gone
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.stdin.close()
+    assert proc.stderr is not None
+    err = proc.stderr.read()
+    assert proc.returncode == 1
+    assert err.strip().splitlines()[-1] == "error: stdin: no data for 0.5 s (timeout)"
+    assert len(read_recording(rec, IDS)[0]) == 40
+
+
+def test_no_recording_folder_is_one_error(tmp_path):
+    res = _run("--fast", "--duration", "0.1", "-q", "--record", str(tmp_path / "no" / "r.csv"))
+    assert res.exit_code == 1
+    assert "does not exist" in _error_line(res)
+    assert not os.path.exists(tmp_path / "no")
+
+
+def test_live_pose_is_exact_for_a_constant_twist():
+    from ldvtool.acquisition.run import _PoseIntegrator
+    from ldvtool.core.samples import TwistSeries
+    from ldvtool.core.se3 import se3_exp
+
+    X = np.array([0.3, -0.2, 0.5, 40.0, -10.0, 25.0])
+    t = np.arange(20000) / 20000.0  # 1 s at 20 kHz: averaged over 1 ms windows
+    integ = _PoseIntegrator()
+    for k in range(0, len(t), 3000):
+        sl = slice(k, k + 3000)
+        n = len(t[sl])
+        integ.add(TwistSeries(t[sl], np.tile(X, (n, 1)), np.zeros(3), np.ones(n, dtype=bool)))
+    np.testing.assert_allclose(integ.G, se3_exp(X, t[-1] - t[0]), atol=1e-9)
+
+
+def test_live_view_renders_a_state():
+    from rich.console import Console
+
+    from ldvtool.acquisition.run import LiveState
+    from ldvtool.cli.live_view import render, sparkline, status_line
+
+    assert sparkline(np.array([0.0, 1.0, 2.0, 3.0])) == "▁▃▆█"
+    assert sparkline(np.array([5.0, 5.0])) == "▄▄"
+    state = LiveState(kappa=465.8, latency_s=5 / 1500, source="sim", estimator="interp")
+    state.twist = np.array([np.radians(10.0), 0, 0, 1.5, 0, 0])
+    state.trend.extend([state.twist * k for k in range(5)])
+    console = Console(width=120, record=True, file=open(os.devnull, "w"))
+    console.print(render(state))
+    text = console.export_text()
+    assert "10.000" in text and "deg/s" in text and "kappa 465.8" in text
+    assert "latency 3.33 ms" in status_line(state)
+
+
+def test_udp_source_end_to_end_on_loopback(tmp_path):
+    import threading
+
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    rows = [(k / 1500.0, k % 6 + 1, 5.0 * (k % 6)) for k in range(300)]
+
+    def send() -> None:
+        out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for k in range(0, 300, 50):
+            out.sendto(_lines(rows[k : k + 50]).encode(), ("127.0.0.1", port))
+        out.sendto(b"garbage\n", ("127.0.0.1", port))
+        out.close()
+
+    timer = threading.Timer(0.3, send)
+    timer.start()
+    tw = tmp_path / "tw.csv"
+    res = _run("--source", f"udp:127.0.0.1:{port}", "--timeout", "1", "-q", "-o", str(tw))
+    timer.join()
+    assert res.exit_code == 1  # the sender went silent: a timeout ends the run
+    assert "no data for 1 s (timeout)" in _error_line(res)
+    live, _ = read_twist_table(tw)
+    assert len(live) == 300 and live.ok[5:-5].all()
+
+
+def test_simultaneous_rig_from_the_calibration(tmp_path):
+    doc = yaml.safe_load(example_rig_path().read_text())
+    doc["acquisition"] = {"mode": "simultaneous", "sample_rate_hz": 500.0}
+    cal = tmp_path / "rig.yaml"
+    cal.write_text(yaml.safe_dump(doc))
+    res = _run("-c", str(cal), "--fast", "--duration", "0.2", "-q", "--json")
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert out["samples"] == 600 and out["estimates"] == 100 and out["not_estimated"] == 0
+    assert out["latency"]["algorithmic_s"] == 0.0
+
+
+def test_rig_that_cannot_sense_6_dof_is_refused(tmp_path):
+    doc = yaml.safe_load(example_rig_path().read_text())
+    for k in range(3, 6):  # three beams repeat the lines of the first three: rank(A) < 6
+        doc["beams"][k]["origin"] = doc["beams"][k - 3]["origin"]
+        doc["beams"][k]["direction"] = doc["beams"][k - 3]["direction"]
+    cal = tmp_path / "rig.yaml"
+    cal.write_text(yaml.safe_dump(doc))
+    res = _run("-c", str(cal), "--fast", "--duration", "0.1", "-q")
+    assert res.exit_code == 1
+    assert "cannot sense 6 DOF" in _error_line(res)

@@ -1,0 +1,128 @@
+"""The acquisition model: block-wise determinism, scan order, noise, dropouts, calibration error."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from conftest import make_random_rig
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ldvtool.core.model import beam_velocities
+from ldvtool.core.motion import make_motion
+from ldvtool.core.simulate import PAGE_SAMPLES, AcquisitionConfig, Simulator, perturb_rig
+
+
+def _sim(seed, mode="time-division", **kw):
+    rng = np.random.default_rng(seed)
+    rig = make_random_rig(rng, beams_per_viewpoint=int(rng.integers(2, 4)))
+    motion = make_motion("random", seed=seed, origin_mm=rig.origin_mm)
+    cfg = AcquisitionConfig(mode=mode, slot_rate_hz=3000.0, sample_rate_hz=500.0, **kw)
+    return rig, motion, Simulator(rig, motion, cfg, seed=seed)
+
+
+@settings(max_examples=10, deadline=None)
+@given(
+    st.integers(0, 10_000),
+    st.sampled_from(["time-division", "simultaneous"]),
+    st.lists(st.floats(0.0, 12.0), min_size=1, max_size=5),
+)
+def test_blocks_tile_the_recording_exactly(seed, mode, cuts):
+    _, _, sim = _sim(
+        seed, mode, noise_mm_s=1.0, jitter_s=1e-5, dropout_rate_hz=3.0, dropout_detected=0.5
+    )
+    edges = [0.0, *sorted(cuts), 12.0]
+    whole = sim.generate(0.0, 12.0)
+    fresh = Simulator(sim.rig, sim.motion, sim.config, seed=sim.seed)
+    parts = [fresh.generate(a, b) for a, b in itertools.pairwise(edges)]
+    joined = type(whole).concatenate(parts)
+    for name in ("t_s", "beam", "velocity_mm_s", "valid"):
+        np.testing.assert_array_equal(getattr(joined, name), getattr(whole, name))
+    assert len(whole) > 2 * PAGE_SAMPLES  # the test spans several random pages
+
+
+def test_time_division_follows_the_scan_order_and_slot_times():
+    for seed in range(5):
+        rig, motion, sim = _sim(seed, settle_s=1e-4)
+        s = sim.generate(0.0, 0.1)
+        n = rig.n_beams
+        k = np.arange(len(s))
+        np.testing.assert_array_equal(s.beam, np.asarray(rig.ids)[k % n])
+        np.testing.assert_allclose(s.t_s, k / 3000.0 + 1e-4)
+        # noise-free: exactly what the beams see of the true twist at the sample time
+        A = rig.matrix()
+        X = motion.twist_at(s.t_s, rig.origin_mm)
+        expect = np.einsum("mj,mj->m", A[k % n], X)
+        np.testing.assert_allclose(s.velocity_mm_s, expect, rtol=1e-12, atol=1e-9)
+
+
+def test_simultaneous_samples_every_beam_at_each_instant():
+    rig, motion, sim = _sim(1, "simultaneous")
+    s = sim.generate(0.0, 0.05)
+    n = rig.n_beams
+    assert len(s) == 25 * n
+    t = s.t_s.reshape(-1, n)
+    assert np.all(t == t[:, :1])
+    np.testing.assert_allclose(
+        s.velocity_mm_s.reshape(-1, n),
+        beam_velocities(rig.matrix(), motion.twist_at(t[:, 0], rig.origin_mm)),
+        atol=1e-9,
+    )
+
+
+def test_noise_has_the_configured_spread_per_beam():
+    rig, motion, _ = _sim(2)
+    sigma = np.linspace(0.5, 2.0, rig.n_beams)
+    clean = Simulator(rig, motion, AcquisitionConfig(slot_rate_hz=3000.0), seed=4)
+    noisy = Simulator(rig, motion, AcquisitionConfig(slot_rate_hz=3000.0, noise_mm_s=sigma), seed=4)
+    a, b = clean.generate(0, 20), noisy.generate(0, 20)
+    d = b.velocity_mm_s - a.velocity_mm_s
+    for i, beam in enumerate(rig.ids):
+        e = d[a.beam == beam]
+        assert abs(np.std(e) / sigma[i] - 1) < 0.05
+        assert abs(np.mean(e)) < 4 * sigma[i] / np.sqrt(len(e))
+
+
+def test_dropouts_come_in_bursts_flagged_as_configured():
+    for detected in (1.0, 0.0):
+        rig, _, sim = _sim(
+            3, dropout_rate_hz=4.0, dropout_mean_samples=3.0, dropout_detected=detected
+        )
+        s = sim.generate(0, 30)
+        clean = Simulator(sim.rig, sim.motion, AcquisitionConfig(slot_rate_hz=3000.0), seed=3)
+        spikes = s.velocity_mm_s != clean.generate(0, 30).velocity_mm_s
+        rate = spikes.sum() / rig.n_beams / 30 / 3.0  # bursts per second per beam, roughly
+        assert 2.0 < rate < 6.0
+        if detected == 1.0:
+            np.testing.assert_array_equal(~s.valid, spikes)
+        else:
+            assert s.valid.all()
+
+
+def test_calibration_error_changes_the_measurements_not_the_rig():
+    rig, motion, _ = _sim(5)
+    true_rig = perturb_rig(rig, seed=1, angle_sigma_rad=np.radians(0.2), offset_sigma_mm=1.0)
+    assert true_rig.ids == rig.ids
+    angles = np.degrees(np.arccos(np.clip(np.sum(true_rig.directions * rig.directions, 1), -1, 1)))
+    assert 0 < angles.max() < 2.0
+    cfg = AcquisitionConfig(slot_rate_hz=3000.0)
+    a = Simulator(rig, motion, cfg).generate(0, 1)
+    b = Simulator(rig, motion, cfg, true_rig=true_rig).generate(0, 1)
+    assert not np.allclose(a.velocity_mm_s, b.velocity_mm_s)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"mode": "scan"}, "mode"),
+        ({"slot_rate_hz": 0.0}, "slot_rate_hz"),
+        ({"settle_s": 1.0}, "settle_s"),
+        ({"noise_mm_s": -1.0}, "noise"),
+        ({"dropout_detected": 2.0}, "dropout_detected"),
+    ],
+)
+def test_bad_settings_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        AcquisitionConfig(**kwargs)
