@@ -46,7 +46,7 @@ SLOT_HZ = 1500.0
 def run_estimator(name: str, rig, samples: BeamSamples, sigma: np.ndarray) -> TwistSeries:
     kwargs = {} if name == "interp" else {"sigma_mm_s": sigma, "covariance": False}
     est = make_estimator(name, rig, mode="time-division", slot_rate_hz=SLOT_HZ, **kwargs)
-    despike = Despiker(rig.ids, sigma, 5.0) if name == "interp" else None
+    despike = Despiker(rig.ids, sigma, 5.0) if name == "interp" else None  # --gate 5
     parts = []
     block = 150_000
     for s in range(0, len(samples), block):

@@ -27,8 +27,9 @@ def test_spikes_flagged_clean_samples_kept_and_blocks_do_not_matter() -> None:
     d = Despiker(rig.ids, sigma, 5.0)
     out = d.apply(dirty)
     flagged = set(np.flatnonzero(~out.valid).tolist())
-    first_of_beam = {int(np.flatnonzero(s.beam == b)[0]) for b in rig.ids}
-    assert flagged == set(spikes.tolist()) | first_of_beam  # a beam's first sample is unvouched
+    # a beam's first two samples wait for a third on their line: they are left out, uncounted
+    start = {int(i) for b in rig.ids for i in np.flatnonzero(s.beam == b)[:2]}
+    assert flagged == set(spikes.tolist()) | start
     assert d.n_rejected == len(spikes)
     # the same in blocks
     d2 = Despiker(rig.ids, sigma, 5.0)
@@ -42,7 +43,7 @@ def test_a_real_jump_is_accepted_once_three_samples_agree() -> None:
     s = BeamSamples(t, np.ones(40, dtype=np.int64), v, np.ones(40, dtype=bool))
     d = Despiker([1], 1.0, 5.0)
     out = d.apply(s)
-    assert not out.valid[0] and out.valid[1:20].all()
+    assert not out.valid[:2].any() and out.valid[2:20].all()
     assert not out.valid[20] and not out.valid[21] and out.valid[22:].all()
     assert d.n_rejected == 2
 

@@ -48,13 +48,14 @@ def test_streaming_kalman_and_smoother_equal_the_batch_functions(seed: int) -> N
     cuts = [0, 3, 1000, 1001, 2500, len(s)]
     k = run(make_estimator("kalman", rig, sigma_mm_s=1.0, settings=settings), s, cuts)
     ref = kalman_filter(rig.matrix(), rows, s.t_s, s.velocity_mm_s, s.valid, 1.0, settings)
-    np.testing.assert_array_equal(k.twist, ref.twist)
+    assert not k.ok[0] and k.ok[-1]  # flagged (NaN) until every beam has been seen
+    assert np.isnan(k.twist[~k.ok]).all()
+    np.testing.assert_array_equal(k.twist[k.ok], ref.twist[k.ok])
     assert k.covariance is not None and ref.covariance is not None
-    np.testing.assert_array_equal(k.covariance, ref.covariance)
-    assert not k.ok[0] and k.ok[-1]  # flagged until every beam has been seen
+    np.testing.assert_array_equal(k.covariance[k.ok], ref.covariance[k.ok])
     sm = run(make_estimator("smoother", rig, sigma_mm_s=1.0, settings=settings), s, cuts)
     ref_s = smooth(rig.matrix(), rows, s.t_s, s.velocity_mm_s, s.valid, 1.0, settings)
-    np.testing.assert_array_equal(sm.twist, ref_s.twist)
+    np.testing.assert_array_equal(sm.twist[sm.ok], ref_s.twist[sm.ok])
     np.testing.assert_array_equal(sm.t_s, s.t_s)
 
 

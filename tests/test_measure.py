@@ -168,7 +168,7 @@ def test_nidaqmx_without_a_daq_section_or_driver(tmp_path):
         (["--source", "serial"], "expected sim, stdin, udp:HOST:PORT or nidaqmx"),
         (["--record", "rec.txt"], "use .csv or .h5"),
         (["--udp-out", "localhost"], "--udp-out must be HOST:PORT"),
-        (["--estimator", "magic"], "unknown estimator 'magic'"),
+        (["--estimator", "magic"], "--estimator must be one of interp, kalman, smoother"),
         (["--pattern", "zigzag"], "unknown motion 'zigzag'"),
         (["--source", "udp:nowhere"], "HOST:PORT"),
     ],

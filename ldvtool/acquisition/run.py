@@ -62,6 +62,8 @@ class LiveState:
     ----------
     twist:
         (6,) the latest estimated twist (rad/s, mm/s), NaN before the first.
+    sigma:
+        (6,) its 1-sigma when the estimator gives a covariance (kalman), else NaN.
     t_s:
         Its time, s (source clock).
     trend:
@@ -85,6 +87,7 @@ class LiveState:
     source: str
     estimator: str
     twist: FloatArray = field(default_factory=lambda: np.full(6, np.nan))
+    sigma: FloatArray = field(default_factory=lambda: np.full(6, np.nan))
     t_s: float = math.nan
     trend: deque[FloatArray] = field(default_factory=lambda: deque(maxlen=TREND_POINTS))
     pose: FloatArray = field(default_factory=lambda: np.eye(4))
@@ -285,6 +288,9 @@ def run_measurement(
         okrows = np.flatnonzero(series.ok)
         if len(okrows):
             state.twist = series.twist[okrows[-1]].copy()
+            if series.covariance is not None:
+                cov = series.covariance[okrows[-1]]
+                state.sigma = np.sqrt(np.maximum(np.diag(cov), 0.0))
             state.t_s = float(series.t_s[okrows[-1]])
             for k in okrows.tolist():
                 if series.t_s[k] >= next_trend_t:

@@ -108,11 +108,18 @@ def render(state: LiveState) -> Any:
     table.add_column("value", justify="right")
     table.add_column("unit")
     table.add_column(f"trend (last {len(trend) * 0.1:.1f} s)", no_wrap=True)
+    S = human_values(state.sigma)
+    has_sigma = bool(np.any(np.isfinite(S)))
+    if has_sigma:
+        table.add_column("1-sigma", justify="right")
     for k, (name, unit) in enumerate(_LABELS):
         col = trend[:, k] if len(trend) else np.zeros(0)
         if len(col) and k < 3:
             col = np.degrees(col)
-        table.add_row(name, _fmt(X[k]), unit, sparkline(col))
+        cells = [name, _fmt(X[k]), unit, sparkline(col)]
+        if has_sigma:
+            cells.append(f"± {_fmt(S[k])}")
+        table.add_row(*cells)
     rot, trans = _pose_text(state.pose)
     p50, p99 = state.delay_percentile_ms(50), state.delay_percentile_ms(99)
     lines = [

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import signal
 import threading
@@ -12,6 +13,14 @@ from typing import Annotated, Any
 import typer
 
 from ldvtool.cli.common import JsonOption, Output, QuietOption, handle_errors
+from ldvtool.cli.estimator_options import (
+    BandwidthOption,
+    BeamNoiseOption,
+    CovarianceOption,
+    EstimatorOption,
+    GateOption,
+    ModelOption,
+)
 
 
 def _check_positive(name: str, value: float | None, allow_none: bool = True) -> None:
@@ -43,6 +52,20 @@ def _stop_on_signals(stop: threading.Event) -> Any:
     finally:
         for sig, old in previous.items():
             signal.signal(sig, old)
+
+
+def _assumed_beam_noise(given: float | None, cal: Any, source_spec: str, sim_noise: float) -> float:
+    """The beam noise the estimators assume, mm/s: --beam-noise, else the calibration's
+    ``acquisition.ldv.noise_mm_s``, else the simulator's noise (sim source), else 1."""
+    if given is not None:
+        return float(given)
+    ldv = cal.acquisition.get("ldv")
+    value = ldv.get("noise_mm_s") if isinstance(ldv, dict) else None
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0:
+        return float(value)
+    if source_spec.split(":", 1)[0].strip().lower() == "sim" and sim_noise > 0:
+        return float(sim_noise)
+    return 1.0
 
 
 def _file_metadata(kind: str, cal: Any, source: Any, estimator: Any) -> dict[str, Any]:
@@ -111,14 +134,7 @@ def measure(
         str | None,
         typer.Option("--udp-out", help="Publish every twist as a JSON datagram to HOST:PORT."),
     ] = None,
-    estimator_name: Annotated[
-        str,
-        typer.Option(
-            "--estimator",
-            help="Twist estimator: interp (the paper's pipeline, 5-slot latency) or any other "
-            "causal estimator registered (kalman).",
-        ),
-    ] = "interp",
+    estimator_name: EstimatorOption = "interp",
     max_gap: Annotated[
         float | None,
         typer.Option(
@@ -163,6 +179,11 @@ def measure(
             "--timeout", help="stdin/udp: stop with an error after this long without data, s."
         ),
     ] = 5.0,
+    beam_noise: BeamNoiseOption = None,
+    bandwidth: BandwidthOption = 0.5,
+    model: ModelOption = "ca",
+    gate: GateOption = None,
+    covariance: CovarianceOption = False,
     quiet: QuietOption = False,
     json_out: JsonOption = False,
 ) -> None:
@@ -179,13 +200,16 @@ def measure(
     """
     from ldvtool.acquisition.factory import SimOptions, open_source
     from ldvtool.acquisition.run import Outputs, run_measurement
+    from ldvtool.cli.estimator_options import build_estimator, check_estimator_options
     from ldvtool.cli.live_view import LiveView
     from ldvtool.core.solver import condition_number
-    from ldvtool.core.streaming import make_estimator
     from ldvtool.errors import OptionError
     from ldvtool.io.calibration import load_calibration
     from ldvtool.io.examples import example_rig_path
 
+    choice = check_estimator_options(
+        estimator_name, beam_noise, bandwidth, model, gate, covariance, live=True
+    )
     _check_positive("--duration", duration)
     _check_positive("--timeout", timeout, allow_none=False)
     _check_positive("--block-ms", block_ms, allow_none=False)
@@ -229,15 +253,11 @@ def measure(
             "the sample rate is unknown: set acquisition.slot_rate_hz (or sample_rate_hz) in "
             "the calibration, or give --max-gap"
         )
-    with contextlib.suppress(ImportError):
-        import ldvtool.core.estimators  # noqa: F401 - registers the estimators beyond the paper
-    est_kwargs: dict[str, Any] = {"mode": source.mode, "slot_rate_hz": rate}
-    if max_gap is not None:
-        est_kwargs["max_gap_s"] = max_gap
-    if estimator_name == "smoother":
-        raise OptionError("--estimator smoother needs future samples: use it with replay")
+    sigma = _assumed_beam_noise(choice.beam_noise_mm_s, cal, source_spec, noise)
     try:
-        estimator = make_estimator(estimator_name, cal.rig, **est_kwargs)
+        # the live view shows 1-sigma bands whenever the estimator has a covariance
+        live_choice = dataclasses.replace(choice, covariance=True)
+        estimator = build_estimator(live_choice, cal.rig, source.mode, rate, sigma, max_gap)
     except (ValueError, TypeError) as exc:
         raise OptionError(f"--estimator: {exc}") from None
     out = Output(json_mode=json_out, quiet=quiet)
@@ -255,7 +275,11 @@ def measure(
             )
         if output is not None:
             twist_rec = stack.enter_context(
-                open_twist_recorder(output, _file_metadata("ldvtool-twist", cal, source, estimator))
+                open_twist_recorder(
+                    output,
+                    _file_metadata("ldvtool-twist", cal, source, estimator),
+                    sigma_columns=covariance,
+                )
             )
         if udp_out is not None:
             from ldvtool.io.udp_out import TwistPublisher, parse_address

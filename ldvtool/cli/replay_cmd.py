@@ -16,6 +16,15 @@ from ldvtool.cli.common import (
     fmt_vec,
     handle_errors,
 )
+from ldvtool.cli.estimator_options import (
+    BandwidthOption,
+    BeamNoiseOption,
+    CovarianceOption,
+    EstimatorOption,
+    GateOption,
+    ModelOption,
+    check_estimator_options,
+)
 
 #: Silent stretches listed one by one in human output (the rest are counted).
 SHOWN_STRETCHES = 5
@@ -96,23 +105,30 @@ def replay(
     chunk_rows: Annotated[
         int, typer.Option("--chunk-rows", help="Samples read and solved per chunk.")
     ] = 1 << 18,
+    estimator: EstimatorOption = "interp",
+    beam_noise: BeamNoiseOption = None,
+    bandwidth: BandwidthOption = 0.5,
+    model: ModelOption = "ca",
+    gate: GateOption = None,
+    covariance: CovarianceOption = False,
     json_out: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:
-    """Solve a recording offline with the paper's pipeline (Sec. 3.5, Fig. 6).
+    """Solve a recording offline, by default with the paper's pipeline (Sec. 3.5, Fig. 6).
 
-    Time-division: at every sample time, the sampled beam's value and every other beam's value
-    linearly interpolated between its neighbouring valid samples, then Eq. 6 at the stored
-    origin (latency N - 1 slots). Simultaneous: each instant solved directly. Samples marked
-    invalid are left out; rows with too few beams are flagged (ok = 0), not invented. The
-    recording is processed in chunks, so its length is not limited by memory when only -o is
-    given (--pose-out, --truth and --plot keep the twists in memory).
+    interp, time-division: at every sample time, the sampled beam's value and every other
+    beam's value linearly interpolated between its neighbouring valid samples, then Eq. 6 at
+    the stored origin (latency N - 1 slots); simultaneous: each instant solved directly. With
+    --gate, a per-beam spike test marks speckle spikes invalid first. kalman: one estimate per
+    sample from a Kalman filter over the twist; smoother: the same plus a backward pass.
+    Samples marked invalid are left out; rows with too few beams are flagged (ok = 0), not
+    invented. The recording is processed in chunks, so its length is not limited by memory
+    when only -o is given (--pose-out, --truth and --plot keep the twists in memory).
     """
     import numpy as np
 
     from ldvtool.core.pipeline import (
         DEFAULT_GAP_PERIODS,
-        InterpolationPipeline,
         SilenceTracker,
         beam_period_s,
         concatenate_series,
@@ -126,6 +142,9 @@ def replay(
     from ldvtool.io.results import TwistTableWriter
 
     out = Output(json_out, quiet)
+    choice = check_estimator_options(
+        estimator, beam_noise, bandwidth, model, gate, covariance, live=False
+    )
     file_kind(output)
     if pose_out is not None and Path(pose_out).suffix.lower() not in (".tum", ".csv"):
         raise OptionError(f"--pose-out must end in .tum or .csv, got {pose_out}")
@@ -173,20 +192,23 @@ def replay(
         rate = rig.n_beams / period if mode == "time-division" else 1.0 / period
     assert rate is not None
     gap = max_gap if max_gap is not None else default_max_gap_s(rig.n_beams, mode, rate)
-    latency_slots = rig.n_beams - 1 if mode == "time-division" else 0
-    latency_s = latency_slots / rate if mode == "time-division" else 0.0
+    sigma = _beam_noise(choice.beam_noise_mm_s, first, rig)
+    solver = _Solver(choice, rig, mode, rate, gap, sigma)
+    latency_slots = solver.latency_slots
+    latency_s = solver.latency_s
     meta = {
         "recording": str(recording),
         "calibration": str(calibration),
         "mode": mode,
         "rate_hz": rate,
         "max_gap_s": gap,
-        "latency_slots": latency_slots,
-        "latency_s": latency_s,
-        "method": "interpolation pipeline (Sec. 3.5, Fig. 6), least squares (Eq. 6)",
+        "latency_slots": latency_slots if math.isfinite(latency_s) else None,
+        "latency_s": latency_s if math.isfinite(latency_s) else None,
+        "method": solver.method,
+        "estimator": choice.name,
+        "beam_noise_mm_s": np.asarray(sigma).tolist(),
         "provenance": provenance_entry(),
     }
-    pipe = InterpolationPipeline(rig, gap)
     tracker = SilenceTracker(rig.ids, gap)
     keep = pose_out is not None or truth is not None or plot is not None
     kept: list[Any] = []
@@ -211,15 +233,15 @@ def replay(
             kept.append(block)
 
     try:
-        with TwistTableWriter(output, rig.origin_mm, meta) as writer:
+        with TwistTableWriter(output, rig.origin_mm, meta, sigma_columns=covariance) as writer:
             done = 0
             for chunk in _chain(first, chunks):
                 tracker.update(chunk)
-                consume(pipe.push(chunk))
+                consume(solver.push(chunk))
                 done += len(chunk)
                 if progress is not None:
                     progress.update(task, completed=done)
-            consume(pipe.finish())
+            consume(solver.finish())
             stretches = tracker.finish()
             series = concatenate_series(kept, rig.origin_mm) if keep else None
             result = _finish_outputs(
@@ -228,12 +250,23 @@ def replay(
     finally:
         if progress is not None:
             progress.stop()
-    n_in = pipe.rows_in
+    n_in = solver.rows_in
+    meta_final = solver.metadata()
     out.print(
         f"replayed {recording}: {n_in} samples -> {rows_out} twists "
         f"({ok_rows} solved, {rows_out - ok_rows} flagged), {mode} at {rate:g} Hz, "
-        f"latency {latency_slots} slots ({latency_s * 1e3:.3g} ms); wrote {output}"
+        f"estimator {choice.name}, latency "
+        + (
+            f"{latency_slots} slots ({latency_s * 1e3:.3g} ms)"
+            if math.isfinite(latency_s)
+            else "offline"
+        )
+        + f"; wrote {output}"
     )
+    if meta_final.get("rejected"):
+        out.print(
+            f"outlier test ({choice.gate:g} sigma): {meta_final['rejected']} samples rejected"
+        )
     if pose_out is not None:
         out.print(f"wrote {pose_out}: integrated pose")
     if plot is not None:
@@ -269,6 +302,7 @@ def replay(
         "max_gap_s": gap,
         "latency_slots": latency_slots,
         "latency_s": latency_s,
+        "estimator": meta_final,
         "origin_mm": rig.origin_mm.tolist(),
         "silent_stretches": [
             {"beam": s.beam, "from_s": s.t_from_s, "to_s": s.t_to_s} for s in stretches
@@ -279,6 +313,100 @@ def replay(
     if result is not None:
         payload["metrics"] = result.to_dict()
     out.emit_json(payload)
+
+
+def _beam_noise(given: float | None, first: Any, rig: Any) -> Any:
+    """The beam noise (N,) mm/s: as given, or measured from the recording's first chunk."""
+    import numpy as np
+
+    from ldvtool.core.kalman import estimate_beam_noise
+
+    if given is not None:
+        return np.full(rig.n_beams, float(given))
+    rows = np.array([rig.index_of(int(b)) for b in np.unique(first.beam)])
+    index = np.searchsorted(np.unique(first.beam), first.beam)
+    return estimate_beam_noise(rows[index], first.velocity_mm_s, rig.n_beams, first.valid)
+
+
+class _Solver:
+    """The chosen estimator behind one push/finish interface.
+
+    interp uses the batch pipeline (the fastest path, bit for bit the streaming one) after the
+    spike test; kalman and smoother their streaming estimators.
+    """
+
+    def __init__(self, choice: Any, rig: Any, mode: str, rate: float, gap: float, sigma: Any):
+        import numpy as np
+
+        from ldvtool.cli.estimator_options import build_estimator
+        from ldvtool.core.pipeline import InterpolationPipeline
+
+        self.choice = choice
+        self.rig = rig
+        self.rows_in = 0
+        self.despike = None
+        self.sigma = np.asarray(sigma, dtype=np.float64)
+        if choice.name == "interp":
+            self.pipe: Any = InterpolationPipeline(rig, gap)
+            if math.isfinite(choice.gate):
+                from ldvtool.core.despike import Despiker
+
+                self.despike = Despiker(rig.ids, sigma, choice.gate)
+            self.latency_slots = rig.n_beams - 1 if mode == "time-division" else 0
+            self.latency_s = self.latency_slots / rate if mode == "time-division" else 0.0
+            self.method = "interpolation pipeline (Sec. 3.5, Fig. 6), least squares (Eq. 6)"
+            if choice.covariance:
+                from ldvtool.core.solver import covariance
+
+                self._cov = covariance(rig.matrix(), self.sigma)
+        else:
+            self.est = build_estimator(choice, rig, mode, rate, sigma, gap)
+            self.latency_slots = self.est.latency_slots
+            self.latency_s = self.est.latency_s
+            self.method = (
+                "Kalman filter over the twist"
+                if choice.name == "kalman"
+                else "Kalman filter and Rauch-Tung-Striebel smoother"
+            ) + f" ({choice.model} model, {choice.bandwidth_hz:g} Hz bandwidth)"
+
+    def _interp_cov(self, series: Any) -> Any:
+        import numpy as np
+
+        if not self.choice.covariance or len(series) == 0:
+            return series
+        cov = np.full((len(series), 6, 6), np.nan)
+        n_used = getattr(series, "n_used", None)
+        full = series.ok if n_used is None else series.ok & (np.asarray(n_used) == self.rig.n_beams)
+        cov[full] = self._cov
+        series.covariance = cov
+        return series
+
+    def push(self, chunk: Any) -> Any:
+        self.rows_in += len(chunk)
+        if self.choice.name == "interp":
+            if self.despike is not None:
+                chunk = self.despike.apply(chunk)
+            return self._interp_cov(self.pipe.push(chunk))
+        return self.est.update(chunk)
+
+    def finish(self) -> Any:
+        if self.choice.name == "interp":
+            return self._interp_cov(self.pipe.finish())
+        return self.est.finish()
+
+    def metadata(self) -> dict[str, Any]:
+        if self.choice.name == "interp":
+            md: dict[str, Any] = {
+                "estimator": "interp",
+                "latency_slots": self.latency_slots,
+                "latency_s": self.latency_s,
+                "spike_test_sigma": self.choice.gate,
+                "rejected": self.despike.n_rejected if self.despike is not None else 0,
+            }
+        else:
+            md = self.est.metadata()
+        md["beam_noise_mm_s"] = self.sigma.tolist()
+        return md
 
 
 def _chain(first: Any, rest: Any) -> Any:

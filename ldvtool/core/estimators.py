@@ -117,7 +117,14 @@ class _KalmanBase(StreamingEstimator):
             ok[: int(first_use.max())] = False
             self._seen |= first_use < m
         cov = res.covariance if self.covariance else None
-        series = TwistSeries(res.t_s, res.twist, self.origin_mm, ok, cov)
+        X = res.twist
+        if not ok.all():  # before every beam has been seen the twist is not determined
+            X = X.copy()
+            X[~ok] = np.nan
+            if cov is not None:
+                cov = cov.copy()
+                cov[~ok] = np.nan
+        series = TwistSeries(res.t_s, X, self.origin_mm, ok, cov)
         if self.mode != "simultaneous":
             self.stats.estimates += m
             return series
@@ -231,3 +238,58 @@ class SmootherEstimator(_KalmanBase):
 def make_estimator(name: str, rig: Rig, **kwargs: Any) -> StreamingEstimator:
     """Build an estimator by name: ``interp``, ``kalman`` or ``smoother``."""
     return _make(name, rig, **kwargs)
+
+
+class DespikedEstimator(StreamingEstimator):
+    """Any estimator behind the per-beam spike test of :mod:`ldvtool.core.despike`.
+
+    Samples the test rejects are passed on marked invalid, so the estimator leaves them out
+    (the paper's pipeline interpolates across them as across a detected dropout).
+
+    Parameters
+    ----------
+    inner:
+        The estimator (built for the same rig).
+    sigma_mm_s:
+        Beam noise 1-sigma, scalar or (N,) in the rig's beam order, mm/s.
+    threshold:
+        Test threshold, sigmas.
+    """
+
+    def __init__(self, inner: StreamingEstimator, sigma_mm_s: ArrayLike, threshold: float) -> None:
+        from ldvtool.core.despike import Despiker
+
+        super().__init__(inner.rig, inner.mode, inner.slot_rate_hz)
+        self.inner = inner
+        self.name = inner.name
+        self.stats = inner.stats
+        self.despiker = Despiker(inner.rig.ids, sigma_mm_s, threshold)
+
+    @property
+    def latency_slots(self) -> int:
+        return self.inner.latency_slots
+
+    @property
+    def latency_s(self) -> float:
+        return self.inner.latency_s
+
+    @property
+    def n_rejected(self) -> int:
+        return self.despiker.n_rejected
+
+    def metadata(self) -> dict[str, Any]:
+        md = self.inner.metadata()
+        md.update(
+            {
+                "spike_test_sigma": self.despiker.threshold,
+                "beam_noise_mm_s": self.despiker.sigma.tolist(),
+                "rejected": self.despiker.n_rejected,
+            }
+        )
+        return md
+
+    def update(self, block: BeamSamples) -> TwistSeries:
+        return self.inner.update(self.despiker.apply(block))
+
+    def finish(self) -> TwistSeries:
+        return self.inner.finish()

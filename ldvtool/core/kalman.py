@@ -768,14 +768,20 @@ def smooth(
 
 
 def estimate_beam_noise(
-    rows: ArrayLike, z_mm_s: ArrayLike, n_beams: int, valid: ArrayLike | None = None
+    rows: ArrayLike,
+    z_mm_s: ArrayLike,
+    n_beams: int,
+    valid: ArrayLike | None = None,
+    floor_mm_s: float = 0.01,
 ) -> FloatArray:
     """Robust per-beam noise estimate (N,), mm/s, from each beam's own sample sequence.
 
     For a motion that is smooth on the scale of a beam's sampling interval, the second
     difference of a beam's samples is dominated by the noise, with variance ``6 sigma^2``; its
     median absolute deviation (times 1.4826) is immune to speckle spikes. Beams with fewer than
-    10 valid samples get the median of the others.
+    10 valid samples get the median of the others. The result is at least ``floor_mm_s``
+    (0.01 mm/s, below any real LDV's noise), so that noise-free synthetic data do not make the
+    outlier tests reject the motion's own curvature.
     """
     idx = np.asarray(rows, dtype=np.int64).reshape(-1)
     zz = np.asarray(z_mm_s, dtype=np.float64).reshape(-1)
@@ -795,7 +801,7 @@ def estimate_beam_noise(
     good = np.isfinite(est) & (est > 0)
     fill = float(np.median(est[good])) if np.any(good) else 1.0
     est[~good] = fill
-    return est
+    return np.maximum(est, floor_mm_s)
 
 
 __all__ = [

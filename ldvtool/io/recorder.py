@@ -93,6 +93,11 @@ TWIST_LAYOUT: tuple[Column, ...] = (
     Column("ok", "u1", "%d"),
     Column("beams_used", "i8", "%d"),
 )
+#: The same with the 1-sigma of each DOF (``--covariance``).
+TWIST_SIGMA_LAYOUT: tuple[Column, ...] = (
+    *TWIST_LAYOUT,
+    *(Column(f"sigma_{name}", "f8", "%r") for name in DOF_COLUMNS),
+)
 
 
 def _disk_error_text(exc: OSError) -> str:
@@ -513,7 +518,14 @@ class TwistRecorder(TableRecorder):
         used = getattr(series, "n_used", None)
         if used is None:
             used = np.full(len(series), -1, dtype=np.int64)
-        self.append([series.t_s, *X.T, series.ok.astype(np.uint8), np.asarray(used)])
+        cols = [series.t_s, *X.T, series.ok.astype(np.uint8), np.asarray(used)]
+        if len(self.sink.layout) > len(TWIST_LAYOUT):
+            sig = np.full((len(series), 6), np.nan)
+            if series.covariance is not None:
+                with np.errstate(invalid="ignore"):
+                    sig = np.sqrt(np.diagonal(series.covariance, axis1=1, axis2=2))
+            cols += list(sig.T)
+        self.append(cols)
 
 
 def open_sample_recorder(
@@ -524,7 +536,12 @@ def open_sample_recorder(
 
 
 def open_twist_recorder(
-    path: str | os.PathLike[str], metadata: Mapping[str, Any], **kwargs: Any
+    path: str | os.PathLike[str],
+    metadata: Mapping[str, Any],
+    sigma_columns: bool = False,
+    **kwargs: Any,
 ) -> TwistRecorder:
-    """A recorder of twists at ``path`` (``.csv`` or ``.h5``), with file metadata."""
-    return TwistRecorder(make_sink(path, TWIST_LAYOUT, metadata), **kwargs)
+    """A recorder of twists at ``path`` (``.csv`` or ``.h5``), with file metadata; with
+    ``sigma_columns`` each row also gets its 1-sigma per DOF."""
+    layout = TWIST_SIGMA_LAYOUT if sigma_columns else TWIST_LAYOUT
+    return TwistRecorder(make_sink(path, layout, metadata), **kwargs)

@@ -45,6 +45,8 @@ from ldvtool.io.recording import (
 
 TWIST_FORMAT = "ldvtool-twist"
 TWIST_COLUMNS = ("t_s", *DOF_COLUMNS)
+#: Optional 1-sigma columns, one per DOF (rad/s, mm/s).
+SIGMA_COLUMNS = tuple(f"sigma_{c}" for c in DOF_COLUMNS)
 POSE_CSV_COLUMNS = ("t_s", "x_mm", "y_mm", "z_mm", "qx", "qy", "qz", "qw")
 
 
@@ -66,6 +68,9 @@ class TwistTableWriter:
     extras:
         Add the ``ok`` and ``beams_used`` columns (``beams_used`` from a ``n_used`` attribute
         of the series written).
+    sigma_columns:
+        Add the 1-sigma of each DOF (:data:`SIGMA_COLUMNS`, from the diagonal of the series'
+        covariance; empty/NaN where an estimate has none).
     """
 
     def __init__(
@@ -74,8 +79,10 @@ class TwistTableWriter:
         origin_mm: Any,
         metadata: dict[str, Any] | None = None,
         extras: bool = True,
+        sigma_columns: bool = False,
     ) -> None:
         self.path = Path(path)
+        self.sigma_columns = sigma_columns
         self.kind = file_kind(self.path)
         self.metadata = {
             "format": TWIST_FORMAT,
@@ -99,6 +106,7 @@ class TwistTableWriter:
 
             self._fh = h5py.File(tmp, "w")
             names = list(TWIST_COLUMNS) + (["ok", "beams_used"] if self.extras else [])
+            names += list(SIGMA_COLUMNS) if self.sigma_columns else []
             for name in names:
                 dtype = "u1" if name == "ok" else "i4" if name == "beams_used" else "f8"
                 self._fh.create_dataset(
@@ -116,6 +124,8 @@ class TwistTableWriter:
                 cols = list(TWIST_COLUMNS)
                 if self.extras:
                     cols += ["ok", "beams_used"]
+                if self.sigma_columns:
+                    cols += list(SIGMA_COLUMNS)
                 self._fh.write(",".join(cols) + "\n")
                 self._header_done = True
             if n == 0:
@@ -124,7 +134,7 @@ class TwistTableWriter:
             step = 1 << 16
             for lo in range(0, n, step):
                 hi = min(n, lo + step)
-                self._fh.write(_twist_rows(series, lo, hi, self.extras, used))
+                self._fh.write(_twist_rows(series, lo, hi, self.extras, used, self.sigma_columns))
         elif n:
             data: list[tuple[str, Any]] = [("t_s", series.t_s)]
             cols_t = np.ascontiguousarray(series.twist.T)
@@ -132,6 +142,9 @@ class TwistTableWriter:
             if self.extras:
                 used = n_used if n_used is not None else np.full(n, -1)
                 data += [("ok", series.ok.astype(np.uint8)), ("beams_used", used)]
+            if self.sigma_columns:
+                sig = _sigmas(series)
+                data += [(name, sig[:, k]) for k, name in enumerate(SIGMA_COLUMNS)]
             for name, col in data:
                 ds = self._datasets.get(name)
                 if ds is None:
@@ -172,8 +185,22 @@ def write_twist_table(
         w.write(series)
 
 
+def _sigmas(series: TwistSeries) -> NDArray[np.float64]:
+    """(K, 6) 1-sigma of each DOF from the series' covariance (NaN without one)."""
+    if series.covariance is None:
+        return np.full((len(series), 6), np.nan)
+    d = np.diagonal(series.covariance, axis1=1, axis2=2)
+    with np.errstate(invalid="ignore"):
+        return np.sqrt(d)
+
+
 def _twist_rows(
-    series: TwistSeries, lo: int, hi: int, extras: bool, n_used: NDArray[Any] | None
+    series: TwistSeries,
+    lo: int,
+    hi: int,
+    extras: bool,
+    n_used: NDArray[Any] | None,
+    sigma_columns: bool = False,
 ) -> str:
     """CSV text of rows [lo, hi): 17 significant digits, empty fields for NaN."""
     buf = io.StringIO()
@@ -185,6 +212,9 @@ def _twist_rows(
         if n_used is not None:
             cols.append(np.asarray(n_used[lo:hi], np.float64)[:, None])
             fmt.append("%d")
+    if sigma_columns:
+        cols.append(_sigmas(series)[lo:hi])
+        fmt += ["%.6g"] * 6
     table = np.hstack(cols)
     if np.all(np.isfinite(table)):
         np.savetxt(buf, table, fmt=fmt, delimiter=",")
