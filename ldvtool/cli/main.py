@@ -8,11 +8,13 @@ import typer
 
 from ldvtool import __version__
 from ldvtool.cli import (
+    calibrate_cmd,
     design_cmd,
     inspect_cmd,
     measure_cmd,
     optimize_cmd,
     replay_cmd,
+    simulate_calibration_cmd,
     simulate_cmd,
 )
 
@@ -51,6 +53,8 @@ app.command("optimize-origin")(optimize_cmd.optimize_origin)
 app.add_typer(design_cmd.design_app, name="design")
 app.command("replay")(replay_cmd.replay)
 app.add_typer(simulate_cmd.simulate_app, name="simulate")
+simulate_cmd.simulate_app.command("calibration")(simulate_calibration_cmd.calibration)
+app.command("calibrate")(calibrate_cmd.calibrate)
 
 
 def main() -> None:

@@ -1,0 +1,321 @@
+"""The chessboard: its geometry, its detection in an image and its pose (planar PnP).
+
+Board coordinates (mm): the first inner corner OpenCV reports is the origin, x along a row of
+corners, y down the columns, z = 0 on the board, the board's normal along +z (away from the
+camera when the board faces it). ``--board COLSxROWS`` counts inner corners, as OpenCV's pattern
+size does: COLS corners per row, ROWS rows. The printed board has (COLS + 1) x (ROWS + 1)
+squares.
+
+The pose ``(R_cam_board, t_cam_board_mm)`` maps board coordinates to camera coordinates
+(OpenCV's rvec/tvec). Planar PnP has a two-fold ambiguity (two tilts of the board explain the
+corners almost equally well when perspective is weak); :func:`board_pose` keeps both IPPE
+solutions and flags the pose as ambiguous when the second explains the corners nearly as well.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ldvtool.calibration.camera import CameraModel, project_points
+from ldvtool.errors import OptionError
+
+FloatArray = NDArray[np.float64]
+
+#: Images larger than this (px, longest side) are searched at a reduced scale first.
+DETECT_MAX_SIDE_PX = 800
+#: The pose is ambiguous when the other IPPE solution's RMS error is below this multiple ...
+AMBIGUITY_RATIO = 1.5
+#: ... of the best one's (or within this many px of it).
+AMBIGUITY_MARGIN_PX = 0.05
+#: Corners whose reprojection error exceeds this multiple of the median (and 0.5 px) are dropped
+#: from the pose (a laser spot on a corner moves it).
+CORNER_OUTLIER_RATIO = 4.0
+
+
+@dataclass(frozen=True)
+class Board:
+    """A chessboard target.
+
+    Attributes
+    ----------
+    cols, rows:
+        Inner corners per row and number of rows (OpenCV's pattern size ``(cols, rows)``).
+    square_mm:
+        Side of a square, mm.
+    """
+
+    cols: int
+    rows: int
+    square_mm: float
+
+    @property
+    def pattern_size(self) -> tuple[int, int]:
+        return (self.cols, self.rows)
+
+    @property
+    def n_corners(self) -> int:
+        return self.cols * self.rows
+
+    def object_points(self) -> FloatArray:
+        """(cols * rows, 3) the inner corners in board coordinates, mm, in OpenCV's order."""
+        yy, xx = np.mgrid[0 : self.rows, 0 : self.cols]
+        pts = np.zeros((self.n_corners, 3))
+        pts[:, 0] = xx.ravel() * self.square_mm
+        pts[:, 1] = yy.ravel() * self.square_mm
+        return pts
+
+    def outline_mm(self, margin_squares: float = 1.0) -> FloatArray:
+        """(4, 3) corners of the printed squares' area (one square beyond the inner corners)."""
+        s = self.square_mm * margin_squares
+        x1 = (self.cols - 1) * self.square_mm + s
+        y1 = (self.rows - 1) * self.square_mm + s
+        return np.array([[-s, -s, 0], [x1, -s, 0], [x1, y1, 0], [-s, y1, 0]], dtype=np.float64)
+
+    def __str__(self) -> str:
+        return f"{self.cols}x{self.rows}"
+
+
+def parse_board(text: str, square_mm: float) -> Board:
+    """``"9x6"`` and the square size (mm) to a :class:`Board`; :class:`OptionError` if invalid."""
+    m = re.fullmatch(r"\s*(\d+)\s*[xX*,]\s*(\d+)\s*", text or "")
+    if not m:
+        raise OptionError(f"--board must be COLSxROWS inner corners, e.g. 9x6; got {text!r}")
+    cols, rows = int(m.group(1)), int(m.group(2))
+    if cols < 3 or rows < 3:
+        raise OptionError(f"--board {text}: at least 3 x 3 inner corners are needed")
+    if not (math.isfinite(square_mm) and square_mm > 0):
+        raise OptionError(f"--square must be a positive number of mm, got {square_mm}")
+    return Board(cols, rows, float(square_mm))
+
+
+@dataclass(frozen=True)
+class Detection:
+    """Chessboard corners found in an image.
+
+    Attributes
+    ----------
+    corners_px:
+        (cols * rows, 2) corner pixels in OpenCV's order.
+    method:
+        ``"sector"`` (findChessboardCornersSB) or ``"classic"`` (findChessboardCorners plus
+        cornerSubPix).
+    """
+
+    corners_px: FloatArray
+    method: str
+
+
+def _scale_for(gray: NDArray[np.uint8]) -> int:
+    side = max(gray.shape[:2])
+    return max(1, math.ceil(side / DETECT_MAX_SIDE_PX))
+
+
+def detect_corners(gray: NDArray[np.uint8], board: Board) -> Detection | None:
+    """Find the board's inner corners in an 8-bit grey image (H, W); None when not found.
+
+    The sector-based detector (``findChessboardCornersSB``) runs first, on a reduced copy of a
+    large image and then again on a full-resolution crop around the board; the classic detector
+    with ``cornerSubPix`` refinement is the fallback.
+    """
+    import cv2
+
+    f = _scale_for(gray)
+    small = (
+        gray
+        if f == 1
+        else cv2.resize(gray, None, fx=1.0 / f, fy=1.0 / f, interpolation=cv2.INTER_AREA)
+    )
+    pattern = board.pattern_size
+    ok, c = cv2.findChessboardCornersSB(small, pattern, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
+    if ok:
+        corners = np.asarray(c, dtype=np.float64).reshape(-1, 2)
+        if f == 1:
+            return Detection(corners, "sector")
+        full = (corners + 0.5) * f - 0.5
+        return Detection(_subpix(gray, full, board), "sector")
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+    ok, c = cv2.findChessboardCorners(small, pattern, flags=flags)
+    if not ok or c is None:
+        return None
+    corners = np.asarray(c, dtype=np.float64).reshape(-1, 2)
+    if f > 1:
+        corners = (corners + 0.5) * f - 0.5
+    return Detection(_subpix(gray, corners, board), "classic")
+
+
+def _square_px(corners: FloatArray, board: Board) -> float:
+    grid = corners.reshape(board.rows, board.cols, 2)
+    dx = np.linalg.norm(np.diff(grid, axis=1), axis=2)
+    dy = np.linalg.norm(np.diff(grid, axis=0), axis=2)
+    return float(np.median(np.concatenate([dx.ravel(), dy.ravel()])))
+
+
+def _sector_on_crop(gray: NDArray[np.uint8], board: Board, approx: FloatArray) -> FloatArray | None:
+    import cv2
+
+    sq = _square_px(approx, board)
+    pad = int(2.0 * sq) + 8
+    h, w = gray.shape[:2]
+    x0 = max(0, int(approx[:, 0].min()) - pad)
+    y0 = max(0, int(approx[:, 1].min()) - pad)
+    x1 = min(w, int(approx[:, 0].max()) + pad + 1)
+    y1 = min(h, int(approx[:, 1].max()) + pad + 1)
+    crop = np.ascontiguousarray(gray[y0:y1, x0:x1])
+    ok, c = cv2.findChessboardCornersSB(
+        crop, board.pattern_size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE
+    )
+    if not ok:
+        return None
+    corners = np.asarray(c, dtype=np.float64).reshape(-1, 2) + np.array([x0, y0])
+    # the same ordering as the reduced-scale detection (SB may start from another corner)
+    if np.median(np.linalg.norm(corners - approx, axis=1)) > 0.5 * sq:
+        flipped = corners[::-1]
+        if np.median(np.linalg.norm(flipped - approx, axis=1)) > 0.5 * sq:
+            return None
+        corners = flipped
+    return corners
+
+
+def _subpix(gray: NDArray[np.uint8], corners: FloatArray, board: Board) -> FloatArray:
+    import cv2
+
+    sq = _square_px(corners, board)
+    half = int(max(2, min(11, round(sq / 4))))
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-3)
+    c = corners.astype(np.float32).reshape(-1, 1, 2)
+    out = cv2.cornerSubPix(gray, c, (half, half), (-1, -1), criteria)
+    return np.asarray(out, dtype=np.float64).reshape(-1, 2)
+
+
+def probe_board_size(gray: NDArray[np.uint8], board: Board) -> tuple[int, int] | None:
+    """The inner-corner count (cols, rows) of a chessboard in the image when it is not
+    ``board``'s, or None. Used only to explain a failed detection: the sector-based detector
+    is asked for any board of at least 3 x 3 corners and reports the size it found."""
+    import cv2
+
+    f = _scale_for(gray)
+    small = (
+        gray
+        if f == 1
+        else cv2.resize(gray, None, fx=1.0 / f, fy=1.0 / f, interpolation=cv2.INTER_AREA)
+    )
+    flags = cv2.CALIB_CB_LARGER | cv2.CALIB_CB_NORMALIZE_IMAGE
+    try:
+        ok, _, meta = cv2.findChessboardCornersSBWithMeta(small, (3, 3), flags)
+    except cv2.error:  # pragma: no cover
+        return None
+    if not ok or meta is None:
+        return None
+    a, b = sorted(np.asarray(meta).shape[:2], reverse=True)
+    size = (a, b) if board.cols >= board.rows else (b, a)
+    return None if size == board.pattern_size else (int(size[0]), int(size[1]))
+
+
+@dataclass(frozen=True)
+class BoardPose:
+    """The board's pose in the camera frame.
+
+    Attributes
+    ----------
+    R_cam_board:
+        (3, 3) rotation, board to camera.
+    t_cam_board_mm:
+        (3,) the board origin in the camera frame, mm.
+    rms_px:
+        RMS reprojection error of the corners used, px.
+    ambiguous:
+        True when the other planar-PnP solution explains the corners nearly as well.
+    alternative_rms_px:
+        RMS error of the other IPPE solution, px.
+    corners_used:
+        (cols * rows,) False for corners left out as outliers (for example under the spot).
+    """
+
+    R_cam_board: FloatArray
+    t_cam_board_mm: FloatArray
+    rms_px: float
+    ambiguous: bool
+    alternative_rms_px: float
+    corners_used: NDArray[np.bool_]
+
+    @property
+    def rvec(self) -> FloatArray:
+        import cv2
+
+        r, _ = cv2.Rodrigues(self.R_cam_board)
+        return np.asarray(r, dtype=np.float64).reshape(3)
+
+    @property
+    def normal_cam(self) -> FloatArray:
+        """(3,) the board normal in the camera frame (``R [0 0 1]^T``)."""
+        return np.asarray(self.R_cam_board[:, 2], dtype=np.float64)
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "rvec": self.rvec.tolist(),
+            "t_cam_board_mm": self.t_cam_board_mm.tolist(),
+            "rms_px": self.rms_px,
+            "ambiguous": self.ambiguous,
+            "alternative_rms_px": self.alternative_rms_px,
+        }
+
+
+def board_pose(corners_px: ArrayLike, board: Board, camera: CameraModel) -> BoardPose:
+    """Planar PnP (IPPE, then Levenberg-Marquardt refinement) of detected corners.
+
+    Parameters
+    ----------
+    corners_px:
+        (cols * rows, 2) detected corners, px.
+    board:
+        The board (object points in mm).
+    camera:
+        Intrinsics.
+
+    Raises
+    ------
+    ValueError
+        PnP fails.
+    """
+    import cv2
+
+    obj = board.object_points()
+    img = np.asarray(corners_px, dtype=np.float64).reshape(-1, 2)
+    used = np.ones(len(obj), dtype=bool)
+    for _round in range(2):
+        n, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+            obj[used], img[used], camera.matrix, camera.distortion, flags=cv2.SOLVEPNP_IPPE
+        )
+        if n < 1:
+            raise ValueError("planar PnP found no pose for the board")
+        sols = []
+        for k in range(n):
+            r, t = cv2.solvePnPRefineLM(
+                obj[used], img[used], camera.matrix, camera.distortion, rvecs[k], tvecs[k]
+            )
+            px = project_points(obj, camera, r, t)
+            e = np.linalg.norm(px - img, axis=1)
+            sols.append((float(np.sqrt(np.mean(e[used] ** 2))), r, t, e))
+        sols.sort(key=lambda s: s[0])
+        rms, r, t, e = sols[0]
+        med = float(np.median(e[used]))
+        bad = e > max(CORNER_OUTLIER_RATIO * med, 0.5)
+        if not bad.any() or (~bad).sum() < max(4, len(obj) // 2):
+            break
+        used = ~bad
+    alt = sols[1][0] if len(sols) > 1 else math.inf
+    ambiguous = alt < max(AMBIGUITY_RATIO * rms, rms + AMBIGUITY_MARGIN_PX)
+    R, _ = cv2.Rodrigues(np.asarray(r, dtype=np.float64))
+    return BoardPose(
+        np.asarray(R, dtype=np.float64),
+        np.asarray(t, dtype=np.float64).reshape(3),
+        rms,
+        bool(ambiguous),
+        float(alt),
+        used,
+    )

@@ -1,0 +1,376 @@
+"""The calibration dataset on disk, and the per-image work (run in a process pool).
+
+Layout::
+
+    DATASET/
+      camera.yaml      optional: intrinsics (ldvtool, OpenCV FileStorage YAML/XML, ROS camera_info)
+      intrinsics/      optional: chessboard-only images to calibrate the camera
+      beam_<id>/       one folder per beam (<id> an integer): the board with that beam's spot
+
+Other files and folders (``truth/`` of a simulated dataset, notes) are ignored. Inside the
+image folders every file that is not hidden is an image to use; one that is not an image, or
+cannot be decoded, is a problem of that image, which is then skipped.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import re
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ldvtool.calibration.board import Board, BoardPose, board_pose, detect_corners, probe_board_size
+from ldvtool.calibration.camera import CameraModel, pixel_rays
+from ldvtool.calibration.geometry import intersect_rays_with_board
+from ldvtool.errors import InputFileError
+
+FloatArray = NDArray[np.float64]
+
+IMAGE_EXTENSIONS = (
+    ".png",
+    ".jpg",
+    ".jpeg",
+    ".tif",
+    ".tiff",
+    ".bmp",
+    ".pgm",
+    ".ppm",
+    ".pnm",
+    ".webp",
+)
+_BEAM_DIR = re.compile(r"beam_(-?\d+)$")
+
+
+@dataclass
+class Layout:
+    """What a dataset folder holds.
+
+    Attributes
+    ----------
+    root:
+        The dataset folder.
+    camera_file:
+        ``camera.yaml`` (or ``camera.yml``/``camera.xml``) if present.
+    intrinsics_images:
+        Files of ``intrinsics/`` (sorted), empty when the folder is absent.
+    beams:
+        ``{beam id: [files]}`` (sorted by id, files sorted by name).
+    """
+
+    root: Path
+    camera_file: Path | None
+    intrinsics_images: list[Path]
+    beams: dict[int, list[Path]]
+
+
+def _files(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if p.is_file() and not p.name.startswith("."))
+
+
+def scan_dataset(root: str | Path) -> Layout:
+    """Read the folder structure; :class:`InputFileError` when it is not a usable dataset."""
+    r = Path(root)
+    if not r.exists():
+        raise InputFileError(r, "no such folder")
+    if not r.is_dir():
+        raise InputFileError(
+            r, "is a file; expected a dataset folder (camera.yaml, intrinsics/, beam_<id>/)"
+        )
+    camera_file = None
+    for name in ("camera.yaml", "camera.yml", "camera.xml"):
+        if (r / name).is_file():
+            camera_file = r / name
+            break
+    intr = r / "intrinsics"
+    intrinsics = _files(intr) if intr.is_dir() else []
+    beams: dict[int, list[Path]] = {}
+    bad_names = []
+    for d in sorted(r.iterdir()):
+        if not d.is_dir() or not d.name.startswith("beam"):
+            continue
+        m = _BEAM_DIR.match(d.name)
+        if not m:
+            bad_names.append(d.name)
+            continue
+        files = _files(d)
+        if not files:
+            raise InputFileError(
+                d, "empty beam folder: no images of the board with this beam's spot"
+            )
+        beams[int(m.group(1))] = files
+    if bad_names:
+        raise InputFileError(
+            r / bad_names[0],
+            "beam folders must be named beam_<id> with an integer id (e.g. beam_3)",
+        )
+    if not beams:
+        raise InputFileError(
+            r,
+            "no beam_<id> folders: a dataset holds one folder of images per beam "
+            "(beam_1/, beam_2/, ...), and camera.yaml or intrinsics/",
+        )
+    return Layout(r, camera_file, intrinsics, dict(sorted(beams.items())))
+
+
+def read_image(path: str | Path) -> tuple[NDArray[Any], NDArray[np.uint8], float]:
+    """Read an image as grey: (the image at its bit depth, an 8-bit copy, the saturation level).
+
+    Raises
+    ------
+    InputFileError
+        Not an image file, unreadable, or corrupt.
+    """
+    import cv2
+
+    p = Path(path)
+    if p.suffix.lower() not in IMAGE_EXTENSIONS:
+        raise InputFileError(p, f"not an image file ({p.suffix or 'no extension'}); skipped")
+    try:
+        data = np.fromfile(str(p), dtype=np.uint8)
+    except OSError as exc:
+        raise InputFileError(p, f"cannot read: {exc.strerror or exc}") from None
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if img is None:
+        raise InputFileError(p, "cannot decode the image (corrupt, truncated or not an image)")
+    if img.ndim == 3:
+        code = cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY
+        img = cv2.cvtColor(img, code)
+    if img.dtype == np.uint8:
+        return img, img, 255.0  # type: ignore[return-value]
+    if img.dtype == np.uint16:
+        top = float(img.max()) if img.size else 1.0
+        sat = 65535.0 if top > 4095 else (4095.0 if top > 1023 else 1023.0)
+        g8 = np.clip(img.astype(np.float64) * (255.0 / sat), 0, 255).astype(np.uint8)
+        return img, g8, sat
+    f = img.astype(np.float64)
+    top = float(f.max()) if f.size else 1.0
+    g8 = np.clip(f * (255.0 / max(top, 1e-12)), 0, 255).astype(np.uint8)
+    return f, g8, top
+
+
+@dataclass
+class ImageResult:
+    """What one image gave.
+
+    Attributes
+    ----------
+    path:
+        The image file.
+    beam:
+        The beam id (None for an intrinsics image).
+    problem:
+        Why the image is skipped (None when usable).
+    image_size:
+        (width, height), px.
+    method:
+        Corner detector that found the board.
+    corners_px:
+        (cols * rows, 2) corners, px.
+    pose:
+        Board pose (beam images).
+    spot:
+        The spot (beam images), as :meth:`Spot.to_dict`.
+    spot_px:
+        (2,) spot centre, px.
+    point_mm:
+        (3,) the spot's 3-D point (Eq. 15), mm, camera frame.
+    notes:
+        Warnings that do not make the image unusable (ambiguous pose, corners left out).
+    """
+
+    path: str
+    beam: int | None = None
+    problem: str | None = None
+    image_size: tuple[int, int] | None = None
+    method: str = ""
+    corners_px: FloatArray | None = None
+    pose: BoardPose | None = None
+    spot: dict[str, Any] | None = None
+    spot_px: FloatArray | None = None
+    point_mm: FloatArray | None = None
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return self.problem is None
+
+    @property
+    def name(self) -> str:
+        p = Path(self.path)
+        return f"{p.parent.name}/{p.name}"
+
+
+def _not_found(g8: NDArray[np.uint8], board: Board) -> str:
+    other = probe_board_size(g8, board)
+    msg = f"chessboard with {board} inner corners not found"
+    if other is not None:
+        msg += f" (the image shows a {other[0]}x{other[1]} board: check --board)"
+    return msg
+
+
+def analyse_intrinsics_image(path: str, board: Board) -> ImageResult:
+    """Detect the board's corners in a chessboard-only image."""
+    res = ImageResult(path)
+    try:
+        _, g8, _ = read_image(path)
+    except InputFileError as exc:
+        res.problem = exc.detail
+        return res
+    res.image_size = (int(g8.shape[1]), int(g8.shape[0]))
+    det = detect_corners(g8, board)
+    if det is None:
+        res.problem = _not_found(g8, board)
+        return res
+    res.method = det.method
+    res.corners_px = det.corners_px
+    return res
+
+
+def analyse_beam_image(path: str, beam: int, board: Board, camera: CameraModel) -> ImageResult:
+    """Board corners and pose, spot centre and the spot's 3-D point for one beam image."""
+    from ldvtool.calibration.spot import SpotError, find_spot
+
+    res = ImageResult(path, beam)
+    try:
+        img, g8, sat = read_image(path)
+    except InputFileError as exc:
+        res.problem = exc.detail
+        return res
+    res.image_size = (int(g8.shape[1]), int(g8.shape[0]))
+    if res.image_size != tuple(camera.image_size):
+        w, h = camera.image_size
+        res.problem = (
+            f"image is {res.image_size[0]}x{res.image_size[1]} px but the camera's intrinsics "
+            f"are for {w}x{h}"
+        )
+        return res
+    det = detect_corners(g8, board)
+    if det is None:
+        res.problem = _not_found(g8, board)
+        return res
+    res.method = det.method
+    res.corners_px = det.corners_px
+    try:
+        pose = board_pose(det.corners_px, board, camera)
+    except ValueError as exc:
+        res.problem = str(exc)
+        return res
+    res.pose = pose
+    if pose.ambiguous:
+        res.notes.append(
+            f"board pose ambiguous (the other planar solution fits with "
+            f"{pose.alternative_rms_px:.2f} px "
+            f"vs {pose.rms_px:.2f} px): tilt the board more"
+        )
+    left_out = int((~pose.corners_used).sum())
+    if left_out:
+        res.notes.append(f"{left_out} corner(s) left out of the pose (the spot is on them?)")
+    try:
+        spot = find_spot(img, board, pose, camera, saturation=sat)
+    except SpotError as exc:
+        res.problem = str(exc)
+        return res
+    res.spot = spot.to_dict()
+    res.spot_px = spot.pixel
+    ray = pixel_rays(spot.pixel.reshape(1, 2), camera)[0]
+    point = intersect_rays_with_board(ray, pose.R_cam_board, pose.t_cam_board_mm)
+    if not np.all(np.isfinite(point)):
+        res.problem = "the spot's ray does not meet the board plane in front of the camera"
+        return res
+    res.point_mm = point
+    return res
+
+
+_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def single_threaded_children() -> Iterator[None]:
+    """Child processes started inside use one BLAS thread each (the pool is the parallelism;
+    nested BLAS threads on a small machine make each small fit tens of times slower)."""
+    old = {k: os.environ.get(k) for k in _THREAD_VARS}
+    os.environ.update({k: "1" for k in _THREAD_VARS})
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _worker_init() -> None:
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+def _call(job: tuple[Callable[..., ImageResult], tuple[Any, ...]]) -> ImageResult:
+    fn, args = job
+    return fn(*args)
+
+
+def run_jobs(
+    jobs: Sequence[tuple[Callable[..., ImageResult], tuple[Any, ...]]],
+    *,
+    workers: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[ImageResult]:
+    """Run per-image jobs, in a process pool when there are several workers; keeps the order.
+
+    Parameters
+    ----------
+    jobs:
+        ``(function, arguments)`` pairs; the function must be importable (a module-level one).
+    workers:
+        Processes (default: the number of CPUs); 1 runs everything in this process.
+    progress:
+        Called with (done, total) after each image.
+    """
+    n = len(jobs)
+    if n == 0:
+        return []
+    nw = min(workers or os.cpu_count() or 1, n)
+    out: list[ImageResult | None] = [None] * n
+    if nw <= 1:
+        for k, job in enumerate(jobs):
+            out[k] = _call(job)
+            if progress:
+                progress(k + 1, n)
+        return [r for r in out if r is not None]
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    # spawn: forking a process that already runs OpenCV's threads can deadlock the children
+    ctx = multiprocessing.get_context("spawn")
+
+    with (
+        single_threaded_children(),
+        ProcessPoolExecutor(max_workers=nw, initializer=_worker_init, mp_context=ctx) as pool,
+    ):
+        futs = {pool.submit(_call, job): k for k, job in enumerate(jobs)}
+        for done, fut in enumerate(as_completed(futs), start=1):
+            out[futs[fut]] = fut.result()
+            if progress:
+                progress(done, n)
+    return [r for r in out if r is not None]
+
+
+def default_workers() -> int:
+    """Processes to use for detection: the CPUs available to this process."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def depth_label(z_mm: float) -> str:
+    return "?" if not math.isfinite(z_mm) else f"{z_mm:.0f}"

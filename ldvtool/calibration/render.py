@@ -1,0 +1,546 @@
+"""Synthetic calibration datasets: chessboard images with laser spots, from a known camera and rig.
+
+The physics, per pixel: the pixel's ray (through the camera's distortion, exactly inverted)
+meets the board plane at a board point; its albedo is the printed pattern's (black squares,
+white squares, a white margin; a grey textured background off the board); the irradiance is a
+smooth ambient field plus, on the board, each beam's Gaussian profile
+``P exp(-2 r^2 / w^2)`` (r the distance from the beam axis, w the 1/e^2 radius) times a speckle
+field. Radiance = albedo x irradiance, supersampled 2 x 2 per pixel, blurred by the optics,
+then shot and read noise, clipping at full scale (the spot's core saturates) and 8-bit
+quantisation. The truth (camera, beams, board poses, spot pixels and 3-D points) is exact:
+spot pixels are the projection of the beam-board intersection through the camera model.
+
+Layout written by :func:`write_dataset` (the one ``ldvtool calibrate`` reads)::
+
+    DATASET/
+      camera.yaml            (optional) the true intrinsics, ldvtool's form
+      intrinsics/view_NNN.png  chessboard-only views (when asked for)
+      beam_<id>/img_NNN.png  the board with beam <id>'s spot on it
+      truth/rig.yaml         the true beams and camera, a calibration file
+      truth/images.yaml      per image: board pose, spot pixel, spot point (mm)
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ldvtool.calibration.board import Board
+from ldvtool.calibration.camera import CameraModel, project_points
+from ldvtool.core.model import Beam, Rig
+from ldvtool.errors import InputFileError, OptionError
+
+FloatArray = NDArray[np.float64]
+
+SUPERSAMPLE = 2
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    """How the images look.
+
+    Attributes
+    ----------
+    white, black, margin_white, background:
+        Albedos of white squares, black squares, the board's margin and the scene behind it.
+    gain_dn:
+        Digital numbers for albedo 1 under unit ambient irradiance.
+    ambient_variation:
+        Peak relative variation of the ambient irradiance across the image.
+    spot_radius_mm:
+        The beam's 1/e^2 intensity radius at the board, mm.
+    spot_power:
+        Peak laser irradiance relative to the ambient one (a few times saturation).
+    speckle:
+        Relative standard deviation of the speckle on the spot.
+    blur_px:
+        Standard deviation of the optical blur, px.
+    read_noise_dn:
+        Read noise, DN (1-sigma).
+    shot_noise_dn_per_dn:
+        Shot-noise variance per DN of signal.
+    margin_squares:
+        White margin around the printed squares, in squares.
+    """
+
+    white: float = 0.85
+    black: float = 0.06
+    margin_white: float = 0.85
+    background: float = 0.35
+    gain_dn: float = 230.0
+    ambient_variation: float = 0.15
+    spot_radius_mm: float = 3.0
+    spot_power: float = 12.0
+    speckle: float = 0.15
+    blur_px: float = 0.7
+    read_noise_dn: float = 1.5
+    shot_noise_dn_per_dn: float = 0.05
+    margin_squares: float = 0.6
+
+
+def default_camera(image_size: tuple[int, int]) -> CameraModel:
+    """A plausible machine-vision camera for ``image_size`` (w, h): ~49 deg horizontal field,
+    moderate barrel distortion, principal point slightly off centre."""
+    w, h = image_size
+    f = 1.1 * w
+    K = np.array([[f, 0, 0.5 * w + 0.004 * w], [0, f * 1.0005, 0.5 * h - 0.003 * h], [0, 0, 1]])
+    dist = np.array([-0.12, 0.09, 0.0006, -0.0004, -0.02])
+    return CameraModel(K, dist, (w, h), source="ldvtool simulate calibration (truth)")
+
+
+class _Maps:
+    """Undistorted rays of every supersample of the image (computed once per camera)."""
+
+    def __init__(self, camera: CameraModel) -> None:
+        import cv2
+
+        w, h = camera.image_size
+        s = SUPERSAMPLE
+        xs = (np.arange(w * s) + 0.5) / s - 0.5
+        ys = (np.arange(h * s) + 0.5) / s - 0.5
+        X, Y = np.meshgrid(xs, ys)
+        pts = np.stack([X, Y], axis=-1).reshape(-1, 1, 2)
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-13)
+        u = cv2.undistortPoints(pts, camera.matrix, camera.distortion, criteria=crit)
+        u = np.asarray(u, dtype=np.float64).reshape(h * s, w * s, 2)
+        self.x = u[..., 0]
+        self.y = u[..., 1]
+
+
+_MAPS_CACHE: dict[tuple[Any, ...], _Maps] = {}
+
+
+def _maps_for(camera: CameraModel) -> _Maps:
+    key = (camera.image_size, camera.matrix.tobytes(), camera.distortion.tobytes())
+    if key not in _MAPS_CACHE:
+        _MAPS_CACHE.clear()
+        _MAPS_CACHE[key] = _Maps(camera)
+    return _MAPS_CACHE[key]
+
+
+def _rotation(rx: float, ry: float, rz: float) -> FloatArray:
+    cx, sx, cy, sy, cz, sz = (
+        math.cos(rx),
+        math.sin(rx),
+        math.cos(ry),
+        math.sin(ry),
+        math.cos(rz),
+        math.sin(rz),
+    )
+    Rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    Ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    Rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    return np.asarray(Rx @ Ry @ Rz, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class View:
+    """One image to render.
+
+    Attributes
+    ----------
+    R_cam_board, t_cam_board_mm:
+        (3, 3), (3,) the board pose (board to camera), mm.
+    beams:
+        Beams whose spots appear (their spot where they meet the board).
+    seed:
+        Seed of the image's noise.
+    """
+
+    R_cam_board: FloatArray
+    t_cam_board_mm: FloatArray
+    beams: tuple[Beam, ...] = ()
+    seed: int = 0
+
+
+def render_view(
+    camera: CameraModel, board: Board, view: View, settings: RenderSettings | None = None
+) -> tuple[NDArray[np.uint8], list[dict[str, Any]]]:
+    """Render one 8-bit image (H, W) and the truth of its spots.
+
+    Returns
+    -------
+    image, spots:
+        The image, and per beam ``{beam, point_mm (3,), pixel (2,)}``: the exact beam-board
+        intersection (mm, camera frame) and its projection (px).
+    """
+    import cv2
+
+    st = settings or RenderSettings()
+    rng = np.random.default_rng(view.seed)
+    maps = _maps_for(camera)
+    R = np.asarray(view.R_cam_board, dtype=np.float64)
+    t = np.asarray(view.t_cam_board_mm, dtype=np.float64)
+    n = R[:, 2]
+    denom = n[0] * maps.x + n[1] * maps.y + n[2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = float(n @ t) / denom
+    front = (s > 0) & np.isfinite(s)
+    s = np.where(front, s, 0.0)
+    # board coordinates of each supersample: R^T (s r - t)
+    X = s * maps.x - t[0]
+    Y = s * maps.y - t[1]
+    Z = s - t[2]
+    bu = R[0, 0] * X + R[1, 0] * Y + R[2, 0] * Z
+    bv = R[0, 1] * X + R[1, 1] * Y + R[2, 1] * Z
+    del X, Y, Z
+    sq = board.square_mm
+    x0, y0 = -sq, -sq
+    x1, y1 = board.cols * sq, board.rows * sq
+    m = st.margin_squares * sq
+    on_squares = front & (bu >= x0) & (bu < x1) & (bv >= y0) & (bv < y1)
+    on_board = front & (bu >= x0 - m) & (bu < x1 + m) & (bv >= y0 - m) & (bv < y1 + m)
+    parity = (np.floor(bu / sq).astype(np.int64) + np.floor(bv / sq).astype(np.int64)) & 1
+    albedo = np.where(parity == 0, st.black, st.white)
+    albedo = np.where(on_squares, albedo, st.margin_white)
+    # a textured background behind the board
+    ph = rng.uniform(0, 2 * np.pi, 2)
+    bg = st.background * (
+        1 + 0.25 * np.sin(23 * maps.x + 9 * maps.y + ph[0]) + 0.1 * np.sin(5 * maps.y + ph[1])
+    )
+    albedo = np.where(on_board, albedo, bg)
+    a = rng.normal(0, st.ambient_variation / 2, 2)
+    irr = 1.0 + a[0] * maps.x / 0.5 + a[1] * maps.y / 0.5
+    spots = []
+    h2, w2 = maps.x.shape
+    for beam in view.beams:
+        lz = beam.direction
+        denom_b = float(n @ lz)
+        if abs(denom_b) < 1e-9:
+            continue
+        k = float(n @ (t - beam.origin_mm)) / denom_b
+        hit = beam.origin_mm + k * lz
+        px = project_points(hit, camera)[0]
+        spots.append({"beam": beam.id, "point_mm": hit, "pixel": px})
+        # only a window around the spot needs the beam profile
+        reach_mm = 3.0 * st.spot_radius_mm
+        mm_per_px = hit[2] / camera.matrix[0, 0]
+        reach = int(SUPERSAMPLE * (reach_mm / mm_per_px / max(abs(n[2]), 0.2)) + 8)
+        cx, cy = (px + 0.5) * SUPERSAMPLE - 0.5
+        r0, r1 = max(0, int(cy) - reach), min(h2, int(cy) + reach + 1)
+        c0, c1 = max(0, int(cx) - reach), min(w2, int(cx) + reach + 1)
+        if r0 >= r1 or c0 >= c1:
+            continue
+        win = (slice(r0, r1), slice(c0, c1))
+        P = np.stack([s[win] * maps.x[win], s[win] * maps.y[win], s[win]], axis=-1) - hit
+        along = P @ lz
+        r2 = np.sum(P * P, axis=-1) - along**2
+        prof = st.spot_power * np.exp(-2.0 * r2 / st.spot_radius_mm**2)
+        speck = rng.gamma(1.0 / st.speckle**2, st.speckle**2, prof.shape) if st.speckle > 0 else 1.0
+        speck = cv2.GaussianBlur(np.asarray(speck, dtype=np.float64), (0, 0), 0.8)
+        irr_win = irr[win] + prof * speck * on_board[win]
+        irr[win] = irr_win
+    radiance = st.gain_dn * albedo * irr
+    h, w = h2 // SUPERSAMPLE, w2 // SUPERSAMPLE
+    img = radiance.reshape(h, SUPERSAMPLE, w, SUPERSAMPLE).mean(axis=(1, 3))
+    if st.blur_px > 0:
+        img = cv2.GaussianBlur(img, (0, 0), st.blur_px)
+    var = st.read_noise_dn**2 + st.shot_noise_dn_per_dn * np.maximum(img, 0)
+    img = img + rng.normal(0, 1, img.shape) * np.sqrt(var)
+    out = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    return out, spots
+
+
+# --- poses ---------------------------------------------------------------------------------
+
+
+def _fits_in_image(
+    camera: CameraModel,
+    board: Board,
+    R: FloatArray,
+    t: FloatArray,
+    margin_px: float,
+    st: RenderSettings,
+) -> bool:
+    outline = board.outline_mm(1.0 + st.margin_squares)
+    P = outline @ R.T + t
+    if np.any(P[:, 2] <= 50):
+        return False
+    px = project_points(P, camera)
+    w, h = camera.image_size
+    return bool(
+        np.all(px[:, 0] > margin_px)
+        and np.all(px[:, 0] < w - 1 - margin_px)
+        and np.all(px[:, 1] > margin_px)
+        and np.all(px[:, 1] < h - 1 - margin_px)
+    )
+
+
+def random_orientation(
+    rng: np.random.Generator, max_tilt_deg: float, max_spin_deg: float
+) -> FloatArray:
+    """A board orientation facing the camera, tilted up to ``max_tilt_deg`` about x and y."""
+    rx, ry = np.radians(rng.uniform(-max_tilt_deg, max_tilt_deg, 2))
+    rz = math.radians(rng.uniform(-max_spin_deg, max_spin_deg))
+    return _rotation(rx, ry, rz)
+
+
+def beam_poses(
+    camera: CameraModel,
+    board: Board,
+    beam: Beam,
+    depths_mm: Sequence[float] | NDArray[np.float64],
+    rng: np.random.Generator,
+    *,
+    max_tilt_deg: float = 25.0,
+    settings: RenderSettings | None = None,
+) -> list[tuple[FloatArray, FloatArray]]:
+    """Board poses (R, t) with ``beam``'s spot on the board, at the given depths (mm).
+
+    The spot lands anywhere on the printed squares (black, white, edges, corners), the board
+    is tilted at random and entirely in view. Raises :class:`OptionError` when the beam cannot
+    be seen at some depth.
+    """
+    st = settings or RenderSettings()
+    out = []
+    sq = board.square_mm
+    for z in depths_mm:
+        hit = beam.point_at_z(float(z))
+        for _attempt in range(400):
+            R = random_orientation(rng, max_tilt_deg, 15.0)
+            if float(R[:, 2] @ beam.direction) < 0.5:
+                continue
+            u = rng.uniform(-0.5 * sq, (board.cols - 0.5) * sq)
+            v = rng.uniform(-0.5 * sq, (board.rows - 0.5) * sq)
+            t = hit - R @ np.array([u, v, 0.0])
+            if _fits_in_image(camera, board, R, t, 8.0, st):
+                out.append((R, t))
+                break
+        else:
+            raise OptionError(
+                f"beam {beam.id} at depth {z:.0f} mm is outside the camera's view (or the board "
+                "cannot be placed around it): choose other depths or another rig"
+            )
+    return out
+
+
+def intrinsic_poses(
+    camera: CameraModel,
+    board: Board,
+    n: int,
+    rng: np.random.Generator,
+    settings: RenderSettings | None = None,
+) -> list[tuple[FloatArray, FloatArray]]:
+    """``n`` board poses for the camera calibration: close, tilted, spread over the image."""
+    st = settings or RenderSettings()
+    w, h = camera.image_size
+    f = camera.matrix[0, 0]
+    size_mm = max(board.cols + 1, board.rows + 1) * board.square_mm
+    # a depth at which the board spans about half the image width
+    z_ref = f * size_mm / (0.5 * w)
+    out: list[tuple[FloatArray, FloatArray]] = []
+    attempts = 0
+    while len(out) < n and attempts < 200 * max(n, 1):
+        attempts += 1
+        R = random_orientation(rng, 40.0, 30.0)
+        z = z_ref * rng.uniform(0.8, 1.4)
+        px = np.array([rng.uniform(0.1, 0.9) * w, rng.uniform(0.1, 0.9) * h])
+        ray = np.linalg.solve(camera.matrix, np.array([px[0], px[1], 1.0]))
+        centre_board = np.array(
+            [(board.cols - 1) * board.square_mm / 2, (board.rows - 1) * board.square_mm / 2, 0]
+        )
+        t = ray * z - R @ centre_board
+        if _fits_in_image(camera, board, R, t, 6.0, st):
+            out.append((R, t))
+    if len(out) < n:
+        raise OptionError(
+            "could not place the board for the camera-calibration views; use a smaller board"
+        )
+    return out
+
+
+# --- datasets ------------------------------------------------------------------------------
+
+
+@dataclass
+class DatasetSpec:
+    """What :func:`write_dataset` renders.
+
+    Attributes
+    ----------
+    rig:
+        The true beams (calibration frame = the camera's).
+    camera:
+        The true camera.
+    board:
+        The chessboard.
+    poses_per_beam:
+        Images per beam.
+    depth_mm, depth_range_mm:
+        Spot depths are spread evenly over ``depth_mm +- depth_range_mm / 2`` (jittered).
+    intrinsic_views:
+        Chessboard-only views in ``intrinsics/`` (0 for none).
+    camera_file:
+        Write ``camera.yaml`` with the true intrinsics.
+    seed:
+        Seed of everything random.
+    settings:
+        Appearance.
+    """
+
+    rig: Rig
+    camera: CameraModel
+    board: Board
+    poses_per_beam: int = 8
+    depth_mm: float = 1500.0
+    depth_range_mm: float = 500.0
+    intrinsic_views: int = 12
+    camera_file: bool = False
+    seed: int = 0
+    settings: RenderSettings = field(default_factory=RenderSettings)
+
+
+def _render_job(args: tuple[CameraModel, Board, View, RenderSettings, str]) -> list[dict[str, Any]]:
+    import cv2
+
+    cv2.setNumThreads(1)
+    camera, board, view, st, path = args
+    img, spots = render_view(camera, board, view, st)
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:  # pragma: no cover
+        raise OSError(f"cannot encode {path}")
+    Path(path).write_bytes(buf.tobytes())
+    return spots
+
+
+def _pose_entry(R: FloatArray, t: FloatArray) -> dict[str, Any]:
+    import cv2
+
+    r, _ = cv2.Rodrigues(R)
+    return {"rvec": np.asarray(r).ravel().tolist(), "t_cam_board_mm": np.asarray(t).tolist()}
+
+
+def write_dataset(
+    out_dir: str | Path,
+    spec: DatasetSpec,
+    *,
+    workers: int | None = None,
+    overwrite: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+    command: str | None = None,
+) -> dict[str, Any]:
+    """Render a dataset into ``out_dir`` (built in a temporary folder, then moved into place).
+
+    Returns a summary ``{images, beams, intrinsic_views, folder}``. Raises :class:`InputFileError`
+    when ``out_dir`` exists and is not empty (unless ``overwrite``), :class:`OptionError` when
+    the rig's beams cannot be seen at the asked depths.
+    """
+    import yaml
+
+    from ldvtool.io.calibration import build_document, dump_document
+
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputFileError(out, "exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        raise InputFileError(out, "folder exists and is not empty (use --force to replace it)")
+    parent = out.resolve().parent
+    if not parent.is_dir():
+        raise InputFileError(out, f"cannot write: folder {parent} does not exist")
+    rng = np.random.default_rng(spec.seed)
+    st = spec.settings
+    jobs: list[tuple[str, View]] = []
+    truth_images: list[dict[str, Any]] = []
+    if spec.intrinsic_views > 0:
+        for k, (R, t) in enumerate(
+            intrinsic_poses(spec.camera, spec.board, spec.intrinsic_views, rng, st)
+        ):
+            rel = f"intrinsics/view_{k:03d}.png"
+            jobs.append((rel, View(R, t, (), int(rng.integers(2**31)))))
+            truth_images.append({"file": rel, **_pose_entry(R, t)})
+    n = spec.poses_per_beam
+    for beam in spec.rig.beams:
+        base = np.linspace(-0.5, 0.5, n) if n > 1 else np.zeros(1)
+        jitter = rng.uniform(-0.25, 0.25, n) / max(n - 1, 1)
+        depths = spec.depth_mm + spec.depth_range_mm * (base + jitter)
+        for k, (R, t) in enumerate(
+            beam_poses(spec.camera, spec.board, beam, depths, rng, settings=st)
+        ):
+            rel = f"beam_{beam.id}/img_{k:03d}.png"
+            jobs.append((rel, View(R, t, (beam,), int(rng.integers(2**31)))))
+            truth_images.append({"file": rel, "beam": beam.id, **_pose_entry(R, t)})
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
+    try:
+        for rel, _ in jobs:
+            (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp / "truth").mkdir()
+        args = [(spec.camera, spec.board, v, st, str(tmp / rel)) for rel, v in jobs]
+        results = _run(args, workers, progress)
+        for entry, spots in zip(truth_images, results, strict=True):
+            if spots:
+                entry["spot_pixel"] = np.asarray(spots[0]["pixel"]).tolist()
+                entry["spot_point_mm"] = np.asarray(spots[0]["point_mm"]).tolist()
+        cam_section = spec.camera.section()
+        doc = build_document(spec.rig, None, command=command, replace={"camera": cam_section})
+        (tmp / "truth" / "rig.yaml").write_text(dump_document(doc), encoding="utf-8")
+        meta = {
+            "board": {
+                "cols": spec.board.cols,
+                "rows": spec.board.rows,
+                "square_mm": spec.board.square_mm,
+            },
+            "depth_mm": spec.depth_mm,
+            "depth_range_mm": spec.depth_range_mm,
+            "seed": spec.seed,
+            "settings": {k: float(v) for k, v in vars(st).items()},
+            "images": truth_images,
+        }
+        (tmp / "truth" / "images.yaml").write_text(
+            yaml.safe_dump(meta, sort_keys=False, width=100), encoding="utf-8"
+        )
+        if spec.camera_file:
+            (tmp / "camera.yaml").write_text(
+                yaml.safe_dump(
+                    {k: v for k, v in cam_section.items() if k != "source"}, sort_keys=False
+                ),
+                encoding="utf-8",
+            )
+        if out.exists():
+            shutil.rmtree(out)
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return {
+        "folder": str(out),
+        "images": len(jobs),
+        "beams": spec.rig.ids,
+        "intrinsic_views": spec.intrinsic_views,
+    }
+
+
+def _run(
+    args: list[Any], workers: int | None, progress: Callable[[int, int], None] | None
+) -> list[list[dict[str, Any]]]:
+    n = len(args)
+    nw = min(workers or os.cpu_count() or 1, n)
+    results: list[list[dict[str, Any]]] = [[] for _ in range(n)]
+    if nw <= 1:
+        for k, a in enumerate(args):
+            results[k] = _render_job(a)
+            if progress:
+                progress(k + 1, n)
+        return results
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    # spawn: forking a process that already runs OpenCV's threads can deadlock the children
+    ctx = multiprocessing.get_context("spawn")
+    from ldvtool.calibration.dataset import single_threaded_children
+
+    with single_threaded_children(), ProcessPoolExecutor(max_workers=nw, mp_context=ctx) as pool:
+        futs = {pool.submit(_render_job, a): k for k, a in enumerate(args)}
+        for done, fut in enumerate(as_completed(futs), start=1):
+            results[futs[fut]] = fut.result()
+            if progress:
+                progress(done, n)
+    return results

@@ -1,0 +1,322 @@
+"""``ldvtool calibrate``: camera intrinsics and every beam's line from chessboard images."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from ldvtool.cli.common import JsonOption, Output, QuietOption, fmt_vec, handle_errors
+
+
+def run_dict(run: Any, rig: Any, report: Any) -> dict[str, Any]:
+    """The ``--json`` form of a calibration run."""
+    cam = run.camera
+    out: dict[str, Any] = {
+        "dataset": str(run.layout.root),
+        "board": {"cols": run.board.cols, "rows": run.board.rows, "square_mm": run.board.square_mm},
+        "camera": cam.section(),
+        "intrinsics": None,
+        "beams": [],
+        "images": [],
+        "problems": [{"image": n, "problem": p} for n, p in run.problems()],
+        "warnings": list(run.warnings),
+        "can_sense_6dof": None if report is None else bool(report.can_sense_6dof),
+        "condition_number": None if report is None else report.condition_number,
+    }
+    if run.intrinsics is not None:
+        intr = run.intrinsics
+        out["intrinsics"] = {
+            "rms_px": cam.rms_px,
+            "views_used": int(intr.used.sum()),
+            "views": [
+                {"image": n, "used": bool(u), "rms_px": float(e)}
+                for n, u, e in zip(intr.view_names, intr.used, intr.view_rms_px, strict=True)
+            ],
+            "rejected": intr.rejected,
+            "std_devs": intr.std_devs,
+        }
+    for bid, bc in run.beams.items():
+        entry = {"id": bid, "stored_fit": bc.chosen, "robust": bc.fit_dict(bc.robust)}
+        entry["paper"] = bc.fit_dict(bc.paper) if bc.paper is not None else None
+        if bc.paper is not None:
+            entry["angle_robust_paper_deg"] = _angle(bc.robust.direction, bc.paper.direction)
+        entry["covariance"] = bc.fit.covariance.tolist()
+        out["beams"].append(entry)
+    for r in run.beam_images:
+        item: dict[str, Any] = {"image": r.name, "beam": r.beam, "problem": r.problem}
+        if r.pose is not None:
+            item["pose"] = r.pose.to_dict()
+        if r.spot is not None:
+            item["spot"] = r.spot
+        if r.point_mm is not None:
+            item["point_mm"] = r.point_mm.tolist()
+            bc = run.beams.get(r.beam)
+            if bc is not None and r.name in bc.images:
+                k = bc.images.index(r.name)
+                item["distance_mm"] = float(bc.fit.distances_mm[k])
+                item["used"] = bool(bc.fit.inliers[k])
+        out["images"].append(item)
+    if rig is not None:
+        out["rig"] = [
+            {"id": b.id, "origin": b.origin_mm.tolist(), "direction": b.direction.tolist()}
+            for b in rig.beams
+        ]
+    return out
+
+
+def _angle(a: Any, b: Any) -> float:
+    from ldvtool.calibration.geometry import angle_between_deg
+
+    return angle_between_deg(a, b)
+
+
+def print_run(out: Output, run: Any) -> None:
+    """Rich tables: the camera, skipped images, and per beam the two fits' statistics."""
+    from rich.table import Table
+
+    cam = run.camera
+    K = cam.matrix
+    out.print(
+        f"camera: {cam.image_size[0]}x{cam.image_size[1]} px, fx {K[0, 0]:.1f} fy {K[1, 1]:.1f} "
+        f"cx {K[0, 2]:.1f} cy {K[1, 2]:.1f} px, "
+        f"k1 {cam.distortion[0]:.4f} k2 {cam.distortion[1]:.4f}"
+        f"  ({cam.source})"
+    )
+    if run.intrinsics is not None:
+        intr = run.intrinsics
+        sd = intr.std_devs
+        out.print(
+            f"intrinsics: {int(intr.used.sum())} of {len(intr.used)} views used, RMS reprojection "
+            f"error {cam.rms_px:.3f} px; 1-sigma fx {sd.get('fx', math.nan):.2f} px, "
+            f"cx {sd.get('cx', math.nan):.2f} px, cy {sd.get('cy', math.nan):.2f} px"
+        )
+        for name, why in intr.rejected.items():
+            out.warn(f"{name}: view rejected: {why}")
+    problems = run.problems()
+    if problems:
+        t = Table(title=f"Images skipped ({len(problems)})", title_justify="left")
+        t.add_column("image")
+        t.add_column("problem")
+        for name, why in problems:
+            t.add_row(name, why)
+        out.print(t)
+    if not run.beams:
+        return
+    t = Table(title="Beams (stored fit; last column: angle to the other fit)", title_justify="left")
+    for col in (
+        "beam",
+        "spots used/all",
+        "RMS mm",
+        "max mm",
+        "span mm",
+        "z mm",
+        "sigma dir deg",
+        "sigma pos mm",
+        "other fit deg",
+    ):
+        t.add_column(col, justify="left" if col == "z mm" else "right", overflow="fold")
+    for bid, bc in run.beams.items():
+        f = bc.fit
+        z_mid = float(sum(f.z_range_mm) / 2)
+        other = bc.paper if bc.chosen == "robust" else bc.robust
+        t.add_row(
+            str(bid),
+            f"{f.n_used}/{len(bc.images)}",
+            f"{f.rms_mm:.3f}",
+            f"{f.max_mm:.3f}",
+            f"{f.span_mm:.0f}",
+            f"{f.z_range_mm[0]:.0f}-{f.z_range_mm[1]:.0f}",
+            f"{f.direction_sigma_deg:.4f}",
+            f"{f.position_sigma_mm(z_mid):.3f}",
+            "-" if other is None else f"{_angle(other.direction, f.direction):.4f}",
+        )
+    out.print(t)
+
+
+def _parse_workers(workers: int | None) -> int | None:
+    from ldvtool.errors import OptionError
+
+    if workers is not None and workers < 1:
+        raise OptionError(f"--workers must be at least 1, got {workers}")
+    return workers
+
+
+@handle_errors
+def calibrate(
+    dataset: Annotated[
+        Path,
+        typer.Argument(
+            help="Dataset folder: beam_ID/ image folders, and camera.yaml or intrinsics/.",
+            show_default=False,
+        ),
+    ],
+    board: Annotated[
+        str,
+        typer.Option(
+            "--board",
+            help="Chessboard inner corners COLSxROWS (OpenCV's pattern size), e.g. 9x6.",
+            show_default=False,
+        ),
+    ],
+    square: Annotated[
+        float, typer.Option("--square", help="Side of a chessboard square, mm.", show_default=False)
+    ],
+    output: Annotated[
+        Path,
+        typer.Option(
+            "--output",
+            "-o",
+            help="Calibration file to write (rig.yaml). If it exists, its beams and camera are "
+            "replaced and every other section is kept.",
+            dir_okay=False,
+            show_default=False,
+        ),
+    ],
+    intrinsics: Annotated[
+        Path | None,
+        typer.Option(
+            "--intrinsics",
+            help="Camera intrinsics file (ldvtool, OpenCV FileStorage YAML/XML or ROS "
+            "camera_info); "
+            "default: DATASET/camera.yaml, else a calibration from DATASET/intrinsics/.",
+            dir_okay=False,
+        ),
+    ] = None,
+    report: Annotated[
+        Path | None,
+        typer.Option(
+            "--report",
+            help="Write a figure (PNG or PDF): residuals, beams, board poses.",
+            dir_okay=False,
+        ),
+    ] = None,
+    fit: Annotated[
+        str,
+        typer.Option(
+            "--fit",
+            help="Line fit stored in the file: robust (total least squares with outlier "
+            "rejection) or paper (Sec. 3.3).",
+        ),
+    ] = "robust",
+    workers: Annotated[
+        int | None,
+        typer.Option("--workers", help="Processes for image detection (default: all CPUs)."),
+    ] = None,
+    json_out: JsonOption = False,
+    quiet: QuietOption = False,
+) -> None:
+    """Calibrate the camera and every beam's line (o_i, l_i) from chessboard images (Sec. 3.3).
+
+    Each image of DATASET/beam_ID/ shows the chessboard with beam ID's laser spot on it. The
+    board's pose comes from its corners (planar PnP), the spot's sub-pixel centre from a model of
+    the board's pattern under it, the spot's 3-D point from the camera ray meeting the board plane
+    (Eq. 15); each beam's line is then fitted to its points by total least squares with outlier
+    rejection (and, for comparison, by the paper's fit). Units: mm, camera frame. Images that
+    cannot be used are listed and skipped; nothing is written unless every beam is fitted.
+    """
+    from ldvtool.calibration.board import parse_board
+    from ldvtool.core.conditions import analyse_rig
+    from ldvtool.io.calibration import load_calibration, save_calibration
+
+    b = parse_board(board, square)
+    nw = _parse_workers(workers)
+    out = Output(json_out, quiet)
+    from ldvtool.errors import InputFileError
+
+    for target in (output, report):
+        if target is not None and not target.resolve().parent.is_dir():
+            raise InputFileError(target, f"cannot write: folder {target.parent} does not exist")
+    base = None
+    if output.exists():
+        base = load_calibration(output, min_beams=1)  # refuse to overwrite a broken file
+    run = _run_with_progress(out, dataset, b, intrinsics, fit, nw)
+    print_run(out, run)
+    for w in run.warnings:
+        out.warn(w)
+    run.raise_for_errors()
+    rig = run.rig(base.rig if base is not None else None)
+    if base is not None:
+        dropped = sorted(set(base.rig.ids) - set(rig.ids))
+        if dropped:
+            out.warn(
+                f"{output}: beams {', '.join(map(str, dropped))} were in the old file but not in "
+                "the dataset; they are dropped"
+            )
+    rep = analyse_rig(rig)
+    if not rep.can_sense_6dof:
+        failed = ", ".join(rep.failed_conditions()) or "the beams are degenerate"
+        out.warn(f"this rig cannot sense 6 DOF: rank(A) = {rep.rank} < 6 (failed: {failed})")
+    elif rep.failed_conditions():
+        out.warn(
+            "rank(A) is 6 only through small deviations from a degenerate layout "
+            f"({', '.join(rep.failed_conditions())}); expect poor conditioning"
+        )
+    details = {
+        "calibrate": {
+            "dataset": str(dataset),
+            "board": str(b),
+            "square_mm": b.square_mm,
+            "fit": fit,
+            "images_used": sum(bc.fit.n_used for bc in run.beams.values()),
+            "images_skipped": len(run.problems()),
+        }
+    }
+    if report is not None:
+        from ldvtool.plots.calibration import plot_calibration_report
+
+        plot_calibration_report(run, rig, report)
+    save_calibration(
+        output,
+        rig,
+        base.document if base is not None else None,
+        details=details,
+        replace={"camera": run.camera.section()},
+    )
+    kappa = rep.condition_number
+    out.print(
+        f"wrote {output}: {rig.n_beams} beams, camera {run.camera.image_size[0]}x"
+        f"{run.camera.image_size[1]}; kappa(A(c)) = {kappa:.1f} at "
+        f"c = {fmt_vec(rig.origin_mm, 1)} mm" + ("" if report is None else f"; report {report}")
+    )
+    out.emit_json(run_dict(run, rig, rep))
+
+
+def _run_with_progress(
+    out: Output, dataset: Path, board: Any, intrinsics: Path | None, fit: str, workers: int | None
+) -> Any:
+    from ldvtool.calibration.pipeline import calibrate_dataset
+
+    if not out.progress_enabled:
+        return calibrate_dataset(
+            dataset, board, intrinsics_file=intrinsics, fit=fit, workers=workers
+        )
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeRemainingColumn,
+    )
+
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=out.err,
+        transient=True,
+    ) as bar:
+        tasks: dict[str, Any] = {}
+
+        def progress(stage: str, done: int, total: int) -> None:
+            if stage not in tasks:
+                label = "camera views" if stage == "intrinsics" else "beam images"
+                tasks[stage] = bar.add_task(label, total=total)
+            bar.update(tasks[stage], completed=done)
+
+        return calibrate_dataset(
+            dataset, board, intrinsics_file=intrinsics, fit=fit, workers=workers, progress=progress
+        )

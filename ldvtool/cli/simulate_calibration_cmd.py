@@ -1,0 +1,169 @@
+"""``ldvtool simulate calibration``: a synthetic calibration dataset with its ground truth."""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from ldvtool.cli.common import JsonOption, Output, QuietOption, handle_errors
+
+
+def _size(text: str) -> tuple[int, int]:
+    from ldvtool.errors import OptionError
+
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text or "")
+    if not m or int(m.group(1)) < 64 or int(m.group(2)) < 64:
+        raise OptionError(f"--size must be WIDTHxHEIGHT in pixels (at least 64x64), got {text!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+@handle_errors
+def calibration(
+    output: Annotated[
+        Path,
+        typer.Option(
+            "--output",
+            "-o",
+            help="Dataset folder to create (must not exist or be empty).",
+            file_okay=False,
+        ),
+    ],
+    calibration_file: Annotated[
+        Path | None,
+        typer.Option(
+            "--calibration",
+            "-c",
+            help="Calibration file whose beams are rendered; default: the bundled example rig.",
+            dir_okay=False,
+        ),
+    ] = None,
+    board: Annotated[
+        str, typer.Option("--board", help="Chessboard inner corners COLSxROWS.")
+    ] = "9x6",
+    square: Annotated[float, typer.Option("--square", help="Square side, mm.")] = 30.0,
+    size: Annotated[str, typer.Option("--size", help="Image size WIDTHxHEIGHT, px.")] = "1280x1024",
+    poses: Annotated[int, typer.Option("--poses", help="Images (board poses) per beam.")] = 8,
+    depth: Annotated[
+        float, typer.Option("--depth", help="Centre of the spots' depth range (z), mm.")
+    ] = 1500.0,
+    depth_range: Annotated[
+        float, typer.Option("--depth-range", help="Depth range covered by each beam's spots, mm.")
+    ] = 500.0,
+    intrinsic_views: Annotated[
+        int,
+        typer.Option("--intrinsic-views", help="Chessboard-only views in intrinsics/ (0: none)."),
+    ] = 12,
+    camera_file: Annotated[
+        bool,
+        typer.Option(
+            "--camera-file/--no-camera-file",
+            help="Also write DATASET/camera.yaml with the true intrinsics.",
+        ),
+    ] = False,
+    noise: Annotated[
+        float, typer.Option("--noise", help="Read noise, DN (1 sigma), on 8-bit images.")
+    ] = 1.5,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of everything random.")] = 0,
+    workers: Annotated[
+        int | None, typer.Option("--workers", help="Processes for rendering.")
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace an existing dataset folder.")
+    ] = False,
+    json_out: JsonOption = False,
+    quiet: QuietOption = False,
+) -> None:
+    """Render a calibration dataset (DATASET/beam_ID/, intrinsics/, truth/) from known beams.
+
+    A camera with lens distortion views a chessboard at random poses; for each beam of the rig,
+    --poses images put the board across the beam at depths spread over --depth +- --depth-range/2
+    mm, with the laser spot where the beam meets it (Gaussian profile, saturating core, speckle),
+    then blur, sensor noise and 8-bit quantisation. truth/rig.yaml holds the true beams and camera,
+    truth/images.yaml every board pose and spot. `ldvtool calibrate` reads the result.
+    """
+    from ldvtool.calibration.board import parse_board
+    from ldvtool.calibration.render import (
+        DatasetSpec,
+        RenderSettings,
+        default_camera,
+    )
+    from ldvtool.errors import OptionError
+    from ldvtool.io.calibration import load_calibration
+    from ldvtool.io.examples import example_rig_path
+
+    b = parse_board(board, square)
+    wh = _size(size)
+    if poses < 2:
+        raise OptionError(f"--poses must be at least 2 (a line needs two points), got {poses}")
+    if intrinsic_views < 0 or (0 < intrinsic_views < 3):
+        raise OptionError(f"--intrinsic-views must be 0 or at least 3, got {intrinsic_views}")
+    for name, value in (("--depth", depth), ("--depth-range", depth_range)):
+        if not (math.isfinite(value) and value >= 0) or (name == "--depth" and value <= 0):
+            raise OptionError(f"{name} must be a positive number of mm, got {value}")
+    if depth_range >= 2 * depth:
+        raise OptionError(
+            f"--depth-range {depth_range} mm reaches behind the camera (--depth {depth} mm)"
+        )
+    if not (math.isfinite(noise) and noise >= 0):
+        raise OptionError(f"--noise must be a non-negative number of DN, got {noise}")
+    if workers is not None and workers < 1:
+        raise OptionError(f"--workers must be at least 1, got {workers}")
+    if intrinsic_views == 0 and not camera_file:
+        camera_file = True  # a dataset needs intrinsics from somewhere
+    rig_path = calibration_file or example_rig_path()
+    rig = load_calibration(rig_path, min_beams=1).rig
+    settings = RenderSettings(read_noise_dn=noise, shot_noise_dn_per_dn=0.05 * (noise / 1.5) ** 2)
+    spec = DatasetSpec(
+        rig=rig,
+        camera=default_camera(wh),
+        board=b,
+        poses_per_beam=poses,
+        depth_mm=depth,
+        depth_range_mm=depth_range,
+        intrinsic_views=intrinsic_views,
+        camera_file=camera_file,
+        seed=seed,
+        settings=settings,
+    )
+    out = Output(json_out, quiet)
+    summary = _render(out, output, spec, workers, force)
+    out.print(
+        f"wrote {output}: {summary['images']} images ({intrinsic_views} camera views, "
+        f"{poses} per beam for beams {', '.join(map(str, rig.ids))}), truth in {output / 'truth'}"
+    )
+    out.emit_json({**summary, "rig": str(rig_path), "truth": str(output / "truth" / "rig.yaml")})
+
+
+def _render(
+    out: Output, output: Path, spec: Any, workers: int | None, force: bool
+) -> dict[str, Any]:
+    from ldvtool.calibration.render import write_dataset
+
+    if not out.progress_enabled:
+        return write_dataset(output, spec, workers=workers, overwrite=force)
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeRemainingColumn,
+    )
+
+    with Progress(
+        TextColumn("rendering"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=out.err,
+        transient=True,
+    ) as bar:
+        task = bar.add_task("render", total=None)
+
+        def progress(done: int, total: int) -> None:
+            bar.update(task, completed=done, total=total)
+
+        return write_dataset(output, spec, workers=workers, overwrite=force, progress=progress)

@@ -1,0 +1,296 @@
+"""``ldvtool simulate calibration`` then ``ldvtool calibrate``: truth recovered, bad input
+refused."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from ldvtool.calibration.geometry import angle_between_deg
+from ldvtool.cli.main import app
+from ldvtool.io.calibration import load_calibration
+
+runner = CliRunner()
+
+
+def _run(*args: str):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def _errors(result) -> list[str]:
+    return [ln for ln in result.output.splitlines() if ln.startswith("error:")]
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("sim") / "ds"
+    r = _run(
+        "simulate",
+        "calibration",
+        "-o",
+        out,
+        "--size",
+        "640x512",
+        "--poses",
+        "4",
+        "--intrinsic-views",
+        "8",
+        "--camera-file",
+        "--seed",
+        "3",
+        "--workers",
+        "1",
+    )
+    assert r.exit_code == 0, r.output
+    return out
+
+
+@pytest.fixture
+def small(dataset: Path, tmp_path: Path) -> Path:
+    """Two beams and camera.yaml: quick to calibrate, for the bad-input cases."""
+    d = tmp_path / "small"
+    d.mkdir()
+    shutil.copy(dataset / "camera.yaml", d / "camera.yaml")
+    for b in ("beam_1", "beam_2"):
+        shutil.copytree(dataset / b, d / b)
+    return d
+
+
+def test_simulated_dataset_layout(dataset: Path) -> None:
+    assert sorted(p.name for p in dataset.iterdir()) == [
+        "beam_1",
+        "beam_2",
+        "beam_3",
+        "beam_4",
+        "beam_5",
+        "beam_6",
+        "camera.yaml",
+        "intrinsics",
+        "truth",
+    ]
+    truth = load_calibration(dataset / "truth" / "rig.yaml")
+    assert truth.rig.n_beams == 6 and truth.camera is not None
+    images = yaml.safe_load((dataset / "truth" / "images.yaml").read_text())["images"]
+    assert len(images) == 8 + 24
+    assert all("spot_pixel" in i for i in images if "beam" in i)
+
+
+def test_calibrate_recovers_the_true_beams(dataset: Path, tmp_path: Path) -> None:
+    out = tmp_path / "rig.yaml"
+    report = tmp_path / "report.png"
+    r = _run(
+        "calibrate",
+        dataset,
+        "--board",
+        "9x6",
+        "--square",
+        "30",
+        "-o",
+        out,
+        "--report",
+        report,
+        "--json",
+    )
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.stdout)
+    truth = load_calibration(dataset / "truth" / "rig.yaml").rig
+    cal = load_calibration(out)
+    assert report.stat().st_size > 10000
+    assert cal.camera is not None and cal.camera["image_size"] == [640, 512]
+    for entry in res["beams"]:
+        t = truth.beams[truth.index_of(entry["id"])]
+        for fit in ("robust", "paper"):
+            f = entry[fit]
+            ang = angle_between_deg(f["direction"], t.direction)
+            assert ang < 5 * f["direction_sigma_deg"] + 0.02, (entry["id"], fit, ang)
+            z = f["position_sigma_at_z_mm"]
+            p_true = t.point_at_z(z)
+            d = np.asarray(f["direction"])
+            p_fit = np.asarray(f["origin_mm"]) + z / d[2] * d
+            assert np.linalg.norm((p_fit - p_true)[:2]) < 5 * f["position_sigma_mm"] + 0.1
+        b = cal.rig.beams[cal.rig.index_of(entry["id"])]
+        assert b.extra["fit"]["method"] == "robust"
+        assert b.extra["fit"]["points_used"] + b.extra["fit"]["points_rejected"] <= 4
+        assert np.asarray(b.extra["covariance"]).shape == (6, 6)
+    assert res["can_sense_6dof"] is True
+    r2 = _run("inspect", "-c", out)
+    assert r2.exit_code == 0, r2.output
+
+
+def test_intrinsics_from_the_images_and_from_a_file(
+    small: Path, dataset: Path, tmp_path: Path
+) -> None:
+    cam_file = tmp_path / "cam.yaml"
+    shutil.move(small / "camera.yaml", cam_file)
+    shutil.copytree(dataset / "intrinsics", small / "intrinsics")
+    out = tmp_path / "rig.yaml"
+    r = _run(
+        "calibrate",
+        small,
+        "--board",
+        "9x6",
+        "--square",
+        "30",
+        "-o",
+        out,
+        "--json",
+        "--workers",
+        "1",
+    )
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.stdout)
+    assert res["intrinsics"]["views_used"] >= 7
+    K = np.asarray(res["camera"]["matrix"])
+    K_true = np.asarray(yaml.safe_load(cam_file.read_text())["matrix"])
+    assert abs(K[0, 0] / K_true[0, 0] - 1) < 0.01
+    shutil.rmtree(small / "intrinsics")
+    r = _run(
+        "calibrate",
+        small,
+        "--board",
+        "9x6",
+        "--square",
+        "30",
+        "-o",
+        out,
+        "--intrinsics",
+        cam_file,
+        "--workers",
+        "1",
+    )
+    assert r.exit_code == 0, r.output
+    r = _run(
+        "calibrate",
+        small,
+        "--board",
+        "9x6",
+        "--square",
+        "30",
+        "-o",
+        tmp_path / "x.yaml",
+        "--workers",
+        "1",
+    )
+    assert r.exit_code == 1 and len(_errors(r)) == 1 and "no camera intrinsics" in r.output
+
+
+def test_existing_file_keeps_its_other_sections(small: Path, dataset: Path, tmp_path: Path) -> None:
+    out = tmp_path / "rig.yaml"
+    doc = yaml.safe_load((dataset / "truth" / "rig.yaml").read_text())
+    doc["origin"] = [10.0, -20.0, 900.0]
+    doc["acquisition"] = {"mode": "time-division", "slot_rate_hz": 250.0}
+    doc["beams"][0]["scan"] = [0.5, -0.25]
+    doc["camera"] = {
+        "image_size": [10, 10],
+        "matrix": [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
+        "distortion": [0, 0, 0, 0],
+    }
+    out.write_text(yaml.safe_dump(doc, sort_keys=False))
+    r = _run("calibrate", small, "--board", "9x6", "--square", "30", "-o", out, "--workers", "1")
+    assert r.exit_code == 0, r.output
+    cal = load_calibration(out, min_beams=1)
+    assert cal.document["acquisition"] == doc["acquisition"]
+    assert cal.document["origin"] == doc["origin"]
+    assert cal.rig.ids == [1, 2]
+    assert cal.rig.beams[0].extra["scan"] == [0.5, -0.25]
+    assert cal.camera is not None and cal.camera["image_size"] == [640, 512]
+    assert cal.document["provenance"]["history"]
+    assert "were in the old file but not in the dataset" in r.output
+
+
+def _corrupt(p: Path) -> None:
+    p.write_bytes(p.read_bytes()[:300])
+
+
+@pytest.mark.parametrize(
+    ("case", "message"),
+    [
+        ("empty beam folder", "empty beam folder"),
+        ("wrong board", "the image shows a 9x6 board: check --board"),
+        ("too few images", "1 usable image(s) of 4, at least 2 needed"),
+        ("unknown intrinsics", "unknown intrinsics file"),
+        ("not a dataset", "no beam_<id> folders"),
+        ("broken existing output", "not valid YAML"),
+    ],
+)
+def test_bad_input_is_one_error_and_nothing_written(
+    small: Path, tmp_path: Path, case: str, message: str
+) -> None:
+    out = tmp_path / "rig.yaml"
+    args = ["--board", "9x6", "--square", "30", "-o", out, "--workers", "1"]
+    dataset = small
+    if case == "empty beam folder":
+        (small / "beam_7").mkdir()
+    elif case == "wrong board":
+        args[1] = "8x6"
+    elif case == "too few images":
+        for name in ("img_000.png", "img_001.png", "img_002.png"):
+            _corrupt(small / "beam_2" / name)
+    elif case == "unknown intrinsics":
+        (small / "camera.yaml").write_text("hello: world\n")
+    elif case == "not a dataset":
+        dataset = small / "beam_1"
+    elif case == "broken existing output":
+        out.write_text("format: [unclosed\n")
+    before = out.read_bytes() if out.exists() else None
+    r = _run("calibrate", dataset, *args)
+    assert r.exit_code == 1, r.output
+    errs = _errors(r)
+    assert len(errs) == 1 and message in errs[0], r.output
+    assert "Traceback" not in r.output
+    assert (out.read_bytes() if out.exists() else None) == before
+    assert not list(tmp_path.glob(".rig.yaml.*"))
+
+
+def test_bad_images_are_listed_and_skipped(small: Path, tmp_path: Path) -> None:
+    _corrupt(small / "beam_1" / "img_003.png")
+    (small / "beam_2" / "notes.txt").write_text("board moved by hand\n")
+    out = tmp_path / "rig.yaml"
+    r = _run(
+        "calibrate",
+        small,
+        "--board",
+        "9x6",
+        "--square",
+        "30",
+        "-o",
+        out,
+        "--json",
+        "--workers",
+        "1",
+    )
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.stdout)
+    problems = {p["image"]: p["problem"] for p in res["problems"]}
+    assert "cannot decode" in problems["beam_1/img_003.png"]
+    assert "not an image file" in problems["beam_2/notes.txt"]
+    assert [b["robust"]["points_used"] + b["robust"]["points_rejected"] for b in res["beams"]] == [
+        3,
+        4,
+    ]
+    assert "rank(A)" in r.output  # two beams cannot sense 6 DOF: warned, still written
+    assert out.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--board", "9by6", "--square", "30"], "--board must be COLSxROWS"),
+        (["--board", "9x6", "--square", "-1"], "--square must be a positive"),
+        (["--board", "9x6", "--square", "30", "--fit", "best"], "--fit must be one of"),
+    ],
+)
+def test_bad_options(small: Path, tmp_path: Path, args: list[str], message: str) -> None:
+    r = _run("calibrate", small, *args, "-o", tmp_path / "r.yaml")
+    assert r.exit_code == 1 and message in _errors(r)[0]
+
+
+def test_simulate_refuses_to_overwrite(dataset: Path) -> None:
+    r = _run("simulate", "calibration", "-o", dataset, "--poses", "2")
+    assert r.exit_code == 1 and "not empty" in _errors(r)[0]
