@@ -363,12 +363,16 @@ def _kernels() -> dict[str, Any]:
                 for i in range(n):
                     kk += kg[i] * u[i]
                 cc = kk + 1.0 / st_S[k]
-                # Lam - h u^T - u h^T + cc h h^T (h is zero past the first six states)
-                for i in range(n):
-                    hi = h[i] if i < 6 else 0.0
-                    for j in range(i, n):
-                        hj = h[j] if j < 6 else 0.0
-                        v = Lam[i, j] - hi * u[j] - u[i] * hj + cc * hi * hj
+                # Lam - h u^T - u h^T + cc h h^T; h is zero past the first six states, so only
+                # the first six rows and columns change
+                for i in range(6):
+                    hi = h[i]
+                    for j in range(i, 6):
+                        v = Lam[i, j] - hi * u[j] - u[i] * h[j] + cc * hi * h[j]
+                        Lam[i, j] = v
+                        Lam[j, i] = v
+                    for j in range(6, n):
+                        v = Lam[i, j] - hi * u[j]
                         Lam[i, j] = v
                         Lam[j, i] = v
             if k < n_out:
