@@ -16,6 +16,7 @@ from ldvtool.cli import (
     replay_cmd,
     simulate_calibration_cmd,
     simulate_cmd,
+    track_cmd,
 )
 
 app = typer.Typer(
@@ -55,6 +56,8 @@ app.command("replay")(replay_cmd.replay)
 app.add_typer(simulate_cmd.simulate_app, name="simulate")
 simulate_cmd.simulate_app.command("calibration")(simulate_calibration_cmd.calibration)
 app.command("calibrate")(calibrate_cmd.calibrate)
+app.command("track")(track_cmd.track)
+simulate_cmd.simulate_app.command("frames")(track_cmd.frames)
 
 
 def main() -> None:

@@ -1,0 +1,209 @@
+"""Chessboard tracking in a frame sequence: the board's pose in every frame (reference motion).
+
+The same detector and planar PnP as ``calibrate`` (:mod:`ldvtool.calibration.board`), in the
+calibration camera's frame, so the poses are in the frame the beams are stored in. Frames come
+from a folder of numbered images (sorted by the number in the name) or a video file.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ldvtool.calibration.board import Board, board_pose, detect_corners
+from ldvtool.calibration.camera import CameraModel
+from ldvtool.calibration.dataset import IMAGE_EXTENSIONS, read_image
+from ldvtool.errors import InputFileError
+
+FloatArray = NDArray[np.float64]
+
+VIDEO_EXTENSIONS = (".avi", ".mp4", ".mov", ".mkv", ".m4v", ".mpg", ".mpeg", ".wmv")
+
+
+def _number_key(path: Path) -> tuple[int, str]:
+    nums = re.findall(r"\d+", path.stem)
+    return (int(nums[-1]) if nums else -1, path.name)
+
+
+def frame_paths(folder: Path) -> list[Path]:
+    """The image files of a frame folder, in frame order (the last number in each name)."""
+    files = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS]
+    return sorted(files, key=_number_key)
+
+
+def count_frames(source: str | Path) -> int:
+    """How many frames ``source`` (a folder of images or a video) has, for progress bars."""
+    p = Path(source)
+    if p.is_dir():
+        return len(frame_paths(p))
+    import cv2
+
+    cap = cv2.VideoCapture(str(p))
+    try:
+        return max(int(cap.get(cv2.CAP_PROP_FRAME_COUNT)), 0)
+    finally:
+        cap.release()
+
+
+def iter_frames(source: str | Path) -> Iterator[tuple[int, NDArray[np.uint8] | None, str]]:
+    """Yield ``(frame index, 8-bit grey image or None, problem)`` for every frame.
+
+    A frame that cannot be read gives ``None`` and the reason (it is reported, not fatal).
+
+    Raises
+    ------
+    InputFileError
+        ``source`` does not exist, is an empty folder, or is a video that cannot be opened.
+    """
+    p = Path(source)
+    if not p.exists():
+        raise InputFileError(p, "no such file or folder")
+    if p.is_dir():
+        paths = frame_paths(p)
+        if not paths:
+            raise InputFileError(p, "no image files in the folder (.png, .jpg, .tif, .bmp, ...)")
+        for k, path in enumerate(paths):
+            try:
+                _, g8, _ = read_image(path)
+            except InputFileError as exc:
+                yield k, None, exc.detail
+                continue
+            yield k, g8, ""
+        return
+    import cv2
+
+    cap = cv2.VideoCapture(str(p))
+    if not cap.isOpened():
+        cap.release()
+        raise InputFileError(p, "cannot open the video (unknown format, corrupt, or no codec)")
+    try:
+        k = 0
+        while True:
+            ok, img = cap.read()
+            if not ok:
+                break
+            gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
+            yield k, np.asarray(gray, dtype=np.uint8), ""
+            k += 1
+        if k == 0:
+            raise InputFileError(p, "the video has no frame that can be decoded")
+    finally:
+        cap.release()
+
+
+@dataclass
+class TrackResult:
+    """Board poses over a frame sequence.
+
+    Attributes
+    ----------
+    poses:
+        (K, 4, 4) board-to-camera poses, mm; NaN for frames without a board.
+    rms_px:
+        (K,) RMS reprojection error of each pose, px (NaN without a board).
+    problems:
+        ``(frame index, reason)`` for frames without a pose.
+    ambiguous:
+        Frames whose planar pose was ambiguous (the better of the two solutions is used).
+    """
+
+    poses: FloatArray
+    rms_px: FloatArray
+    problems: list[tuple[int, str]] = field(default_factory=list)
+    ambiguous: list[int] = field(default_factory=list)
+
+
+def _pose_of(args: tuple[NDArray[np.uint8], Board, CameraModel]) -> tuple[Any, ...]:
+    gray, board, camera = args
+    det = detect_corners(gray, board)
+    if det is None:
+        return (None, "no chessboard found")
+    try:
+        pose = board_pose(det.corners_px, board, camera)
+    except ValueError as exc:
+        return (None, str(exc))
+    G = np.eye(4)
+    G[:3, :3] = pose.R_cam_board
+    G[:3, 3] = pose.t_cam_board_mm
+    return (G, pose.rms_px, pose.ambiguous)
+
+
+def track_board(
+    source: str | Path,
+    board: Board,
+    camera: CameraModel,
+    workers: int = 1,
+    progress: Any = None,
+) -> TrackResult:
+    """The board's pose in every frame of ``source`` (see the module docstring).
+
+    Parameters
+    ----------
+    source:
+        A folder of numbered images or a video file.
+    board:
+        The chessboard (inner corners, square size in mm).
+    camera:
+        The calibration camera's intrinsics.
+    workers:
+        Processes for detection (1: in this process).
+    progress:
+        Optional callable ``progress(frames_done)``.
+    """
+    frames = iter_frames(source)
+    poses: list[FloatArray] = []
+    rms: list[float] = []
+    problems: list[tuple[int, str]] = []
+    ambiguous: list[int] = []
+
+    def record(k: int, res: tuple[Any, ...]) -> None:
+        if res[0] is None:
+            poses.append(np.full((4, 4), np.nan))
+            rms.append(np.nan)
+            problems.append((k, str(res[1])))
+        else:
+            poses.append(res[0])
+            rms.append(float(res[1]))
+            if res[2]:
+                ambiguous.append(k)
+
+    def jobs() -> Iterator[tuple[int, tuple[NDArray[np.uint8], Board, CameraModel] | None, str]]:
+        for k, img, why in frames:
+            yield k, (None if img is None else (img, board, camera)), why
+
+    if workers <= 1:
+        for k, job, why in jobs():
+            record(k, (None, why) if job is None else _pose_of(job))
+            if progress is not None:
+                progress(k + 1)
+    else:
+        from concurrent.futures import ProcessPoolExecutor
+
+        from ldvtool.calibration.dataset import _worker_init
+
+        with ProcessPoolExecutor(max_workers=workers, initializer=_worker_init) as pool:
+            batch: list[tuple[int, Any, str]] = []
+
+            def flush() -> None:
+                futs = [(k, pool.submit(_pose_of, job) if job is not None else None, why)
+                        for k, job, why in batch]  # fmt: skip
+                for k, fut, why in futs:
+                    record(k, (None, why) if fut is None else fut.result())
+                    if progress is not None:
+                        progress(k + 1)
+                batch.clear()
+
+            for item in jobs():
+                batch.append(item)
+                if len(batch) >= 8 * workers:
+                    flush()
+            flush()
+    if not poses:
+        raise InputFileError(source, "no frames")
+    return TrackResult(np.array(poses), np.array(rms), problems, ambiguous)

@@ -1,0 +1,302 @@
+"""``ldvtool track``: the reference twist from chessboard frames (and ``simulate frames``)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from ldvtool.cli.common import (
+    CalibrationOption,
+    JsonOption,
+    Output,
+    QuietOption,
+    handle_errors,
+)
+
+BoardOption = Annotated[str, typer.Option("--board", help="Chessboard inner corners COLSxROWS.")]
+SquareOption = Annotated[float, typer.Option("--square", help="Square side, mm.")]
+
+
+def _image_size(text: str) -> tuple[int, int]:
+    import re
+
+    from ldvtool.errors import OptionError
+
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text or "")
+    if not m or int(m.group(1)) < 64 or int(m.group(2)) < 64:
+        raise OptionError(f"--size must be WIDTHxHEIGHT in pixels (at least 64x64), got {text!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+@handle_errors
+def track(
+    frames: Annotated[
+        Path,
+        typer.Argument(
+            help="A video file or a folder of numbered images from the calibration camera.",
+            show_default=False,
+        ),
+    ],
+    calibration: CalibrationOption,
+    board: BoardOption = "9x6",
+    square: SquareOption = 30.0,
+    fps: Annotated[float, typer.Option("--fps", help="Frame rate, frames per second.")] = 500.0,
+    output: Annotated[
+        Path,
+        typer.Option(
+            "--output",
+            "-o",
+            help="Reference twist table (.csv or .h5), at the rig's origin.",
+            dir_okay=False,
+        ),
+    ] = Path("reference.csv"),
+    pose_out: Annotated[
+        Path | None,
+        typer.Option(
+            "--pose-out", help="The board poses: .tum (metres) or .csv (mm).", dir_okay=False
+        ),
+    ] = None,
+    intrinsics: Annotated[
+        Path | None,
+        typer.Option(
+            "--intrinsics",
+            help="Camera intrinsics (ldvtool, OpenCV or ROS file); default: the calibration "
+            "file's camera section.",
+            dir_okay=False,
+        ),
+    ] = None,
+    window: Annotated[
+        float,
+        typer.Option(
+            "--window",
+            help="Width of the local polynomial fit that differentiates the poses, s.",
+        ),
+    ] = 0.04,
+    polyorder: Annotated[int, typer.Option("--polyorder", help="Its degree.")] = 2,
+    max_gap: Annotated[
+        int,
+        typer.Option(
+            "--max-gap-frames",
+            help="Lost frames bridged inside a fitting window (longer gaps: no twist there).",
+        ),
+    ] = 3,
+    t0: Annotated[float, typer.Option("--t0", help="Time of the first frame, s.")] = 0.0,
+    workers: Annotated[
+        int, typer.Option("--workers", help="Detection processes (default: one per core).")
+    ] = 0,
+    json_out: JsonOption = False,
+    quiet: QuietOption = False,
+) -> None:
+    """Track the chessboard in every frame and differentiate its pose into the reference twist.
+
+    For each frame the board pose (the same detector and planar PnP as calibrate, in the
+    calibration camera's frame); then the twist at the calibration's origin by a local
+    polynomial fit (Savitzky-Golay) of the pose's SE(3) logarithm over --window seconds. Frames
+    where the board is lost are reported; gaps of up to --max-gap-frames are bridged by the fit,
+    longer ones leave rows with ok = 0.
+    """
+    import numpy as np
+
+    from ldvtool.calibration.board import parse_board
+    from ldvtool.calibration.camera import load_intrinsics
+    from ldvtool.calibration.track import count_frames, track_board
+    from ldvtool.core.reference import twist_from_poses
+    from ldvtool.core.samples import TwistSeries
+    from ldvtool.errors import InputFileError, OptionError
+    from ldvtool.io.calibration import load_calibration
+    from ldvtool.io.provenance import provenance_entry
+    from ldvtool.io.recording import file_kind
+    from ldvtool.io.results import write_pose, write_twist_table
+
+    out = Output(json_out, quiet)
+    b = parse_board(board, square)
+    if not (math.isfinite(fps) and fps > 0):
+        raise OptionError(f"--fps must be a positive number, got {fps}")
+    if not (math.isfinite(window) and window > 0):
+        raise OptionError(f"--window must be a positive number of s, got {window}")
+    if polyorder < 1:
+        raise OptionError(f"--polyorder must be at least 1, got {polyorder}")
+    if max_gap < 0:
+        raise OptionError(f"--max-gap-frames must be >= 0, got {max_gap}")
+    if window * fps < polyorder + 2:
+        raise OptionError(
+            f"--window {window} s holds {window * fps:.1f} frames at {fps:g} fps: at least "
+            f"{polyorder + 2} are needed for a fit of degree {polyorder}"
+        )
+    file_kind(output)
+    if pose_out is not None and pose_out.suffix.lower() not in (".tum", ".csv"):
+        raise OptionError(f"--pose-out must end in .tum or .csv, got {pose_out}")
+    cal = load_calibration(calibration)
+    if intrinsics is not None:
+        camera = load_intrinsics(intrinsics)
+    elif cal.camera is not None:
+        camera = load_intrinsics(calibration)
+    else:
+        raise InputFileError(
+            calibration, "has no camera section: give --intrinsics (or run ldvtool calibrate)"
+        )
+    n_workers = workers if workers > 0 else 2
+    progress_cb = None
+    bar = None
+    if out.progress_enabled:
+        from rich.progress import Progress
+
+        bar = Progress(console=out.err, transient=True)
+        bar.start()
+        task = bar.add_task("tracking", total=count_frames(frames) or None)
+
+        def progress_cb(done: int) -> None:
+            bar.update(task, completed=done)
+
+    try:
+        res = track_board(frames, b, camera, workers=n_workers, progress=progress_cb)
+    finally:
+        if bar is not None:
+            bar.stop()
+    n = len(res.poses)
+    found = n - len(res.problems)
+    if found == 0:
+        first = res.problems[0][1] if res.problems else "no frames"
+        raise InputFileError(frames, f"the {b} board was found in none of the {n} frames ({first})")
+    t = t0 + np.arange(n) / fps
+    twist, ok = twist_from_poses(
+        t, res.poses, cal.rig.origin_mm, window, polyorder, max_gap_s=(max_gap + 1) / fps
+    )
+    if not ok.any():
+        raise InputFileError(frames, "too few consecutive frames with the board for a twist")
+    meta = {
+        "source": str(frames),
+        "fps": fps,
+        "board": str(b),
+        "square_mm": b.square_mm,
+        "window_s": window,
+        "polyorder": polyorder,
+        "frames": n,
+        "frames_without_board": len(res.problems),
+        "provenance": provenance_entry(),
+    }
+    write_twist_table(output, TwistSeries(t, twist, cal.rig.origin_mm, ok), meta)
+    if pose_out is not None:
+        good = np.all(np.isfinite(res.poses.reshape(n, -1)), axis=1)
+        write_pose(pose_out, t[good], res.poses[good], {"frame": "calibration camera, mm"})
+    lost = [k for k, _ in res.problems]
+    out.print(
+        f"tracked {frames}: board {b} in {found} of {n} frames at {fps:g} fps; "
+        f"{int(ok.sum())} twists (window {window * 1e3:.3g} ms); wrote {output}"
+    )
+    if lost:
+        shown = ", ".join(str(k) for k in lost[:10]) + (" ..." if len(lost) > 10 else "")
+        out.warn(f"{len(lost)} frame(s) without the board: {shown}")
+    if res.ambiguous:
+        out.warn(f"{len(res.ambiguous)} frame(s) with an ambiguous planar pose")
+    rms = float(np.nanmedian(res.rms_px)) if found else math.nan
+    out.emit_json(
+        {
+            "frames": n,
+            "frames_with_board": found,
+            "frames_without_board": lost,
+            "twists": int(ok.sum()),
+            "median_reprojection_px": rms,
+            "output": str(output),
+            "pose_out": None if pose_out is None else str(pose_out),
+        }
+    )
+
+
+@handle_errors
+def frames(
+    output: Annotated[
+        Path,
+        typer.Option(
+            "--output",
+            "-o",
+            help="Folder for the frames (created; must be empty).",
+            file_okay=False,
+        ),
+    ],
+    calibration: Annotated[
+        Path | None,
+        typer.Option(
+            "--calibration",
+            "-c",
+            help="Calibration file (its origin and camera section); "
+            "default: the bundled example rig.",
+            dir_okay=False,
+        ),
+    ] = None,
+    pattern: Annotated[
+        str, typer.Option("--pattern", "-p", help="Motion, as for simulate recording.")
+    ] = "wx",
+    duration: Annotated[float, typer.Option("--duration", "-d", help="Length, s.")] = 1.0,
+    fps: Annotated[float, typer.Option("--fps", help="Frame rate, frames per second.")] = 500.0,
+    board: BoardOption = "9x6",
+    square: SquareOption = 30.0,
+    size: Annotated[
+        str, typer.Option("--size", help="Image size WIDTHxHEIGHT when the rig has no camera.")
+    ] = "640x480",
+    truth: Annotated[
+        Path | None,
+        typer.Option("--truth", help="Also write the true twist at every frame.", dir_okay=False),
+    ] = None,
+    scale: Annotated[float, typer.Option("--scale", help="Motion amplitude factor.")] = 1.0,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of motion and image noise.")] = 0,
+    quiet: QuietOption = False,
+) -> None:
+    """Render the calibration camera's view of a chessboard moving with a simulated motion.
+
+    The board starts facing the camera, centred on the calibration's origin, and follows the
+    motion (the same motions and seeds as simulate recording, so the twist of the frames and of a
+    recording with the same --pattern and --seed agree). Frames are numbered PNG files, for
+    ldvtool track.
+    """
+    import numpy as np
+
+    from ldvtool.calibration.board import parse_board
+    from ldvtool.calibration.camera import load_intrinsics
+    from ldvtool.calibration.render import View, default_camera, render_view
+    from ldvtool.core.motion import make_motion
+    from ldvtool.core.reference import poses_from_twist_truth
+    from ldvtool.core.samples import TwistSeries
+    from ldvtool.errors import InputFileError, OptionError
+    from ldvtool.io.calibration import load_calibration
+    from ldvtool.io.examples import example_rig_path
+    from ldvtool.io.results import write_twist_table
+
+    out = Output(False, quiet)
+    b = parse_board(board, square)
+    for name, val in (("--duration", duration), ("--fps", fps), ("--scale", scale)):
+        if not (math.isfinite(val) and val > 0):
+            raise OptionError(f"{name} must be a positive number, got {val}")
+    cal_path = calibration if calibration is not None else example_rig_path()
+    cal = load_calibration(cal_path)
+    camera = (
+        load_intrinsics(cal_path) if cal.camera is not None else default_camera(_image_size(size))
+    )
+    if output.exists() and (not output.is_dir() or any(output.iterdir())):
+        raise InputFileError(output, "exists and is not an empty folder")
+    try:
+        motion = make_motion(pattern, seed=seed, origin_mm=cal.rig.origin_mm, scale=scale)
+    except ValueError as exc:
+        raise OptionError(f"--pattern: {exc}") from None
+    c = cal.rig.origin_mm
+    start = np.eye(4)
+    # board facing the camera (its normal along -z of the camera), centred on c
+    start[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    half = np.array([(b.cols - 1) * b.square_mm / 2, (b.rows - 1) * b.square_mm / 2, 0.0])
+    start[:3, 3] = c - start[:3, :3] @ half
+    t = np.arange(0.0, duration, 1.0 / fps)
+    poses = poses_from_twist_truth(motion.pose(t), c, start)
+    output.mkdir(parents=True, exist_ok=True)
+    import cv2
+
+    width = len(str(len(t)))
+    for k, G in enumerate(poses):
+        img, _ = render_view(camera, b, View(G[:3, :3], G[:3, 3], (), seed=seed * 100_003 + k))
+        if not cv2.imwrite(str(output / f"frame_{k:0{width}d}.png"), img):
+            raise InputFileError(output, "cannot write the frames")
+    if truth is not None:
+        write_twist_table(truth, TwistSeries(t, motion.twist(t), c), {"fps": fps}, extras=False)
+    out.print(f"wrote {len(t)} frames of {camera.image_size[0]}x{camera.image_size[1]} to {output}")

@@ -1,0 +1,86 @@
+"""``ldvtool simulate frames`` and ``ldvtool track``: reference twists from chessboard frames."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from ldvtool.calibration.render import default_camera
+from ldvtool.cli.main import app
+from ldvtool.io.calibration import load_calibration, save_calibration
+from ldvtool.io.examples import example_rig_path
+from ldvtool.io.results import read_twist_table
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def rig_with_camera(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("rig") / "rig.yaml"
+    cal = load_calibration(example_rig_path())
+    save_calibration(
+        path, cal.rig, cal.document, replace={"camera": default_camera((640, 480)).section()}
+    )
+    return path
+
+
+def test_track_recovers_a_rotation_about_the_optical_axis(
+    tmp_path: Path, rig_with_camera: Path
+) -> None:
+    frames, truth = tmp_path / "frames", tmp_path / "truth.csv"
+    res = runner.invoke(
+        app,
+        ["simulate", "frames", "-c", str(rig_with_camera), "-o", str(frames), "-p", "rotate-z",
+         "--duration", "0.16", "--fps", "250", "--truth", str(truth)],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert len(list(frames.glob("*.png"))) == 40
+    ref = tmp_path / "ref.csv"
+    res = runner.invoke(
+        app,
+        ["track", str(frames), "-c", str(rig_with_camera), "--board", "9x6", "--square", "30",
+         "--fps", "250", "-o", str(ref), "--json", "--workers", "1"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert out["frames"] == 40 and out["frames_with_board"] == 40
+    est, _ = read_twist_table(ref)
+    tru, _ = read_twist_table(truth)
+    ok = est.ok
+    assert ok.sum() >= 30
+    err = est.twist[ok] - tru.twist[ok]
+    assert np.degrees(np.abs(err[:, 2])).max() < 1.0  # wz, of 90 deg/s
+    assert np.abs(err[:, 3:5]).max() < 3.0  # vx, vy mm/s
+
+
+def test_track_bad_inputs(tmp_path: Path, rig_with_camera: Path) -> None:
+    ref = tmp_path / "ref.csv"
+    res = runner.invoke(
+        app, ["track", str(tmp_path / "nope"), "-c", str(rig_with_camera), "-o", str(ref)]
+    )
+    assert res.exit_code == 1 and "no such file or folder" in res.stderr
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    res = runner.invoke(app, ["track", str(empty), "-c", str(rig_with_camera), "-o", str(ref)])
+    assert res.exit_code == 1 and "no image files" in res.stderr
+    blank = tmp_path / "blank"
+    blank.mkdir()
+    import cv2
+
+    for k in range(5):
+        cv2.imwrite(str(blank / f"f{k}.png"), np.full((480, 640), 128, np.uint8))
+    res = runner.invoke(
+        app, ["track", str(blank), "-c", str(rig_with_camera), "-o", str(ref), "--workers", "1"]
+    )
+    assert res.exit_code == 1 and "found in none of the 5 frames" in res.stderr
+    res = runner.invoke(app, ["track", str(blank), "-c", str(example_rig_path()), "-o", str(ref)])
+    assert res.exit_code == 1 and "no camera section" in res.stderr
+    video = tmp_path / "broken.mp4"
+    video.write_bytes(b"not a video")
+    res = runner.invoke(app, ["track", str(video), "-c", str(rig_with_camera), "-o", str(ref)])
+    assert res.exit_code == 1 and "cannot open the video" in res.stderr
+    assert not ref.exists()
