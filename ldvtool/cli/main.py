@@ -13,6 +13,7 @@ from ldvtool.cli import (
     inspect_cmd,
     measure_cmd,
     optimize_cmd,
+    refine_cmd,
     replay_cmd,
     simulate_calibration_cmd,
     simulate_cmd,
@@ -57,6 +58,7 @@ app.add_typer(simulate_cmd.simulate_app, name="simulate")
 simulate_cmd.simulate_app.command("calibration")(simulate_calibration_cmd.calibration)
 app.command("calibrate")(calibrate_cmd.calibrate)
 app.command("track")(track_cmd.track)
+app.command("refine")(refine_cmd.refine)
 simulate_cmd.simulate_app.command("frames")(track_cmd.frames)
 
 

@@ -16,10 +16,10 @@ tracked frames, or whose window has a gap longer than ``max_gap_s``, gets no twi
 Time offset
 -----------
 Two streams of the same motion (LDV twists and camera twists) are compared on their angular
-speed ``|w|(t)``, which does not depend on the origin: both are resampled on a common grid,
-normalised, and cross-correlated; the lag of the peak (refined by a parabola through its three
-highest points) is the offset, and the spread of the lags found on separate segments of the
-overlap gives its uncertainty.
+velocity ``w(t)``, which does not depend on the origin: both are resampled on a common grid and
+cross-correlated (the three components together, normalised over the overlap at each lag); the
+lag of the peak (refined by a parabola through its three highest points) is the offset, and the
+spread of the lags found on separate segments of the overlap gives its uncertainty.
 """
 
 from __future__ import annotations
@@ -162,30 +162,35 @@ class TimeOffset:
     segments: int
 
 
-def _speed_on_grid(t: FloatArray, w: FloatArray, grid: FloatArray) -> FloatArray:
+def _w_on_grid(t: FloatArray, w: FloatArray, grid: FloatArray) -> FloatArray:
+    """(G, 3) the angular velocity resampled on a grid (linear interpolation over valid rows)."""
     good = np.all(np.isfinite(w), axis=1)
-    speed = np.linalg.norm(w[good], axis=1)
-    return np.interp(grid, t[good], speed)
+    return np.column_stack([np.interp(grid, t[good], w[good, d]) for d in range(3)])
 
 
 def _xcorr_lag(a: FloatArray, b: FloatArray, max_lag: int) -> tuple[float, float]:
-    """Sub-sample lag L in ``[0, max_lag]`` maximising the Pearson correlation of ``a`` with
-    ``b[L : L + len(a)]``, and that correlation (``len(b) >= len(a) + max_lag``)."""
+    """Sub-sample lag L in ``[0, max_lag]`` maximising the correlation of the vector signal
+    ``a`` (n, 3) with ``b[L : L + n]``, and that correlation (``len(b) >= n + max_lag``).
+
+    The correlation is that of the three components together: the sum of their products over
+    the square root of the product of their summed variances, each over the overlap."""
     n = len(a)
-    a0 = a - a.mean()
-    na = np.linalg.norm(a0)
-    if na == 0:
+    a0 = a - a.mean(axis=0)
+    na2 = float(np.sum(a0 * a0))
+    if na2 == 0:
         return math.nan, 0.0
     size = 1 << math.ceil(math.log2(len(b) + n))
-    cc = np.fft.irfft(np.conj(np.fft.rfft(a0, size)) * np.fft.rfft(b, size), size)
     lags = np.arange(max_lag + 1)
-    num = cc[lags]  # sum_i a0[i] b[i + L]; a0 sums to zero, so b's local mean drops out
-    c1 = np.concatenate([[0.0], np.cumsum(b)])
-    c2 = np.concatenate([[0.0], np.cumsum(b * b)])
-    s1 = c1[lags + n] - c1[lags]
-    s2 = c2[lags + n] - c2[lags]
-    var = np.maximum(s2 - s1 * s1 / n, 1e-300)
-    vals = num / (na * np.sqrt(var))
+    num = np.zeros(max_lag + 1)
+    var = np.zeros(max_lag + 1)
+    for d in range(a.shape[1]):
+        cc = np.fft.irfft(np.conj(np.fft.rfft(a0[:, d], size)) * np.fft.rfft(b[:, d], size), size)
+        num += cc[lags]  # a0 sums to zero, so b's local mean drops out of the numerator
+        c1 = np.concatenate([[0.0], np.cumsum(b[:, d])])
+        c2 = np.concatenate([[0.0], np.cumsum(b[:, d] * b[:, d])])
+        s1 = c1[lags + n] - c1[lags]
+        var += c2[lags + n] - c2[lags] - s1 * s1 / n
+    vals = num / np.sqrt(na2 * np.maximum(var, 1e-300))
     k = int(np.argmax(vals))
     frac = 0.0
     if 0 < k < len(vals) - 1:
@@ -240,13 +245,13 @@ def estimate_time_offset(
     grid = np.arange(start, stop, dt_s)
     max_lag = round(max_offset_s / dt_s)
     # the estimate on the grid; the reference on the grid widened by the search range
-    a = _speed_on_grid(te, we, grid)
+    a = _w_on_grid(te, we, grid)
     wide = np.arange(start - max_lag * dt_s, stop + (max_lag + 1) * dt_s, dt_s)[
         : len(grid) + 2 * max_lag
     ]
-    b = _speed_on_grid(tr, wr, wide)
-    if np.std(a) < 1e-12 or np.std(b) < 1e-12:
-        raise ValueError("the angular speed does not change: no time offset can be estimated")
+    b = _w_on_grid(tr, wr, wide)
+    if np.std(a, axis=0).max() < 1e-12 or np.std(b, axis=0).max() < 1e-12:
+        raise ValueError("the angular velocity does not change: no time offset can be estimated")
 
     def lag_of(a_part: FloatArray, b_part: FloatArray) -> tuple[float, float]:
         # a[i] is at grid time g_i; b[j] at g_0 + (j - max_lag) dt: lag in samples of the
@@ -257,7 +262,7 @@ def estimate_time_offset(
     lag, peak = lag_of(a, b)
     seg_len = len(grid) // max(segments, 1)
     lags = []
-    if segments > 1 and seg_len > 4 * max_lag:
+    if segments > 1 and seg_len >= 100:
         for s in range(segments):
             i0, i1 = s * seg_len, (s + 1) * seg_len
             L, pk = lag_of(a[i0:i1], b[i0 : i1 + 2 * max_lag])

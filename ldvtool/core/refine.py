@@ -34,6 +34,9 @@ FloatArray = NDArray[np.float64]
 
 #: Parameters per beam: two direction angles (rad) and two perpendicular shifts (mm).
 PARAMS_PER_BEAM = 4
+#: When the clock offset is fitted, rows are kept only if the reference is defined this far (s)
+#: before and after them.
+TAU_MARGIN_S = 0.05
 
 
 def _basis(d: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -79,6 +82,9 @@ class RefineResult:
         Reference samples used in the fit and held out.
     iterations:
         Function evaluations of the optimiser.
+    time_offset_s, time_offset_sigma_s:
+        The fitted residual clock offset of the reference (it is read at ``t + tau``) and its
+        1-sigma, s (0 when not fitted).
     """
 
     rig: Rig
@@ -93,6 +99,8 @@ class RefineResult:
     n_fit: int
     n_holdout: int
     iterations: int
+    time_offset_s: float = 0.0
+    time_offset_sigma_s: float = 0.0
 
 
 class RefineError(ValueError):
@@ -109,6 +117,7 @@ def _twists(rig: Rig, B: FloatArray) -> FloatArray:
 
 
 def _rms(e: FloatArray) -> FloatArray:
+    e = e[np.all(np.isfinite(e), axis=1)]
     return np.sqrt(np.mean(e**2, axis=0)) if len(e) else np.full(6, np.nan)
 
 
@@ -126,6 +135,7 @@ def refine_beams(
     twist_ref: ArrayLike,
     holdout_block_s: float = 1.0,
     max_evaluations: int = 2000,
+    reference: tuple[ArrayLike, ArrayLike] | None = None,
 ) -> RefineResult:
     """Fit every beam's line so that the recording's twists match the reference.
 
@@ -144,6 +154,11 @@ def refine_beams(
         Length of the blocks of which every third is held out, s.
     max_evaluations:
         Limit on the optimiser's function evaluations.
+    reference:
+        Optional ``(t_ref_s (L,), twist_ref (L, 6))``: the reference series itself, so that a
+        residual clock offset ``tau`` is fitted with the lines (the reference is then taken at
+        ``t_s + tau`` by linear interpolation, and ``twist_ref`` only gives the rows to use).
+        Fitting it keeps a timing error from being absorbed into the lines.
 
     Raises
     ------
@@ -170,32 +185,62 @@ def refine_beams(
         raise RefineError("the reference is too short to hold data out of the fit")
     weight = 1.0 / predicted_sigma(rig.matrix(), 1.0)
     B_fit, X_fit = B[fit], Xr[fit]
+    fit_tau = reference is not None
+    t_fit = t[fit]
+    t_ref = np.zeros(0)
+    X_refs = np.zeros((0, 6))
+    if reference is not None:
+        t_ref = np.asarray(reference[0], dtype=np.float64)
+        X_refs = np.asarray(reference[1], dtype=np.float64)
 
-    def residual(theta: FloatArray) -> FloatArray:
-        X = _twists(perturbed_rig(rig, theta), B_fit)
-        r = (X - X_fit) * weight
-        return np.where(np.isfinite(r), r, 1e6).ravel()
+    def ref_at(times: FloatArray, tau: float) -> FloatArray:
+        from ldvtool.core.reference import resample
+
+        return resample(t_ref, X_refs, times + tau)
+
+    if fit_tau:
+        # only rows whose reference stays defined for offsets of up to TAU_MARGIN_S either way,
+        # so that no row drops in or out of the fit as the offset moves
+        lo, hi = ref_at(t_fit, -TAU_MARGIN_S), ref_at(t_fit, TAU_MARGIN_S)
+        keep = np.all(np.isfinite(lo), axis=1) & np.all(np.isfinite(hi), axis=1)
+        B_fit, X_fit, t_fit = B_fit[keep], X_fit[keep], t_fit[keep]
+        if len(t_fit) < 2 * n_par:
+            raise RefineError("too little of the reference overlaps the recording")
+
+    def residual(p: FloatArray) -> FloatArray:
+        X = _twists(perturbed_rig(rig, p[:n_par]), B_fit)
+        target = ref_at(t_fit, p[n_par]) if fit_tau else X_fit
+        r = (X - target) * weight
+        return np.where(np.isfinite(r), r, 1e3).ravel()
 
     scale = np.tile([1e-3, 1e-3, 1.0, 1.0], n)  # ~0.06 deg and 1 mm
+    if fit_tau:
+        scale = np.append(scale, 1e-3)  # 1 ms
     res = least_squares(
-        residual, np.zeros(n_par), x_scale=scale, method="lm", max_nfev=max_evaluations
+        residual, np.zeros(len(scale)), x_scale=scale, method="lm", max_nfev=max_evaluations
     )
     if not res.success or res.status <= 0:
         raise RefineError(f"the refinement did not converge ({res.message})")
-    J = res.jac
-    dof = max(J.shape[0] - n_par, 1)
+    # in the parameters' own scales, so that radians, millimetres and seconds compare
+    J = res.jac * scale
+    dof = max(J.shape[0] - len(scale), 1)
     s2 = float(res.fun @ res.fun) / dof
     JtJ = J.T @ J
     ev = np.linalg.eigvalsh(JtJ)
-    if ev[0] <= ev[-1] * 1e-14:
+    if ev[0] <= ev[-1] * 1e-12:
         raise RefineError(
             "the reference motion does not determine every beam's line "
             "(it needs rotation and translation about several axes)"
         )
-    cov = np.linalg.inv(JtJ) * s2
-    theta = res.x.reshape(n, PARAMS_PER_BEAM)
-    sigma = np.sqrt(np.diag(cov)).reshape(n, PARAMS_PER_BEAM)
-    new = perturbed_rig(rig, res.x)
+    cov = np.linalg.inv(JtJ) * s2 * np.outer(scale, scale)
+    theta = res.x[:n_par].reshape(n, PARAMS_PER_BEAM)
+    sigma = np.sqrt(np.diag(cov))[:n_par].reshape(n, PARAMS_PER_BEAM)
+    tau = float(res.x[n_par]) if fit_tau else 0.0
+    tau_sigma = float(np.sqrt(cov[n_par, n_par])) if fit_tau else 0.0
+    if fit_tau:
+        Xr = ref_at(t, tau)
+        X_fit = ref_at(t_fit, tau)
+    new = perturbed_rig(rig, res.x[:n_par])
     ang = np.degrees(
         np.arccos(np.clip(np.einsum("ij,ij->i", rig.directions, new.directions), -1.0, 1.0))
     )
@@ -213,4 +258,6 @@ def refine_beams(
         n_fit=int(fit.sum()),
         n_holdout=int(held.sum()),
         iterations=int(res.nfev),
+        time_offset_s=tau,
+        time_offset_sigma_s=tau_sigma,
     )

@@ -1,0 +1,71 @@
+"""``ldvtool refine`` end to end on a simulated recording with a perturbed calibration."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from typer.testing import CliRunner
+
+from ldvtool.cli.main import app
+from ldvtool.core.metrics import truth_at
+from ldvtool.core.samples import TwistSeries
+from ldvtool.io.calibration import load_calibration
+from ldvtool.io.examples import example_rig_path
+from ldvtool.io.results import read_twist_table, write_twist_table
+
+runner = CliRunner()
+RIG = str(example_rig_path())
+
+
+def make_reference(truth: Path, out: Path, lag_s: float, seed: int = 1) -> None:
+    tr, _ = read_twist_table(truth)
+    t = np.arange(0.02, tr.t_s[-1] - 0.02, 1 / 500)
+    rng = np.random.default_rng(seed)
+    noise = rng.normal(0, 1, (len(t), 6)) * np.array([1e-3] * 3 + [0.3] * 3)
+    write_twist_table(out, TwistSeries(t, truth_at(tr, t + lag_s) + noise, tr.origin_mm))
+
+
+def test_refine_halves_the_held_out_error_and_writes_the_rig(tmp_path: Path) -> None:
+    rec, truth, ref = tmp_path / "rec.h5", tmp_path / "truth.csv", tmp_path / "ref.csv"
+    res = runner.invoke(
+        app,
+        ["simulate", "recording", "-c", RIG, "--pattern", "random", "--duration", "10",
+         "--noise", "0.5", "--beam-error-deg", "0.2", "--beam-error-mm", "1", "--seed", "3",
+         "-o", str(rec), "--truth", str(truth)],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    make_reference(truth, ref, 0.007)
+    out = tmp_path / "refined.yaml"
+    res = runner.invoke(
+        app,
+        ["refine", "-c", RIG, "--recording", str(rec), "--reference", str(ref), "-o", str(out),
+         "--json"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.stdout)
+    assert abs(data["time_offset_s"] - 0.007) < 0.002  # within one frame at 500 fps
+    before = np.array(list(data["holdout_rms_before"].values()))
+    after = np.array(list(data["holdout_rms_after"].values()))
+    assert np.all(after <= 0.5 * before)
+    cal = load_calibration(out)
+    assert cal.document["provenance"]["details"]["refined_against"] == str(ref)
+    assert len(data["beams"]) == 6
+
+
+def test_refine_bad_inputs(tmp_path: Path) -> None:
+    rec, truth, ref = tmp_path / "rec.csv", tmp_path / "truth.csv", tmp_path / "ref.csv"
+    runner.invoke(
+        app,
+        ["simulate", "recording", "-c", RIG, "--duration", "3", "-o", str(rec), "--truth",
+         str(truth)],
+    )  # fmt: skip
+    tr, _ = read_twist_table(truth)
+    write_twist_table(ref, TwistSeries(tr.t_s + 100.0, tr.twist, tr.origin_mm))
+    before = Path(RIG).read_bytes()
+    res = runner.invoke(
+        app, ["refine", "-c", RIG, "--recording", str(rec), "--reference", str(ref)]
+    )
+    assert res.exit_code == 1 and "does not overlap the recording" in res.stderr
+    assert Path(RIG).read_bytes() == before
