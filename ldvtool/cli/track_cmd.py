@@ -283,8 +283,13 @@ def frames(
         raise OptionError(f"--pattern: {exc}") from None
     c = cal.rig.origin_mm
     start = np.eye(4)
-    # board facing the camera (its normal along -z of the camera), centred on c
-    start[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    # board facing the camera (its normal along -z of the camera), centred on c, tilted by
+    # 20 deg and 15 deg about the camera's x and y axes: a board seen square-on has a two-fold
+    # ambiguous planar pose
+    from ldvtool.core.se3 import so3_exp
+
+    tilt = so3_exp(np.radians([20.0, 15.0, 0.0]))
+    start[:3, :3] = tilt @ np.diag([1.0, -1.0, -1.0])
     half = np.array([(b.cols - 1) * b.square_mm / 2, (b.rows - 1) * b.square_mm / 2, 0.0])
     start[:3, 3] = c - start[:3, :3] @ half
     t = np.arange(0.0, duration, 1.0 / fps)
