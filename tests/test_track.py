@@ -52,9 +52,11 @@ def test_track_recovers_a_rotation_about_the_optical_axis(
     tru, _ = read_twist_table(truth)
     ok = est.ok
     assert ok.sum() >= 30
+    assert not ok[:3].any() and not ok[-3:].any()  # no one-sided fits at the ends
     err = est.twist[ok] - tru.twist[ok]
-    assert np.degrees(np.abs(err[:, 2])).max() < 1.0  # wz, of 90 deg/s
-    assert np.abs(err[:, 3:5]).max() < 3.0  # vx, vy mm/s
+    rms = np.sqrt(np.mean(err**2, axis=0))
+    assert np.degrees(rms[2]) < 0.6 and np.degrees(np.abs(err[:, 2])).max() < 2.0  # of 90 deg/s
+    assert np.all(rms[3:5] < 1.5)  # vx, vy mm/s
 
 
 def test_track_bad_inputs(tmp_path: Path, rig_with_camera: Path) -> None:

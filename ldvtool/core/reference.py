@@ -11,7 +11,8 @@ polynomial of degree ``polyorder`` in ``t_j - t_k`` is fitted to each component 
 (Savitzky-Golay on the pose log, valid for any spacing of the frames); its slope at ``t_k`` is
 ``X_0(t_k)`` exactly for poses that are a polynomial motion of that degree, and the fit averages
 the tracking noise over the window. A frame whose window holds fewer than ``polyorder + 2``
-tracked frames, or whose window has a gap longer than ``max_gap_s``, gets no twist (NaN).
+tracked frames, does not reach three quarters of the way to both of its ends (the ends of the
+sequence), or has a gap longer than ``max_gap_s``, gets no twist (NaN).
 
 Time offset
 -----------
@@ -109,8 +110,12 @@ def twist_from_poses(
         if b - a < polyorder + 2:
             continue
         tw = tt[a:b]
-        # frames on both sides, and no gap in the window longer than max_gap_s
-        if not (tw[0] < t[k] < tw[-1]) or np.max(np.diff(tw)) > gap + 1e-12:
+        # frames reaching most of the way to both ends of the window (a one-sided fit at the
+        # ends of the sequence is biased), and no gap in it longer than max_gap_s
+        reach = 0.75 * half
+        if not (tw[0] <= t[k] - reach and tw[-1] >= t[k] + reach):
+            continue
+        if np.max(np.diff(tw)) > gap + 1e-12:
             continue
         xi = se3_log(TT[a:b] @ Tinv[n])
         tau = tw - t[k]
