@@ -79,11 +79,13 @@ def refine(
 ) -> None:
     """Refine every beam's line (4 parameters each) so that the recording matches the reference.
 
-    The reference is aligned in time first (cross-correlation of the angular speed). The fit
-    minimises, by nonlinear least squares, the difference between the twists reconstructed from
-    the recording (the paper's pipeline, at the reference's times) and the reference, starting
-    from the chessboard calibration. Reports each line's change with its uncertainty and the twist
-    errors before and after on data held out of the fit.
+    The reference is first aligned in time by cross-correlating the angular velocities. The fit
+    then minimises, by nonlinear least squares, the difference between the twists reconstructed
+    from the recording (the paper's pipeline, at the reference's times) and the reference,
+    starting from the chessboard calibration, with a residual clock offset fitted alongside so
+    that a timing error is not absorbed into the lines. Reports each line's change with its
+    uncertainty, the offset, and the twist errors before and after on data held out of the fit
+    (every third --holdout-block). Writes into the calibration file (or -o) unless --dry-run.
     """
     import numpy as np
 
