@@ -8,6 +8,8 @@
 3. Peak memory of ``ldvtool replay`` streaming a 50 M-sample HDF5 file (peak RSS of the process).
 
 Usage: ``python benchmarks/bench_replay.py [--quick]`` (``--quick``: 1 M / 1 M / 5 M samples).
+The compiled kernels (numba, cached on disk) are warmed up before timing; ``replay``'s times
+include the start-up of the process (imports, loading the cached kernels).
 The samples are a time-division recording of the example rig at 100 kHz (one hour of it would
 be 360 M samples).
 """
@@ -24,7 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ldvtool.core.pipeline import beam_values_at, default_max_gap_s, solve_samples
+from ldvtool.core.pipeline import (
+    beam_values_at,
+    default_max_gap_s,
+    run_pipeline,
+    solve_samples,
+)
 from ldvtool.core.samples import BeamSamples
 from ldvtool.io.calibration import load_calibration
 from ldvtool.io.examples import example_rig_path
@@ -103,6 +110,11 @@ def main() -> int:
     s = synthetic(rig, n_mem)
     t_solve = best_of(lambda: solve_samples(s, rig, gap, chunk_rows=1 << 18))
     t_solve2 = best_of(lambda: solve_samples(s, rig, gap, chunk_rows=1 << 18, threads=2))
+    t_pipe = best_of(
+        lambda: list(
+            run_pipeline((s.slice(k, k + (1 << 18)) for k in range(0, n_mem, 1 << 18)), rig, gap)
+        )
+    )
     t_copy = best_of(lambda: (s.t_s.copy(), s.beam.copy(), s.velocity_mm_s.copy(), s.valid.copy()))
     n_loop = 20_000
     sub = s.slice(0, n_loop)
@@ -121,6 +133,10 @@ def main() -> int:
     print(f"[1] solve {n_mem:,} in-memory samples: {t_solve:.3f} s = {rate / 1e6:.2f} M samples/s")
     print(f"    with 2 threads: {t_solve2:.3f} s = {n_mem / t_solve2 / 1e6:.2f} M samples/s")
     print(
+        f"    chunk by chunk (InterpolationPipeline, as replay runs it): {t_pipe:.3f} s = "
+        f"{n_mem / t_pipe / 1e6:.2f} M samples/s"
+    )
+    print(
         f"    plain numpy copy of the same arrays: {t_copy:.3f} s (solve / copy = "
         f"{t_solve / t_copy:.1f}x the memory-bound time)"
     )
@@ -132,6 +148,9 @@ def main() -> int:
 
     with tempfile.TemporaryDirectory(dir=os.environ.get("BENCH_TMP")) as tmp:
         d = Path(tmp)
+        # the compiled kernels are cached on disk on first use: warm the cache first
+        write_h5(d / "warm.h5", rig, 10_000)
+        run_replay(d / "warm.h5", d / "warm_twist.h5")
         # 2. end to end from HDF5
         rec = d / "rec.h5"
         write_h5(rec, rig, n_file)

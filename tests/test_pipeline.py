@@ -12,6 +12,7 @@ from ldvtool.core.pipeline import (
     InterpolationPipeline,
     SilenceTracker,
     beam_values_at,
+    concatenate_series,
     default_max_gap_s,
     solve_samples,
 )
@@ -189,3 +190,154 @@ def test_silence_tracker_reports_stretches():
         (2, 0.29, 0.61)
     ]
     assert any(s.beam == 3 and np.isnan(s.t_to_s) for s in found)
+
+
+# -- the compiled pass against the definition --------------------------------------------------
+def _reference_beam_values(t_out, t, bi, v, valid, n_beams, max_gap_s):
+    """The module docstring's step 2 with numpy (searchsorted per beam), for comparison."""
+    from ldvtool.core.pipeline import interpolate_linear
+
+    K = len(t_out)
+    values = np.zeros((K, n_beams))
+    available = np.zeros((K, n_beams), dtype=bool)
+    for i in range(n_beams):
+        sel = valid & (bi == i)
+        T, V = t[sel], v[sel]
+        n = len(T)
+        if n == 0:
+            continue
+        j = np.searchsorted(T, t_out, side="right")
+        lo, hi = np.maximum(j - 1, 0), np.minimum(j, n - 1)
+        exact = (j >= 1) & (T[lo] == t_out)
+        bridged = (j >= 1) & (j < n) & ~exact & ((T[hi] - T[lo]) <= max_gap_s)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            interp = interpolate_linear(T[lo], V[lo], T[hi], V[hi], t_out)
+        values[:, i] = np.where(exact, V[lo], np.where(bridged, interp, 0.0))
+        available[:, i] = exact | bridged
+    return values, available
+
+
+def _jittered_samples(seed, simultaneous=False, n_rows=6000):
+    """Noisy samples of a random rig with detected and undetected dropouts, a beam silent for
+    a stretch, and time stamps that are not periodic (jitter), as (rig, samples, gap)."""
+    rng = np.random.default_rng(seed)
+    rig = make_random_rig(rng, beams_per_viewpoint=int(rng.integers(2, 4)))
+    motion = make_motion("random", seed=seed, origin_mm=rig.origin_mm)
+    mode = "simultaneous" if simultaneous else "time-division"
+    rate = 400.0 if simultaneous else 3000.0
+    cfg = AcquisitionConfig(
+        mode=mode,
+        slot_rate_hz=rate,
+        sample_rate_hz=rate,
+        noise_mm_s=0.5,
+        dropout_rate_hz=6.0,
+        dropout_detected=0.6,
+    )
+    n = n_rows / (rig.n_beams if simultaneous else 1) / rate
+    s = simulate(rig, motion, n, cfg, seed=seed).samples
+    gap = default_max_gap_s(rig.n_beams, mode, rate)
+    t = s.t_s.copy()
+    if not simultaneous:
+        t = np.sort(t + rng.uniform(-0.3, 0.3, len(t)) / rate)
+    valid = s.valid.copy()
+    dead = (s.beam == rig.ids[0]) & (t > t[len(t) // 3]) & (t < t[len(t) // 3] + 5 * gap)
+    valid[dead] = False
+    return rig, BeamSamples(t, s.beam, s.velocity_mm_s, valid), gap
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.integers(0, 10_000), st.booleans())
+def test_beam_values_equal_the_numpy_definition_bit_for_bit(seed, simultaneous):
+    rig, s, gap = _jittered_samples(seed, simultaneous, n_rows=3000)
+    bi = np.searchsorted(np.sort(rig.ids), s.beam)
+    order = np.argsort(rig.ids)
+    bi = order[bi]
+    t_out = np.unique(s.t_s)
+    # also times between and beyond the samples
+    rng = np.random.default_rng(seed)
+    extra = np.sort(rng.uniform(t_out[0] - 0.01, t_out[-1] + 0.01, 200))
+    for times in (t_out, extra):
+        got = beam_values_at(times, s.t_s, bi, s.velocity_mm_s, s.valid, rig.n_beams, gap)
+        ref = _reference_beam_values(times, s.t_s, bi, s.velocity_mm_s, s.valid, rig.n_beams, gap)
+        np.testing.assert_array_equal(got[1], ref[1])
+        np.testing.assert_array_equal(got[0], ref[0])
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(0, 10_000), st.booleans(), st.integers(1, 700))
+def test_fused_pass_equals_the_general_functions_for_any_split_and_threads(
+    seed, simultaneous, chunk
+):
+    from ldvtool.core.pipeline import run_pipeline, solve_rows
+
+    rig, s, gap = _jittered_samples(seed, simultaneous)
+    ref = solve_samples(s, rig, gap, fast=False)
+    # the general functions, on all the samples at once
+    pipe = InterpolationPipeline(rig, gap)
+    bi = pipe.beam_index(s.beam)
+    t_out = np.unique(s.t_s)
+    values, avail = beam_values_at(t_out, s.t_s, bi, s.velocity_mm_s, s.valid, rig.n_beams, gap)
+    twist, ok, n_used = solve_rows(values, avail, pipe.solver)
+    np.testing.assert_array_equal(ref.twist, twist)
+    np.testing.assert_array_equal(ref.n_used, n_used)
+    assert ok.any() and (n_used < rig.n_beams).any()
+    # the fused pass: in memory (blocks of any size, two threads) and chunk by chunk
+    chunks = [s.slice(k, k + chunk) for k in range(0, len(s), chunk)]
+    runs = [
+        solve_samples(s, rig, gap, chunk_rows=chunk),
+        solve_samples(s, rig, gap, chunk_rows=chunk, threads=2),
+        concatenate_series(list(run_pipeline(chunks, rig, gap)), rig.origin_mm),
+    ]
+    for got in runs:
+        np.testing.assert_array_equal(got.t_s, t_out)
+        np.testing.assert_array_equal(got.twist, ref.twist)
+        np.testing.assert_array_equal(got.ok, ref.ok)
+        np.testing.assert_array_equal(got.n_used, ref.n_used)
+    # and the twists are the least-squares solutions of the beams used
+    A = rig.matrix()
+    for k in np.flatnonzero(ref.ok)[:: max(1, int(ref.ok.sum()) // 50)]:
+        use = avail[k]
+        x = np.linalg.lstsq(A[use], values[k, use], rcond=None)[0]
+        np.testing.assert_allclose(ref.twist[k], x, rtol=1e-9, atol=1e-9)
+
+
+def test_threads_in_the_chunked_pipeline_give_the_same_result(monkeypatch):
+    import ldvtool.core.pipeline as pipeline
+
+    monkeypatch.setattr(pipeline, "THREAD_MIN_ROWS", 16)
+    monkeypatch.setattr(pipeline, "RELEASE_BLOCK", 100)
+    monkeypatch.setattr(pipeline.os, "cpu_count", lambda: 2)
+    rig, s, gap = _jittered_samples(5)
+    ref = solve_samples(s, rig, gap, fast=False)
+    for threads in (1, 2):
+        pipe = InterpolationPipeline(rig, gap, threads=threads)
+        parts = [pipe.push(s.slice(k, k + 1500)) for k in range(0, len(s), 1500)]
+        got = concatenate_series([*parts, pipe.finish()], rig.origin_mm)
+        np.testing.assert_array_equal(got.twist, ref.twist)
+        np.testing.assert_array_equal(got.n_used, ref.n_used)
+
+
+def test_apply_pinv_is_the_matrix_product():
+    from ldvtool.core.pipeline import apply_pinv
+
+    rng = np.random.default_rng(3)
+    values = rng.normal(size=(1000, 7))
+    P = rng.normal(size=(6, 7))
+    got = apply_pinv(values, P)
+    np.testing.assert_allclose(got, values @ P.T, rtol=1e-12, atol=1e-12)
+    # a row's result does not depend on the others
+    np.testing.assert_array_equal(apply_pinv(values[3:4], P), got[3:4])
+
+
+def test_silence_tracker_compiled_pass_equals_the_general_one(monkeypatch):
+    rig, s, gap = _jittered_samples(11)
+    found = []
+    for compiled in (True, False):
+        tr = SilenceTracker(rig.ids, gap)
+        if not compiled:
+            monkeypatch.setattr(tr, "_index", lambda beam: None)
+        for k in range(0, len(s), 777):
+            tr.update(s.slice(k, k + 777))
+        found.append([(x.beam, x.t_from_s, x.t_to_s) for x in tr.finish()])
+    assert found[0] == found[1]
+    assert any(b == rig.ids[0] for b, _, _ in found[0])

@@ -140,3 +140,32 @@ def test_pose_files_tum_in_metres_csv_in_mm(tmp_path):
     csv = np.loadtxt(tmp_path / "p.csv", comments="#", delimiter=",", skiprows=1)
     np.testing.assert_allclose(csv[:, 1:4], G[:, :3, 3], rtol=1e-8)
     np.testing.assert_allclose(np.linalg.norm(csv[:, 4:], axis=1), 1.0, atol=1e-8)
+
+
+@pytest.mark.parametrize("ext", [".csv", ".h5"])
+def test_twist_table_written_in_blocks_with_early_writeback(tmp_path, ext, monkeypatch):
+    import ldvtool.io.results as results
+
+    # start the disk writes after every block, write column-major twists in uneven blocks
+    monkeypatch.setattr(results, "WRITEBACK_BYTES", 1)
+    monkeypatch.setattr(results, "H5_CHUNK_ROWS", 64)
+    rng = np.random.default_rng(5)
+    n = 1000
+    tw = rng.normal(size=(n, 6))
+    tw[[3, 500]] = np.nan
+    used = rng.integers(5, 7, n)
+    path = tmp_path / f"twist{ext}"
+    with results.TwistTableWriter(path, np.zeros(3)) as w:
+        for a, b in ((0, 7), (7, 300), (300, 301), (301, n)):
+            part = TwistSeries(np.arange(a, b) * 0.01, np.asfortranarray(tw[a:b]), np.zeros(3))
+            part.n_used = used[a:b]  # type: ignore[attr-defined]
+            w.write(part)
+    back, _ = read_twist_table(path)
+    np.testing.assert_array_equal(back.twist, tw)
+    np.testing.assert_array_equal(back.t_s, np.arange(n) * 0.01)
+    if ext == ".h5":
+        import h5py
+
+        with h5py.File(path, "r") as f:
+            np.testing.assert_array_equal(f["beams_used"][:], used)
+            np.testing.assert_array_equal(f["ok"][:], np.all(np.isfinite(tw), axis=1))

@@ -125,6 +125,8 @@ def replay(
     invented. The recording is processed in chunks, so its length is not limited by memory
     when only -o is given (--pose-out, --truth and --plot keep the twists in memory).
     """
+    from concurrent.futures import Future, ThreadPoolExecutor
+
     import numpy as np
 
     from ldvtool.core.pipeline import (
@@ -233,14 +235,25 @@ def replay(
             kept.append(block)
 
     try:
-        with TwistTableWriter(output, rig.origin_mm, meta, sigma_columns=covariance) as writer:
+        with (
+            TwistTableWriter(output, rig.origin_mm, meta, sigma_columns=covariance) as writer,
+            ThreadPoolExecutor(1) as worker,
+        ):
+            # a chunk is solved in the worker while the next one is read and the twists of the
+            # one before are written (the solvers' compiled loops run without the GIL)
             done = 0
+            pending: Future[Any] | None = None
             for chunk in _chain(first, chunks):
+                job = worker.submit(solver.push, chunk)
                 tracker.update(chunk)
-                consume(solver.push(chunk))
+                if pending is not None:
+                    consume(pending.result())
+                pending = job
                 done += len(chunk)
                 if progress is not None:
                     progress.update(task, completed=done)
+            if pending is not None:
+                consume(pending.result())
             consume(solver.finish())
             stretches = tracker.finish()
             series = concatenate_series(kept, rig.origin_mm) if keep else None

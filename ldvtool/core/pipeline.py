@@ -23,9 +23,9 @@ and ``max_gap_s``. Only *valid* samples are used as data; invalid ones are left 
    ``X_k = P_S b_k`` where ``P_S = pseudo_inverse(A[S])`` (SVD,
    :func:`ldvtool.core.solver.pseudo_inverse`) is scattered into a (6, N) matrix with zero
    columns for the missing beams, and ``b_k`` has zeros for them; the product is evaluated by
-   :func:`apply_pinv` (a batched product in zero-padded blocks of :data:`PRODUCT_BLOCK` rows,
-   whose result for a row does not depend on the other rows in the call). Otherwise the row is
-   flagged (``ok = False``) and its twist is NaN (:func:`solve_rows`).
+   :func:`apply_pinv`: row by row, each component summed over the beams in order, so a row's
+   result does not depend on the other rows. Otherwise the row is flagged (``ok = False``) and
+   its twist is NaN (:func:`solve_rows`).
 
 For simultaneous recordings every beam is known at its own instant, so this is the direct
 solve of each instant. The latency is the time to the next sample of every beam: N - 1 slots
@@ -33,10 +33,19 @@ for a time-division rig of N beams (5 slots for 6 beams, 20 ms at 250 Hz per bea
 
 :class:`InterpolationPipeline` applies the definition to consecutive chunks with bounded memory;
 its output does not depend on how the input is split (only on when rows are released), nor on
-its threads. For round-robin time-division buffers it takes a fast path (whole scans reshaped
-into (scan, beam) blocks) that computes the same numbers with the same operations; rows near an
-invalid sample or a long gap go through :func:`beam_values_at`. A streaming solver that calls
-:func:`beam_values_at` and :func:`solve_rows` on the same samples gets bit-identical twists.
+its threads. :func:`solve_samples` applies it to samples already in memory.
+
+Both run one compiled pass (numba, compiled on first use and cached on disk) over the samples
+and the output times: per beam it keeps its last valid sample at or before ``t_k`` and the
+difference to that beam's next valid sample, so each row costs N beam values and the product
+with ``P_S`` of the full set, whatever the acquisition (time-division or simultaneous, with or
+without invalid samples). Rows where a beam is missing are solved afterwards with their own
+``P_S``. The beam values and the product are computed by the same compiled functions as
+:func:`beam_values_at` and :func:`solve_rows`, with the same operations in the same order, so
+a streaming solver that calls :func:`beam_values_at` and :func:`solve_rows` on the same samples
+gets bit-identical twists. A beam's value at ``t_k`` depends only on its samples within
+``max_gap_s`` of ``t_k``, so each block of output times is computed from the samples within
+``2 max_gap_s`` of it.
 """
 
 from __future__ import annotations
@@ -60,8 +69,8 @@ BoolArray = NDArray[np.bool_]
 
 #: Default ``max_gap_s`` in beam periods: one lost sample is bridged, two are not.
 DEFAULT_GAP_PERIODS = 2.5
-#: Most output rows solved at once (larger releases are split; keeps the work in cache).
-RELEASE_BLOCK = 1 << 15
+#: Output rows per call of the compiled pass (larger releases are split).
+RELEASE_BLOCK = 1 << 16
 #: Fewest output rows per thread in :class:`InterpolationPipeline`.
 THREAD_MIN_ROWS = 1 << 13
 #: Rank threshold for a beam subset, relative to the largest singular value.
@@ -104,6 +113,255 @@ def interpolate_linear(
     )
 
 
+# --------------------------------------------------------------------------- compiled kernels
+
+
+def _kernels() -> dict[str, Any]:
+    """Compile (once, cached on disk) and return the numba kernels of the pipeline.
+
+    ``beam_values_at``, ``solve_rows`` and the pipeline's fused pass share the helpers
+    ``_nb_advance`` (take in the samples up to ``t_k``), ``_nb_row_values`` (every beam's value
+    at ``t_k``) and ``_nb_dot`` (one row times ``P_S``), so they compute the same numbers. The
+    helpers are module globals, not closure variables, so that the kernels calling them are
+    found in numba's on-disk cache by later processes.
+    """
+    global _KERNELS, _nb_next_valid, _nb_advance, _nb_row_values, _nb_dot
+    if _KERNELS is not None:
+        return _KERNELS
+    import numba
+
+    njit = numba.njit(cache=True, nogil=True, fastmath=False)
+    inline = numba.njit(cache=True, nogil=True, fastmath=False, inline="always")
+
+    @njit
+    def _nb_next_valid(bi: Any, valid: Any, s_lo: int, s_hi: int, n: int) -> Any:
+        """For each sample of [s_lo, s_hi): the index of its beam's next valid sample, or -1."""
+        nxt = np.empty(s_hi - s_lo, dtype=np.int64)
+        seen = np.full(n, -1, dtype=np.int64)
+        for p in range(s_hi - 1, s_lo - 1, -1):
+            b = bi[p]
+            if valid[p] and b >= 0 and b < n:
+                nxt[p - s_lo] = seen[b]
+                seen[b] = p
+            else:
+                nxt[p - s_lo] = -1
+        return nxt
+
+    @inline
+    def _nb_advance(
+        tk: float, p: int, s_lo: int, s_hi: int, t: Any, bi: Any, v: Any, valid: Any,
+        nxt: Any, n: int, gap: float,
+        has_lo: Any, lo_t: Any, lo_v: Any, bridge: Any, d_t: Any, d_v: Any,
+    ) -> int:  # fmt: skip
+        """Take in the samples with ``t <= tk`` from ``p`` on; returns the next ``p``.
+
+        Per beam: its last valid sample (``lo_t``, ``lo_v``) and, when its next valid sample
+        is at most ``gap`` later, ``T_hi - T_lo`` and ``V_hi - V_lo`` (``bridge``)."""
+        while p < s_hi and t[p] <= tk:
+            b = bi[p]
+            if valid[p] and b >= 0 and b < n:
+                tp = t[p]
+                vp = v[p]
+                has_lo[b] = True
+                lo_t[b] = tp
+                lo_v[b] = vp
+                h = nxt[p - s_lo]
+                if h >= 0:
+                    dt = t[h] - tp
+                    bridge[b] = dt <= gap
+                    d_t[b] = dt
+                    d_v[b] = v[h] - vp
+                else:
+                    bridge[b] = False
+            p += 1
+        return p
+
+    @inline
+    def _nb_row_values(
+        tk: float, n: int, has_lo: Any, lo_t: Any, lo_v: Any, bridge: Any, d_t: Any, d_v: Any,
+        row: Any,
+    ) -> tuple[int, int]:  # fmt: skip
+        """Every beam's value at ``tk`` into ``row`` (0 where missing); (mask, count)."""
+        code = 0
+        count = 0
+        for i in range(n):
+            x = 0.0
+            if has_lo[i]:
+                if lo_t[i] == tk:
+                    x = lo_v[i]
+                    code |= np.int64(1) << i
+                    count += 1
+                elif bridge[i]:
+                    # interpolate_linear: v_lo + (v_hi - v_lo) * (t - t_lo) / (t_hi - t_lo)
+                    x = lo_v[i] + d_v[i] * (tk - lo_t[i]) / d_t[i]
+                    code |= np.int64(1) << i
+                    count += 1
+            row[i] = x
+        return code, count
+
+    @inline
+    def _nb_dot(P: Any, row: Any, n: int, out_t: Any, k: int) -> None:
+        """``out_t[:, k] = P @ row``, each component summed over the beams in order."""
+        a0 = a1 = a2 = a3 = a4 = a5 = 0.0
+        for j in range(n):
+            x = row[j]
+            a0 += P[0, j] * x
+            a1 += P[1, j] * x
+            a2 += P[2, j] * x
+            a3 += P[3, j] * x
+            a4 += P[4, j] * x
+            a5 += P[5, j] * x
+        out_t[0, k] = a0
+        out_t[1, k] = a1
+        out_t[2, k] = a2
+        out_t[3, k] = a3
+        out_t[4, k] = a4
+        out_t[5, k] = a5
+
+    @njit
+    def values_block(
+        t_out: Any, t: Any, bi: Any, v: Any, valid: Any, s_lo: int, s_hi: int, n: int,
+        gap: float, values: Any, avail: Any,
+    ) -> None:  # fmt: skip
+        """Beam values (K, N) and availability at the times ``t_out`` (beam_values_at)."""
+        nxt = _nb_next_valid(bi, valid, s_lo, s_hi, n)
+        has_lo = np.zeros(n, dtype=np.bool_)
+        bridge = np.zeros(n, dtype=np.bool_)
+        lo_t = np.zeros(n)
+        lo_v = np.zeros(n)
+        d_t = np.ones(n)
+        d_v = np.zeros(n)
+        row = np.empty(n)
+        p = s_lo
+        for k in range(t_out.shape[0]):
+            tk = t_out[k]
+            p = _nb_advance(
+                tk, p, s_lo, s_hi, t, bi, v, valid, nxt, n, gap, has_lo, lo_t, lo_v, bridge,
+                d_t, d_v,
+            )  # fmt: skip
+            code, _ = _nb_row_values(tk, n, has_lo, lo_t, lo_v, bridge, d_t, d_v, row)
+            for i in range(n):
+                values[k, i] = row[i]
+                avail[k, i] = (code >> i) & 1 == 1
+
+    @njit
+    def solve_block(
+        t_out: Any, q0: int, q1: int, t: Any, bi: Any, v: Any, valid: Any, s_lo: int,
+        s_hi: int, n: int, gap: float, P_full: Any, have_full: bool, out_t: Any, ok: Any,
+        n_used: Any, rest_idx: Any, rest_code: Any, rest_values: Any,
+    ) -> int:  # fmt: skip
+        """Rows ``q0 ... q1 - 1`` of ``t_out`` from the samples ``[s_lo, s_hi)``.
+
+        Rows with every beam are solved with ``P_full`` into ``out_t`` (6, K) and ``ok``; the
+        others are returned (index, availability mask, beam values) for their own ``P_S``.
+        Returns how many."""
+        nxt = _nb_next_valid(bi, valid, s_lo, s_hi, n)
+        has_lo = np.zeros(n, dtype=np.bool_)
+        bridge = np.zeros(n, dtype=np.bool_)
+        lo_t = np.zeros(n)
+        lo_v = np.zeros(n)
+        d_t = np.ones(n)
+        d_v = np.zeros(n)
+        row = np.empty(n)
+        full = (np.int64(1) << n) - 1
+        n_rest = 0
+        p = s_lo
+        for k in range(q0, q1):
+            tk = t_out[k]
+            p = _nb_advance(
+                tk, p, s_lo, s_hi, t, bi, v, valid, nxt, n, gap, has_lo, lo_t, lo_v, bridge,
+                d_t, d_v,
+            )  # fmt: skip
+            code, count = _nb_row_values(tk, n, has_lo, lo_t, lo_v, bridge, d_t, d_v, row)
+            n_used[k] = count
+            if code == full and have_full:
+                _nb_dot(P_full, row, n, out_t, k)
+                ok[k] = True
+            else:
+                rest_idx[n_rest] = k
+                rest_code[n_rest] = code
+                for i in range(n):
+                    rest_values[n_rest, i] = row[i]
+                n_rest += 1
+        return n_rest
+
+    @njit
+    def apply_rows(
+        values: Any, idx: Any, slot: Any, P_stack: Any, n: int, out_t: Any, ok: Any
+    ) -> None:
+        """Row r of ``values`` times ``P_stack[slot[r]]`` into ``out_t[:, idx[r]]`` (NaN and
+        not ok where ``slot[r] < 0``)."""
+        for r in range(values.shape[0]):
+            k = idx[r]
+            s = slot[r]
+            if s < 0:
+                for d in range(6):
+                    out_t[d, k] = np.nan
+                ok[k] = False
+            else:
+                _nb_dot(P_stack[s], values[r], n, out_t, k)
+                ok[k] = True
+
+    @njit
+    def distinct_times(t: Any, out: Any) -> int:
+        """The distinct values of the non-decreasing ``t`` into ``out``; returns how many."""
+        m = 0
+        for p in range(t.shape[0]):
+            if p == 0 or t[p] != t[p - 1]:
+                out[m] = t[p]
+                m += 1
+        return m
+
+    @njit
+    def silence_scan(
+        t: Any, bidx: Any, valid: Any, last: Any, t_first: float, gap: float,
+        out_b: Any, out_from: Any, out_to: Any,
+    ) -> int:  # fmt: skip
+        """Stretches longer than ``gap`` between valid samples of one beam (SilenceTracker)."""
+        m = 0
+        for p in range(t.shape[0]):
+            if not valid[p]:
+                continue
+            b = bidx[p]
+            prev = last[b]
+            begin = t_first if np.isnan(prev) else prev
+            if t[p] - begin > gap:
+                out_b[m] = b
+                out_from[m] = begin
+                out_to[m] = t[p]
+                m += 1
+            last[b] = t[p]
+        return m
+
+    _KERNELS = {
+        "values_block": values_block,
+        "solve_block": solve_block,
+        "apply_rows": apply_rows,
+        "distinct_times": distinct_times,
+        "silence_scan": silence_scan,
+    }
+    return _KERNELS
+
+
+_KERNELS: dict[str, Any] | None = None
+_nb_next_valid: Any = None
+_nb_advance: Any = None
+_nb_row_values: Any = None
+_nb_dot: Any = None
+
+
+def _f64(x: ArrayLike) -> FloatArray:
+    return np.ascontiguousarray(x, dtype=np.float64)
+
+
+def distinct_times(t_s: FloatArray) -> FloatArray:
+    """The distinct times of a non-decreasing array, in order (the output times, step 1)."""
+    t = _f64(t_s)
+    out = np.empty(len(t))
+    m = _kernels()["distinct_times"](t, out)
+    return out[:m] if m < len(t) else out
+
+
 def beam_values_at(
     t_out_s: FloatArray,
     t_s: FloatArray,
@@ -120,7 +378,8 @@ def beam_values_at(
     t_out_s:
         (K,) increasing output times, s.
     t_s, beam_index, velocity_mm_s, valid:
-        (M,) the samples in non-decreasing time order; ``beam_index`` is the row of A (0 ... N-1).
+        (M,) the samples in non-decreasing time order; ``beam_index`` is the row of A (0 ... N-1;
+        samples with other indices are ignored).
     n_beams:
         N.
     max_gap_s:
@@ -133,28 +392,26 @@ def beam_values_at(
     available:
         (K, N) True where the value is known or interpolated.
     """
-    K = len(t_out_s)
+    t_out = _f64(t_out_s)
+    t = _f64(t_s)
+    K = len(t_out)
     values = np.zeros((K, n_beams))
     available = np.zeros((K, n_beams), dtype=bool)
-    for i in range(n_beams):
-        sel = valid & (beam_index == i)
-        T = t_s[sel]
-        V = velocity_mm_s[sel]
-        n = len(T)
-        if n == 0:
-            continue
-        j = np.searchsorted(T, t_out_s, side="right")
-        lo = np.maximum(j - 1, 0)
-        hi = np.minimum(j, n - 1)
-        T_lo = T[lo]
-        exact = (j >= 1) & (T_lo == t_out_s)
-        inside = (j >= 1) & (j < n)
-        T_hi = T[hi]
-        bridged = inside & ~exact & ((T_hi - T_lo) <= max_gap_s)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            interp = interpolate_linear(T_lo, V[lo], T_hi, V[hi], t_out_s)
-        values[:, i] = np.where(exact, V[lo], np.where(bridged, interp, 0.0))
-        available[:, i] = exact | bridged
+    if K == 0 or len(t) == 0:
+        return values, available
+    _kernels()["values_block"](
+        t_out,
+        t,
+        np.ascontiguousarray(beam_index, dtype=np.int64),
+        _f64(velocity_mm_s),
+        np.ascontiguousarray(valid, dtype=np.bool_),
+        0,
+        len(t),
+        int(n_beams),
+        float(max_gap_s),
+        values,
+        available,
+    )
     return values, available
 
 
@@ -174,7 +431,14 @@ class SubsetSolver:
     def __post_init__(self) -> None:
         self.A = np.asarray(self.A, dtype=np.float64)
         self.n_beams = self.A.shape[0]
+        if self.n_beams > 62:
+            raise ValueError(f"at most 62 beams are supported, got {self.n_beams}")
         self._weights = np.left_shift(np.int64(1), np.arange(self.n_beams, dtype=np.int64))
+
+    @property
+    def full_code(self) -> int:
+        """The mask of the set of all beams."""
+        return (1 << self.n_beams) - 1
 
     def matrix_for(self, code: int) -> FloatArray | None:
         """(6, N) ``P_S`` for the subset whose bit i is beam i, zero columns elsewhere; None if
@@ -196,27 +460,38 @@ class SubsetSolver:
         """(K,) the availability mask of each row as an integer (bit i = beam i)."""
         return np.asarray(available.astype(np.int64) @ self._weights, dtype=np.int64)
 
-
-#: Rows per block of the batched matrix product in :func:`apply_pinv`.
-PRODUCT_BLOCK = 256
+    def stack(self, codes: IntArray) -> tuple[IntArray, FloatArray]:
+        """For rows with the masks ``codes``: the slot of each row in a (S, 6, N) stack of the
+        distinct ``P_S`` (-1 where the subset has rank < 6), and the stack."""
+        uniq, inverse = np.unique(codes, return_inverse=True)
+        mats = [self.matrix_for(int(c)) for c in uniq]
+        slot_of = np.full(len(uniq), -1, dtype=np.int64)
+        have = [P for P in mats if P is not None]
+        slot_of[[k for k, P in enumerate(mats) if P is not None]] = np.arange(len(have))
+        stack = np.stack(have) if have else np.zeros((1, 6, self.n_beams))
+        return np.ascontiguousarray(slot_of[inverse.reshape(-1)]), stack
 
 
 def apply_pinv(values: FloatArray, P: FloatArray) -> FloatArray:
-    """``values @ P.T`` for (K, N) values and a (6, N) matrix, as a batched product.
+    """``values @ P.T`` for (K, N) values and a (6, N) matrix, row by row.
 
-    The rows are zero-padded to a multiple of :data:`PRODUCT_BLOCK` and multiplied block by
-    block, so every row is computed by the same kernel whatever K is: the result of a row does
-    not depend on how rows are grouped into calls (needed for chunk-independent output).
+    Each component is the sum over the beams in order (compiled loop), so the result of a row
+    does not depend on the other rows or on how rows are grouped into calls (needed for
+    chunk-independent output and for the streaming solver to match the batch one).
     """
-    K, N = values.shape
-    nb = -(-K // PRODUCT_BLOCK)
-    if nb * PRODUCT_BLOCK == K and values.flags.c_contiguous:
-        padded = values
-    else:
-        padded = np.zeros((nb * PRODUCT_BLOCK, N))
-        padded[:K] = values
-    out = np.matmul(padded.reshape(nb, PRODUCT_BLOCK, N), P.T)
-    return np.asarray(out.reshape(nb * PRODUCT_BLOCK, 6)[:K], dtype=np.float64)
+    vals = _f64(values)
+    K, N = vals.shape
+    out_t = np.empty((6, K))
+    _kernels()["apply_rows"](
+        vals,
+        np.arange(K, dtype=np.int64),
+        np.zeros(K, dtype=np.int64),
+        _f64(P).reshape(1, 6, N),
+        N,
+        out_t,
+        np.empty(K, dtype=bool),
+    )
+    return out_t.T
 
 
 def solve_rows(
@@ -236,110 +511,94 @@ def solve_rows(
     Returns
     -------
     twist:
-        (K, 6) rad/s, mm/s, ``values @ P_S.T`` by :func:`apply_pinv`; NaN where not ``ok``.
+        (K, 6) rad/s, mm/s, ``values @ P_S.T`` as in :func:`apply_pinv`; NaN where not ``ok``.
     ok:
         (K,) False where the available beams do not determine the twist.
     n_used:
         (K,) number of beams used.
     """
     K, N = values.shape
-    if available.all():
-        n_all = np.full(K, N, dtype=np.int64)
-        P = solver.matrix_for((1 << N) - 1)
-        if P is None:
-            return np.full((K, 6), np.nan), np.zeros(K, dtype=bool), n_all
-        return apply_pinv(values, P), np.ones(K, dtype=bool), n_all
-    n_used = available.sum(axis=1)
-    twist = np.full((K, 6), np.nan)
+    available = np.asarray(available, dtype=bool)
+    n_used = np.asarray(available.sum(axis=1), dtype=np.int64)
+    out_t = np.empty((6, K))
     ok = np.zeros(K, dtype=bool)
-    codes = solver.codes(available)
-    for code in np.unique(codes):
-        P = solver.matrix_for(int(code))
-        if P is None:
-            continue
-        rows = np.flatnonzero(codes == code)
-        twist[rows] = apply_pinv(np.where(available[rows], values[rows], 0.0), P)
-        ok[rows] = True
-    return twist, ok, n_used
+    if K == 0:
+        return out_t.T, ok, n_used
+    if available.all():
+        P = solver.matrix_for(solver.full_code)
+        slot = np.zeros(K, dtype=np.int64) if P is not None else np.full(K, -1, dtype=np.int64)
+        stack = P.reshape(1, 6, N) if P is not None else np.zeros((1, 6, N))
+        vals = _f64(values)
+    else:
+        slot, stack = solver.stack(solver.codes(available))
+        vals = np.where(available, values, 0.0)
+    _kernels()["apply_rows"](vals, np.arange(K, dtype=np.int64), slot, stack, N, out_t, ok)
+    return out_t.T, ok, n_used
 
 
-def _periodic_phase(beam_index: IntArray, n_beams: int) -> int | None:
-    """``p`` if ``beam_index[r] == (r + p) % N`` for every r, else None."""
-    if len(beam_index) == 0:
-        return None
-    p = int(beam_index[0])
-    expect = (np.arange(len(beam_index)) + p) % n_beams
-    return p if np.array_equal(beam_index, expect) else None
-
-
-def _time_division_values(
+def _solve_times(
+    t_out: FloatArray,
     t: FloatArray,
+    bi: IntArray,
     v: FloatArray,
     valid: BoolArray,
-    bi: IntArray,
-    first: int,
-    stop: int,
-    n_beams: int,
+    solver: SubsetSolver,
     max_gap_s: float,
-) -> tuple[int, int, FloatArray, BoolArray] | None:
-    """Fast path of :func:`beam_values_at` for a round-robin (time-division) buffer.
+    block_rows: int,
+    pool: Any = None,
+    n_parts: int = 1,
+) -> tuple[FloatArray, BoolArray, IntArray]:
+    """Twists at the output times ``t_out`` from the samples (the module's definition).
 
-    For buffer rows ``[a, b)`` (a sub-range of ``[first, stop)`` aligned to whole scans) returns
-    ``(a, b, values (b - a, N), bad (b - a,))``; rows flagged ``bad`` (an invalid sample or a long
-    gap in reach) must be recomputed by :func:`beam_values_at`. The values of the other rows are
-    those of the definition, bit for bit. None when the buffer is not round-robin.
+    The output rows are solved in blocks of ``block_rows``, each from the samples within
+    ``2 max_gap_s`` of its times (the only ones its values can depend on), in ``n_parts``
+    jobs of ``pool`` when one is given. Returns ``(twist (K, 6), ok (K,), n_used (K,))``; the
+    twist is a view of a (6, K) array (columns contiguous, as the twist writers want them).
     """
-    N = n_beams
-    M = len(t)
-    lo_row, hi_row = max(0, first - N), min(M, stop + N)
-    phase = _periodic_phase(bi[lo_row:hi_row], N)
-    if phase is None:
-        return None
-    seg_t = t[lo_row:hi_row]
-    if np.any(seg_t[1:] <= seg_t[:-1]):
-        return None
-    # first row at or after max(first, N) whose beam is 0
-    start = max(first, N)
-    if start >= M:
-        return None
-    a = start + (-int(bi[start])) % N
-    m = (min(stop, M - N) - a) // N
-    if m <= 0:
-        return None
-    b = a + m * N
-    # beam-major copies: row i holds beam i's samples, column k its k-th scan of the range
-    tB = np.ascontiguousarray(t[a - N : b + N].reshape(m + 2, N).T)
-    vB = np.ascontiguousarray(v[a - N : b + N].reshape(m + 2, N).T)
-    # a scan is suspect if any beam's gap to the next scan is too long; rows of the scans on
-    # either side of such a gap are recomputed by the general path (the same values otherwise)
-    long_gap = np.any((tB[:, 1:] - tB[:, :-1]) > max_gap_s, axis=0)  # (m + 1,)
-    values = np.empty((N, N, m))  # [own beam j, beam i, scan]
-    bad = np.zeros((N, m), dtype=bool)
-    if long_gap.any():
-        bad[:] = (long_gap[:-1] | long_gap[1:])[None, :]
-    for j in range(N):
-        tj = tB[j, 1 : m + 1]
-        values[j, j] = vB[j, 1 : m + 1]
-        # beams i < j were last sampled in the same scan, beams i > j in the scan before
-        for cols, k0 in ((slice(0, j), 1), (slice(j + 1, N), 0)):
-            if cols.start == cols.stop:
-                continue
-            values[j, cols] = interpolate_linear(
-                tB[cols, k0 : k0 + m],
-                vB[cols, k0 : k0 + m],
-                tB[cols, k0 + 1 : k0 + 1 + m],
-                vB[cols, k0 + 1 : k0 + 1 + m],
-                tj,
-            )
-    out_values = np.ascontiguousarray(values.transpose(2, 0, 1)).reshape(m * N, N)
-    bad_rows = np.ascontiguousarray(bad.T).reshape(-1)
-    invalid = ~valid[a - N : b + N]
-    if np.any(invalid):
-        # a row is affected by any invalid sample within N - 1 rows of it
-        c = np.concatenate([[0], np.cumsum(invalid)])
-        r = np.arange(N, N + m * N)
-        bad_rows |= (c[r + N] - c[r - N + 1]) > 0
-    return a, b, out_values, bad_rows
+    k = _kernels()
+    solve_block, apply_rows = k["solve_block"], k["apply_rows"]
+    K = len(t_out)
+    N = solver.n_beams
+    out_t = np.empty((6, K))
+    ok = np.zeros(K, dtype=bool)
+    n_used = np.empty(K, dtype=np.int64)
+    P_full = solver.matrix_for(solver.full_code)
+    have_full = P_full is not None
+    P = P_full if P_full is not None else np.zeros((6, N))
+    reach = 2.0 * max_gap_s
+    gap = float(max_gap_s)
+    block_rows = max(1, int(block_rows))
+
+    def run(q0: int, q1: int) -> list[tuple[IntArray, IntArray, FloatArray]]:
+        rests = []
+        for a in range(q0, q1, block_rows):
+            b = min(q1, a + block_rows)
+            s_lo = int(np.searchsorted(t, t_out[a] - reach, side="left"))
+            s_hi = int(np.searchsorted(t, t_out[b - 1] + reach, side="right"))
+            idx = np.empty(b - a, dtype=np.int64)
+            code = np.empty(b - a, dtype=np.int64)
+            vals = np.empty((b - a, N))
+            m = solve_block(
+                t_out, a, b, t, bi, v, valid, s_lo, s_hi, N, gap, P, have_full, out_t, ok,
+                n_used, idx, code, vals,
+            )  # fmt: skip
+            if m:
+                rests.append((idx[:m], code[:m], vals[:m]))
+        return rests
+
+    if pool is not None and n_parts > 1 and K >= 2 * n_parts:
+        bounds = np.linspace(0, K, n_parts + 1).astype(int)
+        jobs = [pool.submit(run, int(a), int(b)) for a, b in itertools.pairwise(bounds)]
+        rests = [r for j in jobs for r in j.result()]
+    else:
+        rests = run(0, K)
+    if rests:
+        idx = np.concatenate([r[0] for r in rests])
+        code = np.concatenate([r[1] for r in rests])
+        vals = np.concatenate([r[2] for r in rests])
+        slot, stack = solver.stack(code)
+        apply_rows(vals, idx, slot, stack, N, out_t, ok)
+    return out_t.T, ok, n_used
 
 
 def solve_samples(
@@ -350,17 +609,52 @@ def solve_samples(
     fast: bool = True,
     threads: int | None = None,
 ) -> TwistSeries:
-    """The whole pipeline on in-memory samples (chunked internally); see the module docstring.
+    """The whole pipeline on in-memory samples (in blocks of output rows); see the module
+    docstring.
 
     Returns a :class:`TwistSeries` with one row per distinct sample time, plus an attribute
-    ``n_used`` (K,) with the number of beams used in each row.
+    ``n_used`` (K,) with the number of beams used in each row. ``fast=False`` computes the same
+    numbers with :func:`beam_values_at` and :func:`solve_rows` on all the samples (to check);
+    ``threads`` (default 1, at most the number of CPUs) does not change the result.
     """
     pipe = InterpolationPipeline(rig, max_gap_s, fast=fast, threads=threads)
-    parts = [
-        pipe.push(samples.slice(k, k + chunk_rows)) for k in range(0, len(samples), chunk_rows)
-    ]
-    parts.append(pipe.finish())
-    return concatenate_series(parts, rig.origin_mm)
+    if len(samples) == 0:
+        return concatenate_series([], rig.origin_mm)
+    t = _f64(samples.t_s)
+    bi = pipe.beam_index(samples.beam)
+    v = _f64(samples.velocity_mm_s)
+    valid = np.ascontiguousarray(samples.valid, dtype=np.bool_)
+    t_out = distinct_times(t)
+    if fast:
+        try:
+            twist, ok, n_used = _solve_times(
+                t_out,
+                t,
+                bi,
+                v,
+                valid,
+                pipe.solver,
+                max_gap_s,
+                chunk_rows,
+                pipe.pool(),
+                pipe.threads,
+            )
+        finally:
+            if pipe._pool is not None:
+                pipe._pool.shutdown()
+    else:
+        parts = []
+        for a in range(0, len(t_out), max(1, int(chunk_rows))):
+            values, avail = beam_values_at(
+                t_out[a : a + chunk_rows], t, bi, v, valid, rig.n_beams, max_gap_s
+            )
+            parts.append(solve_rows(values, avail, pipe.solver))
+        twist = np.concatenate([p[0] for p in parts])
+        ok = np.concatenate([p[1] for p in parts])
+        n_used = np.concatenate([p[2] for p in parts])
+    out = TwistSeries(t_out, twist, rig.origin_mm, ok)
+    out.n_used = n_used  # type: ignore[attr-defined]
+    return out
 
 
 def concatenate_series(parts: list[TwistSeries], origin_mm: ArrayLike) -> TwistSeries:
@@ -397,8 +691,8 @@ class InterpolationPipeline:
     max_gap_s:
         See the module docstring (> 0), s.
     fast:
-        Use the round-robin fast path for time-division buffers (same results; False only to
-        check that).
+        Use the compiled single pass (False: :func:`beam_values_at` and :func:`solve_rows`;
+        the same results, only to check that).
     threads:
         Solve large releases in this many threads (default 1; at most the number of CPUs);
         the result does not depend on it.
@@ -429,6 +723,14 @@ class InterpolationPipeline:
         self._released = -np.inf  # last output time released
         self.rows_in = 0
 
+    def pool(self) -> Any:
+        """The thread pool (None with one thread)."""
+        if self.threads > 1 and self._pool is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(self.threads)
+        return self._pool
+
     def beam_index(self, beam_ids: IntArray) -> IntArray:
         """Row of A for each beam id; raises ``KeyError`` for an id the rig does not have."""
         if self._consecutive is not None:
@@ -446,10 +748,17 @@ class InterpolationPipeline:
         """Add samples (continuing in time order) and return the twists now final."""
         if len(chunk):
             self.rows_in += len(chunk)
-            self._t = np.concatenate([self._t, chunk.t_s])
-            self._bi = np.concatenate([self._bi, self.beam_index(chunk.beam)])
-            self._v = np.concatenate([self._v, chunk.velocity_mm_s])
-            self._valid = np.concatenate([self._valid, chunk.valid])
+            bi = self.beam_index(chunk.beam)
+            if len(self._t):
+                self._t = np.concatenate([self._t, chunk.t_s])
+                self._bi = np.concatenate([self._bi, bi])
+                self._v = np.concatenate([self._v, chunk.velocity_mm_s])
+                self._valid = np.concatenate([self._valid, chunk.valid])
+            else:
+                self._t = _f64(chunk.t_s)
+                self._bi = np.ascontiguousarray(bi)
+                self._v = _f64(chunk.velocity_mm_s)
+                self._valid = np.ascontiguousarray(chunk.valid, dtype=np.bool_)
         if len(self._t) == 0:
             return self._empty()
         limit = self._t[-1] - self.max_gap_s * (1.0 + 1e-6)
@@ -459,84 +768,26 @@ class InterpolationPipeline:
         """The twists of all output times not yet returned."""
         return self._release(np.inf, final=True)
 
-    def _solve_parts(
-        self, t_out: FloatArray, keep: BoolArray, first: int, stop: int
-    ) -> tuple[FloatArray, BoolArray, IntArray]:
-        """Solve the output times in parts of at most :data:`RELEASE_BLOCK` rows (cache-sized),
-        in ``self.threads`` threads. Rows are independent, so the result is the same as in one
-        part; numpy releases the GIL in the array work."""
-        n_parts = max(-(-len(t_out) // RELEASE_BLOCK), min(self.threads, len(t_out)))
-        pos = np.flatnonzero(keep)
-        bounds = np.linspace(0, len(t_out), n_parts + 1).astype(int)
-
-        def part(q0: int, q1: int) -> tuple[FloatArray, BoolArray, IntArray]:
-            r0 = first + int(pos[q0])
-            r1 = stop if q1 == len(t_out) else first + int(pos[q1])
-            values, avail = self._values(t_out[q0:q1], r0, r1)
-            return solve_rows(values, avail, self.solver)
-
-        if self.threads > 1:
-            from concurrent.futures import ThreadPoolExecutor
-
-            if self._pool is None:
-                self._pool = ThreadPoolExecutor(self.threads)
-            self.solver.matrix_for((1 << self.n_beams) - 1)
-            jobs = [self._pool.submit(part, int(a), int(b)) for a, b in itertools.pairwise(bounds)]
-            parts = [j.result() for j in jobs]
-        else:
-            parts = [part(int(a), int(b)) for a, b in itertools.pairwise(bounds)]
-        return (
-            np.concatenate([p[0] for p in parts]),
-            np.concatenate([p[1] for p in parts]),
-            np.concatenate([p[2] for p in parts]),
-        )
-
-    def _values(self, t_out: FloatArray, first: int, stop: int) -> tuple[FloatArray, BoolArray]:
-        """Beam values at the output times of buffer rows ``[first, stop)``."""
-        args = (self._t, self._bi, self._v, self._valid, self.n_beams, self.max_gap_s)
-        fast = None
-        if self.fast and len(t_out) == stop - first:
-            fast = _time_division_values(
+    def _solve(self, t_out: FloatArray) -> tuple[FloatArray, BoolArray, IntArray]:
+        """Twists at the output times ``t_out`` from the buffered samples."""
+        if self.fast:
+            threaded = self.threads > 1 and len(t_out) >= 2 * THREAD_MIN_ROWS
+            return _solve_times(
+                t_out,
                 self._t,
+                self._bi,
                 self._v,
                 self._valid,
-                self._bi,
-                first,
-                stop,
-                self.n_beams,
+                self.solver,
                 self.max_gap_s,
+                RELEASE_BLOCK,
+                self.pool() if threaded else None,
+                self.threads,
             )
-        if fast is None:
-            return beam_values_at(t_out, *args)
-        a, b, fv, bad = fast
-        values = np.empty((len(t_out), self.n_beams))
-        avail = np.ones((len(t_out), self.n_beams), dtype=bool)
-        values[a - first : b - first] = fv
-        redo = np.ones(len(t_out), dtype=bool)
-        redo[a - first : b - first] = bad
-        rows = np.flatnonzero(redo)
-        if len(rows) == 0:
-            return values, avail
-        # recompute in clusters, each from the samples within reach of it only
-        reach = 2.0 * self.max_gap_s
-        tr = t_out[rows]
-        breaks = np.flatnonzero(np.diff(tr) > 2.0 * reach) + 1
-        for part in np.split(np.arange(len(rows)), breaks):
-            sel = rows[part]
-            lo = np.searchsorted(self._t, tr[part[0]] - reach, side="left")
-            hi = np.searchsorted(self._t, tr[part[-1]] + reach, side="right")
-            rv, ra = beam_values_at(
-                t_out[sel],
-                self._t[lo:hi],
-                self._bi[lo:hi],
-                self._v[lo:hi],
-                self._valid[lo:hi],
-                self.n_beams,
-                self.max_gap_s,
-            )
-            values[sel] = rv
-            avail[sel] = ra
-        return values, avail
+        values, avail = beam_values_at(
+            t_out, self._t, self._bi, self._v, self._valid, self.n_beams, self.max_gap_s
+        )
+        return solve_rows(values, avail, self.solver)
 
     def _empty(self) -> TwistSeries:
         return concatenate_series([], self.rig.origin_mm)
@@ -549,16 +800,8 @@ class InterpolationPipeline:
         stop = len(t) if final else int(np.searchsorted(t, limit, side="left"))
         if stop <= first:
             return self._empty()
-        seg = t[first:stop]
-        keep = np.empty(len(seg), dtype=bool)
-        keep[0] = True
-        keep[1:] = seg[1:] != seg[:-1]
-        t_out = seg[keep]
-        if len(t_out) > RELEASE_BLOCK or (self.threads > 1 and len(t_out) >= 2 * THREAD_MIN_ROWS):
-            twist, ok, n_used = self._solve_parts(t_out, keep, first, stop)
-        else:
-            values, avail = self._values(t_out, first, stop)
-            twist, ok, n_used = solve_rows(values, avail, self.solver)
+        t_out = distinct_times(t[first:stop])
+        twist, ok, n_used = self._solve(t_out)
         self._released = float(t_out[-1])
         # drop samples that can no longer bracket an unreleased time
         cut = np.searchsorted(t, self._released - 2.0 * self.max_gap_s, side="left")
@@ -625,6 +868,10 @@ class SilenceTracker:
         self.stretches: list[SilentStretch] = []
         self.t_first = np.nan
         self.t_last = np.nan
+        ids = np.array(sorted(self.last_valid), dtype=np.int64)
+        self._ids = ids
+        consecutive = len(ids) > 0 and bool(np.all(np.diff(ids) == 1))
+        self._lo_id: int | None = int(ids[0]) if consecutive else None
 
     def update(self, chunk: BeamSamples) -> None:
         if len(chunk) == 0:
@@ -632,6 +879,10 @@ class SilenceTracker:
         if np.isnan(self.t_first):
             self.t_first = float(chunk.t_s[0])
         self.t_last = float(chunk.t_s[-1])
+        index = self._index(chunk.beam)
+        if index is not None:
+            self._update_compiled(chunk, index)
+            return
         sel = chunk.valid
         bv = chunk.beam[sel]
         if len(bv) == 0:
@@ -655,6 +906,47 @@ class SilenceTracker:
             if ts[a] - begin > self.max_gap_s:
                 self.stretches.append(SilentStretch(b, float(begin), float(ts[a])))
             self.last_valid[b] = float(ts[z])
+
+    def _index(self, beam: IntArray) -> IntArray | None:
+        """Position of each id in the sorted ids; None if an id is not tracked."""
+        ids = self._ids
+        if len(ids) == 0 or len(beam) == 0:
+            return None
+        if self._lo_id is not None:
+            index = np.asarray(beam, dtype=np.int64) - self._lo_id
+            if index.min() >= 0 and index.max() < len(ids):
+                return index
+            return None
+        pos = np.minimum(np.searchsorted(ids, beam), len(ids) - 1)
+        if np.any(ids[pos] != beam):
+            return None
+        return np.asarray(pos, dtype=np.int64)
+
+    def _update_compiled(self, chunk: BeamSamples, index: IntArray) -> None:
+        """One compiled pass over the chunk (every id tracked); the same stretches."""
+        ids = self._ids
+        last = np.array([self.last_valid[int(b)] for b in ids], dtype=np.float64)
+        n = len(chunk)
+        out_b = np.empty(n, dtype=np.int64)
+        out_from = np.empty(n)
+        out_to = np.empty(n)
+        m = _kernels()["silence_scan"](
+            _f64(chunk.t_s),
+            index,
+            np.ascontiguousarray(chunk.valid, dtype=np.bool_),
+            last,
+            float(self.t_first),
+            self.max_gap_s,
+            out_b,
+            out_from,
+            out_to,
+        )
+        for k in range(m):
+            self.stretches.append(
+                SilentStretch(int(ids[out_b[k]]), float(out_from[k]), float(out_to[k]))
+            )
+        for b, x in zip(ids.tolist(), last.tolist(), strict=True):
+            self.last_valid[b] = x
 
     def finish(self) -> list[SilentStretch]:
         """All stretches, including beams silent until the end; sorted by start time."""

@@ -24,6 +24,8 @@ from __future__ import annotations
 import io
 import math
 import os
+import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +50,10 @@ TWIST_COLUMNS = ("t_s", *DOF_COLUMNS)
 #: Optional 1-sigma columns, one per DOF (rad/s, mm/s).
 SIGMA_COLUMNS = tuple(f"sigma_{c}" for c in DOF_COLUMNS)
 POSE_CSV_COLUMNS = ("t_s", "x_mm", "y_mm", "z_mm", "qx", "qy", "qz", "qw")
+#: Rows per HDF5 chunk of the twist datasets (512 kB of float64).
+H5_CHUNK_ROWS = 1 << 16
+#: Bytes written between two starts of the disk writes (see :class:`_Writeback`).
+WRITEBACK_BYTES = 64 << 20
 
 
 def _write_failed(path: Path, exc: OSError) -> InputFileError:
@@ -99,19 +105,26 @@ class TwistTableWriter:
     def __enter__(self) -> TwistTableWriter:
         self._ctx = atomic_path(self.path)
         tmp = self._ctx.__enter__()
-        if self.kind == "csv":
-            self._fh = open(tmp, "w", encoding="utf-8", newline="\n")
-        else:
-            import h5py
+        try:
+            if self.kind == "csv":
+                self._fh = open(tmp, "w", encoding="utf-8", newline="\n")
+            else:
+                import h5py
 
-            self._fh = h5py.File(tmp, "w")
-            names = list(TWIST_COLUMNS) + (["ok", "beams_used"] if self.extras else [])
-            names += list(SIGMA_COLUMNS) if self.sigma_columns else []
-            for name in names:
-                dtype = "u1" if name == "ok" else "i4" if name == "beams_used" else "f8"
-                self._fh.create_dataset(
-                    name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(1 << 15,)
-                )
+                self._fh = h5py.File(tmp, "w")
+                names = list(TWIST_COLUMNS) + (["ok", "beams_used"] if self.extras else [])
+                names += list(SIGMA_COLUMNS) if self.sigma_columns else []
+                for name in names:
+                    dtype = "u1" if name == "ok" else "i4" if name == "beams_used" else "f8"
+                    self._fh.create_dataset(
+                        name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(H5_CHUNK_ROWS,)
+                    )
+            self._writeback = _Writeback(tmp)
+        except BaseException:
+            if self._fh is not None:
+                self._fh.close()
+            self._ctx.__exit__(*sys.exc_info())
+            raise
         return self
 
     def write(self, series: TwistSeries) -> None:
@@ -135,22 +148,28 @@ class TwistTableWriter:
             for lo in range(0, n, step):
                 hi = min(n, lo + step)
                 self._fh.write(_twist_rows(series, lo, hi, self.extras, used, self.sigma_columns))
+            self._writeback.wrote(n * 160, self._fh.flush)
         elif n:
             data: list[tuple[str, Any]] = [("t_s", series.t_s)]
+            # the columns of the twist, contiguous (no copy when the twist is column-major)
             cols_t = np.ascontiguousarray(series.twist.T)
             data += [(name, cols_t[k]) for k, name in enumerate(DOF_COLUMNS)]
             if self.extras:
                 used = n_used if n_used is not None else np.full(n, -1)
-                data += [("ok", series.ok.astype(np.uint8)), ("beams_used", used)]
+                ok = np.ascontiguousarray(series.ok, dtype=bool).view(np.uint8)
+                data += [("ok", ok), ("beams_used", np.asarray(used).astype(np.int32))]
             if self.sigma_columns:
                 sig = _sigmas(series)
                 data += [(name, sig[:, k]) for k, name in enumerate(SIGMA_COLUMNS)]
+            nbytes = 0
             for name, col in data:
                 ds = self._datasets.get(name)
                 if ds is None:
                     ds = self._datasets[name] = self._fh[name]
                 ds.resize((self.rows + n,))
                 ds[self.rows :] = col
+                nbytes += col.nbytes
+            self._writeback.wrote(nbytes)
         self.rows += n
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
@@ -161,7 +180,10 @@ class TwistTableWriter:
                 if self.kind == "h5":
                     for k, v in self.metadata.items():
                         self._fh.attrs[k] = h5_attr_value(v)
-            self._fh.close()
+            try:
+                self._fh.close()
+            finally:
+                self._writeback.close()
         except BaseException as err:
             self._ctx.__exit__(type(err), err, err.__traceback__)
             raise
@@ -169,6 +191,40 @@ class TwistTableWriter:
             self._ctx.__exit__(exc_type, exc, tb)
         except OSError as err:
             raise _write_failed(self.path, err) from err
+
+
+class _Writeback:
+    """Starts the disk writes of a file being written every :data:`WRITEBACK_BYTES`, so that
+    the ``fsync`` of the atomic replace at the end finds little left to write (it then takes
+    a fraction of the time on long outputs). Uses ``posix_fadvise`` where it exists (Linux):
+    it starts the writes without waiting for them; the data stay as written."""
+
+    def __init__(self, path: Path) -> None:
+        self._fd: int | None = None
+        self._pending = 0
+        if hasattr(os, "posix_fadvise"):
+            try:
+                self._fd = os.open(path, os.O_RDONLY)
+            except OSError:
+                self._fd = None
+
+    def wrote(self, nbytes: int, flush: Callable[[], Any] | None = None) -> None:
+        """``nbytes`` more were written (``flush`` hands buffered data to the system first)."""
+        self._pending += nbytes
+        if self._fd is None or self._pending < WRITEBACK_BYTES:
+            return
+        self._pending = 0
+        try:
+            if flush is not None:
+                flush()
+            os.posix_fadvise(self._fd, 0, 0, os.POSIX_FADV_DONTNEED)
+        except OSError:
+            pass
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
 
 
 def write_twist_table(
