@@ -69,3 +69,37 @@ def test_refine_bad_inputs(tmp_path: Path) -> None:
     )
     assert res.exit_code == 1 and "does not overlap the recording" in res.stderr
     assert Path(RIG).read_bytes() == before
+
+
+def test_replay_against_a_reference_finds_its_clock_offset(tmp_path: Path) -> None:
+    rec, truth, ref = tmp_path / "rec.csv", tmp_path / "truth.csv", tmp_path / "ref.csv"
+    res = runner.invoke(
+        app,
+        ["simulate", "recording", "-c", RIG, "--pattern", "random", "--duration", "8",
+         "--noise", "0.5", "-o", str(rec), "--truth", str(truth)],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    make_reference(truth, ref, -0.012)
+    out = tmp_path / "tw.csv"
+    res = runner.invoke(
+        app, ["replay", str(rec), "-c", RIG, "-o", str(out), "--reference", str(ref), "--json"]
+    )
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.stdout)
+    assert abs(data["reference"]["offset_s"] + 0.012) < 0.002  # within one 500 fps frame
+    assert data["metrics"]["errors"]["wx"]["rms_deg_s"] < 1.0
+    res = runner.invoke(
+        app,
+        ["replay", str(rec), "-c", RIG, "-o", str(out), "--reference", str(ref), "--truth",
+         str(truth)],
+    )  # fmt: skip
+    assert res.exit_code == 1 and "not both" in res.stderr
+    tr, _ = read_twist_table(truth)
+    far = tmp_path / "far.csv"
+    write_twist_table(far, TwistSeries(tr.t_s + 100.0, tr.twist, tr.origin_mm))
+    out2 = tmp_path / "tw2.csv"
+    res = runner.invoke(
+        app, ["replay", str(rec), "-c", RIG, "-o", str(out2), "--reference", str(far)]
+    )
+    assert res.exit_code == 1 and "does not overlap" in res.stderr
+    assert not out2.exists()

@@ -85,6 +85,20 @@ def replay(
             dir_okay=False,
         ),
     ] = None,
+    reference: Annotated[
+        Path | None,
+        typer.Option(
+            "--reference",
+            help="Reference twist table of the same motion (for example from ldvtool track): "
+            "its clock offset is estimated by cross-correlating the angular velocities, then it "
+            "is compared like --truth on common times and drawn in --plot.",
+            dir_okay=False,
+        ),
+    ] = None,
+    max_offset: Annotated[
+        float,
+        typer.Option("--max-offset", help="--reference: largest clock offset searched, s."),
+    ] = 1.0,
     plot: Annotated[
         Path | None,
         typer.Option(
@@ -168,13 +182,18 @@ def replay(
         raise OptionError("-o must not be the recording itself")
     cal = load_calibration(Path(calibration))
     rig = cal.rig
+    if truth is not None and reference is not None:
+        raise OptionError("give --truth or --reference, not both")
+    if not (math.isfinite(max_offset) and max_offset > 0):
+        raise OptionError(f"--max-offset must be a positive number of s, got {max_offset}")
     truth_series = None
-    if truth is not None:
+    compare_to = truth if truth is not None else reference
+    if compare_to is not None:
         from ldvtool.core.model import shift_twist
         from ldvtool.core.samples import TwistSeries
         from ldvtool.io.results import read_twist_table
 
-        truth_series, _ = read_twist_table(truth)
+        truth_series, _ = read_twist_table(compare_to)
         if not np.allclose(truth_series.origin_mm, rig.origin_mm):
             truth_series = TwistSeries(
                 truth_series.t_s,
@@ -212,7 +231,8 @@ def replay(
         "provenance": provenance_entry(),
     }
     tracker = SilenceTracker(rig.ids, gap)
-    keep = pose_out is not None or truth is not None or plot is not None
+    keep = pose_out is not None or compare_to is not None or plot is not None
+    offset = None
     kept: list[Any] = []
     rows_out = 0
     ok_rows = 0
@@ -257,8 +277,17 @@ def replay(
             consume(solver.finish())
             stretches = tracker.finish()
             series = concatenate_series(kept, rig.origin_mm) if keep else None
+            if reference is not None and series is not None:
+                truth_series, offset = _align(out, series, truth_series, reference, max_offset)
             result = _finish_outputs(
-                out, series, truth_series, pose_out, plot, drift_after, str(recording)
+                out,
+                series,
+                truth_series,
+                pose_out,
+                plot,
+                drift_after,
+                str(recording),
+                "reference" if reference is not None else "truth",
             )
     finally:
         if progress is not None:
@@ -325,6 +354,12 @@ def replay(
     }
     if result is not None:
         payload["metrics"] = result.to_dict()
+    if offset is not None:
+        payload["reference"] = {
+            "offset_s": offset.offset_s,
+            "offset_sigma_s": offset.sigma_s,
+            "correlation": offset.correlation,
+        }
     out.emit_json(payload)
 
 
@@ -427,6 +462,27 @@ def _chain(first: Any, rest: Any) -> Any:
     yield from rest
 
 
+def _align(out: Output, series: Any, ref: Any, path: Path, max_offset: float) -> tuple[Any, Any]:
+    """The reference on the recording's clock, and the offset found (printed)."""
+    from ldvtool.core.reference import estimate_time_offset
+    from ldvtool.core.samples import TwistSeries
+    from ldvtool.errors import RecordingError
+
+    if ref.t_s[-1] < series.t_s[0] or ref.t_s[0] > series.t_s[-1]:
+        raise RecordingError(path, "the reference does not overlap the recording in time")
+    try:
+        off = estimate_time_offset(series.t_s, series.twist, ref.t_s, ref.twist, max_offset)
+    except ValueError as exc:
+        raise RecordingError(path, str(exc)) from None
+    out.print(
+        f"reference clock offset: {off.offset_s * 1e3:+.3f} ms "
+        f"(+/- {off.sigma_s * 1e3:.3f} ms, correlation {off.correlation:.4f}); "
+        "added to the reference's times"
+    )
+    shifted = TwistSeries(ref.t_s + off.offset_s, ref.twist, ref.origin_mm, ref.ok)
+    return shifted, off
+
+
 def _finish_outputs(
     out: Output,
     series: Any,
@@ -435,6 +491,7 @@ def _finish_outputs(
     plot: Path | None,
     drift_after: float,
     title: str,
+    label: str = "truth",
 ) -> Any:
     """Pose file, metrics and figure from the kept twists; returns the metrics or None."""
     if series is None:
@@ -468,8 +525,8 @@ def _finish_outputs(
     if truth_series is not None:
         metrics = compare(series, truth_series, drift_after)
         if metrics.n_rows == 0:
-            raise RecordingError(title, "the truth file does not overlap the recording in time")
-        _print_metrics(out, metrics)
+            raise RecordingError(title, f"the {label} file does not overlap the recording in time")
+        _print_metrics(out, metrics, label)
         truth_tw = truth_at(truth_series, t_p)
         if np.all(np.isfinite(truth_tw[0])):
             truth_pose = pose_components(integrate_twists(t_p, fill_missing(t_p, truth_tw)))
@@ -484,17 +541,18 @@ def _finish_outputs(
             truth_tw,
             truth_pose,
             title=f"{title}: velocity (top) and integrated pose (bottom)",
+            truth_label=label,
         )
     return metrics
 
 
-def _print_metrics(out: Output, m: Any) -> None:
+def _print_metrics(out: Output, m: Any, label: str = "truth") -> None:
     import math as _m
 
     from rich.table import Table
 
     tab = Table(
-        title=f"Errors against the truth ({m.n_rows} rows; Table 1 / Sec. 4.3)",
+        title=f"Errors against the {label} ({m.n_rows} rows; Table 1 / Sec. 4.3)",
         title_justify="left",
     )
     tab.add_column("DOF")

@@ -45,6 +45,7 @@ def plot_replay(
     truth_twist: FloatArray | None = None,
     truth_pose: FloatArray | None = None,
     title: str = "",
+    truth_label: str = "truth",
 ) -> None:
     """Save the figure (PNG or PDF by extension).
 
@@ -60,6 +61,8 @@ def plot_replay(
         Optional (K, 6) ground truth on the same times, same units.
     title:
         Figure title.
+    truth_label:
+        Legend of the comparison curves ("truth", "reference").
     """
     path = Path(path)
     suffix = path.suffix.lower()
@@ -80,14 +83,14 @@ def plot_replay(
         ax = axes[k // 3, k % 3]
         name, unit = _VEL_LABELS[k]
         if truth_twist is not None:
-            ax.plot(t, truth_twist[sl, k] * scale[k], color="0.3", lw=1.6, label="truth")
+            ax.plot(t, truth_twist[sl, k] * scale[k], color="0.3", lw=1.6, label=truth_label)
         ax.plot(t, twist[sl, k] * scale[k], color="tab:blue", lw=0.8, label="measured")
         ax.set_ylabel(f"{name} ({unit})")
         ax.grid(alpha=0.3)
         ax = axes[2 + k // 3, k % 3]
         name, unit = _POSE_LABELS[k]
         if truth_pose is not None:
-            ax.plot(t, truth_pose[sl, k] * scale[k], color="0.3", lw=1.6, label="truth")
+            ax.plot(t, truth_pose[sl, k] * scale[k], color="0.3", lw=1.6, label=truth_label)
         ax.plot(t, pose[sl, k] * scale[k], color="tab:red", lw=0.8, label="integrated")
         ax.set_ylabel(f"{name} ({unit})")
         ax.grid(alpha=0.3)
