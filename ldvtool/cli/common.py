@@ -115,3 +115,15 @@ def fmt_vec(values: Any, digits: int = 2) -> str:
     half = 0.5 * 10.0**-digits
     shown = [0.0 if abs(float(x)) < half else float(x) for x in values]
     return "[" + ", ".join(f"{v:.{digits}f}" for v in shown) + "]"
+
+
+def parse_image_size(text: str) -> tuple[int, int]:
+    """``"WIDTHxHEIGHT"`` in pixels (each at least 64); :class:`OptionError` otherwise."""
+    import re
+
+    from ldvtool.errors import OptionError
+
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text or "")
+    if not m or int(m.group(1)) < 64 or int(m.group(2)) < 64:
+        raise OptionError(f"--size must be WIDTHxHEIGHT in pixels (at least 64x64), got {text!r}")
+    return int(m.group(1)), int(m.group(2))

@@ -3,22 +3,12 @@
 from __future__ import annotations
 
 import math
-import re
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
-from ldvtool.cli.common import JsonOption, Output, QuietOption, handle_errors
-
-
-def _size(text: str) -> tuple[int, int]:
-    from ldvtool.errors import OptionError
-
-    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text or "")
-    if not m or int(m.group(1)) < 64 or int(m.group(2)) < 64:
-        raise OptionError(f"--size must be WIDTHxHEIGHT in pixels (at least 64x64), got {text!r}")
-    return int(m.group(1)), int(m.group(2))
+from ldvtool.cli.common import JsonOption, Output, QuietOption, handle_errors, parse_image_size
 
 
 @handle_errors
@@ -96,7 +86,7 @@ def calibration(
     from ldvtool.io.examples import example_rig_path
 
     b = parse_board(board, square)
-    wh = _size(size)
+    wh = parse_image_size(size)
     if poses < 2:
         raise OptionError(f"--poses must be at least 2 (a line needs two points), got {poses}")
     if intrinsic_views < 0 or (0 < intrinsic_views < 3):

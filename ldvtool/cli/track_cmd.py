@@ -14,21 +14,11 @@ from ldvtool.cli.common import (
     Output,
     QuietOption,
     handle_errors,
+    parse_image_size,
 )
 
 BoardOption = Annotated[str, typer.Option("--board", help="Chessboard inner corners COLSxROWS.")]
 SquareOption = Annotated[float, typer.Option("--square", help="Square side, mm.")]
-
-
-def _image_size(text: str) -> tuple[int, int]:
-    import re
-
-    from ldvtool.errors import OptionError
-
-    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text or "")
-    if not m or int(m.group(1)) < 64 or int(m.group(2)) < 64:
-        raise OptionError(f"--size must be WIDTHxHEIGHT in pixels (at least 64x64), got {text!r}")
-    return int(m.group(1)), int(m.group(2))
 
 
 @handle_errors
@@ -272,9 +262,10 @@ def frames(
             raise OptionError(f"{name} must be a positive number, got {val}")
     cal_path = calibration if calibration is not None else example_rig_path()
     cal = load_calibration(cal_path)
-    camera = (
-        load_intrinsics(cal_path) if cal.camera is not None else default_camera(_image_size(size))
-    )
+    if cal.camera is not None:
+        camera = load_intrinsics(cal_path)
+    else:
+        camera = default_camera(parse_image_size(size))
     if output.exists() and (not output.is_dir() or any(output.iterdir())):
         raise InputFileError(output, "exists and is not an empty folder")
     try:
