@@ -151,3 +151,16 @@ def test_opencv_sample_images_agree_with_opencvs_calibration() -> None:
     assert abs(K[0, 0] / P[0, 0] - 1) < 0.015 and abs(K[1, 1] / P[1, 1] - 1) < 0.015
     assert abs(K[0, 2] - P[0, 2]) < 4 and abs(K[1, 2] - P[1, 2]) < 4
     assert res.camera.rms_px < published.rms_px
+
+
+def test_frame_rotation_sigma_from_the_principal_point() -> None:
+    import math
+
+    from ldvtool.calibration.camera import frame_rotation_sigma_deg
+
+    K = np.array([[1000.0, 0, 640], [0, 1000.0, 512], [0, 0, 1]])
+    # 1 px at f = 1000 px is 1 mrad
+    assert frame_rotation_sigma_deg({"cx": 1.0, "cy": 0.0}, K) == pytest.approx(math.degrees(1e-3))
+    both = frame_rotation_sigma_deg({"cx": 0.3, "cy": 0.4}, K)
+    assert both == pytest.approx(math.degrees(5e-4))
+    assert math.isnan(frame_rotation_sigma_deg({}, K))

@@ -158,6 +158,22 @@ class IntrinsicsResult:
 
 _INTRINSIC_NAMES = "fx fy cx cy k1 k2 p1 p2 k3 k4 k5 k6 s1 s2 s3 s4 tau_x tau_y".split()
 
+#: Above this 1-sigma (deg) the uncertainty of the whole camera frame is worth a warning.
+FRAME_ROTATION_WARN_DEG = 0.02
+
+
+def frame_rotation_sigma_deg(std_devs: dict[str, float], matrix: FloatArray) -> float:
+    """1-sigma rotation (deg) of the whole camera frame implied by the principal point's.
+
+    An error (dcx, dcy) of the principal point turns every ray, and so every beam and the
+    computation origin, by about ``(dcy / fy, dcx / fx)`` rad about the camera centre: it leaves
+    the beams' geometry relative to each other alone, but not their absolute directions.
+    NaN when the standard deviations are unknown.
+    """
+    K = np.asarray(matrix, dtype=np.float64)
+    sx, sy = std_devs.get("cx", math.nan), std_devs.get("cy", math.nan)
+    return float(np.degrees(math.hypot(sx / K[0, 0], sy / K[1, 1])))
+
 
 def calibrate_intrinsics(
     object_points_mm: ArrayLike,

@@ -13,6 +13,8 @@ from ldvtool.cli.common import JsonOption, Output, QuietOption, fmt_vec, handle_
 
 def run_dict(run: Any, rig: Any, report: Any) -> dict[str, Any]:
     """The ``--json`` form of a calibration run."""
+    from ldvtool.calibration.camera import frame_rotation_sigma_deg
+
     cam = run.camera
     out: dict[str, Any] = {
         "dataset": str(run.layout.root),
@@ -37,6 +39,7 @@ def run_dict(run: Any, rig: Any, report: Any) -> dict[str, Any]:
             ],
             "rejected": intr.rejected,
             "std_devs": intr.std_devs,
+            "frame_rotation_sigma_deg": frame_rotation_sigma_deg(intr.std_devs, cam.matrix),
         }
     for bid, bc in run.beams.items():
         entry = {"id": bid, "stored_fit": bc.chosen, "robust": bc.fit_dict(bc.robust)}
@@ -77,6 +80,8 @@ def print_run(out: Output, run: Any) -> None:
     """Rich tables: the camera, skipped images, and per beam the two fits' statistics."""
     from rich.table import Table
 
+    from ldvtool.calibration.camera import FRAME_ROTATION_WARN_DEG, frame_rotation_sigma_deg
+
     cam = run.camera
     K = cam.matrix
     out.print(
@@ -95,6 +100,15 @@ def print_run(out: Output, run: Any) -> None:
         )
         for name, why in intr.rejected.items():
             out.warn(f"{name}: view rejected: {why}")
+        rot = frame_rotation_sigma_deg(sd, K)
+        if math.isfinite(rot) and rot > FRAME_ROTATION_WARN_DEG:
+            out.warn(
+                f"the principal point is known to {sd.get('cx', math.nan):.2f} / "
+                f"{sd.get('cy', math.nan):.2f} px (1-sigma), so the whole camera frame, and every "
+                f"beam with it, is uncertain by {rot:.3f} deg; the beams' geometry relative to "
+                "each other is not affected. For better absolute directions take more, and more "
+                "tilted, intrinsics views, or give a calibrated camera.yaml"
+            )
     problems = run.problems()
     if problems:
         t = Table(title=f"Images skipped ({len(problems)})", title_justify="left")
