@@ -29,7 +29,7 @@ from ldvtool.calibration.render import View, default_camera, render_view
 from ldvtool.core.conditions import analyse_rig
 from ldvtool.core.metrics import truth_at
 from ldvtool.core.motion import make_motion
-from ldvtool.core.pipeline import beam_values_at, default_max_gap_s
+from ldvtool.core.pipeline import InterpolationPipeline, beam_values_at, default_max_gap_s
 from ldvtool.core.reference import estimate_time_offset, poses_from_twist_truth, twist_from_poses
 from ldvtool.core.refine import refine_beams
 from ldvtool.core.se3 import so3_exp
@@ -109,8 +109,6 @@ def main() -> int:
     sim = simulate(rig, motion, duration, cfg, seed=11, true_rig=true_rig)
     s = sim.samples
     gap = default_max_gap_s(rig.n_beams, "time-division", 1500.0)
-    from ldvtool.core.pipeline import InterpolationPipeline
-
     pipe = InterpolationPipeline(rig, gap)
     parts = [pipe.push(s), pipe.finish()]
     t_ldv = np.concatenate([p.t_s for p in parts])
@@ -120,7 +118,7 @@ def main() -> int:
     # refine, with the reference on the LDV clock; the fit also refines the offset
     t_ref = t_cam[good] + off.offset_s
     inside = (t_ref > s.t_s[0]) & (t_ref < s.t_s[-1])
-    cols = np.searchsorted(np.array(rig.ids), s.beam)
+    cols = np.array([rig.index_of(int(b)) for b in s.beam])
     vals, avail = beam_values_at(t_ref[inside], s.t_s, cols, s.velocity_mm_s, s.valid, 6, gap)
     full = avail.all(axis=1)
     res = refine_beams(

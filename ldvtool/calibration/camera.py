@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ldvtool.errors import InputFileError
+from ldvtool.io.files import read_input_bytes
 
 FloatArray = NDArray[np.float64]
 
@@ -289,14 +290,7 @@ def load_intrinsics(path: str | Path) -> CameraModel:
         which key is wrong).
     """
     p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except FileNotFoundError:
-        raise InputFileError(p, "no such file") from None
-    except IsADirectoryError:
-        raise InputFileError(p, "is a folder, not an intrinsics file") from None
-    except OSError as exc:
-        raise InputFileError(p, f"cannot read: {exc.strerror or exc}") from None
+    raw = read_input_bytes(p, "an intrinsics file")
     head = raw[:200].lstrip()
     if head.startswith(b"%YAML") or head.startswith(b"<?xml") or head.startswith(b"<opencv"):
         return _read_filestorage(p)

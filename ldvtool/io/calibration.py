@@ -36,6 +36,7 @@ import yaml
 from ldvtool.core.model import Beam, Rig
 from ldvtool.errors import CalibrationError, InputFileError
 from ldvtool.io.atomic import write_text_atomic
+from ldvtool.io.files import read_input_bytes
 from ldvtool.io.provenance import provenance_entry
 
 FORMAT_NAME = "ldvtool-calibration"
@@ -353,14 +354,7 @@ def load_calibration(path: str | os.PathLike[str], *, min_beams: int = 6) -> Cal
         The content is invalid; every problem is listed with its place.
     """
     p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except FileNotFoundError:
-        raise InputFileError(p, "no such file") from None
-    except IsADirectoryError:
-        raise InputFileError(p, "is a folder, not a calibration file") from None
-    except OSError as exc:
-        raise InputFileError(p, f"cannot read: {exc.strerror or exc}") from None
+    raw = read_input_bytes(p, "a calibration file")
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
