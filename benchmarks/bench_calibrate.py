@@ -80,120 +80,125 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--speed-only", action="store_true", help="only the speed figure")
     args = ap.parse_args()
     rig = load_rig(example_rig_path())
     cam = default_camera((1280, 1024))
     board = Board(9, 6, 30.0)
     with tempfile.TemporaryDirectory() as tmp:
-        ds = Path(tmp) / "accuracy"
-        t0 = time.perf_counter()
-        spec = DatasetSpec(
+        if not args.speed_only:
+            _accuracy(Path(tmp), args, rig, cam, board)
+        _speed(Path(tmp), args, rig, cam, board)
+
+
+def _accuracy(tmp: Path, args: argparse.Namespace, rig, cam, board) -> None:
+    ds = Path(tmp) / "accuracy"
+    t0 = time.perf_counter()
+    spec = DatasetSpec(
+        rig,
+        cam,
+        board,
+        poses_per_beam=8,
+        depth_mm=1500,
+        depth_range_mm=500,
+        intrinsic_views=12,
+        camera_file=True,
+        seed=args.seed,
+    )
+    write_dataset(ds, spec, workers=args.workers)
+    print(
+        "rendered 60 images of 1280x1024 (12 camera views, 6 beams x 8) in "
+        f"{time.perf_counter() - t0:.1f} s"
+    )
+    cam_true = Path(tmp) / "camera_true.yaml"
+    (ds / "camera.yaml").rename(cam_true)
+    run = calibrate_dataset(ds, board, intrinsics_file=cam_true, workers=args.workers)
+    run.raise_for_errors()
+    spot_err = []
+    import yaml
+
+    truth_imgs = {
+        i["file"]: i for i in yaml.safe_load((ds / "truth" / "images.yaml").read_text())["images"]
+    }
+    for r in run.beam_images:
+        if r.spot_px is not None:
+            spot_err.append(np.linalg.norm(r.spot_px - truth_imgs[r.name]["spot_pixel"]))
+    spot_err_a = np.array(spot_err)
+    print(
+        f"spot centres: {len(spot_err_a)} of 48 found; error RMS "
+        f"{math.sqrt(np.mean(spot_err_a**2)):.3f} px, "
+        f"max {spot_err_a.max():.3f} px; images skipped: {len(run.problems())}"
+    )
+    _report("A. true intrinsics (camera.yaml), 8 poses per beam over 500 mm:", _errors(run, rig))
+
+    runb = calibrate_dataset(ds, board, workers=args.workers)  # intrinsics/ views
+    runb.raise_for_errors()
+    K, Kt = runb.camera.matrix, cam.matrix
+    print(
+        f"B. intrinsics calibrated from 12 views: RMS {runb.camera.rms_px:.3f} px, fx error "
+        f"{K[0, 0] - Kt[0, 0]:+.2f} px, cx {K[0, 2] - Kt[0, 2]:+.2f} px, "
+        f"cy {K[1, 2] - Kt[1, 2]:+.2f} px"
+    )
+    _report("B. raw (a principal-point error rotates the whole frame):", _errors(runb, rig))
+    _report(
+        "B. after the best rotation of the frame about the camera centre:",
+        _errors(runb, rig, align=True),
+    )
+
+    rng = np.random.default_rng(args.seed + 100)
+    chosen = {b.id: set(rng.choice(8, 2, replace=False).tolist()) for b in rig.beams}
+    corrupted: dict[int, list[str]] = {b.id: [] for b in rig.beams}
+
+    def corrupt(r) -> None:
+        index = int(Path(r.path).stem.split("_")[1])
+        if r.point_mm is None or r.pose is None or index not in chosen[r.beam]:
+            return
+        phi = rng.uniform(0, 2 * np.pi)
+        px = r.spot_px + rng.uniform(8, 20) * np.array([np.cos(phi), np.sin(phi)])
+        ray = pixel_rays(px.reshape(1, 2), run.camera)[0]
+        r.point_mm = intersect_rays_with_board(ray, r.pose.R_cam_board, r.pose.t_cam_board_mm)
+        corrupted[r.beam].append(r.name)
+
+    run2 = calibrate_dataset(
+        ds, board, intrinsics_file=cam_true, workers=args.workers, spot_override=corrupt
+    )
+    run2.raise_for_errors()
+    caught = sum(
+        set(corrupted[b]) == {n for n, k in zip(bc.images, bc.robust.inliers, strict=True) if not k}
+        for b, bc in run2.beams.items()
+    )
+    print(
+        f"two wrong spots per beam (moved 8-20 px): robust fit rejected exactly them in "
+        f"{caught}/6 beams"
+    )
+    _report("A. with two wrong spots per beam (true intrinsics):", _errors(run2, rig))
+
+
+def _speed(tmp: Path, args: argparse.Namespace, rig, cam, board) -> None:
+    ds2 = Path(tmp) / "speed"
+    write_dataset(
+        ds2,
+        DatasetSpec(
             rig,
             cam,
             board,
-            poses_per_beam=8,
-            depth_mm=1500,
-            depth_range_mm=500,
-            intrinsic_views=12,
+            poses_per_beam=17,
+            intrinsic_views=0,
             camera_file=True,
-            seed=args.seed,
-        )
-        write_dataset(ds, spec, workers=args.workers)
-        print(
-            "rendered 60 images of 1280x1024 (12 camera views, 6 beams x 8) in "
-            f"{time.perf_counter() - t0:.1f} s"
-        )
-        cam_true = Path(tmp) / "camera_true.yaml"
-        (ds / "camera.yaml").rename(cam_true)
-        run = calibrate_dataset(ds, board, intrinsics_file=cam_true, workers=args.workers)
-        run.raise_for_errors()
-        spot_err = []
-        import yaml
-
-        truth_imgs = {
-            i["file"]: i
-            for i in yaml.safe_load((ds / "truth" / "images.yaml").read_text())["images"]
-        }
-        for r in run.beam_images:
-            if r.spot_px is not None:
-                spot_err.append(np.linalg.norm(r.spot_px - truth_imgs[r.name]["spot_pixel"]))
-        spot_err_a = np.array(spot_err)
-        print(
-            f"spot centres: {len(spot_err_a)} of 48 found; error RMS "
-            f"{math.sqrt(np.mean(spot_err_a**2)):.3f} px, "
-            f"max {spot_err_a.max():.3f} px; images skipped: {len(run.problems())}"
-        )
-        _report(
-            "A. true intrinsics (camera.yaml), 8 poses per beam over 500 mm:", _errors(run, rig)
-        )
-
-        runb = calibrate_dataset(ds, board, workers=args.workers)  # intrinsics/ views
-        runb.raise_for_errors()
-        K, Kt = runb.camera.matrix, cam.matrix
-        print(
-            f"B. intrinsics calibrated from 12 views: RMS {runb.camera.rms_px:.3f} px, fx error "
-            f"{K[0, 0] - Kt[0, 0]:+.2f} px, cx {K[0, 2] - Kt[0, 2]:+.2f} px, "
-            f"cy {K[1, 2] - Kt[1, 2]:+.2f} px"
-        )
-        _report("B. raw (a principal-point error rotates the whole frame):", _errors(runb, rig))
-        _report(
-            "B. after the best rotation of the frame about the camera centre:",
-            _errors(runb, rig, align=True),
-        )
-
-        rng = np.random.default_rng(args.seed + 100)
-        chosen = {b.id: set(rng.choice(8, 2, replace=False).tolist()) for b in rig.beams}
-        corrupted: dict[int, list[str]] = {b.id: [] for b in rig.beams}
-
-        def corrupt(r) -> None:
-            index = int(Path(r.path).stem.split("_")[1])
-            if r.point_mm is None or r.pose is None or index not in chosen[r.beam]:
-                return
-            phi = rng.uniform(0, 2 * np.pi)
-            px = r.spot_px + rng.uniform(8, 20) * np.array([np.cos(phi), np.sin(phi)])
-            ray = pixel_rays(px.reshape(1, 2), run.camera)[0]
-            r.point_mm = intersect_rays_with_board(ray, r.pose.R_cam_board, r.pose.t_cam_board_mm)
-            corrupted[r.beam].append(r.name)
-
-        run2 = calibrate_dataset(
-            ds, board, intrinsics_file=cam_true, workers=args.workers, spot_override=corrupt
-        )
-        run2.raise_for_errors()
-        caught = sum(
-            set(corrupted[b])
-            == {n for n, k in zip(bc.images, bc.robust.inliers, strict=True) if not k}
-            for b, bc in run2.beams.items()
-        )
-        print(
-            f"two wrong spots per beam (moved 8-20 px): robust fit rejected exactly them in "
-            f"{caught}/6 beams"
-        )
-        _report("A. with two wrong spots per beam (true intrinsics):", _errors(run2, rig))
-
-        ds2 = Path(tmp) / "speed"
-        write_dataset(
-            ds2,
-            DatasetSpec(
-                rig,
-                cam,
-                board,
-                poses_per_beam=17,
-                intrinsic_views=0,
-                camera_file=True,
-                seed=args.seed + 1,
-            ),
-            workers=args.workers,
-        )
-        n = sum(1 for _ in ds2.glob("beam_*/*.png"))
-        t0 = time.perf_counter()
-        run3 = calibrate_dataset(ds2, board, workers=args.workers)
-        dt = time.perf_counter() - t0
-        run3.raise_for_errors()
-        print(
-            f"speed: {n} images of 1280x1024 calibrated in {dt:.1f} s with "
-            f"{args.workers or 'all'} workers ({dt / n * 1000:.0f} ms per image; "
-            f"time/target {dt / SPEED_TARGET_S * 100 / n:.2f} scaled to 100 images)"
-        )
+            seed=args.seed + 1,
+        ),
+        workers=args.workers,
+    )
+    n = sum(1 for _ in ds2.glob("beam_*/*.png"))
+    t0 = time.perf_counter()
+    run3 = calibrate_dataset(ds2, board, workers=args.workers)
+    dt = time.perf_counter() - t0
+    run3.raise_for_errors()
+    print(
+        f"speed: {n} images of 1280x1024 calibrated in {dt:.1f} s with "
+        f"{args.workers or 'all'} workers ({dt / n * 1000:.0f} ms per image; "
+        f"time/target {dt / SPEED_TARGET_S * 100 / n:.2f} scaled to 100 images)"
+    )
 
 
 if __name__ == "__main__":

@@ -21,8 +21,13 @@ def rig_from_viewpoints(
 ) -> Rig:
     origins, dirs = [], []
     for vp in vps:
-        for _ in range(per_vp):
+        spots: list[np.ndarray] = []
+        while len(spots) < per_vp:
             spot = np.array([*rng.uniform(-150, 150, 2), 1500.0])
+            # distinct beams: spots of one viewpoint at least 30 mm apart (about 1 deg)
+            if any(np.linalg.norm(spot - q) < 30.0 for q in spots):
+                continue
+            spots.append(spot)
             d = (spot - vp) / np.linalg.norm(spot - vp)
             # store a random point of the line, not the viewpoint itself
             s = rng.uniform(-500, 500) if move_along else 0.0

@@ -361,17 +361,28 @@ def test_udp_source_end_to_end_on_loopback(tmp_path):
     rows = [(k / 1500.0, k % 6 + 1, 5.0 * (k % 6)) for k in range(300)]
 
     def send() -> None:
+        # wait until measure has bound the port (binding it here then fails), however slowly
+        # the command starts on a loaded machine
+        for _ in range(1000):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                break
+            finally:
+                s.close()
+            time.sleep(0.02)
         out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         for k in range(0, 300, 50):
             out.sendto(_lines(rows[k : k + 50]).encode(), ("127.0.0.1", port))
         out.sendto(b"garbage\n", ("127.0.0.1", port))
         out.close()
 
-    timer = threading.Timer(0.3, send)
-    timer.start()
+    sender = threading.Thread(target=send)
+    sender.start()
     tw = tmp_path / "tw.csv"
     res = _run("--source", f"udp:127.0.0.1:{port}", "--timeout", "1", "-q", "-o", str(tw))
-    timer.join()
+    sender.join()
     assert res.exit_code == 1  # the sender went silent: a timeout ends the run
     assert "no data for 1 s (timeout)" in _error_line(res)
     live, _ = read_twist_table(tw)

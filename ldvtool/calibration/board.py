@@ -80,6 +80,58 @@ class Board:
         return f"{self.cols}x{self.rows}"
 
 
+# --- the printed pattern as a camera sees it ------------------------------------------------
+
+
+def sample_footprint(u_mm: FloatArray, v_mm: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Board mm of u and of v spanned by one sample of a grid (H, W) of board coordinates.
+
+    The norm of each coordinate's gradient over the grid; ``inf`` where it is not defined (a
+    single row or column, or a zero gradient), which makes the sample take the local value.
+    """
+    if min(u_mm.shape) < 2:
+        inf = np.full(u_mm.shape, np.inf)
+        return inf, inf.copy()
+    gu = np.hypot(*np.gradient(u_mm))
+    gv = np.hypot(*np.gradient(v_mm))
+    return np.where(gu > 0, gu, np.inf), np.where(gv > 0, gv, np.inf)
+
+
+def box_stripes(u: FloatArray, g: FloatArray, period: float) -> FloatArray:
+    """``(-1)^floor(u / period)`` averaged over a box of width ``g`` (same units) centred on u.
+
+    Exact across the nearest boundary while the box is narrower than a stripe.
+    """
+    k = np.floor(u / period)
+    sign = 1.0 - 2.0 * (k.astype(np.int64) & 1)
+    d = np.minimum(u - k * period, (k + 1) * period - u)  # distance to the nearest boundary
+    return np.asarray(sign * np.minimum(1.0, 2.0 * d / g))
+
+
+def box_inside(u: FloatArray, g: FloatArray, lo: float, hi: float) -> FloatArray:
+    """Fraction of a box of width ``g`` centred on ``u`` that lies inside ``[lo, hi]``."""
+    return np.asarray(np.clip(0.5 + np.minimum(u - lo, hi - u) / g, 0.0, 1.0))
+
+
+def printed_pattern(
+    u_mm: FloatArray, v_mm: FloatArray, gu_mm: FloatArray, gv_mm: FloatArray, board: Board
+) -> tuple[FloatArray, FloatArray]:
+    """The checker averaged over each sample's footprint (see :func:`sample_footprint`).
+
+    Returns ``(checker, in_squares)``, both shaped like ``u_mm``: the checker in [-1, 1], +1 on
+    squares whose index parity is even (such as the one between the first four inner corners),
+    and the fraction of the sample on the printed squares (the rest is margin). Each
+    coordinate's stripes are box-averaged separately, which is exact along edges and symmetric
+    about the corners, so that edges and corners stay where the print puts them.
+    """
+    sq = board.square_mm
+    checker = box_stripes(u_mm, gu_mm, sq) * box_stripes(v_mm, gv_mm, sq)
+    in_squares = box_inside(u_mm, gu_mm, -sq, board.cols * sq) * box_inside(
+        v_mm, gv_mm, -sq, board.rows * sq
+    )
+    return checker, in_squares
+
+
 def parse_board(text: str, square_mm: float) -> Board:
     """``"9x6"`` and the square size (mm) to a :class:`Board`; :class:`OptionError` if invalid."""
     m = re.fullmatch(r"\s*(\d+)\s*[xX*,]\s*(\d+)\s*", text or "")
@@ -134,10 +186,11 @@ def detect_corners(gray: NDArray[np.uint8], board: Board) -> Detection | None:
     ok, c = cv2.findChessboardCornersSB(small, pattern, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
     if ok:
         corners = np.asarray(c, dtype=np.float64).reshape(-1, 2)
-        if f == 1:
-            return Detection(corners, "sector")
-        full = (corners + 0.5) * f - 0.5
-        return Detection(_subpix(gray, full, board), "sector")
+        if f > 1:
+            corners = (corners + 0.5) * f - 0.5
+        # cornerSubPix in every case: the sector detector's own corners are biased by a few
+        # hundredths of a pixel (measured on rendered boards)
+        return Detection(_subpix(gray, corners, board), "sector")
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
     ok, c = cv2.findChessboardCorners(small, pattern, flags=flags)
     if not ok or c is None:
@@ -304,10 +357,10 @@ def board_pose(corners_px: ArrayLike, board: Board, camera: CameraModel) -> Boar
         sols.sort(key=lambda s: s[0])
         rms, r, t, e = sols[0]
         med = float(np.median(e[used]))
-        bad = e > max(CORNER_OUTLIER_RATIO * med, 0.5)
-        if not bad.any() or (~bad).sum() < max(4, len(obj) // 2):
+        bad = used & (e > max(CORNER_OUTLIER_RATIO * med, 0.5))
+        if not bad.any() or (used & ~bad).sum() < max(4, len(obj) // 2):
             break
-        used = ~bad
+        used = used & ~bad
     alt = sols[1][0] if len(sols) > 1 else math.inf
     ambiguous = alt < max(AMBIGUITY_RATIO * rms, rms + AMBIGUITY_MARGIN_PX)
     R, _ = cv2.Rodrigues(np.asarray(r, dtype=np.float64))

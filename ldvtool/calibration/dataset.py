@@ -269,14 +269,17 @@ def analyse_beam_image(path: str, beam: int, board: Board, camera: CameraModel) 
             f"{pose.alternative_rms_px:.2f} px "
             f"vs {pose.rms_px:.2f} px): tilt the board more"
         )
-    left_out = int((~pose.corners_used).sum())
-    if left_out:
-        res.notes.append(f"{left_out} corner(s) left out of the pose (the spot is on them?)")
     try:
         spot = find_spot(img, board, pose, camera, saturation=sat)
     except SpotError as exc:
         res.problem = str(exc)
         return res
+    # corners the spot's light moved are expected to be left out; others are worth a note
+    square_px = float(np.median(np.linalg.norm(np.diff(det.corners_px, axis=0), axis=1)))
+    far = np.linalg.norm(det.corners_px - spot.pixel, axis=1) > 1.5 * square_px
+    left_out = int((~pose.corners_used & far).sum())
+    if left_out:
+        res.notes.append(f"{left_out} corner(s) away from the spot left out of the pose")
     res.spot = spot.to_dict()
     res.spot_px = spot.pixel
     ray = pixel_rays(spot.pixel.reshape(1, 2), camera)[0]

@@ -5,7 +5,8 @@ meets the board plane at a board point; its albedo is the printed pattern's (bla
 white squares, a white margin; a grey textured background off the board); the irradiance is a
 smooth ambient field plus, on the board, each beam's Gaussian profile
 ``P exp(-2 r^2 / w^2)`` (r the distance from the beam axis, w the 1/e^2 radius) times a speckle
-field. Radiance = albedo x irradiance, supersampled 2 x 2 per pixel, blurred by the optics,
+field. Radiance = albedo x irradiance at each pixel centre, with the printed pattern's edges
+averaged over the pixel's footprint on the board (analytic anti-aliasing), blurred by the optics,
 then shot and read noise, clipping at full scale (the spot's core saturates) and 8-bit
 quantisation. The truth (camera, beams, board poses, spot pixels and 3-D points) is exact:
 spot pixels are the projection of the beam-board intersection through the camera model.
@@ -34,14 +35,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ldvtool.calibration.board import Board
+from ldvtool.calibration.board import Board, box_inside, printed_pattern, sample_footprint
 from ldvtool.calibration.camera import CameraModel, project_points
 from ldvtool.core.model import Beam, Rig
 from ldvtool.errors import InputFileError, OptionError
 
 FloatArray = NDArray[np.float64]
-
-SUPERSAMPLE = 2
 
 
 @dataclass(frozen=True)
@@ -98,22 +97,23 @@ def default_camera(image_size: tuple[int, int]) -> CameraModel:
 
 
 class _Maps:
-    """Undistorted rays of every supersample of the image (computed once per camera)."""
+    """Undistorted rays of every pixel centre (computed once per camera)."""
 
     def __init__(self, camera: CameraModel) -> None:
         import cv2
 
         w, h = camera.image_size
-        s = SUPERSAMPLE
-        xs = (np.arange(w * s) + 0.5) / s - 0.5
-        ys = (np.arange(h * s) + 0.5) / s - 0.5
-        X, Y = np.meshgrid(xs, ys)
+        X, Y = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
         pts = np.stack([X, Y], axis=-1).reshape(-1, 1, 2)
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-13)
         u = cv2.undistortPoints(pts, camera.matrix, camera.distortion, criteria=crit)
-        u = np.asarray(u, dtype=np.float64).reshape(h * s, w * s, 2)
+        u = np.asarray(u, dtype=np.float64).reshape(h, w, 2)
         self.x = u[..., 0]
         self.y = u[..., 1]
+        # the background texture's two waves, sin(23 x + 9 y + p0) and sin(5 y + p1)
+        a = 23 * self.x + 9 * self.y
+        self.sin_a, self.cos_a = np.sin(a), np.cos(a)
+        self.sin_b, self.cos_b = np.sin(5 * self.y), np.cos(5 * self.y)
 
 
 _MAPS_CACHE: dict[tuple[Any, ...], _Maps] = {}
@@ -162,6 +162,49 @@ class View:
     seed: int = 0
 
 
+def _plane_depth(
+    x: FloatArray, y: FloatArray, n: FloatArray, t: FloatArray
+) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Depth ``s`` (mm) at which the rays ``(x, y, 1)`` meet the plane ``n . p = n . t``, and
+    where that is in front of the camera (elsewhere ``s`` is 0)."""
+    denom = n[0] * x + n[1] * y + n[2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = float(n @ t) / denom
+    front = (s > 0) & np.isfinite(s)
+    return np.where(front, s, 0.0), front
+
+
+#: Stride (px) of the coarse grid that finds the board's window in the image.
+_WINDOW_STRIDE = 8
+
+
+def _board_window(
+    maps: _Maps, R: FloatArray, t: FloatArray, board: Board, st: RenderSettings
+) -> tuple[slice, slice]:
+    """The image window (rows, cols) that holds the board with its margin, padded.
+
+    Found on a coarse grid of rays (every ``_WINDOW_STRIDE`` px), so that the pattern is only
+    computed where it can appear; the whole image when the board is too small to be seen there.
+    """
+    k = _WINDOW_STRIDE
+    x, y = maps.x[::k, ::k], maps.y[::k, ::k]
+    s, front = _plane_depth(x, y, R[:, 2], t)
+    P = np.stack([s * x - t[0], s * y - t[1], s - t[2]], axis=-1)
+    bu, bv = P @ R[:, 0], P @ R[:, 1]
+    sq = board.square_mm
+    pad = (st.margin_squares + 1.0) * sq
+    hit = front & (bu > -pad) & (bu < board.cols * sq + pad)
+    hit &= (bv > -pad) & (bv < board.rows * sq + pad)
+    h, w = maps.x.shape
+    if not hit.any():
+        return slice(0, h), slice(0, w)
+    rows = np.flatnonzero(hit.any(axis=1))
+    cols = np.flatnonzero(hit.any(axis=0))
+    r0, r1 = max(0, (rows[0] - 2) * k), min(h, (rows[-1] + 3) * k)
+    c0, c1 = max(0, (cols[0] - 2) * k), min(w, (cols[-1] + 3) * k)
+    return slice(r0, r1), slice(c0, c1)
+
+
 def render_view(
     camera: CameraModel, board: Board, view: View, settings: RenderSettings | None = None
 ) -> tuple[NDArray[np.uint8], list[dict[str, Any]]]:
@@ -181,37 +224,45 @@ def render_view(
     R = np.asarray(view.R_cam_board, dtype=np.float64)
     t = np.asarray(view.t_cam_board_mm, dtype=np.float64)
     n = R[:, 2]
-    denom = n[0] * maps.x + n[1] * maps.y + n[2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = float(n @ t) / denom
-    front = (s > 0) & np.isfinite(s)
-    s = np.where(front, s, 0.0)
-    # board coordinates of each supersample: R^T (s r - t)
-    X = s * maps.x - t[0]
-    Y = s * maps.y - t[1]
+    roi = _board_window(maps, R, t, board, st)
+    # board coordinates (mm) of each pixel centre in the board's window: R^T (s r - t)
+    s, front = _plane_depth(maps.x[roi], maps.y[roi], n, t)
+    X = s * maps.x[roi] - t[0]
+    Y = s * maps.y[roi] - t[1]
     Z = s - t[2]
     bu = R[0, 0] * X + R[1, 0] * Y + R[2, 0] * Z
     bv = R[0, 1] * X + R[1, 1] * Y + R[2, 1] * Z
     del X, Y, Z
+    gu, gv = sample_footprint(bu, bv)
+    gu = np.where(front, gu, np.inf)
+    gv = np.where(front, gv, np.inf)
     sq = board.square_mm
-    x0, y0 = -sq, -sq
-    x1, y1 = board.cols * sq, board.rows * sq
+    checker, in_squares = printed_pattern(bu, bv, gu, gv, board)  # +1 on black squares
+    half_amp = 0.5 * (st.white - st.black)
+    pattern = 0.5 * (st.white + st.black) - half_amp * checker
     m = st.margin_squares * sq
-    on_squares = front & (bu >= x0) & (bu < x1) & (bv >= y0) & (bv < y1)
-    on_board = front & (bu >= x0 - m) & (bu < x1 + m) & (bv >= y0 - m) & (bv < y1 + m)
-    parity = (np.floor(bu / sq).astype(np.int64) + np.floor(bv / sq).astype(np.int64)) & 1
-    albedo = np.where(parity == 0, st.black, st.white)
-    albedo = np.where(on_squares, albedo, st.margin_white)
+    on_board = box_inside(bu, gu, -sq - m, board.cols * sq + m) * box_inside(
+        bv, gv, -sq - m, board.rows * sq + m
+    )
+    on_board = np.where(front, on_board, 0.0)
+    pattern = in_squares * pattern + (1.0 - in_squares) * st.margin_white
+    del bu, bv, gu, gv, checker, in_squares
     # a textured background behind the board
     ph = rng.uniform(0, 2 * np.pi, 2)
+    # (sin(a + p) = sin a cos p + cos a sin p, with sin a and cos a computed once per camera)
     bg = st.background * (
-        1 + 0.25 * np.sin(23 * maps.x + 9 * maps.y + ph[0]) + 0.1 * np.sin(5 * maps.y + ph[1])
+        1
+        + 0.25 * (maps.sin_a * math.cos(ph[0]) + maps.cos_a * math.sin(ph[0]))
+        + 0.1 * (maps.sin_b * math.cos(ph[1]) + maps.cos_b * math.sin(ph[1]))
     )
-    albedo = np.where(on_board, albedo, bg)
+    albedo = bg
+    albedo[roi] = on_board * pattern + (1.0 - on_board) * bg[roi]
+    in_board = np.zeros_like(bg)
+    in_board[roi] = on_board
     a = rng.normal(0, st.ambient_variation / 2, 2)
     irr = 1.0 + a[0] * maps.x / 0.5 + a[1] * maps.y / 0.5
     spots = []
-    h2, w2 = maps.x.shape
+    h, w = maps.x.shape
     for beam in view.beams:
         lz = beam.direction
         denom_b = float(n @ lz)
@@ -224,24 +275,22 @@ def render_view(
         # only a window around the spot needs the beam profile
         reach_mm = 3.0 * st.spot_radius_mm
         mm_per_px = hit[2] / camera.matrix[0, 0]
-        reach = int(SUPERSAMPLE * (reach_mm / mm_per_px / max(abs(n[2]), 0.2)) + 8)
-        cx, cy = (px + 0.5) * SUPERSAMPLE - 0.5
-        r0, r1 = max(0, int(cy) - reach), min(h2, int(cy) + reach + 1)
-        c0, c1 = max(0, int(cx) - reach), min(w2, int(cx) + reach + 1)
+        reach = int(reach_mm / mm_per_px / max(abs(n[2]), 0.2) + 4)
+        cx, cy = px
+        r0, r1 = max(0, int(cy) - reach), min(h, int(cy) + reach + 1)
+        c0, c1 = max(0, int(cx) - reach), min(w, int(cx) + reach + 1)
         if r0 >= r1 or c0 >= c1:
             continue
         win = (slice(r0, r1), slice(c0, c1))
-        P = np.stack([s[win] * maps.x[win], s[win] * maps.y[win], s[win]], axis=-1) - hit
+        s_win, _ = _plane_depth(maps.x[win], maps.y[win], n, t)
+        P = np.stack([s_win * maps.x[win], s_win * maps.y[win], s_win], axis=-1) - hit
         along = P @ lz
         r2 = np.sum(P * P, axis=-1) - along**2
         prof = st.spot_power * np.exp(-2.0 * r2 / st.spot_radius_mm**2)
         speck = rng.gamma(1.0 / st.speckle**2, st.speckle**2, prof.shape) if st.speckle > 0 else 1.0
-        speck = cv2.GaussianBlur(np.asarray(speck, dtype=np.float64), (0, 0), 0.8)
-        irr_win = irr[win] + prof * speck * on_board[win]
-        irr[win] = irr_win
-    radiance = st.gain_dn * albedo * irr
-    h, w = h2 // SUPERSAMPLE, w2 // SUPERSAMPLE
-    img = radiance.reshape(h, SUPERSAMPLE, w, SUPERSAMPLE).mean(axis=(1, 3))
+        speck = cv2.GaussianBlur(np.asarray(speck, dtype=np.float64), (0, 0), 0.5)
+        irr[win] = irr[win] + prof * speck * in_board[win]
+    img = st.gain_dn * albedo * irr
     if st.blur_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), st.blur_px)
     var = st.read_noise_dn**2 + st.shot_noise_dn_per_dn * np.maximum(img, 0)

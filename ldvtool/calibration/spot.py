@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ldvtool.calibration.board import Board, BoardPose
+from ldvtool.calibration.board import Board, BoardPose, printed_pattern, sample_footprint
 from ldvtool.calibration.camera import CameraModel, pixel_rays, project_points
 
 FloatArray = NDArray[np.float64]
@@ -433,13 +433,10 @@ def _fit_spot(
     gy = y0 - pad + (np.arange(ny * ss) + 0.5) / ss - 0.5
     GX, GY = np.meshgrid(gx, gy)
     pts = np.column_stack([GX.ravel(), GY.ravel()])
-    u, v = _board_coords(pts, camera, pose)
-    sq = board.square_mm
-    parity = (np.floor(u / sq).astype(np.int64) + np.floor(v / sq).astype(np.int64)) & 1
-    ch = np.where(parity == 0, 1.0, -1.0)
-    inside = (u >= -sq) & (u < board.cols * sq) & (v >= -sq) & (v < board.rows * sq)
-    ch = np.where(inside, ch, white_sign).reshape(GX.shape)
-    white = ch * white_sign > 0
+    u, v = (c.reshape(GX.shape) for c in _board_coords(pts, camera, pose))
+    # the print averaged over each sample (a camera integrates over its pixels)
+    checker, in_squares = printed_pattern(u, v, *sample_footprint(u, v), board)
+    whiteness = 0.5 * (1.0 + white_sign * (in_squares * checker + (1.0 - in_squares) * white_sign))
     lb = max(levels[0], 0.0)
     lw = max(levels[1], lb + 1.0)
     a0 = max(float(obs.max()) / max(lw, 1.0), 1.0)
@@ -489,7 +486,7 @@ def _fit_spot(
         q1 = math.exp(l11) * dx + l21 * dy
         q2 = math.exp(l22) * dy
         g = np.exp(-0.5 * (q1 * q1 + q2 * q2))
-        h = np.where(white, lvw, lvb)
+        h = lvb + (lvw - lvb) * whiteness
         radiance = h * (1.0 + math.exp(la) * g)
         blurred = cv2.GaussianBlur(radiance, (0, 0), ss * math.exp(lbl))
         img = blurred.reshape(ny, ss, nx, ss).mean(axis=(1, 3))[pad:-pad, pad:-pad]

@@ -37,6 +37,6 @@ camera:
 provenance:
   tool: ldvtool
   version: 0.1.0
-  written_utc: '2026-12-13T19:46:18Z'
-  command: ldvtool simulate calibration -o calib_data/example_dataset --size 640x512 --poses 3 --intrinsic-views
-    0 --camera-file --seed 2017
+  written_utc: '2026-12-13T21:11:53Z'
+  command: ldvtool simulate calibration -o /tmp/exds --size 640x512 --poses 3 --intrinsic-views 0 --camera-file
+    --seed 2017
