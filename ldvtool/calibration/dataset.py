@@ -266,8 +266,8 @@ def analyse_beam_image(path: str, beam: int, board: Board, camera: CameraModel) 
     if pose.ambiguous:
         res.notes.append(
             f"board pose ambiguous (the other planar solution fits with "
-            f"{pose.alternative_rms_px:.2f} px "
-            f"vs {pose.rms_px:.2f} px): tilt the board more"
+            f"{pose.alternative_rms_px:.3f} px "
+            f"vs {pose.rms_px:.3f} px): tilt the board more"
         )
     try:
         spot = find_spot(img, board, pose, camera, saturation=sat)
