@@ -1,12 +1,14 @@
 """Beam calibration: accuracy on synthetic 1280x1024 datasets, robustness, and speed.
 
-Figures of issue 4:
+Figures measured, with their targets:
 
 - 8 board poses per beam over a 500 mm depth range, realistic noise (speckle, saturation, blur,
-  shot and read noise, intrinsics calibrated from 12 chessboard views): beam direction error
-  < 0.05 deg and line position error at z = 1500 mm < 0.5 mm, for the robust and the paper's fit;
+  shot and read noise): beam direction error < 0.05 deg and line position error at
+  z = 1500 mm < 0.5 mm, for the robust and the paper's fit, (A) with the camera's intrinsics
+  given and (B) with them calibrated from the dataset's 12 chessboard views, raw and after
+  removing the common rotation of the frame that a principal-point error causes;
 - the same with two deliberately wrong spot detections per beam (moved 8-20 px on the image);
-- 100 images of 1280x1024 calibrated in < 15 s with a process pool.
+- 100 images of 1280x1024 calibrated in < 15 s with a process pool (``--speed-only``: just this).
 
 Prints measured figures and their ratio to the target (< 1 meets it). Run:
 ``.venv/bin/python benchmarks/bench_calibrate.py [--seed N] [--workers N]``.

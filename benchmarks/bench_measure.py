@@ -1,4 +1,4 @@
-"""``ldvtool measure`` throughput and processing delay (issue figures), ratios from one run.
+"""``ldvtool measure`` throughput and processing delay, as ratios measured in one run.
 
 1. Sustained throughput of the unpaced pipeline, display off: source -> checks -> estimator
    (``interp``) -> recorder (raw samples and twists, HDF5) -> pose integration, exactly the loop

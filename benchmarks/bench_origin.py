@@ -1,4 +1,4 @@
-"""Benchmark of the origin optimisers (issue figures).
+"""Benchmark of the origin optimisers, with the figures it is measured against.
 
 1. On seeded random valid rigs, ``global_method`` (default settings) against a dense grid
    search over a box larger than the method's own, followed by Nelder-Mead from the best grid

@@ -1,4 +1,4 @@
-"""Replay throughput and memory (issue figures), as ratios measured in one run.
+"""Replay throughput and memory, as ratios measured in one run.
 
 1. Solve throughput of the interpolation pipeline on in-memory arrays (10 M samples), against
    a plain numpy copy of the same arrays (the memory-bound limit) and against a per-sample
