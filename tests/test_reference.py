@@ -87,3 +87,75 @@ def test_resample_does_not_bridge_gaps() -> None:
     out = resample(t, X, [0.5, 3.5, 4.5, 8.25, 20.0])
     assert out[0, 0] == pytest.approx(0.5) and out[3, 0] == pytest.approx(8.25)
     assert np.isnan(out[1, 0]) and np.isnan(out[2, 0]) and np.isnan(out[4, 0])
+
+
+@pytest.mark.parametrize(("window", "polyorder"), [(0.04, 2), (0.2, 3), (0.3, 3), (0.1, 1)])
+def test_derivative_fit_kernel_is_the_fits_filter_on_the_velocity(
+    window: float, polyorder: int
+) -> None:
+    from ldvtool.core.reference import derivative_fit_weights
+
+    s = np.linspace(-window / 2, window / 2, 4001)
+    k = derivative_fit_weights(s, window, polyorder)
+    ds = s[1] - s[0]
+    assert np.sum(k) * ds == pytest.approx(1.0, abs=1e-3)
+    assert k[0] == pytest.approx(0.0, abs=1e-9) and k[-1] == pytest.approx(0.0, abs=1e-9)
+    assert derivative_fit_weights([window], window, polyorder)[0] == 0.0
+    # the slope of the fit to the positions is their velocity smoothed with the kernel: a
+    # translation along random sinusoids (no rotation, so the pose log is the position)
+    rng = np.random.default_rng(polyorder)
+    amp, freq, phase = (
+        rng.normal(0, 50, (3, 4)),
+        rng.uniform(1, 6, (3, 4)),
+        rng.uniform(0, 6, (3, 4)),
+    )
+
+    def position(t: np.ndarray) -> np.ndarray:
+        return np.einsum("dn,kdn->kd", amp, np.sin(2 * np.pi * freq * t[:, None, None] + phase))
+
+    def velocity(t: np.ndarray) -> np.ndarray:
+        w = 2 * np.pi * freq
+        return np.einsum("dn,kdn->kd", amp * w, np.cos(w * t[:, None, None] + phase))
+
+    t = np.arange(0, 2.2 * window, window / 400)  # dense: the discrete fit ~ the continuous one
+    T = np.tile(np.eye(4), (len(t), 1, 1))
+    T[:, :3, 3] = position(t)
+    out, ok = twist_from_poses(t, T, np.zeros(3), window, polyorder)
+    full = ok & (t >= t[0] + window / 2) & (t <= t[-1] - window / 2)  # whole windows only
+    tk = t[full][::20]
+    smoothed = np.array([np.sum(k[:, None] * velocity(tq + s), axis=0) * ds for tq in tk])
+    fit = out[full][::20, 3:]
+    filtered = np.abs(smoothed - velocity(tk)).max()
+    assert filtered > 1.0  # the filter does change these fast motions (mm/s) ...
+    np.testing.assert_allclose(fit, smoothed, atol=2e-2 * filtered)  # ... exactly so
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_beam_offset_is_robust_to_a_calibration_error(seed: int) -> None:
+    """With beams 0.2 deg and 1 mm off, the measured angular velocity holds some translation and
+    its correlation peak moves by several ms; the beam values' stays within a frame."""
+    import math
+
+    from ldvtool.core.pipeline import InterpolationPipeline, default_max_gap_s
+    from ldvtool.core.reference import estimate_beam_offset
+    from ldvtool.core.simulate import AcquisitionConfig, perturb_rig, simulate
+    from ldvtool.io.calibration import load_rig
+    from ldvtool.io.examples import example_rig_path
+
+    rig = load_rig(example_rig_path())
+    c = rig.origin_mm
+    true_rig = perturb_rig(rig, seed=seed, angle_sigma_rad=math.radians(0.2), offset_sigma_mm=1.0)
+    motion = make_motion("random", seed=seed, origin_mm=c, scale=0.5)
+    cfg = AcquisitionConfig(mode="time-division", slot_rate_hz=1500.0, noise_mm_s=1.0)
+    s = simulate(rig, motion, 6.0, cfg, seed=seed, true_rig=true_rig).samples
+    pipe = InterpolationPipeline(rig, default_max_gap_s(6, "time-division", 1500.0))
+    parts = [pipe.push(s), pipe.finish()]
+    t = np.concatenate([p.t_s for p in parts])
+    X = np.concatenate([p.twist for p in parts])
+    lag = 0.005
+    t_ref = np.arange(0.0, 6.0, 1 / 500)
+    X_ref = motion.twist(t_ref + lag)
+    beams = estimate_beam_offset(rig.matrix(), t, X, t_ref, X_ref, max_offset_s=0.5)
+    omega = estimate_time_offset(t, X, t_ref, X_ref, max_offset_s=0.5)
+    assert abs(beams.offset_s - lag) < 2e-3  # one frame at 500 fps
+    assert abs(beams.offset_s - lag) < abs(omega.offset_s - lag)

@@ -31,7 +31,7 @@ def test_refinement_recovers_perturbed_lines(seed: int) -> None:
     t = np.arange(0, 12, 1 / 500)
     X = motion.twist(t)
     B = beam_velocities(true_rig.matrix(), X) + rng.normal(0, 0.3, (len(t), true_rig.n_beams))
-    X_ref = X + rng.normal(0, 1, X.shape) * [1e-3] * 3 + rng.normal(0, 1, X.shape) * [0.3] * 3
+    X_ref = X + rng.normal(0, 1, X.shape) * np.array([1e-3] * 3 + [0.3] * 3)  # rad/s, mm/s
     res = refine_beams(calib, t, B, X_ref)
     # the error the calibration adds on top of the noise floor (the true lines' error), in
     # units of each DOF's predicted sigma, is cut by far more than half
@@ -70,3 +70,106 @@ def test_refinement_refuses_too_little_motion() -> None:
         refine_beams(rig, t, B, X)
     with pytest.raises(RefineError, match="usable reference samples"):
         refine_beams(rig, t[:10], B[:10], X[:10])
+
+
+def _samples(rig, motion, duration: float, noise: float, seed: int, true_rig=None):
+    from ldvtool.core.simulate import AcquisitionConfig, simulate
+
+    cfg = AcquisitionConfig(mode="time-division", slot_rate_hz=1500.0, noise_mm_s=noise)
+    s = simulate(rig, motion, duration, cfg, seed=seed, true_rig=true_rig).samples
+    cols = np.array([rig.index_of(int(b)) for b in s.beam])
+    return s, cols
+
+
+def _tracked_reference(motion, c, t, seed: int, window: float, sigma_pose):
+    """A camera-like reference: exact poses with per-frame noise about c (rotation rad x3,
+    translation mm x3, depth the worst), differentiated by twist_from_poses."""
+    from ldvtool.core.reference import poses_from_twist_truth, twist_from_poses
+    from ldvtool.core.se3 import se3_exp
+
+    rng = np.random.default_rng(seed)
+    start = np.eye(4)
+    start[:3, 3] = c
+    T = poses_from_twist_truth(motion.pose(t), c, start)
+    D = np.eye(4)
+    D[:3, 3] = -c
+    Dinv = np.eye(4)
+    Dinv[:3, 3] = c
+    noise = se3_exp(rng.normal(0, 1, (len(t), 6)) * np.asarray(sigma_pose))
+    return twist_from_poses(t, Dinv @ noise @ D @ T, c, window, 3)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_smoothed_beams_see_the_motion_through_the_references_filter(seed: int) -> None:
+    from ldvtool.core.reference import derivative_fit_weights
+    from ldvtool.core.refine import smoothed_beam_values
+
+    rng = np.random.default_rng(seed)
+    rig = load_rig(example_rig_path()) if seed == 0 else well_conditioned_rig(rng)
+    motion = make_motion("random", seed=seed, origin_mm=rig.origin_mm, scale=2.0)
+    s, cols = _samples(rig, motion, 3.0, 0.0, seed)
+    valid = s.valid.copy()
+    valid[(cols == 2) & (s.t_s > 1.5) & (s.t_s < 1.55)] = False  # one beam lost for 50 ms
+    window = 0.6  # long enough for the filter to change this motion visibly
+    t = np.arange(0.0, 3.0, 1 / 100)
+    vals, avail = smoothed_beam_values(t, s.t_s, cols, s.velocity_mm_s, valid, 6, window, 3, 0.01)
+    # only whole windows (to within a sample spacing), none cut by the ends or the gap
+    assert not avail[t < 0.29].any() and not avail[t > 2.71].any()
+    lost = (t > 1.21) & (t < 1.84)
+    assert not avail[lost, 2].any() and avail[lost, 0].all()
+    both = avail.all(axis=1)
+    assert both.sum() > 0.4 * len(t)
+    # each beam's true velocity through the reference's filter, by quadrature (the twists
+    # follow: they are linear in the beam values)
+    u = np.linspace(-window / 2, window / 2, 2001)
+    k = derivative_fit_weights(u, window, 3) * (u[1] - u[0])
+    A = rig.matrix()
+    filtered = np.array([k @ (motion.twist(tq + u) @ A.T) for tq in t[both]])
+    d_same = np.abs(vals[both] - filtered).max(axis=0)
+    d_raw = np.abs(motion.twist(t[both]) @ A.T - filtered).max(axis=0)
+    assert np.all(d_same < 0.05 * d_raw), (d_same, d_raw)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_refinement_against_a_camera_like_reference(seed: int) -> None:
+    """A reference much noisier in one DOF than the LDV (depth), with a clock offset: the
+    smoothed fit halves the twist error against the truth, finds the offset, and its
+    uncertainties are honest."""
+    from ldvtool.core.reference import resample
+    from ldvtool.core.refine import smoothed_beam_values
+    from ldvtool.core.simulate import perturb_rig
+
+    rng = np.random.default_rng(seed)
+    rig = load_rig(example_rig_path()) if seed == 0 else well_conditioned_rig(rng)
+    c = rig.origin_mm
+    true_rig = perturb_rig(rig, seed=seed, angle_sigma_rad=np.radians(0.2), offset_sigma_mm=1.0)
+    motion = make_motion("random", seed=seed, origin_mm=c, scale=0.5)
+    s, cols = _samples(rig, motion, 6.0, 1.0, seed, true_rig)
+    lag, window = 0.004, 0.3
+    t_cam = np.arange(0.0, 6.0, 1 / 500)
+    ref, ok = _tracked_reference(
+        motion, c, t_cam + lag, seed, window, [2e-4, 2e-4, 1e-4, 5e-3, 5e-3, 0.1]
+    )
+    t_ref, ref = t_cam[ok] + 0.001, ref[ok]  # the cross-correlation left 3 ms of offset
+    vals, avail = smoothed_beam_values(
+        t_ref, s.t_s, cols, s.velocity_mm_s, s.valid, 6, window, 3, 0.01
+    )
+    full = avail.all(axis=1)
+    tk, B = t_ref[full], vals[full]
+    res = refine_beams(rig, tk, B, resample(t_ref, ref, tk), reference=(t_ref, ref))
+    offset = 0.001 - res.time_offset_s
+    assert abs(offset - lag) < 2e-3  # one frame
+    assert abs(offset - lag) < 3 * res.time_offset_sigma_s
+    held = holdout_mask(tk)
+    sig = predicted_sigma(rig.matrix(), 1.0)
+
+    def err(r) -> float:
+        e = (_twists(r, B[held]) - motion.twist(tk[held])) / sig
+        return float(np.sqrt(np.mean(e**2)))
+
+    assert err(res.rig) <= 0.5 * err(rig)
+    truth = np.array(
+        [true_params(cb, tb) for cb, tb in zip(rig.beams, true_rig.beams, strict=True)]
+    )
+    z = np.abs(res.theta - truth) / res.theta_sigma
+    assert np.mean(z < 3.0) > 0.8, z

@@ -103,3 +103,46 @@ def test_replay_against_a_reference_finds_its_clock_offset(tmp_path: Path) -> No
     )
     assert res.exit_code == 1 and "does not overlap" in res.stderr
     assert not out2.exists()
+
+
+def test_refine_smooths_the_beams_like_the_reference(tmp_path: Path) -> None:
+    """A reference that states its fitting window (as ldvtool track writes it): the beams are
+    smoothed alike, and the fit halves the held-out error and finds the clock offset."""
+    from ldvtool.core.reference import derivative_fit_weights
+
+    rec, truth, ref = tmp_path / "rec.h5", tmp_path / "truth.csv", tmp_path / "ref.csv"
+    res = runner.invoke(
+        app,
+        ["simulate", "recording", "-c", RIG, "--pattern", "random", "--duration", "8",
+         "--noise", "1", "--beam-error-deg", "0.2", "--beam-error-mm", "1", "--seed", "5",
+         "-o", str(rec), "--truth", str(truth)],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    tr, _ = read_twist_table(truth)
+    window, lag = 0.2, -0.004
+    t = np.arange(0.2, tr.t_s[-1] - 0.2, 1 / 500)
+    u = np.linspace(-window / 2, window / 2, 401)
+    k = derivative_fit_weights(u, window, 3) * (u[1] - u[0])
+    grid = ((t + lag)[:, None] + u).ravel()
+    smooth = np.einsum("j,kjd->kd", k, truth_at(tr, grid).reshape(len(t), len(u), 6))
+    noise = np.random.default_rng(2).normal(0, 1, (len(t), 6)) * np.array([2e-4] * 3 + [0.1] * 3)
+    write_twist_table(
+        ref, TwistSeries(t, smooth + noise, tr.origin_mm), {"window_s": window, "polyorder": 3}
+    )
+    res = runner.invoke(
+        app, ["refine", "-c", RIG, "--recording", str(rec), "--reference", str(ref), "--json",
+              "--dry-run"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.stdout)
+    assert data["window_s"] == window and data["polyorder"] == 3 and data["written"] is None
+    assert abs(data["time_offset_s"] - lag) < 0.002  # within one frame at 500 fps
+    assert data["time_offset_sigma_s"] > 0
+    before = np.array(list(data["holdout_rms_before"].values()))
+    after = np.array(list(data["holdout_rms_after"].values()))
+    assert np.all(after <= 0.5 * before)
+    for bad in (["--window", "-1"], ["--polyorder", "0"]):
+        res = runner.invoke(
+            app, ["refine", "-c", RIG, "--recording", str(rec), "--reference", str(ref), *bad]
+        )
+        assert res.exit_code == 1 and res.stderr.count("error:") == 1

@@ -43,12 +43,14 @@ def test_track_recovers_a_rotation_about_the_optical_axis(
     res = runner.invoke(
         app,
         ["track", str(frames), "-c", str(rig_with_camera), "--board", "9x6", "--square", "30",
-         "--fps", "250", "-o", str(ref), "--json", "--workers", "1"],
+         "--fps", "250", "--window", "0.04", "--polyorder", "2", "-o", str(ref), "--json",
+         "--workers", "1"],
     )  # fmt: skip
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
     assert out["frames"] == 40 and out["frames_with_board"] == 40
-    est, _ = read_twist_table(ref)
+    est, meta = read_twist_table(ref)
+    assert meta["window_s"] == 0.04 and meta["polyorder"] == 2  # for refine to smooth alike
     tru, _ = read_twist_table(truth)
     ok = est.ok
     assert ok.sum() >= 30

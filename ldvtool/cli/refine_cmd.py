@@ -16,13 +16,14 @@ def align_reference(
 ) -> tuple[Any, Any]:
     """The reference shifted onto the recording's clock, and the offset found.
 
-    The recording is solved with the paper's pipeline and its angular speed cross-correlated
-    with the reference's (:func:`ldvtool.core.reference.estimate_time_offset`).
+    The recording is solved with the paper's pipeline, and the beam values it implies
+    cross-correlated with those the reference implies
+    (:func:`ldvtool.core.reference.estimate_beam_offset`).
     """
     import numpy as np
 
     from ldvtool.core.pipeline import InterpolationPipeline
-    from ldvtool.core.reference import estimate_time_offset
+    from ldvtool.core.reference import estimate_beam_offset
     from ldvtool.core.samples import TwistSeries
     from ldvtool.errors import InputFileError
 
@@ -31,7 +32,7 @@ def align_reference(
     t = np.concatenate([p.t_s for p in parts])
     X = np.concatenate([p.twist for p in parts])
     try:
-        off = estimate_time_offset(t, X, reference.t_s, reference.twist, max_offset_s)
+        off = estimate_beam_offset(rig.matrix(), t, X, reference.t_s, reference.twist, max_offset_s)
     except ValueError as exc:
         raise InputFileError("reference", str(exc)) from None
     shifted = TwistSeries(
@@ -75,23 +76,50 @@ def refine(
             "--holdout-block", help="Every third block of this length (s) is held out of the fit."
         ),
     ] = 1.0,
+    window: Annotated[
+        float | None,
+        typer.Option(
+            "--window",
+            help="Smooth the beams over this window (s) with the reference's own filter before "
+            "solving (0: interpolate them, unsmoothed); default: the reference file's window_s "
+            "(written by ldvtool track), else 0.",
+            show_default=False,
+        ),
+    ] = None,
+    polyorder: Annotated[
+        int | None,
+        typer.Option(
+            "--polyorder",
+            help="Degree of the reference's fit that --window matches; default: the "
+            "reference file's polyorder, else 2.",
+            show_default=False,
+        ),
+    ] = None,
     json_out: JsonOption = False,
 ) -> None:
     """Refine every beam's line (4 parameters each) so that the recording matches the reference.
 
-    The reference is first aligned in time by cross-correlating the angular velocities. The fit
-    then minimises, by nonlinear least squares, the difference between the twists reconstructed
-    from the recording (the paper's pipeline, at the reference's times) and the reference,
-    starting from the chessboard calibration, with a residual clock offset fitted alongside so
-    that a timing error is not absorbed into the lines. Reports each line's change with its
-    uncertainty, the offset, and the twist errors before and after on data held out of the fit
-    (every third --holdout-block). Writes into the calibration file (or -o) unless --dry-run.
+    The reference is first aligned in time by cross-correlating the beam values the recording
+    and the reference imply. Each
+    beam's value at the reference's times is then its samples smoothed with the filter the
+    reference itself went through (a local polynomial fit of degree --polyorder over --window
+    s, as ldvtool track differentiates the poses), so that both streams have the same bandwidth
+    and the beam noise, which no calibration removes, does not hide the calibration error. The
+    fit minimises, by nonlinear least squares, the difference between these values and the beam
+    values predicted from the reference twist, starting from the chessboard calibration, the
+    residuals whitened by their covariance across the beams (the noise of both streams
+    together, estimated from the data over a few passes), with a residual clock offset fitted
+    alongside so that a timing error is not absorbed into the lines. Uncertainties allow for
+    the residuals' correlation in time. Reports each line's change with its uncertainty, the
+    offset, and the twist errors against the reference before and after on data held out of
+    the fit (every third --holdout-block). Writes into the calibration file (or -o) unless
+    --dry-run.
     """
     import numpy as np
 
     from ldvtool.core.model import shift_twist
     from ldvtool.core.pipeline import beam_values_at, default_max_gap_s
-    from ldvtool.core.refine import RefineError, refine_beams
+    from ldvtool.core.refine import RefineError, refine_beams, smoothed_beam_values
     from ldvtool.core.samples import TwistSeries
     from ldvtool.errors import InputFileError, OptionError, RigError
     from ldvtool.io.calibration import load_calibration, save_calibration
@@ -103,10 +131,20 @@ def refine(
         raise OptionError(f"--max-offset must be a positive number of s, got {max_offset}")
     if not (math.isfinite(holdout_block) and holdout_block > 0):
         raise OptionError(f"--holdout-block must be a positive number of s, got {holdout_block}")
+    if window is not None and not (math.isfinite(window) and window >= 0):
+        raise OptionError(f"--window must be a number of s >= 0, got {window}")
+    if polyorder is not None and polyorder < 1:
+        raise OptionError(f"--polyorder must be at least 1, got {polyorder}")
     cal = load_calibration(calibration)
     rig = cal.rig
     samples, meta = read_recording(recording, known_ids=rig.ids)
-    ref, _ = read_twist_table(reference)
+    ref, ref_meta = read_twist_table(reference)
+    window_s, order = _reference_filter(ref_meta, window, polyorder, reference)
+    if window is None and window_s == 0:
+        out.warn(
+            f"{reference} does not state its fitting window (window_s): the beams are not "
+            "smoothed like it; give --window"
+        )
     if not np.allclose(ref.origin_mm, rig.origin_mm):
         ref = TwistSeries(
             ref.t_s, shift_twist(ref.twist, ref.origin_mm, rig.origin_mm), rig.origin_mm, ref.ok
@@ -130,9 +168,15 @@ def refine(
     shifted, off = align_reference(rig, samples, ref, max_offset, mode, rate, gap)
     inside = (shifted.t_s > samples.t_s[0]) & (shifted.t_s < samples.t_s[-1]) & shifted.ok
     t_ref = shifted.t_s[inside]
-    values, available = beam_values_at(
-        t_ref, samples.t_s, cols, samples.velocity_mm_s, samples.valid, rig.n_beams, gap
-    )
+    if window_s > 0:
+        values, available = smoothed_beam_values(
+            t_ref, samples.t_s, cols, samples.velocity_mm_s, samples.valid, rig.n_beams,
+            window_s, order, gap,
+        )  # fmt: skip
+    else:
+        values, available = beam_values_at(
+            t_ref, samples.t_s, cols, samples.velocity_mm_s, samples.valid, rig.n_beams, gap
+        )
     full = available.all(axis=1)
     try:
         res = refine_beams(
@@ -152,7 +196,7 @@ def refine(
     off = TimeOffset(
         off.offset_s - res.time_offset_s, res.time_offset_sigma_s, off.correlation, off.segments
     )
-    _print(out, res, off)
+    _print(out, res, off, window_s, order)
     target = output if output is not None else Path(calibration)
     written = None
     if not dry_run:
@@ -164,6 +208,8 @@ def refine(
                 "refined_against": str(reference),
                 "recording": str(recording),
                 "time_offset_s": off.offset_s,
+                "window_s": window_s,
+                "polyorder": order,
                 "holdout_rms_before": res.rms_before,
                 "holdout_rms_after": res.rms_after,
             },
@@ -175,6 +221,8 @@ def refine(
             "time_offset_s": off.offset_s,
             "time_offset_sigma_s": off.sigma_s,
             "correlation": off.correlation,
+            "window_s": window_s,
+            "polyorder": order,
             "samples_fit": res.n_fit,
             "samples_held_out": res.n_holdout,
             "holdout_rms_before": _rms_dict(res.rms_before),
@@ -194,6 +242,31 @@ def refine(
     )
 
 
+def _reference_filter(
+    meta: dict[str, Any], window: float | None, polyorder: int | None, path: Path
+) -> tuple[float, int]:
+    """The smoothing window (s, 0 for none) and degree: the options, else the reference's own."""
+    from ldvtool.errors import InputFileError
+
+    def number(key: str) -> float | None:
+        value = meta.get(key)
+        if value is None:
+            return None
+        try:
+            x = float(value)
+        except (TypeError, ValueError):
+            raise InputFileError(
+                path, f"{key} in the metadata is not a number: {value!r}"
+            ) from None
+        if not (math.isfinite(x) and x > 0):
+            raise InputFileError(path, f"{key} in the metadata must be positive, got {value!r}")
+        return x
+
+    w = window if window is not None else number("window_s") or 0.0
+    p = polyorder if polyorder is not None else int(number("polyorder") or 2)
+    return float(w), p
+
+
 def _rms_dict(rms: Any) -> dict[str, float]:
     import numpy as np
 
@@ -202,7 +275,7 @@ def _rms_dict(rms: Any) -> dict[str, float]:
     return {n: float(v) for n, v in zip(names, vals, strict=True)}
 
 
-def _print(out: Output, res: Any, off: Any) -> None:
+def _print(out: Output, res: Any, off: Any, window_s: float, order: int) -> None:
     import numpy as np
     from rich.table import Table
 
@@ -226,7 +299,13 @@ def _print(out: Output, res: Any, off: Any) -> None:
     out.print(tab)
     before = _rms_dict(res.rms_before)
     after = _rms_dict(res.rms_after)
+    how = (
+        f"beams smoothed like it ({window_s * 1e3:.3g} ms window, degree {order})"
+        if window_s > 0
+        else "beams interpolated, unsmoothed"
+    )
     out.print(
-        f"held-out twist RMS ({res.n_holdout} samples): before {fmt_vec(list(before.values()), 3)}"
-        f"\n  after {fmt_vec(list(after.values()), 3)} (deg/s x3, mm/s x3)"
+        f"held-out twist RMS against the reference, {res.n_holdout} samples, {how}:\n"
+        f"  before {fmt_vec(list(before.values()), 3)}"
+        f"\n  after  {fmt_vec(list(after.values()), 3)} (deg/s x3, mm/s x3)"
     )

@@ -90,8 +90,8 @@ def replay(
         typer.Option(
             "--reference",
             help="Reference twist table of the same motion (for example from ldvtool track): "
-            "its clock offset is estimated by cross-correlating the angular velocities, then it "
-            "is compared like --truth on common times and drawn in --plot.",
+            "its clock offset is estimated by cross-correlating the beam values the two imply, "
+            "then it is compared like --truth on common times and drawn in --plot.",
             dir_okay=False,
         ),
     ] = None,
@@ -278,7 +278,9 @@ def replay(
             stretches = tracker.finish()
             series = concatenate_series(kept, rig.origin_mm) if keep else None
             if reference is not None and series is not None:
-                truth_series, offset = _align(out, series, truth_series, reference, max_offset)
+                truth_series, offset = _align(
+                    out, series, truth_series, reference, max_offset, rig.matrix()
+                )
             result = _finish_outputs(
                 out,
                 series,
@@ -462,16 +464,24 @@ def _chain(first: Any, rest: Any) -> Any:
     yield from rest
 
 
-def _align(out: Output, series: Any, ref: Any, path: Path, max_offset: float) -> tuple[Any, Any]:
-    """The reference on the recording's clock, and the offset found (printed)."""
-    from ldvtool.core.reference import estimate_time_offset
+def _align(
+    out: Output, series: Any, ref: Any, path: Path, max_offset: float, A: Any
+) -> tuple[Any, Any]:
+    """The reference on the recording's clock, and the offset found (printed).
+
+    The offset is the cross-correlation of the beam values ``A X`` the two twist streams imply
+    (``A`` the rig's matrix at the estimate's origin), which a calibration error hardly shifts.
+    """
+    from ldvtool.core.model import shift_twist
+    from ldvtool.core.reference import estimate_beam_offset
     from ldvtool.core.samples import TwistSeries
     from ldvtool.errors import RecordingError
 
     if ref.t_s[-1] < series.t_s[0] or ref.t_s[0] > series.t_s[-1]:
         raise RecordingError(path, "the reference does not overlap the recording in time")
+    ref_twist = shift_twist(ref.twist, ref.origin_mm, series.origin_mm)
     try:
-        off = estimate_time_offset(series.t_s, series.twist, ref.t_s, ref.twist, max_offset)
+        off = estimate_beam_offset(A, series.t_s, series.twist, ref.t_s, ref_twist, max_offset)
     except ValueError as exc:
         raise RecordingError(path, str(exc)) from None
     out.print(

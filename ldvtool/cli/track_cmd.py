@@ -62,10 +62,12 @@ def track(
         float,
         typer.Option(
             "--window",
-            help="Width of the local polynomial fit that differentiates the poses, s.",
+            help="Width of the local polynomial fit that differentiates the poses, s. The "
+            "default cubic over 0.2 s passes the velocity within 1 % up to 2.4 Hz; longer "
+            "windows average more of the tracking noise away but pass less of fast motion.",
         ),
-    ] = 0.04,
-    polyorder: Annotated[int, typer.Option("--polyorder", help="Its degree.")] = 2,
+    ] = 0.2,
+    polyorder: Annotated[int, typer.Option("--polyorder", help="Its degree.")] = 3,
     max_gap: Annotated[
         int,
         typer.Option(
@@ -86,7 +88,8 @@ def track(
     calibration camera's frame); then the twist at the calibration's origin by a local
     polynomial fit (Savitzky-Golay) of the pose's SE(3) logarithm over --window seconds. Frames
     where the board is lost are reported; gaps of up to --max-gap-frames are bridged by the fit,
-    longer ones leave rows with ok = 0.
+    longer ones leave rows with ok = 0. The window and degree go into the table's metadata
+    (window_s, polyorder), so that ldvtool refine smooths the beams alike.
     """
     import numpy as np
 

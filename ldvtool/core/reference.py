@@ -17,10 +17,12 @@ sequence), or has a gap longer than ``max_gap_s``, gets no twist (NaN).
 Time offset
 -----------
 Two streams of the same motion (LDV twists and camera twists) are compared on their angular
-velocity ``w(t)``, which does not depend on the origin: both are resampled on a common grid and
-cross-correlated (the three components together, normalised over the overlap at each lag); the
-lag of the peak (refined by a parabola through its three highest points) is the offset, and the
-spread of the lags found on separate segments of the overlap gives its uncertainty.
+velocity ``w(t)``, which does not depend on the origin (:func:`estimate_time_offset`), or, given
+the rig, on the beam values ``A X`` both imply (:func:`estimate_beam_offset`, far less affected
+by a calibration error): both are resampled on a common grid and cross-correlated (the
+components together, normalised over the overlap at each lag); the lag of the peak (refined by
+a parabola through its three highest points) is the offset, and the spread of the lags found on
+separate segments of the overlap gives its uncertainty.
 """
 
 from __future__ import annotations
@@ -35,6 +37,13 @@ from ldvtool.core.model import shift_twist
 from ldvtool.core.se3 import invert, so3_left_jacobian, so3_log
 
 FloatArray = NDArray[np.float64]
+
+#: Default fitting window (s) and degree of :func:`twist_from_poses`: a cubic over 0.2 s passes
+#: the velocity within 1 % up to 2.4 Hz (-3 dB at 6 Hz), as a quadratic over 0.04 s does (1 %
+#: at 2.5 Hz), with a few times less noise, since the noise of the slope falls as the window's
+#: length to the power 1.5.
+DEFAULT_WINDOW_S = 0.2
+DEFAULT_POLYORDER = 3
 
 
 def se3_log(G: ArrayLike) -> FloatArray:
@@ -54,8 +63,8 @@ def twist_from_poses(
     t_s: ArrayLike,
     poses: ArrayLike,
     origin_mm: ArrayLike = (0.0, 0.0, 0.0),
-    window_s: float = 0.04,
-    polyorder: int = 2,
+    window_s: float = DEFAULT_WINDOW_S,
+    polyorder: int = DEFAULT_POLYORDER,
     max_gap_s: float | None = None,
 ) -> tuple[FloatArray, NDArray[np.bool_]]:
     """Spatial twist of a tracked body at every frame (see the module docstring).
@@ -168,9 +177,9 @@ class TimeOffset:
 
 
 def _w_on_grid(t: FloatArray, w: FloatArray, grid: FloatArray) -> FloatArray:
-    """(G, 3) the angular velocity resampled on a grid (linear interpolation over valid rows)."""
+    """(G, D) a signal resampled on a grid (linear interpolation over valid rows)."""
     good = np.all(np.isfinite(w), axis=1)
-    return np.column_stack([np.interp(grid, t[good], w[good, d]) for d in range(3)])
+    return np.column_stack([np.interp(grid, t[good], w[good, d]) for d in range(w.shape[1])])
 
 
 def _xcorr_lag(a: FloatArray, b: FloatArray, max_lag: int) -> tuple[float, float]:
@@ -215,7 +224,7 @@ def estimate_time_offset(
     dt_s: float = 1e-3,
     segments: int = 8,
 ) -> TimeOffset:
-    """Offset to add to the reference's times so that its ``|w|`` matches the estimate's.
+    """Offset to add to the reference's times so that its ``w(t)`` matches the estimate's.
 
     Parameters
     ----------
@@ -236,10 +245,65 @@ def estimate_time_offset(
         When the streams overlap by less than ``2 max_offset_s`` or the angular speed does not
         vary (nothing to correlate).
     """
-    te = np.asarray(t_est_s, dtype=np.float64).reshape(-1)
-    tr = np.asarray(t_ref_s, dtype=np.float64).reshape(-1)
     we = np.asarray(twist_est, dtype=np.float64).reshape(-1, 6)[:, :3]
     wr = np.asarray(twist_ref, dtype=np.float64).reshape(-1, 6)[:, :3]
+    return estimate_signal_offset(
+        t_est_s, we, t_ref_s, wr, max_offset_s, dt_s, segments, name="the angular velocity"
+    )
+
+
+def estimate_beam_offset(
+    A: ArrayLike,
+    t_est_s: ArrayLike,
+    twist_est: ArrayLike,
+    t_ref_s: ArrayLike,
+    twist_ref: ArrayLike,
+    max_offset_s: float = 1.0,
+    dt_s: float = 1e-3,
+    segments: int = 8,
+) -> TimeOffset:
+    """The reference's clock offset from the beam values both twist streams imply.
+
+    The cross-correlation of :func:`estimate_signal_offset` on ``A X_est`` and ``A X_ref``
+    (both (K, N), mm/s) instead of on the angular velocity: with a miscalibrated rig the
+    measured angular velocity holds some of the (much larger) translation, which shifts its
+    correlation peak by several ms, while each beam's value is off by only the small change of
+    its row of ``A``. ``A`` (N, 6) is the rig's matrix at the origin of both twists (rad/s,
+    mm/s); for a rig of six beams ``A X_est`` is the beam values themselves.
+    """
+    M = np.asarray(A, dtype=np.float64)
+    ye = np.asarray(twist_est, dtype=np.float64).reshape(-1, 6) @ M.T
+    yr = np.asarray(twist_ref, dtype=np.float64).reshape(-1, 6) @ M.T
+    return estimate_signal_offset(
+        t_est_s, ye, t_ref_s, yr, max_offset_s, dt_s, segments, name="the beams' velocity"
+    )
+
+
+def estimate_signal_offset(
+    t_est_s: ArrayLike,
+    y_est: ArrayLike,
+    t_ref_s: ArrayLike,
+    y_ref: ArrayLike,
+    max_offset_s: float = 1.0,
+    dt_s: float = 1e-3,
+    segments: int = 8,
+    name: str = "the signal",
+) -> TimeOffset:
+    """Offset to add to the reference's times so that its signal ``y_ref`` matches ``y_est``.
+
+    The same cross-correlation as :func:`estimate_time_offset` for any two streams of the same
+    D quantities: ``y_est`` (K, D) at ``t_est_s`` (K,) and ``y_ref`` (L, D) at ``t_ref_s``
+    (L,), for example the beam values measured and those predicted from a reference twist.
+    ``name`` names the signal in the error raised when it does not change.
+    """
+    te = np.asarray(t_est_s, dtype=np.float64).reshape(-1)
+    tr = np.asarray(t_ref_s, dtype=np.float64).reshape(-1)
+    we = np.asarray(y_est, dtype=np.float64).reshape(len(te), -1)
+    wr = np.asarray(y_ref, dtype=np.float64).reshape(len(tr), -1)
+    if we.shape[1] != wr.shape[1]:
+        raise ValueError(
+            f"{we.shape[1]} quantities in the estimate, {wr.shape[1]} in the reference"
+        )
     start = max(te[0], tr[0]) + max_offset_s
     stop = min(te[-1], tr[-1]) - max_offset_s
     if not stop - start > 2 * max_offset_s:
@@ -256,7 +320,7 @@ def estimate_time_offset(
     ]
     b = _w_on_grid(tr, wr, wide)
     if np.std(a, axis=0).max() < 1e-12 or np.std(b, axis=0).max() < 1e-12:
-        raise ValueError("the angular velocity does not change: no time offset can be estimated")
+        raise ValueError(f"{name} does not change: no time offset can be estimated")
 
     def lag_of(a_part: FloatArray, b_part: FloatArray) -> tuple[float, float]:
         # a[i] is at grid time g_i; b[j] at g_0 + (j - max_lag) dt: lag in samples of the
@@ -301,8 +365,55 @@ def resample(t_s: ArrayLike, twist: ArrayLike, t_new_s: ArrayLike) -> FloatArray
     return out
 
 
+def derivative_fit_kernel(window_s: float, polyorder: int) -> tuple[FloatArray, float]:
+    """The velocity kernel equivalent to :func:`twist_from_poses`' slope estimate.
+
+    The slope at the centre of a least-squares polynomial fit of degree ``polyorder`` to a
+    position ``x(t)`` over ``[-h, h]`` (``h = window_s / 2``, continuous time) is
+    ``int w(tau) x(tau) dtau`` with ``w(tau) = e_1^T M^-1 (1, tau, ..., tau^p)``,
+    ``M = int (1, tau, ...)^T (1, tau, ...) dtau``. Since ``w`` is odd and ``x`` is the integral
+    of the velocity ``v``, the same number is ``int K(s) v(s) ds`` with
+    ``K(s) = int_|s|^h w(tau) dtau``: an even kernel that vanishes at ``+-h`` and integrates to
+    one. Smoothing another stream's velocities with ``K`` gives them the reference's bandwidth.
+
+    Returns
+    -------
+    coef, h:
+        (p + 2,) coefficients ``k_m`` of ``K(s) = sum_m k_m |s|^m`` (s in s), and ``h``, s.
+    """
+    if polyorder < 1:
+        raise ValueError("polyorder must be at least 1")
+    if not (window_s > 0 and math.isfinite(window_s)):
+        raise ValueError("window_s must be a positive number")
+    h = window_s / 2
+    p = polyorder
+    moments = [0.0 if k % 2 else 2 * h ** (k + 1) / (k + 1) for k in range(2 * p + 1)]
+    M = np.array([[moments[a + b] for b in range(p + 1)] for a in range(p + 1)])
+    c = np.linalg.solve(M, np.eye(p + 1)[1])
+    # K(s) = sum_a c_a (h^(a+1) - |s|^(a+1)) / (a + 1)
+    coef = np.zeros(p + 2)
+    for a in range(p + 1):
+        coef[0] += c[a] * h ** (a + 1) / (a + 1)
+        coef[a + 1] -= c[a] / (a + 1)
+    return coef, h
+
+
+def derivative_fit_weights(s: ArrayLike, window_s: float, polyorder: int) -> FloatArray:
+    """``K(s)`` of :func:`derivative_fit_kernel` at offsets ``s`` (s); 0 outside the window."""
+    coef, h = derivative_fit_kernel(window_s, polyorder)
+    a = np.abs(np.asarray(s, dtype=np.float64))
+    k = np.polynomial.polynomial.polyval(a, coef)
+    return np.asarray(np.where(a <= h, k, 0.0))
+
+
 __all__ = [
+    "DEFAULT_POLYORDER",
+    "DEFAULT_WINDOW_S",
     "TimeOffset",
+    "derivative_fit_kernel",
+    "derivative_fit_weights",
+    "estimate_beam_offset",
+    "estimate_signal_offset",
     "estimate_time_offset",
     "poses_from_twist_truth",
     "resample",

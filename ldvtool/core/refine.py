@@ -7,13 +7,43 @@ twists reconstructed from the recording match the reference.
 
 Parameters: four per beam, a small rotation of the direction ``l_i`` about two axes ``e1, e2``
 perpendicular to it (rad) and a shift of the line's point ``o_i`` along the same axes (mm); a
-shift along the line itself changes nothing (Eq. 4), so it is not a parameter. For parameters
-``theta`` the rig ``A(theta)`` gives the twist of every reference time ``t_k`` as
-``X_k(theta) = A(theta)^+ b_k`` from the beam values ``b_k`` interpolated at ``t_k`` (the
-paper's pipeline), and the fit minimises ``sum_k |W (X_k(theta) - X_ref,k)|^2`` by
-Levenberg-Marquardt (scipy ``least_squares``), where ``W`` divides each DOF by its predicted
-1-sigma for unit beam noise, so that rotation and translation weigh alike. The parameters'
-covariance is ``s^2 (J^T J)^-1`` at the optimum (``s^2`` the residual variance).
+shift along the line itself changes nothing (Eq. 4), so it is not a parameter; optionally the
+reference's residual clock offset ``tau`` (s). For parameters ``theta`` the rig ``A(theta)``
+(N, 6) predicts the beam values of every reference time ``t_k`` from the reference twist,
+``A(theta) X_ref(t_k + tau)``, and the fit minimises ``sum_k |U (b_k - A(theta) X_ref(t_k +
+tau))|^2`` over the measured beam values ``b_k`` (N,) by Levenberg-Marquardt (scipy
+``least_squares``). The residual is taken in beam space, where the LDV's noise is plain
+additive noise: in twist space, ``A(theta)^+ b_k - X_ref``, the beams' noise is multiplied by
+``A(theta)^+``, whose size depends on ``theta``, and the fit then trades calibration for a
+smaller noise gain, which biases the lines and the offset (by about two of their sigmas on a
+seeded random rig with 1 mm/s of beam noise). The reference is the regressor: its own noise
+must be small against the motion (a tracked camera's is: hundredths of a deg/s and tenths of a
+mm/s, against tens of deg/s and mm/s). The twist errors before and after are reported in twist
+space.
+
+Like with like. A reference from tracked poses is a local polynomial fit over a window
+(:func:`ldvtool.core.reference.twist_from_poses`): a low-pass filter. Beam values interpolated
+at ``t_k`` keep the beams' full noise, which no calibration can remove, and against which a
+calibration error of similar size is hard to see. :func:`smoothed_beam_values` gives instead
+each beam's samples seen through the reference's own filter (same window and degree); since
+the twist is linear in the beam values for a fixed rig, this is the LDV's twist through that
+filter, with the same bandwidth as the reference. Use it for the fit and for the held-out
+error.
+
+Weights. ``U`` whitens the residuals by their covariance across the beams, which is the noise
+of both streams together: each beam's own (after smoothing) and the reference's seen through
+every beam (for a camera far from the LDV's: depth is seen much worse than motion across the
+view, and its noise reaches every beam at once). It is estimated from the data: the first fit
+weighs the beams alike, each further fit (up to :data:`MAX_PASSES`) whitens by the covariance
+of the residuals at the previous optimum, until the weighted residuals' covariance has
+eigenvalues within :data:`WHITE_ENOUGH` of each other.
+
+Uncertainty. Smoothed streams have residuals correlated over about the window, so the
+covariance of the parameters (and of the clock offset) is the sandwich
+``(J^T J)^-1 S (J^T J)^-1``, with ``S`` the long-run covariance of the scores ``J_k^T r_k`` of
+the reference times (Newey-West: Bartlett weights over three times the lag at which the
+residuals' autocorrelation falls below 0.05), not ``s^2 (J^T J)^-1``, which would treat every
+row as independent.
 
 Part of the reference is held out of the fit (every third block of ``holdout_block_s``), and the
 RMS error of the twists on it is reported before and after.
@@ -21,6 +51,7 @@ RMS error of the twists on it is reported before and after.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -28,7 +59,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ldvtool.core.model import Beam, Rig
-from ldvtool.core.solver import predicted_sigma
 
 FloatArray = NDArray[np.float64]
 
@@ -37,6 +67,11 @@ PARAMS_PER_BEAM = 4
 #: When the clock offset is fitted, rows are kept only if the reference is defined this far (s)
 #: before and after them.
 TAU_MARGIN_S = 0.05
+#: Fits at most, each whitening the residuals by their covariance at the one before.
+MAX_PASSES = 4
+#: The weighting is final when the weighted residuals' covariance has eigenvalues within this
+#: ratio of each other.
+WHITE_ENOUGH = 1.2
 
 
 def _basis(d: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -75,7 +110,8 @@ class RefineResult:
         (N,) angle between the old and new direction (deg), and the perpendicular shift of the
         line's point (mm).
     rms_before, rms_after:
-        (6,) RMS twist error on the held-out data, rad/s and mm/s.
+        (6,) RMS twist error against the reference (its own noise included) on the held-out
+        data, rad/s and mm/s.
     rms_fit_before, rms_fit_after:
         (6,) the same on the data used in the fit.
     n_fit, n_holdout:
@@ -116,9 +152,165 @@ def _twists(rig: Rig, B: FloatArray) -> FloatArray:
     return np.asarray(B @ pinv.T)
 
 
+def _segments(t: FloatArray) -> list[slice]:
+    """Runs of ``t`` without a gap longer than 1.5 times the median step."""
+    if len(t) < 2:
+        return [slice(0, len(t))]
+    d = np.diff(t)
+    cut = np.flatnonzero(d > 1.5 * np.median(d)) + 1
+    bounds = [0, *cut.tolist(), len(t)]
+    return [slice(a, b) for a, b in itertools.pairwise(bounds) if b > a]
+
+
+def correlation_lags(r: FloatArray, t: FloatArray) -> int:
+    """Rows over which the residuals ``r`` (K, D) at times ``t`` (K,) stay correlated.
+
+    The first lag at which their autocorrelation (all columns together, within runs of
+    :func:`_segments`) drops below 0.05; at most a quarter of the longest run.
+    """
+    segs = _segments(t)
+    longest = max(s.stop - s.start for s in segs)
+    max_lag = max(longest // 4, 1)
+    num = np.zeros(max_lag + 1)
+    for s in segs:
+        x = r[s]
+        m = len(x)
+        size = 1 << math.ceil(math.log2(2 * m))
+        f = np.fft.rfft(x, size, axis=0)
+        ac = np.fft.irfft(np.abs(f) ** 2, size, axis=0)[: min(m, max_lag + 1)].sum(axis=1)
+        num[: len(ac)] += ac
+    if num[0] <= 0:
+        return 0
+    below = np.flatnonzero(num / num[0] < 0.05)
+    return int(below[0]) if len(below) else max_lag
+
+
+def _long_run_scores(J: FloatArray, fun: FloatArray, t: FloatArray, ncol: int = 6) -> FloatArray:
+    """(P, P) long-run covariance of the scores ``J_k^T r_k`` of the K residual rows.
+
+    ``J`` (6K, P) and ``fun`` (6K,) are the weighted Jacobian and residuals, six per row; the
+    rows are correlated over a span of :func:`correlation_lags` (both streams are smoothed),
+    so the sum of the scores' products is taken over lags up to three times that span with
+    Bartlett weights (Newey-West), within each run of consecutive rows.
+    """
+    P = J.shape[1]
+    rr = fun.reshape(-1, ncol)
+    g = np.einsum("kdp,kd->kp", J.reshape(-1, ncol, P), rr)
+    span = correlation_lags(rr, t)
+    L = 3 * span
+    S = np.zeros((P, P))
+    for s in _segments(t):
+        gs = g[s]
+        S += gs.T @ gs
+        for lag in range(1, min(L, len(gs) - 1) + 1):
+            c = gs[:-lag].T @ gs[lag:]
+            S += (1.0 - lag / (L + 1)) * (c + c.T)
+    k = len(g)
+    return S * k / max(k - P, 1)
+
+
 def _rms(e: FloatArray) -> FloatArray:
     e = e[np.all(np.isfinite(e), axis=1)]
     return np.sqrt(np.mean(e**2, axis=0)) if len(e) else np.full(6, np.nan)
+
+
+def smoothed_beam_values(
+    t_out_s: ArrayLike,
+    t_s: ArrayLike,
+    beam_index: ArrayLike,
+    velocity_mm_s: ArrayLike,
+    valid: ArrayLike,
+    n_beams: int,
+    window_s: float,
+    polyorder: int,
+    max_gap_s: float,
+    chunk: int = 20_000,
+) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Every beam's velocity at ``t_out_s``, smoothed with the reference's own filter.
+
+    Each beam's valid samples ``v_j`` at ``t_j`` within ``window_s / 2`` of an output time
+    ``t`` are averaged with the weights ``K(t_j - t)`` of
+    :func:`ldvtool.core.reference.derivative_fit_kernel` (normalised to sum to one): the
+    filter that :func:`ldvtool.core.reference.twist_from_poses` applies to the velocity when it
+    differentiates the poses over the same window and degree. Since the twist is linear in the
+    beam values for a fixed rig, the twists solved from these values are the LDV's twists seen
+    through the reference's filter. A value is given only where the beam's samples reach three
+    window's ends (to within 1.5 sample spacings: a normalised kernel over a cut window would not
+    be the reference's filter) with no gap longer than ``max_gap_s`` inside.
+
+    Parameters
+    ----------
+    t_out_s:
+        (K,) output times, s.
+    t_s, beam_index, velocity_mm_s, valid:
+        (M,) the samples in non-decreasing time order; ``beam_index`` is the row of A
+        (0 ... N-1).
+    n_beams:
+        N.
+    window_s, polyorder:
+        The reference's fitting window (s) and degree.
+    max_gap_s:
+        Longest stretch between two valid samples of a beam inside a window, s.
+    chunk:
+        Output times handled at once (memory only).
+
+    Returns
+    -------
+    values:
+        (K, N) smoothed beam velocities, mm/s; NaN where not available.
+    available:
+        (K, N) where a value was computed.
+    """
+    from ldvtool.core.reference import derivative_fit_weights
+
+    tq = np.asarray(t_out_s, dtype=np.float64).reshape(-1)
+    t = np.asarray(t_s, dtype=np.float64).reshape(-1)
+    col = np.asarray(beam_index, dtype=np.int64).reshape(-1)
+    v = np.asarray(velocity_mm_s, dtype=np.float64).reshape(-1)
+    ok = np.asarray(valid, dtype=bool).reshape(-1) & np.isfinite(v)
+    h = window_s / 2
+    values = np.full((len(tq), n_beams), np.nan)
+    for i in range(n_beams):
+        sel = ok & (col == i)
+        tb, vb = t[sel], v[sel]
+        if len(tb) < 2:
+            continue
+        gaps = np.append(np.diff(tb), 0.0)
+        # the window must be whole, to within 1.5 sample spacings: cut, the normalised kernel
+        # would no longer be the reference's filter
+        reach = 1.5 * float(np.median(gaps[:-1]))
+        for c0 in range(0, len(tq), chunk):
+            q = tq[c0 : c0 + chunk]
+            lo = np.searchsorted(tb, q - h, side="left")
+            hi = np.searchsorted(tb, q + h, side="right")
+            m = int(np.max(hi - lo)) if len(q) else 0
+            if m < 2:
+                continue
+            idx = lo[:, None] + np.arange(m)
+            inside = idx < hi[:, None]
+            idx = np.minimum(idx, len(tb) - 1)
+            w = np.where(
+                inside, derivative_fit_weights(tb[idx] - q[:, None], window_s, polyorder), 0.0
+            )
+            den = w.sum(axis=1)
+            num = (w * vb[idx]).sum(axis=1)
+            # coverage: samples near both ends, and no long gap between consecutive samples
+            last = np.maximum(hi - 1, lo)
+            first_t = tb[np.minimum(lo, len(tb) - 1)]
+            last_t = tb[np.minimum(last, len(tb) - 1)]
+            inner = inside & (idx < (hi - 1)[:, None])
+            worst = np.where(inner, gaps[idx], 0.0).max(axis=1)
+            good = (
+                (hi - lo >= polyorder + 2)
+                & (first_t <= q - h + reach)
+                & (last_t >= q + h - reach)
+                & (worst <= max_gap_s + 1e-12)
+                & (den > 0)
+            )
+            out = np.full(len(q), np.nan)
+            out[good] = num[good] / den[good]
+            values[c0 : c0 + chunk, i] = out
+    return values, np.isfinite(values)
 
 
 def holdout_mask(t_s: ArrayLike, block_s: float = 1.0) -> NDArray[np.bool_]:
@@ -137,7 +329,7 @@ def refine_beams(
     max_evaluations: int = 2000,
     reference: tuple[ArrayLike, ArrayLike] | None = None,
 ) -> RefineResult:
-    """Fit every beam's line so that the recording's twists match the reference.
+    """Fit every beam's line so that the recording matches the reference (module docstring).
 
     Parameters
     ----------
@@ -146,8 +338,10 @@ def refine_beams(
     t_s:
         (K,) reference times, s.
     values_mm_s:
-        (K, N) every beam's velocity at those times (interpolated from the recording), mm/s,
-        in the rig's beam order; rows with a missing beam must be left out by the caller.
+        (K, N) every beam's velocity at those times, mm/s, in the rig's beam order: smoothed
+        like the reference (:func:`smoothed_beam_values`) or interpolated
+        (:func:`ldvtool.core.pipeline.beam_values_at`); rows with a missing beam must be left
+        out by the caller.
     twist_ref:
         (K, 6) reference twists at the rig's origin (rad/s, mm/s).
     holdout_block_s:
@@ -183,7 +377,6 @@ def refine_beams(
     fit = ~held
     if held.sum() < 10 or fit.sum() < 2 * n_par:
         raise RefineError("the reference is too short to hold data out of the fit")
-    weight = 1.0 / predicted_sigma(rig.matrix(), 1.0)
     B_fit, X_fit = B[fit], Xr[fit]
     fit_tau = reference is not None
     t_fit = t[fit]
@@ -207,24 +400,45 @@ def refine_beams(
         if len(t_fit) < 2 * n_par:
             raise RefineError("too little of the reference overlaps the recording")
 
-    def residual(p: FloatArray) -> FloatArray:
-        X = _twists(perturbed_rig(rig, p[:n_par]), B_fit)
+    def residual(p: FloatArray, white: FloatArray) -> FloatArray:
         target = ref_at(t_fit, p[n_par]) if fit_tau else X_fit
-        r = (X - target) * weight
+        r = (B_fit - target @ perturbed_rig(rig, p[:n_par]).matrix().T) @ white.T
         return np.where(np.isfinite(r), r, 1e3).ravel()
 
     scale = np.tile([1e-3, 1e-3, 1.0, 1.0], n)  # ~0.06 deg and 1 mm
     if fit_tau:
         scale = np.append(scale, 1e-3)  # 1 ms
-    res = least_squares(
-        residual, np.zeros(len(scale)), x_scale=scale, method="lm", max_nfev=max_evaluations
-    )
-    if not res.success or res.status <= 0:
-        raise RefineError(f"the refinement did not converge ({res.message})")
+    x0 = np.zeros(len(scale))
+    white = np.eye(n)  # the beams alike, to start with
+    nfev = 0
+    for _ in range(MAX_PASSES):
+        res = least_squares(
+            residual,
+            x0,
+            x_scale=scale,
+            method="lm",
+            max_nfev=max_evaluations,
+            args=(white,),
+        )
+        nfev += int(res.nfev)
+        if not res.success or res.status <= 0:
+            raise RefineError(f"the refinement did not converge ({res.message})")
+        # the residuals' covariance across the beams at this optimum: the noise of both
+        # streams together (the beams' own, and the reference's seen through every beam)
+        rw = res.fun.reshape(-1, n)
+        rw = rw[np.all(np.abs(rw) < 1e3, axis=1)]
+        cov_w = rw.T @ rw / max(len(rw), 1)
+        ev = np.linalg.eigvalsh(cov_w)
+        if not (np.all(np.isfinite(ev)) and ev[0] > 1e-12 * ev[-1]):
+            break
+        if ev[-1] / ev[0] < WHITE_ENOUGH:
+            break  # already whitened
+        # whiten by it from now on: L^-1 U, with L L^T the covariance of the residuals U r
+        L = np.linalg.cholesky(cov_w)
+        white = np.asarray(np.linalg.solve(L, white), dtype=np.float64)
+        x0 = res.x
     # in the parameters' own scales, so that radians, millimetres and seconds compare
     J = res.jac * scale
-    dof = max(J.shape[0] - len(scale), 1)
-    s2 = float(res.fun @ res.fun) / dof
     JtJ = J.T @ J
     ev = np.linalg.eigvalsh(JtJ)
     if ev[0] <= ev[-1] * 1e-12:
@@ -232,7 +446,9 @@ def refine_beams(
             "the reference motion does not determine every beam's line "
             "(it needs rotation and translation about several axes)"
         )
-    cov = np.linalg.inv(JtJ) * s2 * np.outer(scale, scale)
+    bread = np.linalg.inv(JtJ)
+    meat = _long_run_scores(J, res.fun, t_fit, n)
+    cov = bread @ meat @ bread * np.outer(scale, scale)
     theta = res.x[:n_par].reshape(n, PARAMS_PER_BEAM)
     sigma = np.sqrt(np.diag(cov))[:n_par].reshape(n, PARAMS_PER_BEAM)
     tau = float(res.x[n_par]) if fit_tau else 0.0
@@ -257,7 +473,7 @@ def refine_beams(
         rms_fit_after=_rms(_twists(new, B_fit) - X_fit),
         n_fit=int(fit.sum()),
         n_holdout=int(held.sum()),
-        iterations=int(res.nfev),
+        iterations=nfev,
         time_offset_s=tau,
         time_offset_sigma_s=tau_sigma,
     )
