@@ -159,3 +159,15 @@ def test_beam_offset_is_robust_to_a_calibration_error(seed: int) -> None:
     omega = estimate_time_offset(t, X, t_ref, X_ref, max_offset_s=0.5)
     assert abs(beams.offset_s - lag) < 2e-3  # one frame at 500 fps
     assert abs(beams.offset_s - lag) < abs(omega.offset_s - lag)
+
+
+@pytest.mark.parametrize("fps", [100.0, 250.0, 500.0])
+def test_windows_of_whole_frame_periods_give_every_interior_frame(fps: float) -> None:
+    """A window of six frame periods holds seven frames at every frame, whatever the rounding
+    of ``k / fps``: no interior frame loses its twist."""
+    t = np.arange(60) / fps
+    G = np.tile(np.eye(4), (len(t), 1, 1))
+    G[:, 0, 3] = 10.0 * t  # 10 mm/s along x
+    twist, ok = twist_from_poses(t, G, window_s=6 / fps, polyorder=2)
+    assert ok[3:-3].all() and not ok[:2].any() and not ok[-2:].any()
+    assert np.allclose(twist[ok, 3], 10.0) and np.allclose(twist[ok, :3], 0.0, atol=1e-9)

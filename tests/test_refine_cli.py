@@ -54,6 +54,31 @@ def test_refine_halves_the_held_out_error_and_writes_the_rig(tmp_path: Path) -> 
     assert len(data["beams"]) == 6
 
 
+def test_short_streams_search_a_shorter_offset_by_default(tmp_path: Path) -> None:
+    """4 s of recording: the default search (1 s) shrinks to a fifth of the overlap, while an
+    explicit --max-offset that the overlap cannot hold is refused, naming the file."""
+    rec, truth, ref = tmp_path / "rec.h5", tmp_path / "truth.csv", tmp_path / "ref.csv"
+    res = runner.invoke(
+        app,
+        ["simulate", "recording", "-c", RIG, "--pattern", "random", "--duration", "4",
+         "--noise", "0.5", "--seed", "5", "-o", str(rec), "--truth", str(truth), "-q"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    make_reference(truth, ref, 0.004)
+    res = runner.invoke(
+        app, ["refine", "-c", RIG, "--recording", str(rec), "--reference", str(ref), "--dry-run",
+              "--json"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert abs(json.loads(res.stdout)["time_offset_s"] - 0.004) < 0.002
+    res = runner.invoke(
+        app, ["refine", "-c", RIG, "--recording", str(rec), "--reference", str(ref), "--dry-run",
+              "--max-offset", "1"],
+    )  # fmt: skip
+    assert res.exit_code == 1
+    assert f"error: {ref}: the streams overlap" in res.stderr and "up to 1.0 s" in res.stderr
+
+
 def test_refine_bad_inputs(tmp_path: Path) -> None:
     rec, truth, ref = tmp_path / "rec.csv", tmp_path / "truth.csv", tmp_path / "ref.csv"
     runner.invoke(

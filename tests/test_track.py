@@ -88,3 +88,36 @@ def test_track_bad_inputs(tmp_path: Path, rig_with_camera: Path) -> None:
     res = runner.invoke(app, ["track", str(video), "-c", str(rig_with_camera), "-o", str(ref)])
     assert res.exit_code == 1 and "cannot open the video" in res.stderr
     assert not ref.exists()
+
+
+def test_frames_come_with_their_camera_for_track(tmp_path: Path) -> None:
+    """A calibration without a camera: simulate frames renders with a default camera of --size
+    and writes it beside the frames, and track runs with it as --intrinsics."""
+    frames = tmp_path / "frames"
+    res = runner.invoke(
+        app,
+        ["simulate", "frames", "-c", str(example_rig_path()), "-o", str(frames), "-p", "wz",
+         "--duration", "0.12", "--fps", "100", "--size", "640x480", "-q"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    from ldvtool.calibration.camera import load_intrinsics
+
+    cam = load_intrinsics(frames / "camera.yaml")
+    assert cam.image_size == (640, 480)
+    assert np.allclose(cam.matrix, default_camera((640, 480)).matrix)
+    ref = tmp_path / "ref.csv"
+    res = runner.invoke(
+        app,
+        ["track", str(frames), "-c", str(example_rig_path()), "--intrinsics",
+         str(frames / "camera.yaml"), "--fps", "100", "--window", "0.06", "--polyorder", "2",
+         "-o", str(ref), "--workers", "1", "-q"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    est, _ = read_twist_table(ref)
+    assert len(est.t_s) == 12 and est.ok.sum() >= 4
+    # a second render into the same folder is refused, and the frames stay
+    res = runner.invoke(
+        app, ["simulate", "frames", "-c", str(example_rig_path()), "-o", str(frames), "-q"]
+    )
+    assert res.exit_code == 1 and "not an empty folder" in res.stderr
+    assert len(list(frames.glob("*.png"))) == 12

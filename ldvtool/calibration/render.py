@@ -567,6 +567,52 @@ def write_dataset(
     }
 
 
+def write_frames(
+    out_dir: str | Path,
+    camera: CameraModel,
+    board: Board,
+    poses: NDArray[np.float64],
+    seed: int,
+    *,
+    workers: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[Path]:
+    """Render one numbered PNG frame per board pose into ``out_dir``, with ``camera.yaml``.
+
+    ``poses`` (K, 4, 4) are board-to-camera poses (mm); frame k's noise is seeded by ``seed``
+    and k. The frames are built in a temporary folder beside ``out_dir`` and moved into place
+    when all are written; ``camera.yaml`` holds the intrinsics (ldvtool's form) for
+    ``ldvtool track --intrinsics``. Raises :class:`InputFileError` when ``out_dir`` exists and
+    is not an empty folder.
+    """
+    import yaml
+
+    out = Path(out_dir)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise InputFileError(out, "exists and is not an empty folder")
+    parent = out.resolve().parent
+    if not parent.is_dir():
+        raise InputFileError(out, f"cannot write: folder {parent} does not exist")
+    G = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+    width = len(str(len(G)))
+    names = [f"frame_{k:0{width}d}.png" for k in range(len(G))]
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
+    try:
+        st = RenderSettings()
+        views = [View(g[:3, :3], g[:3, 3], (), seed=seed * 100_003 + k) for k, g in enumerate(G)]
+        args = [(camera, board, v, st, str(tmp / n)) for v, n in zip(views, names, strict=True)]
+        _run(args, workers, progress)
+        section = {k: v for k, v in camera.section().items() if k != "source"}
+        (tmp / "camera.yaml").write_text(yaml.safe_dump(section, sort_keys=False), "utf-8")
+        if out.exists():
+            out.rmdir()
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return [out / n for n in names]
+
+
 def _run(
     args: list[Any], workers: int | None, progress: Callable[[int, int], None] | None
 ) -> list[list[dict[str, Any]]]:

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import math
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
@@ -127,3 +128,37 @@ def parse_image_size(text: str) -> tuple[int, int]:
     if not m or int(m.group(1)) < 64 or int(m.group(2)) < 64:
         raise OptionError(f"--size must be WIDTHxHEIGHT in pixels (at least 64x64), got {text!r}")
     return int(m.group(1)), int(m.group(2))
+
+
+@contextlib.contextmanager
+def progress_callback(
+    out: Output, label: str
+) -> Iterator[Callable[[int, int | None], None] | None]:
+    """A progress bar on stderr for work done in steps: yields ``progress(done, total)`` (total
+    None when not known), or None when progress is not shown (``--quiet``, or stderr is not a
+    terminal)."""
+    if not out.progress_enabled:
+        yield None
+        return
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeRemainingColumn,
+    )
+
+    with Progress(
+        TextColumn(label),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=out.err,
+        transient=True,
+    ) as bar:
+        task = bar.add_task(label, total=None)
+
+        def progress(done: int, total: int | None) -> None:
+            bar.update(task, completed=done, total=total)
+
+        yield progress

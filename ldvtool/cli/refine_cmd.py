@@ -12,7 +12,14 @@ from ldvtool.cli.common import CalibrationOption, JsonOption, Output, fmt_vec, h
 
 
 def align_reference(
-    rig: Any, samples: Any, reference: Any, max_offset_s: float, mode: str, rate: float, gap: float
+    rig: Any,
+    samples: Any,
+    reference: Any,
+    max_offset_s: float | None,
+    mode: str,
+    rate: float,
+    gap: float,
+    reference_path: Any = "reference",
 ) -> tuple[Any, Any]:
     """The reference shifted onto the recording's clock, and the offset found.
 
@@ -34,7 +41,7 @@ def align_reference(
     try:
         off = estimate_beam_offset(rig.matrix(), t, X, reference.t_s, reference.twist, max_offset_s)
     except ValueError as exc:
-        raise InputFileError("reference", str(exc)) from None
+        raise InputFileError(reference_path, str(exc)) from None
     shifted = TwistSeries(
         reference.t_s + off.offset_s, reference.twist, reference.origin_mm, reference.ok
     )
@@ -67,9 +74,14 @@ def refine(
     ] = None,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Report only; write nothing.")] = False,
     max_offset: Annotated[
-        float,
-        typer.Option("--max-offset", help="Largest clock offset between the two streams, s."),
-    ] = 1.0,
+        float | None,
+        typer.Option(
+            "--max-offset",
+            help="Largest clock offset between the two streams, s (default: 1 s, or a fifth "
+            "of the streams' overlap when that is less).",
+            show_default=False,
+        ),
+    ] = None,
     holdout_block: Annotated[
         float,
         typer.Option(
@@ -127,7 +139,7 @@ def refine(
     from ldvtool.io.results import read_twist_table
 
     out = Output(json_out)
-    if not (math.isfinite(max_offset) and max_offset > 0):
+    if max_offset is not None and not (math.isfinite(max_offset) and max_offset > 0):
         raise OptionError(f"--max-offset must be a positive number of s, got {max_offset}")
     if not (math.isfinite(holdout_block) and holdout_block > 0):
         raise OptionError(f"--holdout-block must be a positive number of s, got {holdout_block}")
@@ -165,7 +177,7 @@ def refine(
     cols = index[np.searchsorted(np.unique(samples.beam), samples.beam)]
     # the cross-correlation gives the offset to a frame or so; the fit refines it together
     # with the lines, so that a timing error is not absorbed into them
-    shifted, off = align_reference(rig, samples, ref, max_offset, mode, rate, gap)
+    shifted, off = align_reference(rig, samples, ref, max_offset, mode, rate, gap, reference)
     inside = (shifted.t_s > samples.t_s[0]) & (shifted.t_s < samples.t_s[-1]) & shifted.ok
     t_ref = shifted.t_s[inside]
     if window_s > 0:

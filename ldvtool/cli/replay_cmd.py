@@ -96,9 +96,14 @@ def replay(
         ),
     ] = None,
     max_offset: Annotated[
-        float,
-        typer.Option("--max-offset", help="--reference: largest clock offset searched, s."),
-    ] = 1.0,
+        float | None,
+        typer.Option(
+            "--max-offset",
+            help="--reference: largest clock offset searched, s (default: 1 s, or a fifth of "
+            "the streams' overlap when that is less).",
+            show_default=False,
+        ),
+    ] = None,
     plot: Annotated[
         Path | None,
         typer.Option(
@@ -184,7 +189,7 @@ def replay(
     rig = cal.rig
     if truth is not None and reference is not None:
         raise OptionError("give --truth or --reference, not both")
-    if not (math.isfinite(max_offset) and max_offset > 0):
+    if max_offset is not None and not (math.isfinite(max_offset) and max_offset > 0):
         raise OptionError(f"--max-offset must be a positive number of s, got {max_offset}")
     truth_series = None
     compare_to = truth if truth is not None else reference
@@ -465,7 +470,7 @@ def _chain(first: Any, rest: Any) -> Any:
 
 
 def _align(
-    out: Output, series: Any, ref: Any, path: Path, max_offset: float, A: Any
+    out: Output, series: Any, ref: Any, path: Path, max_offset: float | None, A: Any
 ) -> tuple[Any, Any]:
     """The reference on the recording's clock, and the offset found (printed).
 

@@ -8,7 +8,14 @@ from typing import Annotated, Any
 
 import typer
 
-from ldvtool.cli.common import JsonOption, Output, QuietOption, handle_errors, parse_image_size
+from ldvtool.cli.common import (
+    JsonOption,
+    Output,
+    QuietOption,
+    handle_errors,
+    parse_image_size,
+    progress_callback,
+)
 
 
 @handle_errors
@@ -133,27 +140,5 @@ def _render(
 ) -> dict[str, Any]:
     from ldvtool.calibration.render import write_dataset
 
-    if not out.progress_enabled:
-        return write_dataset(output, spec, workers=workers, overwrite=force)
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeRemainingColumn,
-    )
-
-    with Progress(
-        TextColumn("rendering"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-        console=out.err,
-        transient=True,
-    ) as bar:
-        task = bar.add_task("render", total=None)
-
-        def progress(done: int, total: int) -> None:
-            bar.update(task, completed=done, total=total)
-
+    with progress_callback(out, "rendering") as progress:
         return write_dataset(output, spec, workers=workers, overwrite=force, progress=progress)

@@ -15,6 +15,7 @@ from ldvtool.cli.common import (
     QuietOption,
     handle_errors,
     parse_image_size,
+    progress_callback,
 )
 
 BoardOption = Annotated[str, typer.Option("--board", help="Chessboard inner corners COLSxROWS.")]
@@ -132,23 +133,15 @@ def track(
             calibration, "has no camera section: give --intrinsics (or run ldvtool calibrate)"
         )
     n_workers = workers if workers > 0 else 2
-    progress_cb = None
-    bar = None
-    if out.progress_enabled:
-        from rich.progress import Progress
-
-        bar = Progress(console=out.err, transient=True)
-        bar.start()
-        task = bar.add_task("tracking", total=count_frames(frames) or None)
-
-        def progress_cb(done: int) -> None:
-            bar.update(task, completed=done)
-
-    try:
-        res = track_board(frames, b, camera, workers=n_workers, progress=progress_cb)
-    finally:
-        if bar is not None:
-            bar.stop()
+    total = count_frames(frames) or None
+    with progress_callback(out, "tracking") as progress:
+        res = track_board(
+            frames,
+            b,
+            camera,
+            workers=n_workers,
+            progress=None if progress is None else lambda done: progress(done, total),
+        )
     n = len(res.poses)
     found = n - len(res.problems)
     if found == 0:
@@ -243,13 +236,14 @@ def frames(
     The board starts facing the camera, centred on the calibration's origin, and follows the
     motion (the same motions and seeds as simulate recording, so the twist of the frames and of a
     recording with the same --pattern and --seed agree). Frames are numbered PNG files, for
-    ldvtool track.
+    ldvtool track, with the camera's intrinsics in camera.yaml beside them (the calibration
+    file's camera, else a default one of --size).
     """
     import numpy as np
 
     from ldvtool.calibration.board import parse_board
     from ldvtool.calibration.camera import load_intrinsics
-    from ldvtool.calibration.render import View, default_camera, render_view
+    from ldvtool.calibration.render import default_camera, write_frames
     from ldvtool.core.motion import make_motion
     from ldvtool.core.reference import poses_from_twist_truth
     from ldvtool.core.samples import TwistSeries
@@ -270,7 +264,7 @@ def frames(
     else:
         camera = default_camera(parse_image_size(size))
     if output.exists() and (not output.is_dir() or any(output.iterdir())):
-        raise InputFileError(output, "exists and is not an empty folder")
+        raise InputFileError(output, "exists and is not an empty folder")  # before rendering
     try:
         motion = make_motion(pattern, seed=seed, origin_mm=cal.rig.origin_mm, scale=scale)
     except ValueError as exc:
@@ -288,14 +282,12 @@ def frames(
     start[:3, 3] = c - start[:3, :3] @ half
     t = np.arange(0.0, duration, 1.0 / fps)
     poses = poses_from_twist_truth(motion.pose(t), c, start)
-    output.mkdir(parents=True, exist_ok=True)
-    import cv2
-
-    width = len(str(len(t)))
-    for k, G in enumerate(poses):
-        img, _ = render_view(camera, b, View(G[:3, :3], G[:3, 3], (), seed=seed * 100_003 + k))
-        if not cv2.imwrite(str(output / f"frame_{k:0{width}d}.png"), img):
-            raise InputFileError(output, "cannot write the frames")
+    with progress_callback(out, "rendering") as progress:
+        write_frames(output, camera, b, poses, seed, progress=progress)
     if truth is not None:
         write_twist_table(truth, TwistSeries(t, motion.twist(t), c), {"fps": fps}, extras=False)
-    out.print(f"wrote {len(t)} frames of {camera.image_size[0]}x{camera.image_size[1]} to {output}")
+    w, h = camera.image_size
+    out.print(
+        f"wrote {len(t)} frames of {w}x{h} to {output}, the camera's intrinsics to "
+        f"{output / 'camera.yaml'}"
+    )

@@ -44,6 +44,10 @@ FloatArray = NDArray[np.float64]
 #: length to the power 1.5.
 DEFAULT_WINDOW_S = 0.2
 DEFAULT_POLYORDER = 3
+#: Relative tolerance on the window's half-width: samples this close to its edge are inside.
+WINDOW_EDGE_TOL = 1e-9
+#: Largest clock offset searched by default (s), or a fifth of the streams' overlap if shorter.
+DEFAULT_MAX_OFFSET_S = 1.0
 
 
 def se3_log(G: ArrayLike) -> FloatArray:
@@ -112,8 +116,11 @@ def twist_from_poses(
     TT = T[idx]
     Tinv = invert(TT)
     half = window_s / 2
-    lo = np.searchsorted(tt, tt - half, side="left")
-    hi = np.searchsorted(tt, tt + half, side="right")
+    # frames at exactly half a window (a window of a whole number of frame periods) belong to
+    # it, whatever the rounding of their times
+    edge = half * (1 + WINDOW_EDGE_TOL)
+    lo = np.searchsorted(tt, tt - edge, side="left")
+    hi = np.searchsorted(tt, tt + edge, side="right")
     for n, k in enumerate(idx):
         a, b = lo[n], hi[n]
         if b - a < polyorder + 2:
@@ -220,7 +227,7 @@ def estimate_time_offset(
     twist_est: ArrayLike,
     t_ref_s: ArrayLike,
     twist_ref: ArrayLike,
-    max_offset_s: float = 1.0,
+    max_offset_s: float | None = None,
     dt_s: float = 1e-3,
     segments: int = 8,
 ) -> TimeOffset:
@@ -233,7 +240,8 @@ def estimate_time_offset(
     t_ref_s, twist_ref:
         (L,) times and (L, 6) twists of the reference (the camera).
     max_offset_s:
-        Largest offset searched, s.
+        Largest offset searched, s; None: :data:`DEFAULT_MAX_OFFSET_S`, or a fifth of the
+        streams' overlap when that is less.
     dt_s:
         Resampling step, s.
     segments:
@@ -242,7 +250,7 @@ def estimate_time_offset(
     Raises
     ------
     ValueError
-        When the streams overlap by less than ``2 max_offset_s`` or the angular speed does not
+        When the streams overlap by less than ``4 max_offset_s`` or the angular speed does not
         vary (nothing to correlate).
     """
     we = np.asarray(twist_est, dtype=np.float64).reshape(-1, 6)[:, :3]
@@ -258,7 +266,7 @@ def estimate_beam_offset(
     twist_est: ArrayLike,
     t_ref_s: ArrayLike,
     twist_ref: ArrayLike,
-    max_offset_s: float = 1.0,
+    max_offset_s: float | None = None,
     dt_s: float = 1e-3,
     segments: int = 8,
 ) -> TimeOffset:
@@ -284,7 +292,7 @@ def estimate_signal_offset(
     y_est: ArrayLike,
     t_ref_s: ArrayLike,
     y_ref: ArrayLike,
-    max_offset_s: float = 1.0,
+    max_offset_s: float | None = None,
     dt_s: float = 1e-3,
     segments: int = 8,
     name: str = "the signal",
@@ -304,9 +312,12 @@ def estimate_signal_offset(
         raise ValueError(
             f"{we.shape[1]} quantities in the estimate, {wr.shape[1]} in the reference"
         )
+    if max_offset_s is None:
+        overlap = min(te[-1], tr[-1]) - max(te[0], tr[0])
+        max_offset_s = min(DEFAULT_MAX_OFFSET_S, max(overlap, 0.0) / 5)
     start = max(te[0], tr[0]) + max_offset_s
     stop = min(te[-1], tr[-1]) - max_offset_s
-    if not stop - start > 2 * max_offset_s:
+    if not (max_offset_s > 0 and stop - start > 2 * max_offset_s):
         raise ValueError(
             f"the streams overlap from {max(te[0], tr[0]):.3f} s to {min(te[-1], tr[-1]):.3f} s: "
             f"too short to search offsets of up to {max_offset_s} s"
@@ -403,12 +414,14 @@ def derivative_fit_weights(s: ArrayLike, window_s: float, polyorder: int) -> Flo
     coef, h = derivative_fit_kernel(window_s, polyorder)
     a = np.abs(np.asarray(s, dtype=np.float64))
     k = np.polynomial.polynomial.polyval(a, coef)
-    return np.asarray(np.where(a <= h, k, 0.0))
+    return np.asarray(np.where(a <= h * (1 + WINDOW_EDGE_TOL), k, 0.0))
 
 
 __all__ = [
+    "DEFAULT_MAX_OFFSET_S",
     "DEFAULT_POLYORDER",
     "DEFAULT_WINDOW_S",
+    "WINDOW_EDGE_TOL",
     "TimeOffset",
     "derivative_fit_kernel",
     "derivative_fit_weights",

@@ -261,7 +261,7 @@ def smoothed_beam_values(
     available:
         (K, N) where a value was computed.
     """
-    from ldvtool.core.reference import derivative_fit_weights
+    from ldvtool.core.reference import WINDOW_EDGE_TOL, derivative_fit_weights
 
     tq = np.asarray(t_out_s, dtype=np.float64).reshape(-1)
     t = np.asarray(t_s, dtype=np.float64).reshape(-1)
@@ -281,8 +281,8 @@ def smoothed_beam_values(
         reach = 1.5 * float(np.median(gaps[:-1]))
         for c0 in range(0, len(tq), chunk):
             q = tq[c0 : c0 + chunk]
-            lo = np.searchsorted(tb, q - h, side="left")
-            hi = np.searchsorted(tb, q + h, side="right")
+            lo = np.searchsorted(tb, q - h * (1 + WINDOW_EDGE_TOL), side="left")
+            hi = np.searchsorted(tb, q + h * (1 + WINDOW_EDGE_TOL), side="right")
             m = int(np.max(hi - lo)) if len(q) else 0
             if m < 2:
                 continue
