@@ -8,7 +8,14 @@ from typing import Annotated, Any
 
 import typer
 
-from ldvtool.cli.common import JsonOption, Output, QuietOption, fmt_vec, handle_errors
+from ldvtool.cli.common import (
+    JsonOption,
+    Output,
+    QuietOption,
+    fmt_vec,
+    handle_errors,
+    progress_bars,
+)
 
 
 def run_dict(run: Any, rig: Any, report: Any) -> dict[str, Any]:
@@ -303,34 +310,20 @@ def _run_with_progress(
 ) -> Any:
     from ldvtool.calibration.pipeline import calibrate_dataset
 
-    if not out.progress_enabled:
-        return calibrate_dataset(
-            dataset, board, intrinsics_file=intrinsics, fit=fit, workers=workers
-        )
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeRemainingColumn,
-    )
-
-    with Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-        console=out.err,
-        transient=True,
-    ) as bar:
+    with progress_bars(out) as bars:
         tasks: dict[str, Any] = {}
 
         def progress(stage: str, done: int, total: int) -> None:
             if stage not in tasks:
                 label = "camera views" if stage == "intrinsics" else "beam images"
-                tasks[stage] = bar.add_task(label, total=total)
-            bar.update(tasks[stage], completed=done)
+                tasks[stage] = bars.add_task(label, total=total)
+            bars.update(tasks[stage], completed=done)
 
         return calibrate_dataset(
-            dataset, board, intrinsics_file=intrinsics, fit=fit, workers=workers, progress=progress
+            dataset,
+            board,
+            intrinsics_file=intrinsics,
+            fit=fit,
+            workers=workers,
+            progress=None if bars is None else progress,
         )

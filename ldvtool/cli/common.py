@@ -131,12 +131,9 @@ def parse_image_size(text: str) -> tuple[int, int]:
 
 
 @contextlib.contextmanager
-def progress_callback(
-    out: Output, label: str
-) -> Iterator[Callable[[int, int | None], None] | None]:
-    """A progress bar on stderr for work done in steps: yields ``progress(done, total)`` (total
-    None when not known), or None when progress is not shown (``--quiet``, or stderr is not a
-    terminal)."""
+def progress_bars(out: Output) -> Iterator[Any]:
+    """Rich progress bars on stderr (description, bar, done/total, time left), or None when
+    progress is not shown (``--quiet``, or stderr is not a terminal)."""
     if not out.progress_enabled:
         yield None
         return
@@ -149,16 +146,29 @@ def progress_callback(
     )
 
     with Progress(
-        TextColumn(label),
+        TextColumn("{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
         TimeRemainingColumn(),
         console=out.err,
         transient=True,
     ) as bar:
-        task = bar.add_task(label, total=None)
+        yield bar
+
+
+@contextlib.contextmanager
+def progress_callback(
+    out: Output, label: str
+) -> Iterator[Callable[[int, int | None], None] | None]:
+    """One bar of :func:`progress_bars` for work done in steps: yields ``progress(done,
+    total)`` (total None when not known), or None when progress is not shown."""
+    with progress_bars(out) as bars:
+        if bars is None:
+            yield None
+            return
+        task = bars.add_task(label, total=None)
 
         def progress(done: int, total: int | None) -> None:
-            bar.update(task, completed=done, total=total)
+            bars.update(task, completed=done, total=total)
 
         yield progress
