@@ -499,7 +499,69 @@ def read_recording(
 
 
 # -- writers ---------------------------------------------------------------------------------
-class RecordingWriter:
+class AtomicTableWriter:
+    """What the table writers share: a ``.csv`` or ``.h5`` file built at a temporary path and
+    moved into place only when the ``with`` block ends without an exception (then the HDF5
+    file's metadata go into its attributes); on an exception nothing is left behind, and a
+    failed write is an :class:`InputFileError` naming the file.
+
+    Subclasses set ``path``, ``kind`` (``"csv"`` or ``"h5"``) and ``metadata``, and implement
+    :meth:`_open` (the handle of the temporary file, ready for rows); :meth:`_finish` runs
+    before closing on success, :meth:`_close` closes.
+    """
+
+    path: Path
+    kind: str
+    metadata: dict[str, Any]
+    _fh: Any = None
+    _ctx: Any = None
+
+    def _open(self, tmp: Path) -> Any:
+        raise NotImplementedError
+
+    def _finish(self) -> None:
+        """Complete the file before it is closed (only when the block succeeded)."""
+
+    def _close(self) -> None:
+        self._fh.close()
+
+    def __enter__(self) -> Any:
+        self._fh = None
+        self._ctx = atomic_path(self.path)
+        tmp = self._ctx.__enter__()
+        try:
+            self._fh = self._open(tmp)
+        except BaseException as err:
+            if self._fh is not None:
+                self._fh.close()
+            self._ctx.__exit__(type(err), err, err.__traceback__)
+            raise
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        try:
+            if exc_type is None:
+                self._finish()
+                if self.kind == "h5":
+                    for k, v in self.metadata.items():
+                        self._fh.attrs[k] = h5_attr_value(v)
+            if self._fh is not None:
+                self._close()
+        except BaseException as err:
+            self._ctx.__exit__(type(err), err, err.__traceback__)
+            raise
+        try:
+            self._ctx.__exit__(exc_type, exc, tb)
+        except OSError as err:
+            raise InputFileError(self.path, f"cannot write: {err.strerror or err}") from err
+
+
+class RecordingWriter(AtomicTableWriter):
     """Write a recording chunk by chunk; the file appears (atomically) only on success.
 
     Use as a context manager::
@@ -515,35 +577,24 @@ class RecordingWriter:
         self.kind = file_kind(self.path)
         self.metadata = {"format": FORMAT_NAME, "version": FORMAT_VERSION, **(metadata or {})}
         self.rows = 0
-        self._ctx: Any = None
-        self._fh: Any = None
         self._last_t = -math.inf
 
     def __enter__(self) -> RecordingWriter:
-        self._ctx = atomic_path(self.path)
-        tmp = self._ctx.__enter__()
-        try:
-            if self.kind == "csv":
-                self._fh = open(tmp, "w", encoding="utf-8", newline="\n")
-                self._fh.write(metadata_lines(self.metadata))
-                self._fh.write(",".join(COLUMNS) + "\n")
-            else:
-                import h5py
+        return super().__enter__()  # type: ignore[no-any-return]
 
-                self._fh = h5py.File(tmp, "w")
-                for name, dtype in (
-                    ("t_s", "f8"),
-                    ("beam", "i4"),
-                    ("velocity_mm_s", "f8"),
-                    ("valid", "u1"),
-                ):
-                    self._fh.create_dataset(
-                        name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(1 << 16,)
-                    )
-        except BaseException:
-            self._ctx.__exit__(*_exc_info())
-            raise
-        return self
+    def _open(self, tmp: Path) -> Any:
+        if self.kind == "csv":
+            fh = open(tmp, "w", encoding="utf-8", newline="\n")
+            fh.write(metadata_lines(self.metadata))
+            fh.write(",".join(COLUMNS) + "\n")
+            return fh
+        import h5py
+
+        f = h5py.File(tmp, "w")
+        columns = (("t_s", "f8"), ("beam", "i4"), ("velocity_mm_s", "f8"), ("valid", "u1"))
+        for name, dtype in columns:
+            f.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(1 << 16,))
+        return f
 
     def write(self, samples: BeamSamples) -> None:
         """Append rows (they must continue in time order)."""
@@ -571,32 +622,6 @@ class RecordingWriter:
                 ds.resize((self.rows + n,))
                 ds[self.rows :] = col
         self.rows += n
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        try:
-            if self.kind == "h5" and exc_type is None:
-                for k, v in self.metadata.items():
-                    self._fh.attrs[k] = h5_attr_value(v)
-            if self._fh is not None:
-                self._fh.close()
-        except BaseException as err:
-            self._ctx.__exit__(type(err), err, err.__traceback__)
-            raise
-        try:
-            self._ctx.__exit__(exc_type, exc, tb)
-        except OSError as err:
-            raise InputFileError(self.path, f"cannot write: {err.strerror or err}") from err
-
-
-def _exc_info() -> tuple[Any, Any, Any]:
-    import sys
-
-    return sys.exc_info()
 
 
 def write_recording(

@@ -24,7 +24,6 @@ from __future__ import annotations
 import io
 import math
 import os
-import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -38,8 +37,8 @@ from ldvtool.core.se3 import rotation_to_quaternion
 from ldvtool.errors import InputFileError, RecordingError
 from ldvtool.io.atomic import atomic_path
 from ldvtool.io.recording import (
+    AtomicTableWriter,
     file_kind,
-    h5_attr_value,
     h5_read_attrs,
     metadata_lines,
     parse_metadata_line,
@@ -60,7 +59,7 @@ def _write_failed(path: Path, exc: OSError) -> InputFileError:
     return InputFileError(path, f"cannot write: {exc.strerror or exc}")
 
 
-class TwistTableWriter:
+class TwistTableWriter(AtomicTableWriter):
     """Write a twist table block by block; the file appears (atomically) only on success.
 
     Parameters
@@ -97,35 +96,32 @@ class TwistTableWriter:
         }
         self.extras = extras
         self.rows = 0
-        self._ctx: Any = None
-        self._fh: Any = None
         self._header_done = False
         self._datasets: dict[str, Any] = {}
 
     def __enter__(self) -> TwistTableWriter:
-        self._ctx = atomic_path(self.path)
-        tmp = self._ctx.__enter__()
-        try:
-            if self.kind == "csv":
-                self._fh = open(tmp, "w", encoding="utf-8", newline="\n")
-            else:
-                import h5py
+        return super().__enter__()  # type: ignore[no-any-return]
 
-                self._fh = h5py.File(tmp, "w")
-                names = list(TWIST_COLUMNS) + (["ok", "beams_used"] if self.extras else [])
-                names += list(SIGMA_COLUMNS) if self.sigma_columns else []
-                for name in names:
-                    dtype = "u1" if name == "ok" else "i4" if name == "beams_used" else "f8"
-                    self._fh.create_dataset(
-                        name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(H5_CHUNK_ROWS,)
-                    )
+    def _open(self, tmp: Path) -> Any:
+        if self.kind == "csv":
+            fh: Any = open(tmp, "w", encoding="utf-8", newline="\n")
+        else:
+            import h5py
+
+            fh = h5py.File(tmp, "w")
+            names = list(TWIST_COLUMNS) + (["ok", "beams_used"] if self.extras else [])
+            names += list(SIGMA_COLUMNS) if self.sigma_columns else []
+            for name in names:
+                dtype = "u1" if name == "ok" else "i4" if name == "beams_used" else "f8"
+                fh.create_dataset(
+                    name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(H5_CHUNK_ROWS,)
+                )
+        try:
             self._writeback = _Writeback(tmp)
         except BaseException:
-            if self._fh is not None:
-                self._fh.close()
-            self._ctx.__exit__(*sys.exc_info())
+            fh.close()
             raise
-        return self
+        return fh
 
     def write(self, series: TwistSeries) -> None:
         """Append rows."""
@@ -172,25 +168,15 @@ class TwistTableWriter:
             self._writeback.wrote(nbytes)
         self.rows += n
 
-    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+    def _finish(self) -> None:
+        if self.kind == "csv" and not self._header_done:
+            self.write(TwistSeries(np.zeros(0), np.zeros((0, 6))))
+
+    def _close(self) -> None:
         try:
-            if exc_type is None:
-                if self.kind == "csv" and not self._header_done:
-                    self.write(TwistSeries(np.zeros(0), np.zeros((0, 6))))
-                if self.kind == "h5":
-                    for k, v in self.metadata.items():
-                        self._fh.attrs[k] = h5_attr_value(v)
-            try:
-                self._fh.close()
-            finally:
-                self._writeback.close()
-        except BaseException as err:
-            self._ctx.__exit__(type(err), err, err.__traceback__)
-            raise
-        try:
-            self._ctx.__exit__(exc_type, exc, tb)
-        except OSError as err:
-            raise _write_failed(self.path, err) from err
+            self._fh.close()
+        finally:
+            self._writeback.close()
 
 
 class _Writeback:
