@@ -164,3 +164,26 @@ def test_frame_rotation_sigma_from_the_principal_point() -> None:
     both = frame_rotation_sigma_deg({"cx": 0.3, "cy": 0.4}, K)
     assert both == pytest.approx(math.degrees(5e-4))
     assert math.isnan(frame_rotation_sigma_deg({}, K))
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_tilted_board_is_not_flagged_ambiguous(seed: int) -> None:
+    """Rendered beam images (boards tilted up to 25 deg at 1.3-1.7 m). Refining both
+    planar-PnP solutions often lands on the same pose twice, which is no alternative: the other
+    solution is then sought from the mirrored normal; it fits far worse, so no warning."""
+    from ldvtool.calibration.board import detect_corners
+    from ldvtool.calibration.render import View, beam_poses, render_view
+    from ldvtool.io.calibration import load_rig
+    from ldvtool.io.examples import example_rig_path
+
+    rng = np.random.default_rng(seed)
+    cam = default_camera((1280, 1024))
+    for beam in load_rig(example_rig_path()).beams[:3]:
+        for k, (R, t) in enumerate(beam_poses(cam, BOARD, beam, [1300.0, 1700.0], rng)):
+            img, _ = render_view(cam, BOARD, View(R, t, (), seed=k))
+            det = detect_corners(img, BOARD)
+            assert det is not None
+            pose = board_pose(det.corners_px, BOARD, cam)
+            assert np.degrees(np.arccos(pose.normal_cam @ R[:, 2])) < 0.5
+            assert not pose.ambiguous, (pose.rms_px, pose.alternative_rms_px)
+            assert pose.alternative_rms_px > 3 * pose.rms_px

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -361,9 +362,21 @@ def board_pose(corners_px: ArrayLike, board: Board, camera: CameraModel) -> Boar
         if not bad.any() or (used & ~bad).sum() < max(4, len(obj) // 2):
             break
         used = used & ~bad
-    alt = sols[1][0] if len(sols) > 1 else math.inf
-    ambiguous = alt < max(AMBIGUITY_RATIO * rms, rms + AMBIGUITY_MARGIN_PX)
     R, _ = cv2.Rodrigues(np.asarray(r, dtype=np.float64))
+    others = [s for s in sols[1:] if not _same_pose(s[1], s[2], r, t)]
+    if not others:
+        # planar PnP may return the same pose twice: start the other one from the board's
+        # normal mirrored about the line of sight, where the two-fold ambiguity puts it
+        start = _mirrored_pose(np.asarray(R), np.asarray(t, dtype=np.float64).reshape(3), board)
+        if start is not None:
+            r2, t2 = cv2.solvePnPRefineLM(
+                obj[used], img[used], camera.matrix, camera.distortion, *start
+            )
+            if not _same_pose(r2, t2, r, t):
+                e2 = np.linalg.norm(project_points(obj, camera, r2, t2) - img, axis=1)
+                others = [(float(np.sqrt(np.mean(e2[used] ** 2))), r2, t2, e2)]
+    alt = min((s[0] for s in others), default=math.inf)
+    ambiguous = alt < max(AMBIGUITY_RATIO * rms, rms + AMBIGUITY_MARGIN_PX)
     return BoardPose(
         np.asarray(R, dtype=np.float64),
         np.asarray(t, dtype=np.float64).reshape(3),
@@ -372,3 +385,38 @@ def board_pose(corners_px: ArrayLike, board: Board, camera: CameraModel) -> Boar
         float(alt),
         used,
     )
+
+
+def _same_pose(r1: Any, t1: Any, r2: Any, t2: Any) -> bool:
+    """Two (rvec, tvec) poses within 0.01 deg and 1e-6 of the distance of each other."""
+    import cv2
+
+    R1, _ = cv2.Rodrigues(np.asarray(r1, dtype=np.float64))
+    R2, _ = cv2.Rodrigues(np.asarray(r2, dtype=np.float64))
+    c = float(np.clip((np.trace(R1.T @ R2) - 1.0) / 2.0, -1.0, 1.0))
+    a, b = np.asarray(t1, dtype=np.float64).ravel(), np.asarray(t2, dtype=np.float64).ravel()
+    near = np.linalg.norm(a - b) <= 1e-6 * max(float(np.linalg.norm(a)), 1.0)
+    return bool(math.degrees(math.acos(c)) < 0.01 and near)
+
+
+def _mirrored_pose(
+    R: FloatArray, t: FloatArray, board: Board
+) -> tuple[FloatArray, FloatArray] | None:
+    """(rvec, tvec) of the board turned so that its normal is mirrored about the line of sight
+    to its centre, the centre kept in place; None when the board faces the camera squarely."""
+    import cv2
+
+    centre = np.array([(board.cols - 1) / 2, (board.rows - 1) / 2, 0.0]) * board.square_mm
+    c = R @ centre + t
+    d = c / np.linalg.norm(c)
+    n = R[:, 2]
+    m = 2.0 * float(n @ d) * d - n
+    axis = np.cross(n, m)
+    sin_a = float(np.linalg.norm(axis))
+    if sin_a < 1e-9:
+        return None
+    angle = math.atan2(sin_a, float(n @ m))
+    turn, _ = cv2.Rodrigues(axis / sin_a * angle)
+    R2 = turn @ R
+    rvec, _ = cv2.Rodrigues(R2)
+    return np.asarray(rvec, dtype=np.float64), np.asarray(c - R2 @ centre, dtype=np.float64)
