@@ -112,9 +112,8 @@ def refine(
     """Refine every beam's line (4 parameters each) so that the recording matches the reference.
 
     The reference is first aligned in time by cross-correlating the beam values the recording
-    and the reference imply. Each
-    beam's value at the reference's times is then its samples smoothed with the filter the
-    reference itself went through (a local polynomial fit of degree --polyorder over --window
+    and the reference imply. Each beam's value at the reference's times is then its samples
+    smoothed with the filter the reference itself went through (a local polynomial fit of degree --polyorder over --window
     s, as ldvtool track differentiates the poses), so that both streams have the same bandwidth
     and the beam noise, which no calibration removes, does not hide the calibration error. The
     fit minimises, by nonlinear least squares, the difference between these values and the beam
