@@ -121,3 +121,47 @@ def test_frames_come_with_their_camera_for_track(tmp_path: Path) -> None:
     )
     assert res.exit_code == 1 and "not an empty folder" in res.stderr
     assert len(list(frames.glob("*.png"))) == 12
+
+
+def test_frames_are_searched_near_the_previous_corners(
+    tmp_path: Path, rig_with_camera: Path
+) -> None:
+    """The corners found on a crop around the previous frame's are the whole-image ones, in the
+    previous frame's order; one worker and two give the same poses (to cornerSubPix's
+    tolerance)."""
+    from ldvtool.calibration.board import (
+        Board,
+        detect_corners,
+        detect_corners_near,
+        in_order_of,
+    )
+    from ldvtool.calibration.camera import load_intrinsics
+    from ldvtool.calibration.track import track_board
+
+    frames = tmp_path / "frames"
+    res = runner.invoke(
+        app,
+        ["simulate", "frames", "-c", str(rig_with_camera), "-o", str(frames), "-p", "random",
+         "--duration", "0.2", "--fps", "100", "--seed", "2", "-q"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    import cv2
+
+    board = Board(9, 6, 30.0)
+    paths = sorted(frames.glob("*.png"))
+    a = cv2.imread(str(paths[0]), cv2.IMREAD_GRAYSCALE)
+    b = cv2.imread(str(paths[1]), cv2.IMREAD_GRAYSCALE)
+    prev = detect_corners(a, board).corners_px  # type: ignore[union-attr]
+    whole = detect_corners(b, board).corners_px  # type: ignore[union-attr]
+    near = detect_corners_near(b, board, prev[::-1])  # a previous frame in the other order
+    assert near is not None
+    assert np.abs(near.corners_px - whole[::-1]).max() < 0.02
+    assert np.array_equal(in_order_of(whole, prev[::-1], board), whole[::-1])
+    assert in_order_of(whole + 500.0, prev, board) is None
+    cam = load_intrinsics(rig_with_camera)
+    one = track_board(frames, board, cam, workers=1)
+    two = track_board(frames, board, cam, workers=2)
+    assert not one.problems and not two.problems
+    # runs of frames start afresh in each worker: the same corners to cornerSubPix's tolerance
+    assert np.allclose(one.poses[:, :3, :3], two.poses[:, :3, :3], atol=1e-4)
+    assert np.allclose(one.poses[:, :3, 3], two.poses[:, :3, 3], atol=0.05)  # mm

@@ -172,8 +172,8 @@ def detect_corners(gray: NDArray[np.uint8], board: Board) -> Detection | None:
     """Find the board's inner corners in an 8-bit grey image (H, W); None when not found.
 
     The sector-based detector (``findChessboardCornersSB``) runs first, on a reduced copy of a
-    large image and then again on a full-resolution crop around the board; the classic detector
-    with ``cornerSubPix`` refinement is the fallback.
+    large image, its corners refined by ``cornerSubPix`` at full resolution; the classic
+    detector with ``cornerSubPix`` refinement is the fallback.
     """
     import cv2
 
@@ -219,6 +219,8 @@ def _sector_on_crop(gray: NDArray[np.uint8], board: Board, approx: FloatArray) -
     y0 = max(0, int(approx[:, 1].min()) - pad)
     x1 = min(w, int(approx[:, 0].max()) + pad + 1)
     y1 = min(h, int(approx[:, 1].max()) + pad + 1)
+    if x1 - x0 < 16 or y1 - y0 < 16:
+        return None
     crop = np.ascontiguousarray(gray[y0:y1, x0:x1])
     ok, c = cv2.findChessboardCornersSB(
         crop, board.pattern_size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE
@@ -226,13 +228,31 @@ def _sector_on_crop(gray: NDArray[np.uint8], board: Board, approx: FloatArray) -
     if not ok:
         return None
     corners = np.asarray(c, dtype=np.float64).reshape(-1, 2) + np.array([x0, y0])
-    # the same ordering as the reduced-scale detection (SB may start from another corner)
-    if np.median(np.linalg.norm(corners - approx, axis=1)) > 0.5 * sq:
-        flipped = corners[::-1]
-        if np.median(np.linalg.norm(flipped - approx, axis=1)) > 0.5 * sq:
-            return None
-        corners = flipped
-    return corners
+    return in_order_of(corners, approx, board)
+
+
+def in_order_of(corners: FloatArray, approx: FloatArray, board: Board) -> FloatArray | None:
+    """``corners`` (cols * rows, 2) in the order of ``approx`` (the same board, for example in
+    the previous frame), reversed if the detector started from the opposite corner; None when
+    neither order is within half a square of ``approx``."""
+    sq = _square_px(approx, board)
+    for c in (corners, corners[::-1]):
+        if np.median(np.linalg.norm(c - approx, axis=1)) <= 0.5 * sq:
+            return np.asarray(c)
+    return None
+
+
+def detect_corners_near(
+    gray: NDArray[np.uint8], board: Board, approx_px: FloatArray
+) -> Detection | None:
+    """The board's corners near ``approx_px`` (cols * rows, 2), for example where they were in
+    the previous frame of a sequence: the sector-based detector on a crop around them (a few
+    times faster than on the whole image), ``cornerSubPix``, in the order of ``approx_px``;
+    None when the board is not found there."""
+    corners = _sector_on_crop(gray, board, np.asarray(approx_px, dtype=np.float64))
+    if corners is None:
+        return None
+    return Detection(_subpix(gray, corners, board), "sector")
 
 
 def _subpix(gray: NDArray[np.uint8], corners: FloatArray, board: Board) -> FloatArray:

@@ -16,7 +16,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ldvtool.calibration.board import Board, board_pose, detect_corners
+from ldvtool.calibration.board import (
+    Board,
+    Detection,
+    board_pose,
+    detect_corners,
+    detect_corners_near,
+    in_order_of,
+)
 from ldvtool.calibration.camera import CameraModel
 from ldvtool.calibration.dataset import IMAGE_EXTENSIONS, read_image
 from ldvtool.errors import InputFileError
@@ -119,19 +126,51 @@ class TrackResult:
     ambiguous: list[int] = field(default_factory=list)
 
 
-def _pose_of(args: tuple[NDArray[np.uint8], Board, CameraModel]) -> tuple[Any, ...]:
-    gray, board, camera = args
-    det = detect_corners(gray, board)
+#: Consecutive frames handed to a worker at once: each after the first is searched near the
+#: corners of the one before.
+RUN_FRAMES = 16
+
+
+def _pose_of(
+    gray: NDArray[np.uint8], board: Board, camera: CameraModel, prev: FloatArray | None
+) -> tuple[tuple[Any, ...], FloatArray | None]:
+    """The board's pose in one frame, and its corners; searched first near ``prev`` (the
+    previous frame's corners), then in the whole image (in ``prev``'s order if given)."""
+    det = detect_corners_near(gray, board, prev) if prev is not None else None
     if det is None:
-        return (None, "no chessboard found")
+        det = detect_corners(gray, board)
+        if det is not None and prev is not None:
+            ordered = in_order_of(det.corners_px, prev, board)
+            if ordered is not None:
+                det = Detection(ordered, det.method)
+    if det is None:
+        return (None, "no chessboard found"), None
     try:
         pose = board_pose(det.corners_px, board, camera)
     except ValueError as exc:
-        return (None, str(exc))
+        return (None, str(exc)), None
     G = np.eye(4)
     G[:3, :3] = pose.R_cam_board
     G[:3, 3] = pose.t_cam_board_mm
-    return (G, pose.rms_px, pose.ambiguous)
+    return (G, pose.rms_px, pose.ambiguous), det.corners_px
+
+
+def _poses_of_run(
+    args: tuple[list[tuple[int, NDArray[np.uint8] | None, str]], Board, CameraModel],
+) -> list[tuple[Any, ...]]:
+    """:func:`_pose_of` for consecutive frames ``(k, image or None, why)``, each searched near
+    the corners of the frame before."""
+    run, board, camera = args
+    prev: FloatArray | None = None
+    out: list[tuple[Any, ...]] = []
+    for _k, img, why in run:
+        if img is None:
+            out.append((None, why))
+            prev = None
+            continue
+        res, prev = _pose_of(img, board, camera, prev)
+        out.append(res)
+    return out
 
 
 def track_board(
@@ -173,35 +212,43 @@ def track_board(
             if res[2]:
                 ambiguous.append(k)
 
-    def jobs() -> Iterator[tuple[int, tuple[NDArray[np.uint8], Board, CameraModel] | None, str]]:
-        for k, img, why in frames:
-            yield k, (None if img is None else (img, board, camera)), why
-
     if workers <= 1:
-        for k, job, why in jobs():
-            record(k, (None, why) if job is None else _pose_of(job))
+        prev: FloatArray | None = None
+        for k, img, why in frames:
+            if img is None:
+                res: tuple[Any, ...] = (None, why)
+                prev = None
+            else:
+                res, prev = _pose_of(img, board, camera, prev)
+            record(k, res)
             if progress is not None:
                 progress(k + 1)
     else:
+        import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
         from ldvtool.calibration.dataset import _worker_init
 
-        with ProcessPoolExecutor(max_workers=workers, initializer=_worker_init) as pool:
+        # spawn: forking a process whose OpenCV threads already ran can deadlock the children
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(
+            max_workers=workers, initializer=_worker_init, mp_context=ctx
+        ) as pool:
             batch: list[tuple[int, Any, str]] = []
 
             def flush() -> None:
-                futs = [(k, pool.submit(_pose_of, job) if job is not None else None, why)
-                        for k, job, why in batch]  # fmt: skip
-                for k, fut, why in futs:
-                    record(k, (None, why) if fut is None else fut.result())
-                    if progress is not None:
-                        progress(k + 1)
+                runs = [batch[i : i + RUN_FRAMES] for i in range(0, len(batch), RUN_FRAMES)]
+                futs = [(run, pool.submit(_poses_of_run, (run, board, camera))) for run in runs]
+                for run, fut in futs:
+                    for (k, _, _), res in zip(run, fut.result(), strict=True):
+                        record(k, res)
+                        if progress is not None:
+                            progress(k + 1)
                 batch.clear()
 
-            for item in jobs():
+            for item in frames:
                 batch.append(item)
-                if len(batch) >= 8 * workers:
+                if len(batch) >= 2 * RUN_FRAMES * workers:
                     flush()
             flush()
     if not poses:

@@ -113,18 +113,18 @@ def refine(
 
     The reference is first aligned in time by cross-correlating the beam values the recording
     and the reference imply. Each beam's value at the reference's times is then its samples
-    smoothed with the filter the reference itself went through (a local polynomial fit of degree --polyorder over --window
-    s, as ldvtool track differentiates the poses), so that both streams have the same bandwidth
-    and the beam noise, which no calibration removes, does not hide the calibration error. The
-    fit minimises, by nonlinear least squares, the difference between these values and the beam
-    values predicted from the reference twist, starting from the chessboard calibration, the
-    residuals whitened by their covariance across the beams (the noise of both streams
-    together, estimated from the data over a few passes), with a residual clock offset fitted
-    alongside so that a timing error is not absorbed into the lines. Uncertainties allow for
-    the residuals' correlation in time. Reports each line's change with its uncertainty, the
-    offset, and the twist errors against the reference before and after on data held out of
-    the fit (every third --holdout-block). Writes into the calibration file (or -o) unless
-    --dry-run.
+    smoothed with the filter the reference itself went through (a local polynomial fit of degree
+    --polyorder over --window s, as ldvtool track differentiates the poses), so that both
+    streams have the same bandwidth and the beam noise, which no calibration removes, does not
+    hide the calibration error. The fit minimises, by nonlinear least squares, the difference
+    between these values and the beam values predicted from the reference twist, starting from
+    the chessboard calibration, the residuals whitened by their covariance across the beams (the
+    noise of both streams together, estimated from the data over a few passes), with a residual
+    clock offset fitted alongside so that a timing error is not absorbed into the lines.
+    Uncertainties allow for the residuals' correlation in time. Reports each line's change with
+    its uncertainty, the offset, and the twist errors against the reference before and after on
+    data held out of the fit (every third --holdout-block). Writes into the calibration file (or
+    -o) unless --dry-run.
     """
     import numpy as np
 
