@@ -202,7 +202,8 @@ def detect_corners(gray: NDArray[np.uint8], board: Board) -> Detection | None:
     return Detection(_subpix(gray, corners, board), "classic")
 
 
-def _square_px(corners: FloatArray, board: Board) -> float:
+def square_px(corners: FloatArray, board: Board) -> float:
+    """Median side of a square (px) between detected corners (cols * rows, 2)."""
     grid = corners.reshape(board.rows, board.cols, 2)
     dx = np.linalg.norm(np.diff(grid, axis=1), axis=2)
     dy = np.linalg.norm(np.diff(grid, axis=0), axis=2)
@@ -212,7 +213,7 @@ def _square_px(corners: FloatArray, board: Board) -> float:
 def _sector_on_crop(gray: NDArray[np.uint8], board: Board, approx: FloatArray) -> FloatArray | None:
     import cv2
 
-    sq = _square_px(approx, board)
+    sq = square_px(approx, board)
     pad = int(2.0 * sq) + 8
     h, w = gray.shape[:2]
     x0 = max(0, int(approx[:, 0].min()) - pad)
@@ -235,7 +236,7 @@ def in_order_of(corners: FloatArray, approx: FloatArray, board: Board) -> FloatA
     """``corners`` (cols * rows, 2) in the order of ``approx`` (the same board, for example in
     the previous frame), reversed if the detector started from the opposite corner; None when
     neither order is within half a square of ``approx``."""
-    sq = _square_px(approx, board)
+    sq = square_px(approx, board)
     for c in (corners, corners[::-1]):
         if np.median(np.linalg.norm(c - approx, axis=1)) <= 0.5 * sq:
             return np.asarray(c)
@@ -258,7 +259,7 @@ def detect_corners_near(
 def _subpix(gray: NDArray[np.uint8], corners: FloatArray, board: Board) -> FloatArray:
     import cv2
 
-    sq = _square_px(corners, board)
+    sq = square_px(corners, board)
     half = int(max(2, min(11, round(sq / 4))))
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-3)
     c = corners.astype(np.float32).reshape(-1, 1, 2)

@@ -26,7 +26,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ldvtool.calibration.board import Board, BoardPose, board_pose, detect_corners, probe_board_size
+from ldvtool.calibration.board import (
+    Board,
+    BoardPose,
+    board_pose,
+    detect_corners,
+    probe_board_size,
+    square_px,
+)
 from ldvtool.calibration.camera import CameraModel, pixel_rays
 from ldvtool.calibration.geometry import intersect_rays_with_board
 from ldvtool.errors import InputFileError
@@ -275,8 +282,9 @@ def analyse_beam_image(path: str, beam: int, board: Board, camera: CameraModel) 
         res.problem = str(exc)
         return res
     # corners the spot's light moved are expected to be left out; others are worth a note
-    square_px = float(np.median(np.linalg.norm(np.diff(det.corners_px, axis=0), axis=1)))
-    far = np.linalg.norm(det.corners_px - spot.pixel, axis=1) > 1.5 * square_px
+    far = np.linalg.norm(det.corners_px - spot.pixel, axis=1) > 1.5 * square_px(
+        det.corners_px, board
+    )
     left_out = int((~pose.corners_used & far).sum())
     if left_out:
         res.notes.append(f"{left_out} corner(s) away from the spot left out of the pose")

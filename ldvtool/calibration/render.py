@@ -23,11 +23,12 @@ Layout written by :func:`write_dataset` (the one ``ldvtool calibrate`` reads)::
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -468,6 +469,32 @@ def _pose_entry(R: FloatArray, t: FloatArray) -> dict[str, Any]:
     return {"rvec": np.asarray(r).ravel().tolist(), "t_cam_board_mm": np.asarray(t).tolist()}
 
 
+@contextlib.contextmanager
+def _staged_folder(out: Path) -> Iterator[Path]:
+    """A temporary folder beside ``out`` to build it in, moved into place (replacing ``out``)
+    when the block succeeds and removed when it fails, so that ``out`` is never half-written."""
+    parent = out.resolve().parent
+    if not parent.is_dir():
+        raise InputFileError(out, f"cannot write: folder {parent} does not exist")
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
+    try:
+        yield tmp
+        if out.exists():
+            shutil.rmtree(out)
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _write_camera_file(path: Path, camera: CameraModel) -> None:
+    """The intrinsics in ldvtool's form (``camera.yaml``), for ``--intrinsics``."""
+    import yaml
+
+    section = {k: v for k, v in camera.section().items() if k != "source"}
+    path.write_text(yaml.safe_dump(section, sort_keys=False), encoding="utf-8")
+
+
 def write_dataset(
     out_dir: str | Path,
     spec: DatasetSpec,
@@ -517,8 +544,7 @@ def write_dataset(
             rel = f"beam_{beam.id}/img_{k:03d}.png"
             jobs.append((rel, View(R, t, (beam,), int(rng.integers(2**31)))))
             truth_images.append({"file": rel, "beam": beam.id, **_pose_entry(R, t)})
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
-    try:
+    with _staged_folder(out) as tmp:
         for rel, _ in jobs:
             (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
         (tmp / "truth").mkdir()
@@ -547,18 +573,7 @@ def write_dataset(
             yaml.safe_dump(meta, sort_keys=False, width=100), encoding="utf-8"
         )
         if spec.camera_file:
-            (tmp / "camera.yaml").write_text(
-                yaml.safe_dump(
-                    {k: v for k, v in cam_section.items() if k != "source"}, sort_keys=False
-                ),
-                encoding="utf-8",
-            )
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+            _write_camera_file(tmp / "camera.yaml", spec.camera)
     return {
         "folder": str(out),
         "images": len(jobs),
@@ -585,31 +600,19 @@ def write_frames(
     ``ldvtool track --intrinsics``. Raises :class:`InputFileError` when ``out_dir`` exists and
     is not an empty folder.
     """
-    import yaml
 
     out = Path(out_dir)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise InputFileError(out, "exists and is not an empty folder")
-    parent = out.resolve().parent
-    if not parent.is_dir():
-        raise InputFileError(out, f"cannot write: folder {parent} does not exist")
     G = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
     width = len(str(len(G)))
     names = [f"frame_{k:0{width}d}.png" for k in range(len(G))]
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
-    try:
+    with _staged_folder(out) as tmp:
         st = RenderSettings()
         views = [View(g[:3, :3], g[:3, 3], (), seed=seed * 100_003 + k) for k, g in enumerate(G)]
         args = [(camera, board, v, st, str(tmp / n)) for v, n in zip(views, names, strict=True)]
         _run(args, workers, progress)
-        section = {k: v for k, v in camera.section().items() if k != "source"}
-        (tmp / "camera.yaml").write_text(yaml.safe_dump(section, sort_keys=False), "utf-8")
-        if out.exists():
-            out.rmdir()
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        _write_camera_file(tmp / "camera.yaml", camera)
     return [out / n for n in names]
 
 

@@ -247,7 +247,7 @@ def frames(
     from ldvtool.core.motion import make_motion
     from ldvtool.core.reference import poses_from_twist_truth
     from ldvtool.core.samples import TwistSeries
-    from ldvtool.errors import InputFileError, OptionError
+    from ldvtool.errors import OptionError
     from ldvtool.io.calibration import load_calibration
     from ldvtool.io.examples import example_rig_path
     from ldvtool.io.results import write_twist_table
@@ -263,8 +263,6 @@ def frames(
         camera = load_intrinsics(cal_path)
     else:
         camera = default_camera(parse_image_size(size))
-    if output.exists() and (not output.is_dir() or any(output.iterdir())):
-        raise InputFileError(output, "exists and is not an empty folder")  # before rendering
     try:
         motion = make_motion(pattern, seed=seed, origin_mm=cal.rig.origin_mm, scale=scale)
     except ValueError as exc:
