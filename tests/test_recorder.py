@@ -17,8 +17,10 @@ from ldvtool.core.samples import BeamSamples, TwistSeries
 from ldvtool.errors import OptionError, RecordingError
 from ldvtool.io.recorder import (
     RECORDING_LAYOUT,
+    TWIST_LAYOUT,
     CsvSink,
     SampleRecorder,
+    TwistRecorder,
     open_sample_recorder,
     open_twist_recorder,
 )
@@ -79,6 +81,34 @@ def test_rows_reach_the_file_within_the_flush_interval(tmp_path, rng):
     assert rec.rows_written == 20
     rec.close()
     assert len(read_recording(tmp_path / "rec.csv")[0]) == 20
+
+
+def test_twists_never_reach_the_file_before_their_samples(tmp_path, rng):
+    now = [0.0]
+    samples = SampleRecorder(
+        CsvSink(tmp_path / "rec.csv", RECORDING_LAYOUT, {}),
+        flush_interval_s=0.05,
+        background=False,
+        clock=lambda: now[0],
+    )
+    twists = TwistRecorder(
+        CsvSink(tmp_path / "tw.csv", TWIST_LAYOUT, {}),
+        flush_interval_s=0.05,
+        background=False,
+        clock=lambda: now[0],
+        upstream=samples,
+    )
+    t = np.arange(4) * 1e-3
+    twists.append_twists(TwistSeries(t, rng.normal(size=(4, 6))))
+    now[0] = 0.03
+    samples.append_samples(_samples(rng, 12))  # 30 ms younger: not due by itself
+    now[0] = 0.06
+    twists.append_twists(TwistSeries(t + 0.01, rng.normal(size=(4, 6))))
+    assert twists.rows_written == 8
+    assert samples.rows_written == 12  # written first, though only 30 ms old
+    assert len(read_recording(tmp_path / "rec.csv")[0]) == 12
+    twists.close()
+    samples.close()
 
 
 def test_background_thread_flushes_while_the_caller_waits(tmp_path, rng):

@@ -279,6 +279,7 @@ def measure(
                     output,
                     _file_metadata("ldvtool-twist", cal, source, estimator),
                     sigma_columns=covariance,
+                    upstream=samples_rec,
                 )
             )
         if udp_out is not None:

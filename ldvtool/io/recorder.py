@@ -20,6 +20,9 @@ which gives these guarantees:
   might not fit is not attempted (reported as a full disk). The file is
   also ``fsync``-ed every ``fsync_interval_s`` (default 1 s), which bounds what a power cut
   can take.
+- **Twists never ahead of their samples.** A twist recorder given the sample recorder as its
+  ``upstream`` hands that one's pending rows to the OS before each of its own flushes, so after
+  a crash every twist in the twist file was computed from samples the recording holds.
 - **Clean stop.** :meth:`~TableRecorder.close` (called on Ctrl-C, SIGTERM, the end of the run
   and on every error) writes what is pending and closes the file.
 - **Full disk.** A failed write (``ENOSPC``, ``EIO``, ...) stops recording with
@@ -352,6 +355,9 @@ class TableRecorder:
         Run a flusher thread, so rows also reach the file while the caller waits for data.
     clock:
         Monotonic clock in seconds (replaceable in tests).
+    upstream:
+        The recorder of the rows these rows are computed from (the samples of the twists): its
+        pending rows are written before each flush of this one, so this file is never ahead.
     """
 
     def __init__(
@@ -361,8 +367,10 @@ class TableRecorder:
         fsync_interval_s: float = FSYNC_INTERVAL_S,
         background: bool = True,
         clock: Callable[[], float] = time.monotonic,
+        upstream: TableRecorder | None = None,
     ) -> None:
         self.sink = sink
+        self.upstream = upstream
         self.flush_interval_s = float(flush_interval_s)
         self.fsync_interval_s = float(fsync_interval_s)
         self._clock = clock
@@ -427,6 +435,10 @@ class TableRecorder:
     def _flush_locked(self) -> None:
         if self._error is not None:
             return
+        if self._pending_rows and self.upstream is not None:
+            # lock order: always this recorder, then its upstream (which has none of its own)
+            with self.upstream._lock:
+                self.upstream._flush_locked()
         if self._pending_rows:
             cols = [np.concatenate(parts) for parts in self._pending]
             self._pending = [[] for _ in self.sink.layout]
