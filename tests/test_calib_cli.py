@@ -186,6 +186,7 @@ def test_existing_file_keeps_its_other_sections(small: Path, dataset: Path, tmp_
     doc["origin"] = [10.0, -20.0, 900.0]
     doc["acquisition"] = {"mode": "time-division", "slot_rate_hz": 250.0}
     doc["beams"][0]["scan"] = [0.5, -0.25]
+    doc["beams"][0]["refined"] = {"direction_change_deg": 0.2}  # of the old line
     doc["camera"] = {
         "image_size": [10, 10],
         "matrix": [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
@@ -199,6 +200,7 @@ def test_existing_file_keeps_its_other_sections(small: Path, dataset: Path, tmp_
     assert cal.document["origin"] == doc["origin"]
     assert cal.rig.ids == [1, 2]
     assert cal.rig.beams[0].extra["scan"] == [0.5, -0.25]
+    assert "refined" not in cal.rig.beams[0].extra
     assert cal.camera is not None and cal.camera["image_size"] == [640, 512]
     assert cal.document["provenance"]["history"]
     assert "were in the old file but not in the dataset" in r.output

@@ -52,6 +52,45 @@ def test_refine_halves_the_held_out_error_and_writes_the_rig(tmp_path: Path) -> 
     cal = load_calibration(out)
     assert cal.document["provenance"]["details"]["refined_against"] == str(ref)
     assert len(data["beams"]) == 6
+    assert data["warnings"] == []
+    for beam, shown in zip(cal.rig.beams, data["beams"], strict=True):
+        stats = beam.extra["refined"]
+        assert stats["against"] == str(ref)
+        assert stats["direction_change_deg"] == shown["direction_change_deg"]
+        assert 0 < stats["direction_sigma_deg"] < 0.1 and 0 < stats["position_sigma_mm"] < 5
+
+
+def test_refine_warns_of_lines_it_pins_worse_and_of_larger_held_out_errors() -> None:
+    from types import SimpleNamespace
+
+    from ldvtool.cli.refine_cmd import refine_warnings
+    from ldvtool.core.model import Beam
+
+    rig = load_calibration(RIG).rig
+    priors = [0.01, 0.05, None, 0.01, 0.05, 0.05]  # chessboard 1-sigma, deg (beam 3: none)
+    rig = rig.with_beams(
+        [
+            Beam(
+                b.id,
+                b.origin_mm,
+                b.direction,
+                {} if p is None else {"fit": {"direction_sigma_deg": p}},
+            )
+            for b, p in zip(rig.beams, priors, strict=True)
+        ]
+    )
+    sigma = np.zeros((6, 4))
+    sigma[:, :2] = np.radians(0.02) / np.sqrt(2)  # refined: 0.02 deg for every beam
+    before = np.array([0.01, 0.01, 0.01, 1.0, 1.0, 1.0])
+    res = SimpleNamespace(theta_sigma=sigma, rms_before=before, rms_after=0.5 * before)
+    assert refine_warnings(rig, res) == [
+        "the motion determines these directions less well than the chessboard did: "
+        "beam 1 +/- 0.02 deg against 0.01 deg; beam 4 +/- 0.02 deg against 0.01 deg "
+        "(a longer recording, or more rotation about every axis, pins them better)"
+    ]
+    res.rms_after = before * np.array([0.5, 0.5, 0.5, 0.5, 0.5, 2.0])
+    first = refine_warnings(rig, res)[0]
+    assert "larger held-out errors than the calibration in vz 1 -> 2 mm/s:" in first
 
 
 def test_short_streams_search_a_shorter_offset_by_default(tmp_path: Path) -> None:

@@ -189,21 +189,24 @@ class CalibrationRun:
     def rig(self, base: Rig | None = None) -> Rig:
         """The calibrated beams as a rig (origin and per-beam extras of ``base`` kept).
 
-        Per-beam keys of ``base`` other than the fit's (``scan``, ``channel``, ...) are kept for
-        beams of the same id.
+        Per-beam keys of ``base`` other than those describing the old line (``fit``,
+        ``covariance``, ``refined``), such as ``scan`` and ``channel``, are kept for beams of the
+        same id.
         """
         old = {b.id: b for b in base.beams} if base is not None else {}
         beams = []
         for bid, bc in self.beams.items():
             extra: dict[str, Any] = {}
             if bid in old:
-                extra.update(
-                    {k: v for k, v in old[bid].extra.items() if k not in ("fit", "covariance")}
-                )
+                extra.update({k: v for k, v in old[bid].extra.items() if k not in LINE_KEYS})
             extra.update(bc.extra())
             beams.append(Beam(bid, bc.fit.origin_mm, bc.fit.direction, extra))
         origin = base.origin_mm if base is not None else np.zeros(3)
         return Rig(tuple(beams), origin)
+
+
+#: Per-beam keys of a calibration file that describe how its line was found.
+LINE_KEYS = ("fit", "covariance", "refined")
 
 
 def resolve_camera(

@@ -208,12 +208,15 @@ def refine(
         off.offset_s - res.time_offset_s, res.time_offset_sigma_s, off.correlation, off.segments
     )
     _print(out, res, off, window_s, order)
+    warnings = refine_warnings(rig, res)
+    for message in warnings:
+        out.warn(message)
     target = output if output is not None else Path(calibration)
     written = None
     if not dry_run:
         save_calibration(
             target,
-            res.rig,
+            with_refinement_stats(res, str(reference)),
             cal.document,
             details={
                 "refined_against": str(reference),
@@ -248,9 +251,77 @@ def refine(
                 }
                 for k, b in enumerate(res.rig.beams)
             ],
+            "warnings": warnings,
             "written": written,
         }
     )
+
+
+def _sigmas(res: Any, k: int) -> tuple[float, float]:
+    """Beam ``k``'s refined 1-sigma: direction (deg) and perpendicular shift (mm)."""
+    import numpy as np
+
+    sig = res.theta_sigma[k]
+    return float(np.degrees(np.hypot(sig[0], sig[1]))), float(np.hypot(sig[2], sig[3]))
+
+
+def refine_warnings(rig: Any, res: Any) -> list[str]:
+    """What the user should know before trusting the refined lines: DOFs whose held-out error
+    grew, and beams whose direction the motion determined less well than their chessboard fit
+    (its ``fit.direction_sigma_deg`` in the calibration file)."""
+    import numpy as np
+
+    messages = []
+    names = ("wx", "wy", "wz", "vx", "vy", "vz")
+    units = ("deg/s",) * 3 + ("mm/s",) * 3
+    scale = np.array([*(np.degrees(1.0),) * 3, 1.0, 1.0, 1.0])
+    before, after = res.rms_before * scale, res.rms_after * scale
+    worse = [
+        f"{names[j]} {before[j]:.3g} -> {after[j]:.3g} {units[j]}"
+        for j in range(6)
+        if after[j] > before[j]
+    ]
+    if worse:
+        messages.append(
+            "the refined lines give larger held-out errors than the calibration in "
+            + ", ".join(worse)
+            + ": check that the reference and the recording are of the same motion"
+        )
+    loose = []
+    for k, beam in enumerate(rig.beams):
+        fit = beam.extra.get("fit")
+        prior = fit.get("direction_sigma_deg") if isinstance(fit, dict) else None
+        if not isinstance(prior, (int, float)) or not prior > 0:
+            continue
+        sd, _ = _sigmas(res, k)
+        if sd > prior:
+            loose.append(f"beam {beam.id} +/- {sd:.3g} deg against {prior:.3g} deg")
+    if loose:
+        messages.append(
+            "the motion determines these directions less well than the chessboard did: "
+            + "; ".join(loose)
+            + " (a longer recording, or more rotation about every axis, pins them better)"
+        )
+    return messages
+
+
+def with_refinement_stats(res: Any, reference: str) -> Any:
+    """The refined rig with, per beam, a ``refined`` entry: its change and 1-sigma (``fit``
+    and ``covariance``, when present, stay those of the chessboard fit before refinement)."""
+    from ldvtool.core.model import Beam
+
+    beams = []
+    for k, b in enumerate(res.rig.beams):
+        sd, sp = _sigmas(res, k)
+        stats = {
+            "against": reference,
+            "direction_change_deg": float(res.direction_change_deg[k]),
+            "position_change_mm": float(res.position_change_mm[k]),
+            "direction_sigma_deg": sd,
+            "position_sigma_mm": sp,
+        }
+        beams.append(Beam(b.id, b.origin_mm, b.direction, {**b.extra, "refined": stats}))
+    return res.rig.with_beams(beams)
 
 
 def _reference_filter(
@@ -287,7 +358,6 @@ def _rms_dict(rms: Any) -> dict[str, float]:
 
 
 def _print(out: Output, res: Any, off: Any, window_s: float, order: int) -> None:
-    import numpy as np
     from rich.table import Table
 
     out.print(
@@ -298,8 +368,7 @@ def _print(out: Output, res: Any, off: Any, window_s: float, order: int) -> None
     for col in ("beam", "direction change (deg)", "+/- (deg)", "shift (mm)", "+/- (mm)"):
         tab.add_column(col, justify="right")
     for k, b in enumerate(res.rig.beams):
-        sd = np.degrees(np.hypot(*res.theta_sigma[k, :2]))
-        sp = float(np.hypot(*res.theta_sigma[k, 2:]))
+        sd, sp = _sigmas(res, k)
         tab.add_row(
             str(b.id),
             f"{res.direction_change_deg[k]:.4f}",
