@@ -27,6 +27,23 @@ def make_reference(truth: Path, out: Path, lag_s: float, seed: int = 1) -> None:
     write_twist_table(out, TwistSeries(t, truth_at(tr, t + lag_s) + noise, tr.origin_mm))
 
 
+def make_filtered_reference(truth: Path, out: Path, window: float, lag_s: float) -> None:
+    """A 500 fps reference as ldvtool track gives it: the true twist through a cubic's fit
+    over ``window`` s (stated in the metadata), a little noise, ``lag_s`` behind."""
+    from ldvtool.core.reference import derivative_fit_weights
+
+    tr, _ = read_twist_table(truth)
+    t = np.arange(0.2, tr.t_s[-1] - 0.2, 1 / 500)
+    u = np.linspace(-window / 2, window / 2, 401)
+    k = derivative_fit_weights(u, window, 3) * (u[1] - u[0])
+    grid = ((t + lag_s)[:, None] + u).ravel()
+    smooth = np.einsum("j,kjd->kd", k, truth_at(tr, grid).reshape(len(t), len(u), 6))
+    noise = np.random.default_rng(2).normal(0, 1, (len(t), 6)) * np.array([2e-4] * 3 + [0.1] * 3)
+    write_twist_table(
+        out, TwistSeries(t, smooth + noise, tr.origin_mm), {"window_s": window, "polyorder": 3}
+    )
+
+
 def test_refine_halves_the_held_out_error_and_writes_the_rig(tmp_path: Path) -> None:
     rec, truth, ref = tmp_path / "rec.h5", tmp_path / "truth.csv", tmp_path / "ref.csv"
     res = runner.invoke(
@@ -172,7 +189,6 @@ def test_replay_against_a_reference_finds_its_clock_offset(tmp_path: Path) -> No
 def test_refine_smooths_the_beams_like_the_reference(tmp_path: Path) -> None:
     """A reference that states its fitting window (as ldvtool track writes it): the beams are
     smoothed alike, and the fit halves the held-out error and finds the clock offset."""
-    from ldvtool.core.reference import derivative_fit_weights
 
     rec, truth, ref = tmp_path / "rec.h5", tmp_path / "truth.csv", tmp_path / "ref.csv"
     res = runner.invoke(
@@ -182,17 +198,8 @@ def test_refine_smooths_the_beams_like_the_reference(tmp_path: Path) -> None:
          "-o", str(rec), "--truth", str(truth)],
     )  # fmt: skip
     assert res.exit_code == 0, res.output
-    tr, _ = read_twist_table(truth)
     window, lag = 0.2, -0.004
-    t = np.arange(0.2, tr.t_s[-1] - 0.2, 1 / 500)
-    u = np.linspace(-window / 2, window / 2, 401)
-    k = derivative_fit_weights(u, window, 3) * (u[1] - u[0])
-    grid = ((t + lag)[:, None] + u).ravel()
-    smooth = np.einsum("j,kjd->kd", k, truth_at(tr, grid).reshape(len(t), len(u), 6))
-    noise = np.random.default_rng(2).normal(0, 1, (len(t), 6)) * np.array([2e-4] * 3 + [0.1] * 3)
-    write_twist_table(
-        ref, TwistSeries(t, smooth + noise, tr.origin_mm), {"window_s": window, "polyorder": 3}
-    )
+    make_filtered_reference(truth, ref, window, lag)
     res = runner.invoke(
         app, ["refine", "-c", RIG, "--recording", str(rec), "--reference", str(ref), "--json",
               "--dry-run"],
@@ -210,3 +217,48 @@ def test_refine_smooths_the_beams_like_the_reference(tmp_path: Path) -> None:
             app, ["refine", "-c", RIG, "--recording", str(rec), "--reference", str(ref), *bad]
         )
         assert res.exit_code == 1 and res.stderr.count("error:") == 1
+
+
+def test_replay_compares_like_with_like_through_the_references_filter(tmp_path: Path) -> None:
+    """--like-reference: the LDV's twists through the reference's own filter; their error
+    against the reference is then far below that of the raw twists, whose noise dominates."""
+    rec, truth, ref = tmp_path / "rec.h5", tmp_path / "truth.csv", tmp_path / "ref.csv"
+    res = runner.invoke(
+        app,
+        ["simulate", "recording", "-c", RIG, "--pattern", "random", "--duration", "6",
+         "--noise", "1", "--seed", "8", "-o", str(rec), "--truth", str(truth)],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    make_filtered_reference(truth, ref, 0.2, 0.003)
+    rms = {}
+    for flag in ([], ["--like-reference"]):
+        res = runner.invoke(
+            app,
+            ["replay", str(rec), "-c", RIG, "-o", str(tmp_path / "tw.csv"), "--reference",
+             str(ref), "--json", *flag],
+        )  # fmt: skip
+        assert res.exit_code == 0, res.output
+        data = json.loads(res.stdout)
+        assert abs(data["reference"]["offset_s"] - 0.003) < 0.002
+        errors = data["metrics"]["errors"]
+        rms[bool(flag)] = np.array(
+            [errors[d]["rms_deg_s"] for d in ("wx", "wy", "wz")]
+            + [errors[d]["rms_mm_s"] for d in ("vx", "vy", "vz")]
+        )
+    assert data["reference"]["filter"] == {"window_s": 0.2, "polyorder": 3}
+    # the filter's noise gain on each beam's 250 Hz samples is 0.22 (its weights' root sum of
+    # squares); the raw twists, interpolated between samples, are a little less noisy than that
+    assert np.all(rms[True] < 0.4 * rms[False]), rms
+    # a reference that states no window, and the flag without a reference
+    plain = tmp_path / "plain.csv"
+    make_reference(truth, plain, 0.003)
+    for args, message in (
+        (["--reference", str(plain)], f"error: {plain}: does not state its fitting window"),
+        ([], "error: --like-reference needs --reference"),
+    ):
+        out = tmp_path / "tw2.csv"
+        res = runner.invoke(
+            app, ["replay", str(rec), "-c", RIG, "-o", str(out), "--like-reference", *args]
+        )
+        assert res.exit_code == 1 and res.stderr.strip().startswith(message), res.stderr
+        assert not out.exists()

@@ -150,7 +150,7 @@ def refine(
     rig = cal.rig
     samples, meta = read_recording(recording, known_ids=rig.ids)
     ref, ref_meta = read_twist_table(reference)
-    window_s, order = _reference_filter(ref_meta, window, polyorder, reference)
+    window_s, order = reference_filter(ref_meta, window, polyorder, reference)
     if window is None and window_s == 0:
         out.warn(
             f"{reference} does not state its fitting window (window_s): the beams are not "
@@ -324,7 +324,7 @@ def with_refinement_stats(res: Any, reference: str) -> Any:
     return res.rig.with_beams(beams)
 
 
-def _reference_filter(
+def reference_filter(
     meta: dict[str, Any], window: float | None, polyorder: int | None, path: Path
 ) -> tuple[float, int]:
     """The smoothing window (s, 0 for none) and degree: the options, else the reference's own."""

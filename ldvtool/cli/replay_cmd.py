@@ -104,6 +104,16 @@ def replay(
             show_default=False,
         ),
     ] = None,
+    like_reference: Annotated[
+        bool,
+        typer.Option(
+            "--like-reference",
+            help="--reference: compare (and plot) the LDV's twists seen through the reference's "
+            "own filter at the reference's times (its window_s and polyorder, as ldvtool track "
+            "writes them), so that both have the same bandwidth; without it the estimator's "
+            "twists are compared as they are.",
+        ),
+    ] = False,
     plot: Annotated[
         Path | None,
         typer.Option(
@@ -191,14 +201,19 @@ def replay(
         raise OptionError("give --truth or --reference, not both")
     if max_offset is not None and not (math.isfinite(max_offset) and max_offset > 0):
         raise OptionError(f"--max-offset must be a positive number of s, got {max_offset}")
+    if like_reference and reference is None:
+        raise OptionError("--like-reference needs --reference")
     truth_series = None
+    ref_filter = None
     compare_to = truth if truth is not None else reference
     if compare_to is not None:
         from ldvtool.core.model import shift_twist
         from ldvtool.core.samples import TwistSeries
         from ldvtool.io.results import read_twist_table
 
-        truth_series, _ = read_twist_table(compare_to)
+        truth_series, truth_meta = read_twist_table(compare_to)
+        if like_reference:
+            ref_filter = _reference_window(truth_meta, compare_to)
         if not np.allclose(truth_series.origin_mm, rig.origin_mm):
             truth_series = TwistSeries(
                 truth_series.t_s,
@@ -282,10 +297,17 @@ def replay(
             consume(solver.finish())
             stretches = tracker.finish()
             series = concatenate_series(kept, rig.origin_mm) if keep else None
+            compared = None
             if reference is not None and series is not None:
                 truth_series, offset = _align(
                     out, series, truth_series, reference, max_offset, rig.matrix()
                 )
+                if ref_filter is not None:
+                    compared = _through_filter(series, truth_series, *ref_filter, gap)
+                    out.print(
+                        f"compared through the reference's filter ({ref_filter[0] * 1e3:.3g} ms "
+                        f"window, degree {ref_filter[1]}) at its {len(compared)} times"
+                    )
             result = _finish_outputs(
                 out,
                 series,
@@ -295,6 +317,7 @@ def replay(
                 drift_after,
                 str(recording),
                 "reference" if reference is not None else "truth",
+                compared,
             )
     finally:
         if progress is not None:
@@ -366,6 +389,9 @@ def replay(
             "offset_s": offset.offset_s,
             "offset_sigma_s": offset.sigma_s,
             "correlation": offset.correlation,
+            "filter": None
+            if ref_filter is None
+            else {"window_s": ref_filter[0], "polyorder": ref_filter[1]},
         }
     out.emit_json(payload)
 
@@ -498,6 +524,64 @@ def _align(
     return shifted, off
 
 
+def _reference_window(meta: dict[str, Any], path: Path) -> tuple[float, int]:
+    """The reference's fitting window (s) and degree, from its metadata (for
+    ``--like-reference``)."""
+    from ldvtool.cli.refine_cmd import reference_filter
+    from ldvtool.errors import InputFileError
+
+    window_s, order = reference_filter(meta, None, None, path)
+    if window_s == 0:
+        raise InputFileError(
+            path,
+            "does not state its fitting window (window_s) for --like-reference; "
+            "ldvtool track writes it",
+        )
+    return window_s, order
+
+
+def _through_filter(series: Any, ref: Any, window_s: float, order: int, gap: float) -> Any:
+    """The twists of ``series`` seen through the reference's filter at the reference's times
+    (those inside the recording; ``ok`` where the filter's window is covered)."""
+    import numpy as np
+
+    from ldvtool.core.refine import smoothed_beam_values
+    from ldvtool.core.samples import TwistSeries
+
+    t_q = ref.t_s[(ref.t_s >= series.t_s[0]) & (ref.t_s <= series.t_s[-1])]
+    k = len(series)
+    # each DOF is a stream of its own: the filter is linear, like the solve
+    values, available = smoothed_beam_values(
+        t_q,
+        np.repeat(series.t_s, 6),
+        np.tile(np.arange(6), k),
+        series.twist.reshape(-1),
+        np.repeat(series.ok, 6),
+        6,
+        window_s,
+        order,
+        gap,
+    )
+    ok = np.asarray(available.all(axis=1), dtype=bool)
+    return TwistSeries(t_q, np.where(ok[:, None], values, 0.0), series.origin_mm, ok)
+
+
+def _integrated(series: Any, title: str) -> tuple[int, Any, Any]:
+    """From the first solved row on: its index, the times (K,) and the integrated poses."""
+    import numpy as np
+
+    from ldvtool.core.metrics import fill_missing
+    from ldvtool.core.se3 import integrate_twists
+    from ldvtool.errors import RecordingError
+
+    have = np.flatnonzero(series.ok)
+    if len(have) == 0:
+        raise RecordingError(title, "no row could be solved: no twist to integrate or compare")
+    lo = int(have[0])
+    t_p = series.t_s[lo:]
+    return lo, t_p, integrate_twists(t_p, fill_missing(t_p, series.twist[lo:]))
+
+
 def _finish_outputs(
     out: Output,
     series: Any,
@@ -507,8 +591,13 @@ def _finish_outputs(
     drift_after: float,
     title: str,
     label: str = "truth",
+    compared: Any = None,
 ) -> Any:
-    """Pose file, metrics and figure from the kept twists; returns the metrics or None."""
+    """Pose file, metrics and figure from the kept twists; returns the metrics or None.
+
+    ``compared``, if given, stands for ``series`` in the metrics and the figure (the LDV's
+    twists through the reference's filter); the pose file is always integrated from ``series``.
+    """
     if series is None:
         return None
     import numpy as np
@@ -517,15 +606,8 @@ def _finish_outputs(
     from ldvtool.core.se3 import integrate_twists, pose_components
     from ldvtool.errors import RecordingError
 
-    t = series.t_s
-    have = np.flatnonzero(series.ok)
-    if len(have) == 0:
-        raise RecordingError(title, "no row could be solved: no twist to integrate or compare")
     # the pose starts at the first solved row
-    lo = int(have[0])
-    t_p = t[lo:]
-    X = fill_missing(t_p, series.twist[lo:])
-    poses = integrate_twists(t_p, X)
+    lo, t_p, poses = _integrated(series, title)
     if pose_out is not None:
         from ldvtool.io.results import write_pose
 
@@ -535,6 +617,11 @@ def _finish_outputs(
             poses,
             {"origin_mm": series.origin_mm.tolist(), "frame": "calibration axes, origin c"},
         )
+    how = ""
+    if compared is not None:
+        series = compared
+        lo, t_p, poses = _integrated(series, title)
+        how = " through the reference's filter"
     metrics = None
     truth_tw = truth_pose = None
     if truth_series is not None:
@@ -555,7 +642,7 @@ def _finish_outputs(
             pose_components(poses),
             truth_tw,
             truth_pose,
-            title=f"{title}: velocity (top) and integrated pose (bottom)",
+            title=f"{title}{how}: velocity (top) and integrated pose (bottom)",
             truth_label=label,
         )
     return metrics
