@@ -169,3 +169,43 @@ def test_twist_table_written_in_blocks_with_early_writeback(tmp_path, ext, monke
         with h5py.File(path, "r") as f:
             np.testing.assert_array_equal(f["beams_used"][:], used)
             np.testing.assert_array_equal(f["ok"][:], np.all(np.isfinite(tw), axis=1))
+
+
+@pytest.mark.parametrize(
+    ("t", "before", "text"),
+    [
+        (0.1, 5.1850000000000005, "(0.1 s after 5.185 s)"),
+        (1.0000000001, 1.0000000002, "(1.0000000001 s after 1.0000000002 s)"),
+    ],
+)
+def test_times_going_backwards_are_shown_with_the_digits_that_tell_them_apart(
+    t: float, before: float, text: str
+) -> None:
+    from ldvtool.io.recording import backwards_in_time
+
+    assert backwards_in_time(t, before) == f"t_s goes backwards {text}"
+
+
+@pytest.mark.parametrize("ext", ["csv", "h5"])
+def test_twist_rows_marked_not_ok_read_back_as_not_estimated(tmp_path, ext) -> None:
+    t = np.arange(6) * 0.01
+    ok = np.array([True, False, True, True, False, True])
+    X = np.random.default_rng(3).normal(size=(6, 6))  # values even where not ok
+    path = tmp_path / f"tw.{ext}"
+    write_twist_table(path, TwistSeries(t, X, np.zeros(3), ok))
+    back, _ = read_twist_table(path)
+    np.testing.assert_array_equal(back.ok, ok)
+    np.testing.assert_array_equal(back.twist[ok], X[ok])
+    assert np.isnan(back.twist[~ok]).all()
+    if ext == "csv":
+        # a hand-edited file: the ok column is what counts, and it must be 0 or 1
+        lines = path.read_text().splitlines()
+        row = lines[-1].split(",")
+        row[7] = "0"
+        path.write_text("\n".join([*lines[:-1], ",".join(row)]) + "\n")
+        back, _ = read_twist_table(path)
+        assert not back.ok[-1] and np.isnan(back.twist[-1]).all()
+        row[7] = "2"
+        path.write_text("\n".join([*lines[:-1], ",".join(row)]) + "\n")
+        with pytest.raises(RecordingError, match=r"row 6 \(line \d+\): ok must be 0 or 1, got 2"):
+            read_twist_table(path)

@@ -262,3 +262,44 @@ def test_replay_compares_like_with_like_through_the_references_filter(tmp_path: 
         )
         assert res.exit_code == 1 and res.stderr.strip().startswith(message), res.stderr
         assert not out.exists()
+
+
+def test_refine_refuses_windows_that_do_not_fit_and_worse_lines(tmp_path: Path) -> None:
+    """A window no reference time can hold is one error line; a refinement that makes the
+    held-out error worse is reported, with the likely cause, and not written; a reference
+    without a valid row and an output folder that does not exist are refused before any work."""
+    rec, truth, ref = tmp_path / "rec.h5", tmp_path / "truth.csv", tmp_path / "ref.csv"
+    res = runner.invoke(
+        app,
+        ["simulate", "recording", "-c", RIG, "--pattern", "random", "--duration", "6",
+         "--noise", "1", "--seed", "4", "-o", str(rec), "--truth", str(truth), "-q"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    make_filtered_reference(truth, ref, 0.2, 0.0)
+    rig = tmp_path / "rig.yaml"
+    rig.write_bytes(Path(RIG).read_bytes())
+    before = rig.read_bytes()
+    base = ["refine", "-c", str(rig), "--recording", str(rec), "--reference", str(ref)]
+    for window in ("50", "0.001"):
+        res = runner.invoke(app, [*base, "--window", window])
+        assert res.exit_code == 1, res.output
+        assert res.stderr.startswith(f"error: --window {window} s: no reference time has every")
+        assert res.stderr.count("\n") == 1
+    res = runner.invoke(app, [*base, "--window", "2"])
+    assert res.exit_code == 1, res.output
+    assert "the beams were smoothed over 2 s (--window), the reference over 0.2 s" in res.stderr
+    assert "error: " + str(ref) + ": not written: the refined lines fit the held-out" in res.stderr
+    assert rig.read_bytes() == before
+    tr, _ = read_twist_table(truth)
+    bad = tmp_path / "bad.csv"
+    write_twist_table(
+        bad, TwistSeries(tr.t_s, tr.twist, tr.origin_mm, np.zeros(len(tr.t_s), dtype=bool))
+    )
+    res = runner.invoke(
+        app, ["refine", "-c", str(rig), "--recording", str(rec), "--reference", str(bad)]
+    )
+    assert res.exit_code == 1 and f"error: {bad}: has no valid row (ok = 0 in all" in res.stderr
+    res = runner.invoke(app, [*base, "-o", str(tmp_path / "nodir" / "r.yaml")])
+    assert res.exit_code == 1 and "folder" in res.stderr and "does not exist" in res.stderr
+    assert "Refined beams" not in res.output  # refused before the fit
+    assert rig.read_bytes() == before

@@ -28,16 +28,24 @@ def rig_with_camera(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-def test_track_recovers_a_rotation_about_the_optical_axis(
-    tmp_path: Path, rig_with_camera: Path
-) -> None:
-    frames, truth = tmp_path / "frames", tmp_path / "truth.csv"
+@pytest.fixture(scope="module")
+def rotating(tmp_path_factory: pytest.TempPathFactory, rig_with_camera: Path) -> Path:
+    """40 frames at 250 fps of the board turning about the optical axis, and the truth."""
+    folder = tmp_path_factory.mktemp("rotating")
     res = runner.invoke(
         app,
-        ["simulate", "frames", "-c", str(rig_with_camera), "-o", str(frames), "-p", "rotate-z",
-         "--duration", "0.16", "--fps", "250", "--truth", str(truth)],
+        ["simulate", "frames", "-c", str(rig_with_camera), "-o", str(folder / "frames"), "-p",
+         "rotate-z", "--duration", "0.16", "--fps", "250", "--truth", str(folder / "truth.csv"),
+         "-q"],
     )  # fmt: skip
     assert res.exit_code == 0, res.output
+    return folder
+
+
+def test_track_recovers_a_rotation_about_the_optical_axis(
+    tmp_path: Path, rig_with_camera: Path, rotating: Path
+) -> None:
+    frames, truth = rotating / "frames", rotating / "truth.csv"
     assert len(list(frames.glob("*.png"))) == 40
     ref = tmp_path / "ref.csv"
     res = runner.invoke(
@@ -59,6 +67,48 @@ def test_track_recovers_a_rotation_about_the_optical_axis(
     rms = np.sqrt(np.mean(err**2, axis=0))
     assert np.degrees(rms[2]) < 0.6 and np.degrees(np.abs(err[:, 2])).max() < 2.0  # of 90 deg/s
     assert np.all(rms[3:5] < 1.5)  # vx, vy mm/s
+
+
+def test_missing_and_unreadable_frames_keep_the_others_in_time(
+    tmp_path: Path, rig_with_camera: Path, rotating: Path
+) -> None:
+    """Frame numbers missing from the folder are frames lost, not a shift of the later ones;
+    an unreadable file is reported as such; the TUM poses are continuous quaternions."""
+    import shutil
+
+    frames = tmp_path / "frames"
+    shutil.copytree(rotating / "frames", frames)
+    names = sorted(p.name for p in frames.glob("*.png"))
+    for name in names[10:15]:
+        (frames / name).unlink()
+    (frames / names[25]).write_bytes(b"not a png")
+    ref, pose = tmp_path / "ref.csv", tmp_path / "pose.tum"
+    res = runner.invoke(
+        app,
+        ["track", str(frames), "-c", str(rig_with_camera), "--fps", "250", "--window", "0.04",
+         "--polyorder", "2", "--max-gap-frames", "1", "-o", str(ref), "--pose-out", str(pose),
+         "--json", "--workers", "1"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert out["frames"] == 40 and out["frames_with_board"] == 34
+    assert out["frames_missing"] == [10, 11, 12, 13, 14] and out["frames_unreadable"] == [25]
+    assert out["frames_without_board"] == []
+    assert "5 frame(s) missing from the folder (no file with their number): 10-14" in res.stderr
+    assert "1 frame(s) that cannot be read: 25" in res.stderr
+    est, _ = read_twist_table(ref)
+    np.testing.assert_allclose(est.t_s, np.arange(40) / 250)
+    assert not est.ok[10:15].any()  # five frames lost: more than --max-gap-frames
+    assert est.ok[24] and est.ok[26]  # windows across one lost frame are fitted
+    tru, _ = read_twist_table(rotating / "truth.csv")
+    err = np.degrees(est.twist[est.ok, 2] - tru.twist[est.ok, 2])
+    assert np.sqrt(np.mean(err**2)) < 0.6  # the frames after the gap are at their own times
+    text = pose.read_text()
+    assert "metres" in text.splitlines()[0] and "mm" not in text
+    tum = np.loadtxt(pose)
+    assert len(tum) == 34
+    q = tum[:, 4:]
+    assert np.all(np.einsum("ij,ij->i", q[1:], q[:-1]) > 0)  # no sign flips
 
 
 def test_track_bad_inputs(tmp_path: Path, rig_with_camera: Path) -> None:
@@ -88,6 +138,30 @@ def test_track_bad_inputs(tmp_path: Path, rig_with_camera: Path) -> None:
     res = runner.invoke(app, ["track", str(video), "-c", str(rig_with_camera), "-o", str(ref)])
     assert res.exit_code == 1 and "cannot open the video" in res.stderr
     assert not ref.exists()
+    # the decoder's own complaint is part of the one error line, not printed beside it
+    import subprocess
+    import sys
+
+    run = subprocess.run(
+        [sys.executable, "-m", "ldvtool", "track", str(video), "-c", str(rig_with_camera),
+         "-o", str(ref)],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert run.returncode == 1
+    assert run.stderr.startswith(f"error: {video}: cannot open the video")
+    assert run.stderr.count("\n") == 1, run.stderr
+    for bad, message in (
+        (["--t0", "nan"], "--t0 must be a finite number"),
+        (["--workers", "0"], "--workers must be at least 1"),
+        (["--pose-out", str(tmp_path / "nodir" / "p.tum")], "folder"),
+        (["--pose-out", str(ref)], "--pose-out must differ from -o"),
+    ):
+        res = runner.invoke(
+            app, ["track", str(blank), "-c", str(rig_with_camera), "-o", str(ref), *bad]
+        )
+        assert res.exit_code == 1 and message in res.stderr, res.stderr
+        assert res.stderr.count("error:") == 1
+        assert not ref.exists()
 
 
 def test_frames_come_with_their_camera_for_track(tmp_path: Path) -> None:

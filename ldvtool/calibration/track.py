@@ -44,14 +44,80 @@ def frame_paths(folder: Path) -> list[Path]:
     return sorted(files, key=_number_key)
 
 
+def numbered_frames(folder: Path) -> tuple[list[Path], list[int]]:
+    """The image files of a frame folder in frame order, and each one's frame index: its
+    number (the last in its name) less the first file's, so that a number missing from the
+    folder is a missing frame, not a shift of every later one.
+
+    Raises
+    ------
+    InputFileError
+        A file has no number in its name, or two files have the same number.
+    """
+    paths = frame_paths(folder)
+    numbers = [_number_key(p)[0] for p in paths]
+    for p, n in zip(paths, numbers, strict=True):
+        if n < 0:
+            raise InputFileError(p, "has no frame number in its name (frames are told apart by it)")
+    for a, b, n, m in zip(paths, paths[1:], numbers, numbers[1:], strict=False):
+        if n == m:
+            raise InputFileError(folder, f"two files have frame number {n}: {a.name}, {b.name}")
+    first = numbers[0] if numbers else 0
+    return paths, [n - first for n in numbers]
+
+
+#: The reason given for a frame whose number no file in the folder has.
+MISSING_FRAME = "no file with this frame number"
+#: The start of the reason given for a frame that cannot be read.
+UNREADABLE_FRAME = "cannot read the image"
+
+
+def _open_video(path: Path) -> tuple[Any, str]:
+    """``cv2.VideoCapture`` of ``path``, and what the decoder wrote to the standard error
+    while opening it (one line; the decoders print their complaints there themselves, which
+    would break the one-line error).
+
+    The capture is of the process's file descriptor 2 for the moment of opening only.
+    """
+    import os
+    import tempfile
+
+    import cv2
+
+    try:
+        sys_err = os.dup(2)
+    except OSError:
+        return cv2.VideoCapture(str(path)), ""
+    with tempfile.TemporaryFile() as sink:
+        try:
+            os.dup2(sink.fileno(), 2)
+            cap = cv2.VideoCapture(str(path))
+        finally:
+            os.dup2(sys_err, 2)
+            os.close(sys_err)
+        sink.seek(0)
+        text = sink.read(4096).decode("utf-8", "replace")
+    # later decoding problems are the reading loop's to report, not FFmpeg's to print
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+    lines = [" ".join(line.split()) for line in text.splitlines() if line.strip()]
+    # FFmpeg prefixes its messages with "[demuxer @ address]"
+    said = [re.sub(r"^\[[^\]]*@ ?0x[0-9a-f]+\]\s*", "", line) for line in lines]
+    said = ["".join(c if c.isprintable() else "?" for c in line) for line in said]
+    return cap, "; ".join(dict.fromkeys(said))[:200]
+
+
 def count_frames(source: str | Path) -> int:
     """How many frames ``source`` (a folder of images or a video) has, for progress bars."""
     p = Path(source)
     if p.is_dir():
-        return len(frame_paths(p))
+        try:
+            _, index = numbered_frames(p)
+        except InputFileError:
+            return 0
+        return index[-1] + 1 if index else 0
     import cv2
 
-    cap = cv2.VideoCapture(str(p))
+    cap, _ = _open_video(p)
     try:
         return max(int(cap.get(cv2.CAP_PROP_FRAME_COUNT)), 0)
     finally:
@@ -61,7 +127,9 @@ def count_frames(source: str | Path) -> int:
 def iter_frames(source: str | Path) -> Iterator[tuple[int, NDArray[np.uint8] | None, str]]:
     """Yield ``(frame index, 8-bit grey image or None, problem)`` for every frame.
 
-    A frame that cannot be read gives ``None`` and the reason (it is reported, not fatal).
+    A frame that cannot be read gives ``None`` and the reason (it is reported, not fatal); in a
+    folder, so does every frame number between the first and the last that no file has
+    (:data:`MISSING_FRAME`).
 
     Raises
     ------
@@ -72,23 +140,28 @@ def iter_frames(source: str | Path) -> Iterator[tuple[int, NDArray[np.uint8] | N
     if not p.exists():
         raise InputFileError(p, "no such file or folder")
     if p.is_dir():
-        paths = frame_paths(p)
+        paths, index = numbered_frames(p)
         if not paths:
             raise InputFileError(p, "no image files in the folder (.png, .jpg, .tif, .bmp, ...)")
-        for k, path in enumerate(paths):
+        k = 0
+        for i, path in zip(index, paths, strict=True):
+            for missing in range(k, i):
+                yield missing, None, MISSING_FRAME
+            k = i + 1
             try:
                 _, g8, _ = read_image(path)
             except InputFileError as exc:
-                yield k, None, exc.detail
+                yield i, None, f"{UNREADABLE_FRAME} {path.name}: {exc.detail}"
                 continue
-            yield k, g8, ""
+            yield i, g8, ""
         return
     import cv2
 
-    cap = cv2.VideoCapture(str(p))
+    cap, said = _open_video(p)
     if not cap.isOpened():
         cap.release()
-        raise InputFileError(p, "cannot open the video (unknown format, corrupt, or no codec)")
+        why = f": {said}" if said else " (unknown format, corrupt, or no codec)"
+        raise InputFileError(p, f"cannot open the video{why}")
     try:
         k = 0
         while True:
@@ -124,6 +197,17 @@ class TrackResult:
     rms_px: FloatArray
     problems: list[tuple[int, str]] = field(default_factory=list)
     ambiguous: list[int] = field(default_factory=list)
+
+    def frames_where(self, kind: str) -> list[int]:
+        """The frames without a pose for one kind of reason: ``"missing"`` (no file with that
+        number), ``"unreadable"`` or ``"no board"`` (read, but no board or no pose)."""
+
+        def kind_of(why: str) -> str:
+            if why == MISSING_FRAME:
+                return "missing"
+            return "unreadable" if why.startswith(UNREADABLE_FRAME) else "no board"
+
+        return [k for k, why in self.problems if kind_of(why) == kind]
 
 
 #: Consecutive frames handed to a worker at once: each after the first is searched near the

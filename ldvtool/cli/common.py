@@ -79,6 +79,24 @@ def json_safe(value: Any) -> Any:
     return value
 
 
+#: Width of tables written to a file or a pipe (rich's default there is 80 columns).
+PIPE_WIDTH = 160
+
+
+def _console(stderr: bool) -> Any:
+    """A rich console whose text lines are never broken (soft wrap: a terminal wraps them, a
+    file or a pipe gets them whole) and whose tables, off a terminal, may be
+    :data:`PIPE_WIDTH` wide unless ``COLUMNS`` says otherwise."""
+    import os
+
+    from rich.console import Console
+
+    console = Console(stderr=stderr, highlight=False, soft_wrap=True)
+    if not console.is_terminal and "COLUMNS" not in os.environ:
+        console.width = PIPE_WIDTH
+    return console
+
+
 class Output:
     """Where a command's human output and its JSON go.
 
@@ -87,12 +105,10 @@ class Output:
     """
 
     def __init__(self, json_mode: bool = False, quiet: bool = False) -> None:
-        from rich.console import Console
-
         self.json_mode = json_mode
         self.quiet = quiet
-        self.console = Console(stderr=json_mode, highlight=False, soft_wrap=False)
-        self.err = Console(stderr=True, highlight=False)
+        self.console = _console(stderr=json_mode)
+        self.err = _console(stderr=True)
 
     def print(self, *objects: Any, **kwargs: Any) -> None:
         if not self.quiet:

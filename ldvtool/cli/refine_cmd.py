@@ -133,6 +133,7 @@ def refine(
     from ldvtool.core.refine import RefineError, refine_beams, smoothed_beam_values
     from ldvtool.core.samples import TwistSeries
     from ldvtool.errors import InputFileError, OptionError, RigError
+    from ldvtool.io.atomic import check_writable
     from ldvtool.io.calibration import load_calibration, save_calibration
     from ldvtool.io.recording import read_recording
     from ldvtool.io.results import read_twist_table
@@ -146,11 +147,15 @@ def refine(
         raise OptionError(f"--window must be a number of s >= 0, got {window}")
     if polyorder is not None and polyorder < 1:
         raise OptionError(f"--polyorder must be at least 1, got {polyorder}")
+    if not dry_run:
+        check_writable(output if output is not None else calibration)
     cal = load_calibration(calibration)
     rig = cal.rig
     samples, meta = read_recording(recording, known_ids=rig.ids)
     ref, ref_meta = read_twist_table(reference)
+    check_usable_reference(ref, reference)
     window_s, order = reference_filter(ref_meta, window, polyorder, reference)
+    stated_s, _ = reference_filter(ref_meta, None, None, reference)
     if window is None and window_s == 0:
         out.warn(
             f"{reference} does not state its fitting window (window_s): the beams are not "
@@ -189,6 +194,17 @@ def refine(
             t_ref, samples.t_s, cols, samples.velocity_mm_s, samples.valid, rig.n_beams, gap
         )
     full = available.all(axis=1)
+    if not full.any() and window_s > 0:
+        period = float(np.median(np.diff(np.unique(samples.t_s)))) * (
+            rig.n_beams if mode == "time-division" else 1
+        )
+        overlap = min(samples.t_s[-1], t_ref[-1]) - max(samples.t_s[0], t_ref[0])
+        raise OptionError(
+            f"--window {window_s:g} s: no reference time has every beam smoothed over a whole "
+            f"window (a fit of degree {order} needs {order + 2} samples of each beam in it; "
+            f"each is sampled every {period * 1e3:.3g} ms, and the streams overlap "
+            f"{overlap:.3g} s)"
+        )
     try:
         res = refine_beams(
             rig,
@@ -208,11 +224,23 @@ def refine(
         off.offset_s - res.time_offset_s, res.time_offset_sigma_s, off.correlation, off.segments
     )
     _print(out, res, off, window_s, order)
-    warnings = refine_warnings(rig, res)
+    smoothing = None
+    if window is not None and stated_s > 0 and not math.isclose(window_s, stated_s):
+        smoothing = (
+            f"the beams were smoothed over {window_s:g} s (--window), the reference over "
+            f"{stated_s:g} s"
+        )
+    warnings = refine_warnings(rig, res, smoothing)
     for message in warnings:
         out.warn(message)
     target = output if output is not None else Path(calibration)
     written = None
+    if not dry_run and _overall_ratio(res) > 1.0:
+        raise RigError(
+            f"{reference}: not written: the refined lines fit the held-out data worse than "
+            f"the calibration (error {_overall_ratio(res):.3g} times as large, over the six "
+            "DOFs); see the figures above"
+        )
     if not dry_run:
         save_calibration(
             target,
@@ -265,10 +293,28 @@ def _sigmas(res: Any, k: int) -> tuple[float, float]:
     return float(np.degrees(np.hypot(sig[0], sig[1]))), float(np.hypot(sig[2], sig[3]))
 
 
-def refine_warnings(rig: Any, res: Any) -> list[str]:
+def _overall_ratio(res: Any) -> float:
+    """The held-out error after refinement against before, over the six DOFs: the RMS of each
+    DOF's ratio."""
+    import numpy as np
+
+    ratio = np.asarray(res.rms_after) / np.asarray(res.rms_before)
+    return float(np.sqrt(np.mean(ratio**2)))
+
+
+def check_usable_reference(ref: Any, path: Path) -> None:
+    """Raise :class:`InputFileError` for a reference table without a valid row."""
+    from ldvtool.errors import InputFileError
+
+    if not ref.ok.any():
+        raise InputFileError(path, f"has no valid row (ok = 0 in all {len(ref)} rows)")
+
+
+def refine_warnings(rig: Any, res: Any, smoothing: str | None = None) -> list[str]:
     """What the user should know before trusting the refined lines: DOFs whose held-out error
     grew, and beams whose direction the motion determined less well than their chessboard fit
-    (its ``fit.direction_sigma_deg`` in the calibration file)."""
+    (its ``fit.direction_sigma_deg`` in the calibration file). ``smoothing`` says how the
+    beams' smoothing differs from the reference's, if it does (the likely cause then)."""
     import numpy as np
 
     messages = []
@@ -285,7 +331,11 @@ def refine_warnings(rig: Any, res: Any) -> list[str]:
         messages.append(
             "the refined lines give larger held-out errors than the calibration in "
             + ", ".join(worse)
-            + ": check that the reference and the recording are of the same motion"
+            + (
+                f": {smoothing}"
+                if smoothing
+                else ": check that the reference and the recording are of the same motion"
+            )
         )
     loose = []
     for k, beam in enumerate(rig.beams):

@@ -158,6 +158,7 @@ def replay(
 
     import numpy as np
 
+    from ldvtool.cli.refine_cmd import check_usable_reference
     from ldvtool.core.pipeline import (
         DEFAULT_GAP_PERIODS,
         SilenceTracker,
@@ -167,6 +168,7 @@ def replay(
         estimate_beam_period_s,
     )
     from ldvtool.errors import OptionError, RecordingError
+    from ldvtool.io.atomic import check_writable
     from ldvtool.io.calibration import load_calibration
     from ldvtool.io.provenance import provenance_entry
     from ldvtool.io.recording import RecordingReader, file_kind
@@ -195,6 +197,7 @@ def replay(
             raise OptionError(f"{p}: output files must differ from each other and the recording")
     if Path(output).resolve() == Path(recording).resolve():
         raise OptionError("-o must not be the recording itself")
+    check_writable(output, pose_out, plot)
     cal = load_calibration(Path(calibration))
     rig = cal.rig
     if truth is not None and reference is not None:
@@ -212,6 +215,7 @@ def replay(
         from ldvtool.io.results import read_twist_table
 
         truth_series, truth_meta = read_twist_table(compare_to)
+        check_usable_reference(truth_series, compare_to)
         if like_reference:
             ref_filter = _reference_window(truth_meta, compare_to)
         if not np.allclose(truth_series.origin_mm, rig.origin_mm):
@@ -515,10 +519,14 @@ def _align(
         off = estimate_beam_offset(A, series.t_s, series.twist, ref.t_s, ref_twist, max_offset)
     except ValueError as exc:
         raise RecordingError(path, str(exc)) from None
+    spread = (
+        f"+/- {off.sigma_s * 1e3:.3f} ms"
+        if math.isfinite(off.sigma_s)
+        else "uncertainty unknown: the overlap is too short to compare segments"
+    )
     out.print(
         f"reference clock offset: {off.offset_s * 1e3:+.3f} ms "
-        f"(+/- {off.sigma_s * 1e3:.3f} ms, correlation {off.correlation:.4f}); "
-        "added to the reference's times"
+        f"({spread}, correlation {off.correlation:.4f}); added to the reference's times"
     )
     shifted = TwistSeries(ref.t_s + off.offset_s, ref.twist, ref.origin_mm, ref.ok)
     return shifted, off

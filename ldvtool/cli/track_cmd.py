@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 from typing import Annotated
 
@@ -78,8 +79,11 @@ def track(
     ] = 3,
     t0: Annotated[float, typer.Option("--t0", help="Time of the first frame, s.")] = 0.0,
     workers: Annotated[
-        int, typer.Option("--workers", help="Detection processes (default: one per core).")
-    ] = 0,
+        int | None,
+        typer.Option(
+            "--workers", help="Detection processes (default: one per core).", show_default=False
+        ),
+    ] = None,
     json_out: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:
@@ -100,6 +104,7 @@ def track(
     from ldvtool.core.reference import twist_from_poses
     from ldvtool.core.samples import TwistSeries
     from ldvtool.errors import InputFileError, OptionError
+    from ldvtool.io.atomic import check_writable
     from ldvtool.io.calibration import load_calibration
     from ldvtool.io.provenance import provenance_entry
     from ldvtool.io.recording import file_kind
@@ -115,6 +120,10 @@ def track(
         raise OptionError(f"--polyorder must be at least 1, got {polyorder}")
     if max_gap < 0:
         raise OptionError(f"--max-gap-frames must be >= 0, got {max_gap}")
+    if not math.isfinite(t0):
+        raise OptionError(f"--t0 must be a finite number of s, got {t0}")
+    if workers is not None and workers < 1:
+        raise OptionError(f"--workers must be at least 1, got {workers}")
     if window * fps < polyorder + 2:
         raise OptionError(
             f"--window {window} s holds {window * fps:.1f} frames at {fps:g} fps: at least "
@@ -123,6 +132,9 @@ def track(
     file_kind(output)
     if pose_out is not None and pose_out.suffix.lower() not in (".tum", ".csv"):
         raise OptionError(f"--pose-out must end in .tum or .csv, got {pose_out}")
+    if pose_out is not None and pose_out.resolve() == output.resolve():
+        raise OptionError("--pose-out must differ from -o")
+    check_writable(output, pose_out)
     cal = load_calibration(calibration)
     if intrinsics is not None:
         camera = load_intrinsics(intrinsics)
@@ -132,7 +144,7 @@ def track(
         raise InputFileError(
             calibration, "has no camera section: give --intrinsics (or run ldvtool calibrate)"
         )
-    n_workers = workers if workers > 0 else 2
+    n_workers = workers if workers is not None else max(1, os.cpu_count() or 1)
     total = count_frames(frames) or None
     with progress_callback(out, "tracking") as progress:
         res = track_board(
@@ -161,21 +173,30 @@ def track(
         "window_s": window,
         "polyorder": polyorder,
         "frames": n,
-        "frames_without_board": len(res.problems),
+        "frames_without_pose": len(res.problems),
         "provenance": provenance_entry(),
     }
     write_twist_table(output, TwistSeries(t, twist, cal.rig.origin_mm, ok), meta)
     if pose_out is not None:
         good = np.all(np.isfinite(res.poses.reshape(n, -1)), axis=1)
-        write_pose(pose_out, t[good], res.poses[good], {"frame": "calibration camera, mm"})
-    lost = [k for k, _ in res.problems]
+        write_pose(
+            pose_out,
+            t[good],
+            res.poses[good],
+            {"frame": "the board's pose in the calibration camera's frame"},
+        )
     out.print(
         f"tracked {frames}: board {b} in {found} of {n} frames at {fps:g} fps; "
         f"{int(ok.sum())} twists (window {window * 1e3:.3g} ms); wrote {output}"
     )
-    if lost:
-        shown = ", ".join(str(k) for k in lost[:10]) + (" ..." if len(lost) > 10 else "")
-        out.warn(f"{len(lost)} frame(s) without the board: {shown}")
+    for kind, what in (
+        ("missing", "missing from the folder (no file with their number)"),
+        ("unreadable", "that cannot be read"),
+        ("no board", "without the board"),
+    ):
+        where = res.frames_where(kind)
+        if where:
+            out.warn(f"{len(where)} frame(s) {what}: {_frame_list(where)}")
     if res.ambiguous:
         out.warn(f"{len(res.ambiguous)} frame(s) with an ambiguous planar pose")
     rms = float(np.nanmedian(res.rms_px)) if found else math.nan
@@ -183,13 +204,27 @@ def track(
         {
             "frames": n,
             "frames_with_board": found,
-            "frames_without_board": lost,
+            "frames_without_board": res.frames_where("no board"),
+            "frames_missing": res.frames_where("missing"),
+            "frames_unreadable": res.frames_where("unreadable"),
             "twists": int(ok.sum()),
             "median_reprojection_px": rms,
             "output": str(output),
             "pose_out": None if pose_out is None else str(pose_out),
         }
     )
+
+
+def _frame_list(frames: list[int], shown: int = 10) -> str:
+    """``3, 7-12, 40 ...``: frame indices, runs collapsed, the first ``shown`` runs."""
+    runs: list[list[int]] = []
+    for k in frames:
+        if runs and k == runs[-1][1] + 1:
+            runs[-1][1] = k
+        else:
+            runs.append([k, k])
+    text = ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs[:shown])
+    return text + (" ..." if len(runs) > shown else "")
 
 
 @handle_errors

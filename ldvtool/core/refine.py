@@ -363,9 +363,11 @@ def refine_beams(
     from scipy.optimize import least_squares
 
     t = np.asarray(t_s, dtype=np.float64).reshape(-1)
+    n = rig.n_beams
+    if len(t) == 0:
+        raise RefineError("no reference time has a value of every beam")
     B = np.asarray(values_mm_s, dtype=np.float64).reshape(len(t), -1)
     Xr = np.asarray(twist_ref, dtype=np.float64).reshape(len(t), 6)
-    n = rig.n_beams
     if B.shape[1] != n:
         raise RefineError(f"values have {B.shape[1]} beams, the rig {n}")
     good = np.all(np.isfinite(B), axis=1) & np.all(np.isfinite(Xr), axis=1)

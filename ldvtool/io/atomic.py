@@ -15,6 +15,21 @@ from pathlib import Path
 from ldvtool.errors import InputFileError
 
 
+def check_writable(*paths: str | os.PathLike[str] | None) -> None:
+    """Raise :class:`InputFileError` now, before any work, for an output path whose folder does
+    not exist or that is a folder (``None`` entries are skipped); the error is the one
+    :func:`atomic_path` would give at the end."""
+    for path in paths:
+        if path is None:
+            continue
+        target = Path(path)
+        directory = target.parent if str(target.parent) else Path(".")
+        if not directory.is_dir():
+            raise InputFileError(target, f"cannot write: folder {directory} does not exist")
+        if target.is_dir():
+            raise InputFileError(target, "cannot write: it is a folder")
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success it replaces ``path`` atomically.

@@ -96,6 +96,16 @@ def parse_metadata_line(line: str) -> tuple[str, Any] | None:
         return key, value
 
 
+def backwards_in_time(t_s: float, before_s: float) -> str:
+    """``t_s goes backwards (0.1 s after 5.185 s)``: both times with the fewest significant
+    digits (6 to 17) that tell them apart."""
+    for digits in range(6, 18):
+        a, b = f"{t_s:.{digits}g}", f"{before_s:.{digits}g}"
+        if a != b:
+            break
+    return f"t_s goes backwards ({a} s after {b} s)"
+
+
 def metadata_lines(metadata: dict[str, Any]) -> str:
     """The ``# key: json`` lines of a metadata mapping (with a trailing newline)."""
     return "".join(
@@ -237,8 +247,7 @@ class _Checker:
                 raise self.fail(
                     k,
                     lines,
-                    f"t_s goes backwards ({float(t[k])!r} s after {float(prev[k])!r} s); "
-                    "rows must be in time order",
+                    f"{backwards_in_time(float(t[k]), float(prev[k]))}; rows must be in time order",
                 )
             self.last_t = float(t[-1])
         lo_id, hi_id = (int(beam.min()), int(beam.max())) if len(beam) else (0, 0)

@@ -38,6 +38,7 @@ from ldvtool.errors import InputFileError, RecordingError
 from ldvtool.io.atomic import atomic_path
 from ldvtool.io.recording import (
     AtomicTableWriter,
+    backwards_in_time,
     file_kind,
     h5_read_attrs,
     metadata_lines,
@@ -124,9 +125,17 @@ class TwistTableWriter(AtomicTableWriter):
         return fh
 
     def write(self, series: TwistSeries) -> None:
-        """Append rows."""
+        """Append rows (those with ``ok`` False get empty, or NaN, twist values)."""
         n = len(series)
         n_used = getattr(series, "n_used", None)
+        if not np.all(series.ok):
+            series = TwistSeries(
+                series.t_s,
+                np.where(series.ok[:, None], series.twist, np.nan),
+                series.origin_mm,
+                series.ok,
+                series.covariance,
+            )
         if self.kind == "csv":
             if not self._header_done:
                 self._fh.write(metadata_lines(self.metadata))
@@ -311,7 +320,9 @@ def read_twist_table(path: str | os.PathLike[str]) -> tuple[TwistSeries, dict[st
     if not rows:
         raise RecordingError(path, "no rows after the header")
     cols = [header.index(c) for c in TWIST_COLUMNS]
-    data = np.empty((len(rows), 7))
+    if "ok" in header:
+        cols.append(header.index("ok"))
+    data = np.empty((len(rows), len(cols)))
     for r, (s, ln) in enumerate(zip(rows, line_nos, strict=True)):
         fields = s.split(",")
         if len(fields) != len(header):
@@ -344,7 +355,8 @@ def _read_twist_h5(path: Path) -> tuple[TwistSeries, dict[str, Any]]:
         missing = [c for c in TWIST_COLUMNS if c not in f]
         if missing:
             raise RecordingError(path, f"missing dataset(s) {', '.join(missing)}")
-        data = np.column_stack([np.asarray(f[c][:], dtype=np.float64) for c in TWIST_COLUMNS])
+        names = [*TWIST_COLUMNS, *(["ok"] if "ok" in f else [])]
+        data = np.column_stack([np.asarray(f[c][:], dtype=np.float64) for c in names])
         md = h5_read_attrs(f.attrs)
     if len(data) == 0:
         raise RecordingError(path, "no rows")
@@ -365,9 +377,7 @@ def _series_from(
     back = np.flatnonzero(np.diff(t) < 0)
     if len(back):
         k = int(back[0]) + 1
-        raise RecordingError(
-            path, f"{where(k)}: t_s goes backwards ({float(t[k])!r} after {float(t[k - 1])!r})"
-        )
+        raise RecordingError(path, f"{where(k)}: {backwards_in_time(float(t[k]), float(t[k - 1]))}")
     origin = md.get("origin_mm", [0.0, 0.0, 0.0])
     try:
         origin_arr = np.asarray(origin, dtype=np.float64).reshape(3)
@@ -375,8 +385,18 @@ def _series_from(
         raise RecordingError(
             path, f"metadata origin_mm must be 3 numbers, got {origin!r}"
         ) from None
-    tw = data[:, 1:]
-    return TwistSeries(t, tw, origin_arr, np.all(np.isfinite(tw), axis=1))
+    tw = data[:, 1:7]
+    ok = np.all(np.isfinite(tw), axis=1)
+    if data.shape[1] > 7:
+        # an ok column: rows it marks 0 are not estimates, whatever values they hold
+        flag = data[:, 7]
+        bad = ~np.isin(flag, (0.0, 1.0))
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise RecordingError(path, f"{where(k)}: ok must be 0 or 1, got {flag[k]:g}")
+        ok &= flag == 1.0
+        tw = np.where(ok[:, None], tw, np.nan)
+    return TwistSeries(t, tw, origin_arr, ok)
 
 
 def write_pose(
@@ -385,7 +405,8 @@ def write_pose(
     poses: NDArray[np.float64],
     metadata: dict[str, Any] | None = None,
 ) -> None:
-    """Write poses atomically: ``.tum`` (metres, TUM order) or ``.csv`` (mm).
+    """Write poses atomically: ``.tum`` (metres, TUM order) or ``.csv`` (mm); each quaternion
+    on the side of the one before (``q`` and ``-q`` are the same rotation).
 
     Parameters
     ----------
@@ -401,6 +422,12 @@ def write_pose(
     if suffix not in (".tum", ".csv"):
         raise InputFileError(path, f"unknown pose file type {suffix!r}: use .tum or .csv")
     q = rotation_to_quaternion(poses[:, :3, :3])
+    if len(q) > 1:
+        # q and -q are the same rotation: keep each quaternion on the side of the one before,
+        # so that the columns are continuous (as trajectory tools and plots expect)
+        flips = np.einsum("ij,ij->i", q[1:], q[:-1]) < 0
+        sign = np.cumprod(np.where(np.concatenate([[False], flips]), -1.0, 1.0))
+        q = q * sign[:, None]
     p_mm = poses[:, :3, 3]
     head = metadata_lines(metadata or {})
     try:
