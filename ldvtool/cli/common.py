@@ -35,7 +35,8 @@ JsonOption = Annotated[
     ),
 ]
 QuietOption = Annotated[
-    bool, typer.Option("--quiet", "-q", help="No progress bars or tables; errors only.")
+    bool,
+    typer.Option("--quiet", "-q", help="No progress bars or tables; warnings and errors only."),
 ]
 
 

@@ -8,7 +8,14 @@ from typing import Annotated, Any
 
 import typer
 
-from ldvtool.cli.common import CalibrationOption, JsonOption, Output, fmt_vec, handle_errors
+from ldvtool.cli.common import (
+    CalibrationOption,
+    JsonOption,
+    Output,
+    QuietOption,
+    fmt_vec,
+    handle_errors,
+)
 
 
 def align_reference(
@@ -108,6 +115,7 @@ def refine(
         ),
     ] = None,
     json_out: JsonOption = False,
+    quiet: QuietOption = False,
 ) -> None:
     """Refine every beam's line (4 parameters each) so that the recording matches the reference.
 
@@ -138,7 +146,7 @@ def refine(
     from ldvtool.io.recording import read_recording
     from ldvtool.io.results import read_twist_table
 
-    out = Output(json_out)
+    out = Output(json_out, quiet)
     if max_offset is not None and not (math.isfinite(max_offset) and max_offset > 0):
         raise OptionError(f"--max-offset must be a positive number of s, got {max_offset}")
     if not (math.isfinite(holdout_block) and holdout_block > 0):

@@ -283,8 +283,10 @@ def frames(
     from ldvtool.core.reference import poses_from_twist_truth
     from ldvtool.core.samples import TwistSeries
     from ldvtool.errors import OptionError
+    from ldvtool.io.atomic import check_writable
     from ldvtool.io.calibration import load_calibration
     from ldvtool.io.examples import example_rig_path
+    from ldvtool.io.recording import file_kind
     from ldvtool.io.results import write_twist_table
 
     out = Output(False, quiet)
@@ -292,6 +294,10 @@ def frames(
     for name, val in (("--duration", duration), ("--fps", fps), ("--scale", scale)):
         if not (math.isfinite(val) and val > 0):
             raise OptionError(f"{name} must be a positive number, got {val}")
+    if truth is not None:
+        file_kind(truth)
+        if not truth.resolve().is_relative_to(output.resolve()):  # else written after the frames
+            check_writable(truth)
     cal_path = calibration if calibration is not None else example_rig_path()
     cal = load_calibration(cal_path)
     if cal.camera is not None:
