@@ -195,6 +195,15 @@ def test_frames_come_with_their_camera_for_track(tmp_path: Path) -> None:
     )
     assert res.exit_code == 1 and "not an empty folder" in res.stderr
     assert len(list(frames.glob("*.png"))) == 12
+    # a --truth that cannot be written is refused before anything is rendered
+    other = tmp_path / "other"
+    res = runner.invoke(
+        app,
+        ["simulate", "frames", "-c", str(example_rig_path()), "-o", str(other), "--duration",
+         "0.02", "--truth", str(tmp_path / "nodir" / "t.csv"), "-q"],
+    )  # fmt: skip
+    assert res.exit_code == 1 and "folder" in res.stderr and "does not exist" in res.stderr
+    assert not other.exists()
 
 
 def test_frames_are_searched_near_the_previous_corners(
