@@ -117,6 +117,25 @@ def test_readers_agree(tmp_path: Path) -> None:
         (b"matrix: [[1, 2], [3, 4]]\nimage_size: [640, 480]\n", "3 x 3"),
         (b"%YAML:1.0\nfoo: 1\n", "camera_matrix: missing"),
         (b"- a list\n", "unknown intrinsics file"),
+        (
+            b"image_size: [640, 480]\nmatrix: [[500, 0, 320], [0, 500, 240], [0, 0, 1]]\n"
+            b"distortion: [0, .nan, 0, 0, 0]\n",
+            r": distortion\[1\]: expected a finite number, got nan \(NaN or infinite\)$",
+        ),
+        (
+            b"image_size: [640, 480]\nmatrix: [[.inf, 0, 320], [0, 500, 240], [0, 0, 1]]\n",
+            r": matrix: contains NaN or infinite numbers$",
+        ),
+        (
+            b"image_size: [640, 480]\nmatrix: [[500, 0, 320], [0, 500, 240], [0, 0, 1]\n"
+            b"distortion: [0, 0, 0, 0, 0]\n",
+            r": line 3, column 1: not valid YAML: ",
+        ),
+        (
+            b"image_size: [640, 480]\nmatrix: [[500, 0, 320], [0, 500, 240], [0, 0, 1]]\n"
+            b"image_size: [320, 240]\n",
+            r": line 3, column 1: duplicate key 'image_size' \(first at line 1\)$",
+        ),
     ],
 )
 def test_bad_intrinsics_files(tmp_path: Path, content: bytes, match: str) -> None:

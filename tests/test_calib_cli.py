@@ -4,6 +4,7 @@ refused."""
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -296,3 +297,87 @@ def test_bad_options(small: Path, tmp_path: Path, args: list[str], message: str)
 def test_simulate_refuses_to_overwrite(dataset: Path) -> None:
     r = _run("simulate", "calibration", "-o", dataset, "--poses", "2")
     assert r.exit_code == 1 and "not empty" in _errors(r)[0]
+
+
+def test_wrong_board_is_one_short_line_and_a_table_of_every_image(
+    small: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "rig.yaml"
+    r = _run("calibrate", small, "--board", "8x5", "--square", "30", "-o", out, "--workers", "1")
+    assert r.exit_code == 1
+    (err,) = _errors(r)
+    images = sorted(p.relative_to(small).as_posix() for p in small.glob("beam_*/*.png"))
+    assert err.startswith(
+        f"error: {small}: 2 beams cannot be calibrated (beams 1, 2): {len(images)} image(s) skipped"
+    )
+    assert "chessboard with 8x5 inner corners not found" in err
+    assert err.count("8x5") == 1 and len(err) < 300  # one reason, one example
+    assert f"e.g. {images[0]}" in err
+    for name in images:  # ... while the table names every image
+        assert name in r.output
+    # the hint says only what was found for sure: the board really is 9x6
+    shown = set(re.findall(r"shows a (\d+x\d+) board", r.output))
+    assert shown <= {"9x6"}
+    assert not out.exists()
+
+
+def test_only_image_files_count_as_a_beams_images(small: Path, tmp_path: Path) -> None:
+    for p in sorted((small / "beam_2").glob("*.png"))[1:]:
+        p.unlink()
+    (small / "beam_2" / "notes.txt").write_text("board moved by hand\n")
+    out = tmp_path / "rig.yaml"
+    r = _run("calibrate", small, "--board", "9x6", "--square", "30", "-o", out, "--workers", "1")
+    assert r.exit_code == 1
+    (err,) = _errors(r)
+    assert "beam 2: 1 usable image(s) of 1, at least 2 needed" in err
+    assert "beam_2/notes.txt" in r.output  # still listed as skipped
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (
+            ["--report", "rep.jpg"],
+            "rep.jpg: --report figures are written as .png or .pdf, got '.jpg'",
+        ),
+        (
+            ["--report", "rep.txt"],
+            "rep.txt: --report figures are written as .png or .pdf, got '.txt'",
+        ),
+        (["--report", "missing/rep.png"], "missing/rep.png: cannot write: folder"),
+        (["-o", "junk.png"], "junk.png: --output is a calibration file, written as YAML"),
+        (["-o", "missing/rig.yaml"], "missing/rig.yaml: cannot write: folder"),
+    ],
+)
+def test_outputs_are_checked_before_the_work(
+    small: Path, tmp_path: Path, args: list[str], message: str
+) -> None:
+    args = [str(tmp_path / a) if k % 2 else a for k, a in enumerate(args)]
+    r = _run(
+        "calibrate", small, "--board", "9x6", "--square", "30", "-o", tmp_path / "rig.yaml", *args
+    )
+    assert r.exit_code == 1
+    (err,) = _errors(r)
+    assert err.startswith(f"error: {tmp_path}/{message}")
+    assert "camera:" not in r.output  # refused before the intrinsics were even read
+    assert [p.name for p in tmp_path.iterdir()] == ["small"]  # nothing written
+
+
+@pytest.mark.parametrize("image", ["beam_1/img_000.png", "beam_6/img_000.png"])
+def test_board_size_hint_only_when_it_is_sure(image: str) -> None:
+    from ldvtool.calibration.board import parse_board, probe_board_size
+    from ldvtool.calibration.dataset import _not_found, read_image
+
+    path = Path(__file__).parent.parent / "calib_data" / "example_dataset" / image
+    _, g8, _ = read_image(path)
+    board = parse_board("8x5", 30)
+    message = _not_found(g8, board)
+    assert message.startswith("chessboard with 8x5 inner corners not found")
+    hint = re.findall(r"shows a (\d+x\d+) board", message)
+    assert hint in ([], ["9x6"])  # a 9x6 board: a hint, when given, is right
+    if image == "beam_1/img_000.png":
+        assert hint == ["9x6"]
+    else:  # the quick probe stops at a 4x3 part of this board: no hint rather than a wrong one
+        assert probe_board_size(g8, board) != (9, 6)
+        assert hint == []

@@ -94,3 +94,24 @@ def test_bad_estimator_options(tmp_path: Path, args: list[str], text: str) -> No
     assert res.exit_code == 1
     assert res.stderr.startswith("error: ") and text in res.stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("option", "line"),
+    [
+        ("--pose-out", "error: {p}: is a folder; --pose-out expects a file"),
+        ("--plot", "error: {p}: is a folder; --plot expects a file"),
+        ("--chunk-rows", "error: --chunk-rows must be positive, got 0"),
+    ],
+)
+def test_replay_folder_for_a_file_is_one_error_line(tmp_path: Path, option: str, line: str) -> None:
+    rec = tmp_path / "rec.csv"
+    runner.invoke(app, ["simulate", "recording", "-c", RIG, "--duration", "0.2", "-o", str(rec)])
+    folder = tmp_path / ("dir.tum" if option == "--pose-out" else "figdir.png")
+    folder.mkdir()
+    value = "0" if option == "--chunk-rows" else str(folder)
+    out = tmp_path / "o.csv"
+    res = runner.invoke(app, ["replay", str(rec), "-c", RIG, "-o", str(out), option, value])
+    assert res.exit_code == 1, res.output
+    assert res.stderr.strip().splitlines() == [line.format(p=folder)]
+    assert not out.exists()

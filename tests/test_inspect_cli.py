@@ -127,10 +127,48 @@ def test_inspect_bad_files_give_one_error_line(
 def test_bad_option_values_are_errors_not_tracebacks() -> None:
     res = runner.invoke(app, ["inspect", "-c", str(example_rig_path()), "--noise", "-1"])
     assert res.exit_code == 1 and res.stderr.startswith("error: --noise")
+    # a value typer cannot convert is a bad input like any other: one line, exit 1
     res = runner.invoke(app, ["inspect", "-c", str(example_rig_path()), "--noise", "abc"])
-    assert res.exit_code == 2  # Click's own usage error
+    assert res.exit_code == 1
+    assert res.stderr.strip().splitlines() == [
+        "error: --noise: input should be a valid number, unable to parse string as a number, "
+        "got 'abc'"
+    ]
+    # usage errors proper keep typer's usage message and status 2
     res = runner.invoke(app, ["inspect"])
     assert res.exit_code == 2
+    assert "Missing option '--calibration'" in res.output
+
+
+def test_folder_for_a_file_is_one_error_line(tmp_path: Path) -> None:
+    res = runner.invoke(app, ["inspect", "-c", str(tmp_path)])
+    assert res.exit_code == 1
+    assert res.stderr.strip().splitlines() == [
+        f"error: {tmp_path}: is a folder; --calibration expects a file"
+    ]
+    assert "Traceback" not in res.output and "Usage" not in res.output
+
+
+def test_unknown_option_and_help_stay_useful() -> None:
+    res = runner.invoke(app, ["inspect", "--nosie", "1"])
+    assert res.exit_code == 2
+    assert "No such option" in res.output and "--noise" in res.output  # with a suggestion
+    res = runner.invoke(app, ["inspect", "--help"])
+    assert res.exit_code == 0 and "--viewpoint-tol" in res.output
+
+
+def test_duplicate_key_is_a_problem_with_its_line(tmp_path: Path) -> None:
+    text = example_rig_path().read_text(encoding="utf-8")
+    path = tmp_path / "dup.yaml"
+    path.write_text(text + "origin: [1.0, 2.0, 3.0]\n", encoding="utf-8")
+    res = runner.invoke(app, ["inspect", "-c", str(path)])
+    assert res.exit_code == 1
+    (line,) = res.stderr.strip().splitlines()
+    first = next(k for k, ln in enumerate(text.splitlines(), 1) if ln.startswith("origin:"))
+    last = len(text.splitlines()) + 1
+    assert line == (
+        f"error: {path}: line {last}, column 1: duplicate key 'origin' (first at line {first})"
+    )
 
 
 def test_console_script_runs_and_help_is_fast() -> None:
@@ -145,3 +183,13 @@ def test_console_script_runs_and_help_is_fast() -> None:
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert res.stdout.strip() == ""
+
+
+def test_file_for_a_folder_is_one_error_line(tmp_path: Path) -> None:
+    path = tmp_path / "afile"
+    path.write_text("x")
+    res = runner.invoke(app, ["simulate", "calibration", "-o", str(path)])
+    assert res.exit_code == 1
+    assert res.stderr.strip().splitlines() == [
+        f"error: {path}: is a file; --output expects a folder"
+    ]

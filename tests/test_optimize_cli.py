@@ -218,3 +218,137 @@ def test_design_bad_options(args: list[str], needle: str) -> None:
     res = runner.invoke(app, ["design", *args])
     assert res.exit_code == 1, res.output
     assert needle in one_error_line(res.stderr)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["optimize-origin", "-c", str(example_rig_path()), "--seed", "-1", "--dry-run"],
+        ["design", "patterns", "-n", "100", "--seed", "-1"],
+        ["design", "separation", "-d", "650", "--pattern", "random", "--seed", "-1"],
+    ],
+)
+def test_negative_seed_is_one_error_line(args: list[str]) -> None:
+    res = runner.invoke(app, args)
+    assert res.exit_code == 1, res.output
+    assert one_error_line(res.stderr) == "error: --seed must be >= 0, got -1"
+
+
+@pytest.mark.parametrize(
+    "args,line",
+    [
+        (["--samples", "0"], "error: --samples must be >= 1, got 0"),
+        (["--starts", "0"], "error: --starts must be >= 1, got 0"),
+        (["--box-centre", "a,b,c"], "like 0,0,1500, got 'a,b,c'"),
+        (["--box-size", "a,b,c"], "like 1000,1000,3000, got 'a,b,c'"),
+    ],
+)
+def test_option_values_are_one_error_line(rig_copy: Path, args: list[str], line: str) -> None:
+    before = rig_copy.read_bytes()
+    res = runner.invoke(app, ["optimize-origin", "-c", str(rig_copy), *args])
+    assert res.exit_code == 1, res.output
+    assert line in one_error_line(res.stderr)
+    assert rig_copy.read_bytes() == before
+
+
+def test_calibration_folder_is_one_error_line(tmp_path: Path) -> None:
+    res = runner.invoke(app, ["optimize-origin", "-c", str(tmp_path), "--dry-run"])
+    assert res.exit_code == 1
+    assert one_error_line(res.stderr) == (
+        f"error: {tmp_path}: is a folder; --calibration expects a file"
+    )
+
+
+@pytest.mark.parametrize("dry_run", [[], ["--dry-run"]])
+def test_plot_in_a_missing_folder_fails_before_writing_the_origin(
+    rig_copy: Path, tmp_path: Path, dry_run: list[str]
+) -> None:
+    before = rig_copy.read_bytes()
+    plot = tmp_path / "missing" / "x.png"
+    res = runner.invoke(
+        app, ["optimize-origin", "-c", str(rig_copy), "--plot", str(plot), *FAST, *dry_run]
+    )
+    assert res.exit_code == 1
+    assert one_error_line(res.stderr) == (
+        f"error: {plot}: cannot write: folder {plot.parent} does not exist"
+    )
+    assert rig_copy.read_bytes() == before  # the origin was not written
+    folder = tmp_path / "figdir.png"
+    folder.mkdir()
+    res = runner.invoke(app, ["optimize-origin", "-c", str(rig_copy), "--plot", str(folder)])
+    assert res.exit_code == 1
+    assert one_error_line(res.stderr) == f"error: {folder}: is a folder; --plot expects a file"
+    assert rig_copy.read_bytes() == before
+
+
+@pytest.mark.parametrize("name", ["junk.png", "rig.txt", "rig"])
+def test_out_must_be_a_yaml_file(rig_copy: Path, tmp_path: Path, name: str) -> None:
+    before = rig_copy.read_bytes()
+    out = tmp_path / name
+    res = runner.invoke(app, ["optimize-origin", "-c", str(rig_copy), "-o", str(out), *FAST])
+    assert res.exit_code == 1
+    assert one_error_line(res.stderr).startswith(
+        f"error: {out}: --out is a calibration file, written as YAML: give it a .yaml or .yml name"
+    )
+    assert not out.exists() and rig_copy.read_bytes() == before
+    missing = tmp_path / "missing" / "rig.yaml"
+    res = runner.invoke(app, ["optimize-origin", "-c", str(rig_copy), "-o", str(missing)])
+    assert res.exit_code == 1
+    assert "does not exist" in one_error_line(res.stderr)
+
+
+def test_method_help_describes_the_global_search() -> None:
+    import re
+
+    res = runner.invoke(app, ["optimize-origin", "--help"], env={"COLUMNS": "200"})
+    assert res.exit_code == 0
+    text = re.sub(r"[\s│]+", " ", res.output)
+    assert "batched quasi-Newton descents on log kappa" in text
+    assert "polished by Nelder-Mead" in text
+    assert "multi-start Nelder-Mead" not in text
+
+
+@pytest.mark.parametrize(
+    "args,line",
+    [
+        (
+            ["separation", "-d", "100:50:10"],
+            "error: --separations '100:50:10': the stop (50) is below the start (100)",
+        ),
+        (
+            ["separation", "-d", "100:500:0"],
+            "error: --separations '100:500:0': the step must be > 0, got 0",
+        ),
+        (
+            ["separation", "-d", "100:500:-5"],
+            "error: --separations '100:500:-5': the step must be > 0, got -5",
+        ),
+        (
+            ["patterns", "--thresholds", "abc"],
+            "error: --thresholds expects numbers like 500,1000 or start:stop:step like "
+            "500:2000:500, got 'abc'",
+        ),
+        (["patterns", "-n", "0"], "error: --patterns must be >= 1, got 0"),
+    ],
+)
+def test_design_option_messages(args: list[str], line: str) -> None:
+    res = runner.invoke(app, ["design", *args])
+    assert res.exit_code == 1, res.output
+    assert one_error_line(res.stderr) == line
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["separation", "-d", "650"],
+        ["patterns", "-n", "100"],
+    ],
+)
+def test_design_plot_in_a_missing_folder_fails_first(tmp_path: Path, args: list[str]) -> None:
+    plot = tmp_path / "missing" / "a.png"
+    res = runner.invoke(app, ["design", *args, "--plot", str(plot)])
+    assert res.exit_code == 1
+    assert one_error_line(res.stderr) == (
+        f"error: {plot}: cannot write: folder {plot.parent} does not exist"
+    )
+    assert "kappa" not in res.stdout  # refused before the study ran

@@ -279,3 +279,34 @@ def test_written_files_get_ordinary_permissions(tmp_path: Path) -> None:
     os.chmod(path, 0o640)
     save_calibration(path, make_random_rig(np.random.default_rng(1)))
     assert path.stat().st_mode & 0o777 == 0o640  # an update keeps the file's permissions
+
+
+def test_duplicate_keys_are_refused_with_their_line() -> None:
+    text = dump_document(good_doc())
+    lines = text.splitlines()
+    k = next(i for i, ln in enumerate(lines) if ln.startswith("version:"))
+    top = "\n".join([*lines[: k + 1], "version: 1", *lines[k + 1 :]])
+    with pytest.raises(InputFileError) as err:
+        parse_calibration(top, "dup.yaml")
+    assert str(err.value) == (
+        f"dup.yaml: line {k + 2}, column 1: duplicate key 'version' (first at line {k + 1})"
+    )
+    # nested: a beam given its direction twice
+    b = next(i for i, ln in enumerate(lines) if ln.strip().startswith("direction:"))
+    nested = "\n".join([*lines[: b + 1], lines[b], *lines[b + 1 :]])
+    with pytest.raises(InputFileError) as err:
+        parse_calibration(nested, "dup.yaml")
+    assert f"line {b + 2}, column" in str(err.value)
+    assert f"duplicate key 'direction' (first at line {b + 1})" in str(err.value)
+
+
+@pytest.mark.parametrize("name", ["junk.png", "rig", "rig.txt"])
+def test_calibration_outputs_must_be_yaml(tmp_path: Path, name: str) -> None:
+    from ldvtool.errors import OptionError
+    from ldvtool.io.calibration import check_calibration_output
+
+    with pytest.raises(OptionError, match=r"--out is a calibration file.*\.yaml or \.yml"):
+        check_calibration_output(tmp_path / name, "--out")
+    assert check_calibration_output(tmp_path / "rig.YML") == tmp_path / "rig.YML"
+    with pytest.raises(InputFileError, match=r"folder .* does not exist"):
+        check_calibration_output(tmp_path / "missing" / "rig.yaml")

@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import itertools
+from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import make_random_rig
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from typer.testing import CliRunner
 
+from ldvtool.cli.main import app
 from ldvtool.core.model import beam_velocities
 from ldvtool.core.motion import make_motion
 from ldvtool.core.simulate import PAGE_SAMPLES, AcquisitionConfig, Simulator, perturb_rig
@@ -126,3 +129,101 @@ def test_calibration_error_changes_the_measurements_not_the_rig():
 def test_bad_settings_are_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):
         AcquisitionConfig(**kwargs)
+
+
+# --- the command line ---------------------------------------------------------------------
+
+runner = CliRunner()
+
+
+def _one_error(res) -> str:
+    assert res.exit_code == 1, res.output
+    lines = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), res.stderr
+    assert "Traceback" not in res.output and "Warning" not in res.output
+    return lines[0]
+
+
+@pytest.mark.parametrize(
+    "args,line",
+    [
+        (["--seed", "-1"], "error: --seed must be >= 0, got -1"),
+        (
+            ["--pattern", "rotate-z", "--rate", "nan"],
+            "error: --rate must be a finite number of deg/s, got nan",
+        ),
+        (
+            ["--pattern", "translate-z", "--speed", "inf"],
+            "error: --speed must be a finite number of mm/s, got inf",
+        ),
+        (["--scale", "nan"], "error: --scale must be a non-negative number, got nan"),
+        (
+            ["--scale", "1e300"],
+            "error: the motion overflows with --pattern wx and --scale 1e+300: at most 1e+06 "
+            "rad/s and 1e+09 mm/s can be simulated",
+        ),
+        (
+            ["--pattern", "translate-z", "--speed", "1e12"],
+            "error: the motion reaches 0 rad/s and 1e+12 mm/s with --pattern translate-z and "
+            "--speed 1e+12 mm/s: at most 1e+06 rad/s and 1e+09 mm/s can be simulated",
+        ),
+        (["--mode", "foo"], "error: --mode must be one of time-division, simultaneous, got 'foo'"),
+        (
+            ["--mode", "time-division", "--sample-rate", "100"],
+            "error: --sample-rate applies to --mode simultaneous only; this recording is "
+            "time-division: give --slot-rate, or --mode simultaneous",
+        ),
+        (
+            ["--mode", "simultaneous", "--settle", "0.0001"],
+            "error: --settle applies to --mode time-division only; this recording is "
+            "simultaneous: give --sample-rate, or --mode time-division",
+        ),
+    ],
+)
+def test_recording_bad_options_write_nothing(tmp_path: Path, args: list[str], line: str) -> None:
+    out = tmp_path / "rec.csv"
+    res = runner.invoke(app, ["simulate", "recording", "-o", str(out), "-d", "0.2", *args])
+    assert _one_error(res) == line
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_recording_sample_rate_with_the_calibrations_time_division(tmp_path: Path) -> None:
+    from ldvtool.io.examples import example_rig_path
+
+    res = runner.invoke(
+        app,
+        [
+            "simulate",
+            "recording",
+            "-c",
+            str(example_rig_path()),
+            "-o",
+            str(tmp_path / "r.csv"),
+            "--sample-rate",
+            "100",
+        ],
+    )
+    assert "--sample-rate applies to --mode simultaneous only" in _one_error(res)
+
+
+def test_recording_truth_in_a_missing_folder_fails_first(tmp_path: Path) -> None:
+    truth = tmp_path / "missing" / "t.csv"
+    res = runner.invoke(
+        app, ["simulate", "recording", "-o", str(tmp_path / "r.csv"), "--truth", str(truth)]
+    )
+    assert _one_error(res) == f"error: {truth}: cannot write: folder {truth.parent} does not exist"
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    "args,line",
+    [
+        (["--seed", "-1"], "error: --seed must be >= 0, got -1"),
+        (["--depth-range", "0"], "error: --depth-range must be a positive number of mm, got 0.0"),
+        (["--depth-range", "-5"], "error: --depth-range must be a positive number of mm, got -5.0"),
+    ],
+)
+def test_calibration_dataset_bad_options(tmp_path: Path, args: list[str], line: str) -> None:
+    res = runner.invoke(app, ["simulate", "calibration", "-o", str(tmp_path / "dsB"), *args])
+    assert _one_error(res) == line
+    assert not (tmp_path / "dsB").exists()

@@ -298,12 +298,9 @@ def load_intrinsics(path: str | Path) -> CameraModel:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
         raise InputFileError(p, "not a text file: " + _KINDS) from None
-    import yaml
+    from ldvtool.io.calibration import load_yaml_text
 
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError:
-        raise InputFileError(p, "not valid YAML: " + _KINDS) from None
+    doc = load_yaml_text(text, p)  # a syntax error or a duplicate key: its line and column
     if not isinstance(doc, Mapping):
         raise InputFileError(p, "unknown intrinsics file: " + _KINDS)
     if isinstance(doc.get("camera"), Mapping):
@@ -329,8 +326,10 @@ def _matrix(value: Any, p: Path, place: str) -> FloatArray:
         raise InputFileError(p, f"{place}: expected a 3 x 3 matrix of numbers") from None
     if K.size == 9:
         K = K.reshape(3, 3)
-    if K.shape != (3, 3) or not np.all(np.isfinite(K)):
+    if K.shape != (3, 3):
         raise InputFileError(p, f"{place}: expected a 3 x 3 matrix of numbers")
+    if not np.all(np.isfinite(K)):
+        raise InputFileError(p, f"{place}: contains NaN or infinite numbers")
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         raise InputFileError(p, f"{place}: focal lengths must be positive")
     return K
@@ -343,8 +342,13 @@ def _distortion(value: Any, p: Path, place: str) -> FloatArray:
         raise InputFileError(p, f"{place}: expected a list of numbers") from None
     if d.size == 0:
         return np.zeros(5)
-    if d.size not in _N_DIST or not np.all(np.isfinite(d)):
+    if d.size not in _N_DIST:
         raise InputFileError(p, f"{place}: expected 4, 5, 8, 12 or 14 coefficients, got {d.size}")
+    bad = np.flatnonzero(~np.isfinite(d))
+    if bad.size:
+        raise InputFileError(
+            p, f"{place}[{bad[0]}]: expected a finite number, got {d[bad[0]]} (NaN or infinite)"
+        )
     return d
 
 

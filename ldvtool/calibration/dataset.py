@@ -214,8 +214,35 @@ class ImageResult:
         return f"{p.parent.name}/{p.name}"
 
 
-def _not_found(g8: NDArray[np.uint8], board: Board) -> str:
+def _found_size(g8: NDArray[np.uint8], board: Board) -> tuple[int, int] | None:
+    """The inner-corner count of the chessboard the image shows, when it is not ``board``'s and
+    is known for sure, else None. The probe's answer is kept only when a board of that size is
+    found and one a corner wider or taller is not: the detector also finds any smaller part of
+    a board, so a probe that stopped early (a 4x3 part of a 9x6 board) is not reported."""
     other = probe_board_size(g8, board)
+    if other is None:
+        return None
+    import cv2
+
+    from ldvtool.calibration.board import _scale_for
+
+    cols, rows = other
+    f = _scale_for(g8)
+    small = (
+        g8 if f == 1 else cv2.resize(g8, None, fx=1.0 / f, fy=1.0 / f, interpolation=cv2.INTER_AREA)
+    )
+
+    def found(c: int, r: int) -> bool:
+        ok, _ = cv2.findChessboardCornersSB(small, (c, r), flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
+        return bool(ok)
+
+    if found(cols + 1, rows) or found(cols, rows + 1):
+        return None
+    return other
+
+
+def _not_found(g8: NDArray[np.uint8], board: Board) -> str:
+    other = _found_size(g8, board)
     msg = f"chessboard with {board} inner corners not found"
     if other is not None:
         msg += f" (the image shows a {other[0]}x{other[1]} board: check --board)"

@@ -24,6 +24,7 @@ from ldvtool.calibration.camera import (
     load_intrinsics,
 )
 from ldvtool.calibration.dataset import (
+    IMAGE_EXTENSIONS,
     ImageResult,
     Layout,
     analyse_beam_image,
@@ -174,16 +175,25 @@ class CalibrationRun:
         ]
 
     def raise_for_errors(self) -> None:
-        """Raise the first error (all of them are in the message when there are several)."""
+        """Raise the error, or one short summary of several: how many beams failed, the most
+        common reason their images were skipped and one example (each skipped image is in
+        :meth:`problems`, which the command lists)."""
         if not self.errors:
             return
         if len(self.errors) == 1:
             raise self.errors[0]
-        first = self.errors[0]
-        rest = "; ".join(str(e) for e in self.errors[1:])
+        beams = [b for b in (getattr(e, "beam", None) for e in self.errors) if b is not None]
+        skipped = [(r.name, r.problem) for r in self.beam_images if r.problem and r.beam in beams]
+        if skipped:
+            why = summarise_problems(skipped)  # type: ignore[arg-type]
+        else:
+            first = self.errors[0]
+            why = str(getattr(first, "detail", first))
         raise DatasetError(
-            getattr(first, "path", self.layout.root),
-            f"{getattr(first, 'detail', first)}; also {rest}",
+            self.layout.root,
+            f"{len(self.errors)} beams cannot be calibrated"
+            + (f" (beams {', '.join(map(str, beams))})" if beams else "")
+            + f": {why}",
         )
 
     def rig(self, base: Rig | None = None) -> Rig:
@@ -203,6 +213,24 @@ class CalibrationRun:
             beams.append(Beam(bid, bc.fit.origin_mm, bc.fit.direction, extra))
         origin = base.origin_mm if base is not None else np.zeros(3)
         return Rig(tuple(beams), origin)
+
+
+def summarise_problems(problems: list[tuple[str, str]]) -> str:
+    """``N image(s) skipped, most often (K of N): REASON, e.g. NAME`` for (name, reason) pairs."""
+    from collections import Counter
+
+    reason, count = Counter(why for _, why in problems).most_common(1)[0]
+    example = next(name for name, why in problems if why == reason)
+    n = len(problems)
+    if count == n:
+        return f"{n} image(s) skipped: {reason}, e.g. {example}"
+    return f"{n} image(s) skipped, most often ({count} of {n}): {reason}, e.g. {example}"
+
+
+def _beam_error(folder: Path, beam: int, message: str) -> DatasetError:
+    err = DatasetError(folder, f"beam {beam}: {message}")
+    err.beam = beam  # type: ignore[attr-defined]
+    return err
 
 
 #: Per-beam keys of a calibration file that describe how its line was found.
@@ -328,12 +356,16 @@ def calibrate_dataset(
         usable = [r for r in mine if r.ok and r.point_mm is not None]
         folder = layout.root / f"beam_{bid}"
         if len(usable) < MIN_IMAGES_PER_BEAM:
-            why = "; ".join(f"{Path(r.path).name}: {r.problem}" for r in mine if r.problem)
+            # files that are not images are skipped (and listed) but are not images of the beam
+            n_images = sum(1 for f in files if f.suffix.lower() in IMAGE_EXTENSIONS)
+            skipped = [(r.name, r.problem) for r in mine if r.problem]
+            why = f" ({summarise_problems(skipped)})" if skipped else ""  # type: ignore[arg-type]
             run.errors.append(
-                DatasetError(
+                _beam_error(
                     folder,
-                    f"beam {bid}: {len(usable)} usable image(s) of {len(files)}, at least "
-                    f"{MIN_IMAGES_PER_BEAM} needed" + (f" ({why})" if why else ""),
+                    bid,
+                    f"{len(usable)} usable image(s) of {n_images}, at least "
+                    f"{MIN_IMAGES_PER_BEAM} needed{why}",
                 )
             )
             continue
@@ -342,7 +374,7 @@ def calibrate_dataset(
         try:
             robust = fit_line_robust(P)
         except ValueError as exc:
-            run.errors.append(DatasetError(folder, f"beam {bid}: {exc}"))
+            run.errors.append(_beam_error(folder, bid, str(exc)))
             continue
         try:
             paper: LineFit | None = fit_line_paper(P)
@@ -350,9 +382,7 @@ def calibrate_dataset(
             paper = None
         if fit == "paper" and paper is None:
             run.errors.append(
-                DatasetError(
-                    folder, f"beam {bid}: the paper's fit needs spots at more than one depth"
-                )
+                _beam_error(folder, bid, "the paper's fit needs spots at more than one depth")
             )
             continue
         bc = BeamCalibration(bid, names, P, robust, paper, fit)

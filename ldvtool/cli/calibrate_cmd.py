@@ -245,11 +245,14 @@ def calibrate(
     b = parse_board(board, square)
     nw = _parse_workers(workers)
     out = Output(json_out, quiet)
-    from ldvtool.errors import InputFileError
+    from ldvtool.io.calibration import check_calibration_output
 
-    for target in (output, report):
-        if target is not None and not target.resolve().parent.is_dir():
-            raise InputFileError(target, f"cannot write: folder {target.parent} does not exist")
+    # the outputs are checked before the long work: a bad name fails at once
+    check_calibration_output(output, "--output")
+    if report is not None:
+        from ldvtool.plots.origin import figure_path
+
+        figure_path(report, "--report")
     base = None
     if output.exists():
         base = load_calibration(output, min_beams=1)  # refuse to overwrite a broken file

@@ -26,27 +26,43 @@ PlotOption = Annotated[
 ]
 
 
-def parse_values(text: str, option: str, *, integer: bool = False) -> list[float]:
-    """``"a,b,c"`` or ``"start:stop:step"`` (stop included) -> numbers, or OptionError."""
+def parse_values(
+    text: str,
+    option: str,
+    *,
+    integer: bool = False,
+    examples: tuple[str, str] = ("6,9,12", "100:1200:100"),
+) -> list[float]:
+    """``"a,b,c"`` or ``"start:stop:step"`` (stop included) -> numbers, or OptionError naming
+    ``option`` (with ``examples``, a list and a range that fit it)."""
     text = text.strip()
+    usage = f"numbers like {examples[0]} or start:stop:step like {examples[1]}"
     try:
         if ":" in text:
             parts = [float(p) for p in text.split(":")]
-            if len(parts) != 3 or parts[2] <= 0 or parts[1] < parts[0]:
+            if len(parts) != 3:
                 raise ValueError
-            n = math.floor((parts[1] - parts[0]) / parts[2] + 1e-9) + 1
-            if n > 10_000:
-                raise ValueError
-            values = [parts[0] + k * parts[2] for k in range(n)]
         else:
+            parts = []
             values = [float(p) for p in text.replace(" ", ",").split(",") if p]
     except ValueError:
-        raise OptionError(
-            f"{option} expects numbers like 6,9,12 or start:stop:step like 100:1200:100, "
-            f"got {text!r}"
-        ) from None
+        raise OptionError(f"{option} expects {usage}, got {text!r}") from None
+    if parts:
+        start, stop, step = parts
+        if not all(math.isfinite(v) for v in parts):
+            raise OptionError(f"{option} expects finite numbers, got {text!r}")
+        if step <= 0:
+            raise OptionError(f"{option} {text!r}: the step must be > 0, got {step:g}")
+        if stop < start:
+            raise OptionError(
+                f"{option} {text!r}: the stop ({stop:g}) is below the start ({start:g})"
+            )
+        n = math.floor((stop - start) / step + 1e-9) + 1
+        if n > 10_000:
+            raise OptionError(f"{option} {text!r} gives {n} values; at most 10000")
+        values = [start + k * step for k in range(n)]
     if not values or not all(math.isfinite(v) for v in values):
-        raise OptionError(f"{option} expects finite numbers, got {text!r}")
+        raise OptionError(f"{option} expects finite {usage}, got {text!r}")
     if integer:
         if any(v != int(v) for v in values):
             raise OptionError(f"{option} expects whole numbers, got {text!r}")
@@ -118,7 +134,9 @@ def separation(
     radius: Annotated[
         float, typer.Option("--radius", help="Radius of the target pattern, mm.")
     ] = 100.0,
-    seed: Annotated[int, typer.Option("--seed", help="Seed (random pattern, origin search).")] = 0,
+    seed: Annotated[
+        int, typer.Option("--seed", help="Seed (random pattern, origin search).", min=0)
+    ] = 0,
     noise: NoiseOption = 1.0,
     plot: PlotOption = None,
     json_out: JsonOption = False,
@@ -135,7 +153,7 @@ def separation(
     """
     from ldvtool.core.design import PATTERNS, Layout, separation_study
 
-    d_values = parse_values(separations, "--separations")
+    d_values = parse_values(separations, "--separations", examples=("300,650", "100:1200:100"))
     if any(d < 0 for d in d_values):
         raise OptionError(f"--separations must be >= 0 mm, got {separations!r}")
     if pattern not in PATTERNS:
@@ -264,7 +282,7 @@ def patterns(
             min=0,
         ),
     ] = 25,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the patterns.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the patterns.", min=0)] = 0,
     noise: NoiseOption = 1.0,
     plot: PlotOption = None,
     json_out: JsonOption = False,
@@ -281,12 +299,15 @@ def patterns(
     """
     from ldvtool.core.design import pattern_study
 
-    counts = [int(v) for v in parse_values(points, "--points", integer=True)]
+    counts = [
+        int(v)
+        for v in parse_values(points, "--points", integer=True, examples=("6,9,12", "6:12:3"))
+    ]
     if any(n < 6 for n in counts):
         raise OptionError(
             f"--points must all be >= 6 (6-DOF sensing needs 6 beams), got {points!r}"
         )
-    thr = parse_values(thresholds, "--thresholds")
+    thr = parse_values(thresholds, "--thresholds", examples=("500,1000", "500:2000:500"))
     if any(t <= 0 for t in thr):
         raise OptionError(f"--thresholds must be positive, got {thresholds!r}")
     _positive(separation_mm, "--separation", "mm")

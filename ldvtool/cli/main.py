@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import re
 import sys
+from typing import Any
 
 import typer
+from typer.core import TyperGroup
 
 from ldvtool import __version__
 from ldvtool.cli import (
@@ -20,8 +23,73 @@ from ldvtool.cli import (
     track_cmd,
 )
 
+_BOUNDS = {
+    "greater_than_equal": (">=", "ge"),
+    "greater_than": (">", "gt"),
+    "less_than_equal": ("<=", "le"),
+    "less_than": ("<", "lt"),
+}
+
+
+def _param_name(exc: Any) -> str:
+    param = getattr(exc, "param", None)
+    if param is None:
+        return "an option"
+    opts = [o for o in getattr(param, "opts", []) if o.startswith("--")] or list(
+        getattr(param, "opts", [])
+    )
+    if getattr(param, "param_type_name", "") == "argument" or not opts:
+        return str(getattr(param, "human_readable_name", None) or param.name).upper()
+    return str(opts[0])
+
+
+def bad_value_message(exc: Any) -> str:
+    """One line for a bad option or argument value (what typer/click calls a BadParameter):
+    ``--samples must be >= 1, got 0``, ``calib_data: is a folder; --calibration expects a
+    file``, ``--seed: input should be a valid integer, got 'x'``."""
+    name = _param_name(exc)
+    cause = exc.__cause__
+    errors = cause.errors() if hasattr(cause, "errors") else []
+    if errors:
+        first = errors[0]
+        bound = _BOUNDS.get(first.get("type", ""))
+        limit = (first.get("ctx") or {}).get(bound[1]) if bound else None
+        if bound and limit is not None:
+            return f"{name} must be {bound[0]} {limit}, got {first.get('input')}"
+        msg = str(first.get("msg", exc.message)).rstrip(".")
+        return f"{name}: {msg[:1].lower()}{msg[1:]}, got {first.get('input')!r}"
+    message = str(exc.message).strip().rstrip(".")
+    m = re.fullmatch(r"(?:file|dir|directory|path) '(.*)' is a directory", message, re.IGNORECASE)
+    if m:
+        return f"{m.group(1)}: is a folder; {name} expects a file"
+    m = re.fullmatch(r"(?:file|dir|directory|path) '(.*)' is a file", message, re.IGNORECASE)
+    if m:
+        return f"{m.group(1)}: is a file; {name} expects a folder"
+    return f"{name}: {message[:1].lower()}{message[1:]}"
+
+
+class LdvGroup(TyperGroup):
+    """The root group: a bad option value (out of range, a folder where a file is expected,
+    not a number) is the project's one ``error: ...`` line and exit status 1, like every other
+    bad input. Usage errors proper (an unknown option, a missing one, no such command) keep
+    typer's usage message and exit status 2; ``--help`` is untouched."""
+
+    def invoke(self, ctx: Any) -> Any:
+        from typer import BadParameter
+
+        from ldvtool.cli.common import fail
+
+        try:
+            return super().invoke(ctx)
+        except BadParameter as exc:
+            if any(c.__name__ == "MissingParameter" for c in type(exc).__mro__):
+                raise  # a missing option is a usage error
+            raise fail(bad_value_message(exc)) from None
+
+
 app = typer.Typer(
     name="ldvtool",
+    cls=LdvGroup,
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,

@@ -22,17 +22,22 @@ OBJECTIVES = ("condition", "variance")
 METHODS = ("paper", "global")
 
 
-def parse_triple(text: str, option: str) -> tuple[float, float, float]:
-    """``"x,y,z"`` -> three finite floats, or :class:`OptionError` naming the option."""
+def parse_triple(
+    text: str, option: str, example: str = "1000,1000,3000"
+) -> tuple[float, float, float]:
+    """``"x,y,z"`` -> three finite floats, or :class:`OptionError` naming the option (with
+    ``example``, a value that fits it)."""
     parts = [p for p in text.replace(" ", ",").split(",") if p]
     try:
         values = [float(p) for p in parts]
     except ValueError:
         raise OptionError(
-            f"{option} expects three numbers in mm like 1000,1000,3000, got {text!r}"
+            f"{option} expects three numbers in mm like {example}, got {text!r}"
         ) from None
     if len(values) != 3 or not all(math.isfinite(v) for v in values):
-        raise OptionError(f"{option} expects three finite numbers in mm, got {text!r}")
+        raise OptionError(
+            f"{option} expects three finite numbers in mm like {example}, got {text!r}"
+        )
     return values[0], values[1], values[2]
 
 
@@ -62,9 +67,11 @@ def optimize_origin(
         str,
         typer.Option(
             "--method",
-            help="How to minimise kappa: 'global' = multi-start Nelder-Mead on log kappa with the "
-            "starts' agreement reported; 'paper' = Sec. 3.4 exactly (box sampling, then steepest "
-            "descent until kappa changes by less than --kappa-tol).",
+            help="How to minimise kappa: 'global' = box sampling, then batched quasi-Newton "
+            "descents on log kappa from --starts starts (the best samples, random ones, the "
+            "variance optimum and the stored origin), each distinct end point polished by "
+            "Nelder-Mead, with the starts' agreement reported; 'paper' = Sec. 3.4 exactly (box "
+            "sampling, then steepest descent until kappa changes by less than --kappa-tol).",
         ),
     ] = "global",
     box_size: Annotated[
@@ -98,7 +105,7 @@ def optimize_origin(
         float,
         typer.Option("--kappa-tol", help="Paper method: stop when kappa changes by less."),
     ] = 10.0,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the origin sampling.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the origin sampling.", min=0)] = 0,
     noise: Annotated[
         float, typer.Option("--noise", help="1-sigma noise of each beam, mm/s, for the sigmas.")
     ] = 1.0,
@@ -155,7 +162,7 @@ def optimize_origin(
     if method not in METHODS:
         raise OptionError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
     size = parse_triple(box_size, "--box-size")
-    centre = parse_triple(box_centre, "--box-centre")
+    centre = parse_triple(box_centre, "--box-centre", "0,0,1500")
     if min(size) <= 0:
         raise OptionError(f"--box-size must be three positive lengths in mm, got {box_size!r}")
     if not (math.isfinite(noise) and noise > 0):
@@ -163,10 +170,19 @@ def optimize_origin(
     if not (math.isfinite(kappa_tol) and kappa_tol > 0):
         raise OptionError(f"--kappa-tol must be positive, got {kappa_tol}")
     box = Box(np.array(centre), np.array(size))
+    # every output is checked before any work, so that nothing is written when one is bad
+    from ldvtool.io.atomic import check_writable
+    from ldvtool.io.calibration import check_calibration_output
+
+    if not dry_run:
+        if out_path is not None:
+            check_calibration_output(out_path, "--out")
+        else:
+            check_writable(calibration)
     if plot is not None:
         from ldvtool.plots.origin import figure_path
 
-        figure_path(plot)  # refuse a bad suffix before any work or any write
+        figure_path(plot)
 
     cal = load_calibration(Path(calibration))
     rig = cal.rig

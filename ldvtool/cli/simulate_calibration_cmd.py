@@ -64,7 +64,7 @@ def calibration(
     noise: Annotated[
         float, typer.Option("--noise", help="Read noise, DN (1 sigma), on 8-bit images.")
     ] = 1.5,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of everything random.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of everything random.", min=0)] = 0,
     workers: Annotated[
         int | None, typer.Option("--workers", help="Processes for rendering.")
     ] = None,
@@ -99,7 +99,8 @@ def calibration(
     if intrinsic_views < 0 or (0 < intrinsic_views < 3):
         raise OptionError(f"--intrinsic-views must be 0 or at least 3, got {intrinsic_views}")
     for name, value in (("--depth", depth), ("--depth-range", depth_range)):
-        if not (math.isfinite(value) and value >= 0) or (name == "--depth" and value <= 0):
+        # a depth range of 0 puts every spot of a beam at one depth: no line can be fitted
+        if not (math.isfinite(value) and value > 0):
             raise OptionError(f"{name} must be a positive number of mm, got {value}")
     if depth_range >= 2 * depth:
         raise OptionError(

@@ -22,6 +22,13 @@ simulate_app = typer.Typer(
 BLOCK_ROWS = 1 << 18
 
 
+#: A simulated motion faster than this is refused as absurd (the simulated numbers would lose
+#: all precision, or overflow): mm/s ...
+MAX_SPEED_MM_S = 1e9
+#: ... and rad/s.
+MAX_RATE_RAD_S = 1e6
+
+
 def _positive(value: float | None, option: str, unit: str, zero_ok: bool = False) -> None:
     from ldvtool.errors import OptionError
 
@@ -29,7 +36,62 @@ def _positive(value: float | None, option: str, unit: str, zero_ok: bool = False
         return
     if not math.isfinite(value) or value < 0 or (value == 0 and not zero_ok):
         kind = "a non-negative" if zero_ok else "a positive"
-        raise OptionError(f"{option} must be {kind} number of {unit}, got {value}")
+        of = f" of {unit}" if unit else ""
+        raise OptionError(f"{option} must be {kind} number{of}, got {value}")
+
+
+def _finite(value: float, option: str, unit: str) -> None:
+    from ldvtool.errors import OptionError
+
+    if not math.isfinite(value):
+        raise OptionError(f"{option} must be a finite number of {unit}, got {value}")
+
+
+def _check_mode_options(
+    mode: str,
+    from_calibration: bool,
+    slot_rate: float | None,
+    sample_rate: float | None,
+    settle: float | None,
+) -> None:
+    """Refuse timing options that do not apply to the acquisition mode (they would be ignored)."""
+    from ldvtool.errors import OptionError
+
+    why = " (the calibration's acquisition.mode)" if from_calibration else ""
+    if mode == "time-division" and sample_rate is not None:
+        raise OptionError(
+            f"--sample-rate applies to --mode simultaneous only; this recording is "
+            f"time-division{why}: give --slot-rate, or --mode simultaneous"
+        )
+    if mode == "simultaneous":
+        for value, name in ((slot_rate, "--slot-rate"), (settle, "--settle")):
+            if value is not None:
+                raise OptionError(
+                    f"{name} applies to --mode time-division only; this recording is "
+                    f"simultaneous{why}: give --sample-rate, or --mode time-division"
+                )
+
+
+def _check_motion(motion: Any, duration: float, options: str) -> None:
+    """Refuse a motion whose twist or pose is not finite, or absurdly fast, over the recording
+    (checked on a fine time grid before anything is written)."""
+    import numpy as np
+
+    from ldvtool.errors import OptionError
+
+    t = np.linspace(0.0, duration, 2001)
+    with np.errstate(all="ignore"):
+        twist = motion.twist(t)
+        pose = motion.pose(t[::100])
+        w = float(np.max(np.linalg.norm(twist[:, :3], axis=1)))
+        v = float(np.max(np.linalg.norm(twist[:, 3:], axis=1)))
+    finite = bool(np.all(np.isfinite(twist)) and np.all(np.isfinite(pose)))
+    if not finite or not (w <= MAX_RATE_RAD_S and v <= MAX_SPEED_MM_S):
+        reach = "overflows" if not finite else f"reaches {w:.3g} rad/s and {v:.3g} mm/s"
+        raise OptionError(
+            f"the motion {reach} with {options}: at most {MAX_RATE_RAD_S:g} rad/s and "
+            f"{MAX_SPEED_MM_S:g} mm/s can be simulated"
+        )
 
 
 @simulate_app.command("recording")
@@ -132,7 +194,9 @@ def recording(
     ] = 1.0,
     rate: Annotated[float, typer.Option("--rate", help="rotate-z: rotation rate, deg/s.")] = 90.0,
     speed: Annotated[float, typer.Option("--speed", help="translate-z: speed, mm/s.")] = 100.0,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the motion and the noise.")] = 0,
+    seed: Annotated[
+        int, typer.Option("--seed", help="Seed of the motion and the noise.", min=0)
+    ] = 0,
     json_out: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:
@@ -147,8 +211,9 @@ def recording(
 
     from ldvtool.core.motion import make_motion
     from ldvtool.core.samples import TwistSeries
-    from ldvtool.core.simulate import AcquisitionConfig, Simulator, perturb_rig
+    from ldvtool.core.simulate import MODES, AcquisitionConfig, Simulator, perturb_rig
     from ldvtool.errors import OptionError
+    from ldvtool.io.atomic import check_writable
     from ldvtool.io.calibration import load_calibration
     from ldvtool.io.examples import example_rig_path
     from ldvtool.io.provenance import provenance_entry
@@ -166,19 +231,31 @@ def recording(
         (dropout_rate, "--dropout-rate", "Hz"),
         (beam_error_deg, "--beam-error-deg", "deg"),
         (beam_error_mm, "--beam-error-mm", "mm"),
-        (scale, "--scale", "(factor)"),
+        (scale, "--scale", ""),
     ):
         _positive(value, name, unit, zero_ok=True)
+    _finite(rate, "--rate", "deg/s")
+    _finite(speed, "--speed", "mm/s")
     if not 0.0 <= dropout_detected <= 1.0:
         raise OptionError(f"--dropout-detected must be within [0, 1], got {dropout_detected}")
+    if mode is not None and mode not in MODES:
+        raise OptionError(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
     file_kind(output)
     if truth is not None:
         file_kind(truth)
         if Path(truth).resolve() == Path(output).resolve():
             raise OptionError("--truth and --output must be different files")
+    check_writable(output, truth)
     cal_path = Path(calibration) if calibration is not None else example_rig_path()
     cal = load_calibration(cal_path)
     rig = cal.rig
+    _check_mode_options(
+        mode or cal.acquisition.get("mode") or "time-division",
+        mode is None and cal.acquisition.get("mode") is not None,
+        slot_rate,
+        sample_rate,
+        settle,
+    )
     try:
         config = AcquisitionConfig.from_acquisition(
             cal.acquisition,
@@ -202,6 +279,15 @@ def recording(
     except ValueError as exc:
         hint = " (give a shorter --settle)" if "settle_s" in str(exc) else ""
         raise OptionError(f"{exc}{hint}") from None
+    key = pattern.strip().lower()
+    given = (
+        f"--rate {rate:g} deg/s"
+        if key == "rotate-z"
+        else f"--speed {speed:g} mm/s"
+        if key == "translate-z"
+        else f"--scale {scale:g}"
+    )
+    _check_motion(motion, duration, f"--pattern {pattern} and {given}")
     true_rig = None
     if beam_error_deg > 0 or beam_error_mm > 0:
         true_rig = perturb_rig(rig, seed, math.radians(beam_error_deg), beam_error_mm)

@@ -34,8 +34,8 @@ import numpy as np
 import yaml
 
 from ldvtool.core.model import Beam, Rig
-from ldvtool.errors import CalibrationError, InputFileError
-from ldvtool.io.atomic import write_text_atomic
+from ldvtool.errors import CalibrationError, InputFileError, OptionError
+from ldvtool.io.atomic import check_writable, write_text_atomic
 from ldvtool.io.files import read_input_bytes
 from ldvtool.io.provenance import provenance_entry
 
@@ -48,6 +48,8 @@ UNIT_TOLERANCE = 1e-3
 HISTORY_LENGTH = 50
 
 ACQUISITION_MODES = ("time-division", "simultaneous")
+#: Names a calibration file may be written under.
+CALIBRATION_SUFFIXES = (".yaml", ".yml")
 
 # Migrations from older versions: MIGRATIONS[v] turns a version-v document into version v + 1.
 # Version 1 is the first published version, so there is nothing to migrate yet.
@@ -311,21 +313,71 @@ def _migrate(doc: dict[str, Any], path: str | os.PathLike[str]) -> dict[str, Any
     return doc
 
 
-def parse_calibration(
-    text: str, path: str | os.PathLike[str] = "<text>", *, min_beams: int = 6
-) -> Calibration:
-    """Parse and validate calibration YAML text; raise :class:`CalibrationError` on any problem."""
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, refusing a mapping that has the same key twice (PyYAML would keep
+    the last one silently)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        seen: dict[Any, Any] = {}
+        for key_node, _value in node.value:
+            key = self.construct_object(key_node, deep=True)  # type: ignore[no-untyped-call]
+            try:
+                first = seen.get(key)
+            except TypeError:  # an unhashable key: PyYAML's own error follows
+                continue
+            if first is not None:
+                raise yaml.constructor.ConstructorError(
+                    None,
+                    None,
+                    f"duplicate key {key!r} (first at line {first.line + 1})",
+                    key_node.start_mark,
+                )
+            seen[key] = key_node.start_mark
+        return super().construct_mapping(node, deep=deep)
+
+
+def load_yaml_text(text: str, path: str | os.PathLike[str]) -> Any:
+    """Parse YAML text safely, refusing duplicate keys at any level.
+
+    Raises
+    ------
+    InputFileError
+        Not valid YAML, or a key given twice: ``line L, column C: not valid YAML: ...``.
+    """
     try:
-        doc = yaml.safe_load(text)
+        return yaml.load(text, Loader=_UniqueKeyLoader)
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "?"
         what = exc.problem or exc.context or "invalid YAML"
+        if what.startswith("duplicate key"):
+            raise InputFileError(path, f"{where}: {what}") from None
         raise InputFileError(path, f"{where}: not valid YAML: {what}") from None
     except yaml.YAMLError as exc:
         raise InputFileError(path, f"not valid YAML: {exc}") from None
     except (ValueError, OverflowError, RecursionError) as exc:  # odd scalars in safe_load
         raise InputFileError(path, f"not valid YAML: {exc}") from None
+
+
+def check_calibration_output(path: str | os.PathLike[str], option: str = "--output") -> Path:
+    """Refuse, before any work, a calibration output that is not named .yaml/.yml
+    (:class:`OptionError` naming ``option``) or cannot be written (its folder is missing, or it
+    is a folder)."""
+    p = Path(path)
+    if p.suffix.lower() not in CALIBRATION_SUFFIXES:
+        raise OptionError(
+            f"{p}: {option} is a calibration file, written as YAML: give it a .yaml or .yml "
+            f"name, got {p.suffix or 'no suffix'!r}"
+        )
+    check_writable(p)
+    return p
+
+
+def parse_calibration(
+    text: str, path: str | os.PathLike[str] = "<text>", *, min_beams: int = 6
+) -> Calibration:
+    """Parse and validate calibration YAML text; raise :class:`CalibrationError` on any problem."""
+    doc = load_yaml_text(text, path)
     if doc is None:
         raise CalibrationError(path, [("", "the file is empty")])
     if not isinstance(doc, dict):

@@ -32,6 +32,9 @@ def plot_calibration_report(run: Any, rig: Any, path: str | Path) -> None:
 
     from ldvtool.core.conditions import analyse_rig
     from ldvtool.errors import InputFileError
+    from ldvtool.plots.origin import figure_path, save_figure
+
+    figure_path(path, "--report")
 
     fig = plt.figure(figsize=(14, 9), constrained_layout=True)
     gs = fig.add_gridspec(2, 2, width_ratios=[1.0, 1.2])
@@ -125,13 +128,4 @@ def plot_calibration_report(run: Any, rig: Any, path: str | Path) -> None:
         f"{sum(bc.fit.n_used for bc in run.beams.values())} spots used, "
         f"{len(run.problems())} images skipped"
     )
-    out = Path(path)
-    from ldvtool.io.atomic import atomic_path
-
-    try:
-        with atomic_path(out) as tmp:
-            fig.savefig(tmp, dpi=110, format=out.suffix.lstrip(".").lower() or "png")
-    except ValueError as exc:
-        raise InputFileError(out, f"cannot write the figure: {exc}") from None
-    finally:
-        plt.close(fig)
+    save_figure(fig, path, dpi=110)

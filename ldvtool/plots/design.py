@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from ldvtool.plots.origin import figure_path
+from ldvtool.plots.origin import figure_path, save_figure
 
 
 def plot_separation(study: Any, path: str | Path, *, paper_point: bool = True) -> Path:
@@ -49,9 +49,7 @@ def plot_separation(study: Any, path: str | Path, *, paper_point: bool = True) -
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
 
 
 def plot_patterns(study: Any, path: str | Path) -> Path:
@@ -90,6 +88,4 @@ def plot_patterns(study: Any, path: str | Path) -> Path:
     )
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)

@@ -8,17 +8,45 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+FIGURE_SUFFIXES = (".png", ".pdf")
 
-def figure_path(path: str | Path) -> Path:
-    """``path`` as a Path if it ends in .png or .pdf, else :class:`~ldvtool.errors.OptionError`."""
+
+def figure_path(path: str | Path, option: str = "--plot") -> Path:
+    """``path`` as a Path if a figure can be written there: it ends in .png or .pdf
+    (:class:`~ldvtool.errors.OptionError` naming ``option`` otherwise) and its folder exists
+    and it is not a folder (:func:`~ldvtool.io.atomic.check_writable`). Commands call it before
+    any work, so that a bad figure path fails at once and nothing else is written."""
+    from ldvtool.io.atomic import check_writable
+
     p = Path(path)
-    if p.suffix.lower() not in (".png", ".pdf"):
+    if p.suffix.lower() not in FIGURE_SUFFIXES:
         from ldvtool.errors import OptionError
 
         raise OptionError(
-            f"{p}: plots are written as .png or .pdf, got {p.suffix or 'no suffix'!r}"
+            f"{p}: {option} figures are written as .png or .pdf, got {p.suffix or 'no suffix'!r}"
         )
+    check_writable(p)
     return p
+
+
+def save_figure(fig: Any, path: str | Path, dpi: int = 120) -> Path:
+    """Write a matplotlib figure atomically (format from the suffix) and close it."""
+    import matplotlib.pyplot as plt
+
+    from ldvtool.errors import InputFileError
+    from ldvtool.io.atomic import atomic_path
+
+    out = Path(path)
+    try:
+        with atomic_path(out) as tmp:
+            fig.savefig(tmp, dpi=dpi, format=out.suffix.lstrip(".").lower() or "png")
+    except (OSError, ValueError) as exc:
+        raise InputFileError(
+            out, f"cannot write the figure: {getattr(exc, 'strerror', None) or exc}"
+        ) from None
+    finally:
+        plt.close(fig)
+    return out
 
 
 def plot_origin_search(
@@ -130,6 +158,4 @@ def plot_origin_search(
     cb.set_label("kappa(A(c)) (mm, rad/s; log scale)")
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
