@@ -302,4 +302,6 @@ def test_refine_refuses_windows_that_do_not_fit_and_worse_lines(tmp_path: Path) 
     res = runner.invoke(app, [*base, "-o", str(tmp_path / "nodir" / "r.yaml")])
     assert res.exit_code == 1 and "folder" in res.stderr and "does not exist" in res.stderr
     assert "Refined beams" not in res.output  # refused before the fit
+    res = runner.invoke(app, [*base, "-o", str(tmp_path / "refined.txt")])
+    assert res.exit_code == 1 and "give it a .yaml or .yml name" in res.stderr
     assert rig.read_bytes() == before

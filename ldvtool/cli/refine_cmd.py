@@ -141,8 +141,11 @@ def refine(
     from ldvtool.core.refine import RefineError, refine_beams, smoothed_beam_values
     from ldvtool.core.samples import TwistSeries
     from ldvtool.errors import InputFileError, OptionError, RigError
-    from ldvtool.io.atomic import check_writable
-    from ldvtool.io.calibration import load_calibration, save_calibration
+    from ldvtool.io.calibration import (
+        check_calibration_output,
+        load_calibration,
+        save_calibration,
+    )
     from ldvtool.io.recording import read_recording
     from ldvtool.io.results import read_twist_table
 
@@ -156,7 +159,7 @@ def refine(
     if polyorder is not None and polyorder < 1:
         raise OptionError(f"--polyorder must be at least 1, got {polyorder}")
     if not dry_run:
-        check_writable(output if output is not None else calibration)
+        check_calibration_output(output if output is not None else calibration)
     cal = load_calibration(calibration)
     rig = cal.rig
     samples, meta = read_recording(recording, known_ids=rig.ids)

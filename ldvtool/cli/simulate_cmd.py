@@ -14,7 +14,8 @@ simulate_app = typer.Typer(
     no_args_is_help=True,
     help=(
         "Synthetic data with ground truth, from the same physics as the solver: recordings "
-        "(time-division or simultaneous) and calibration image sets."
+        "(time-division or simultaneous), calibration image sets, and chessboard frames for "
+        "ldvtool track."
     ),
 )
 

@@ -263,7 +263,7 @@ def frames(
         typer.Option("--truth", help="Also write the true twist at every frame.", dir_okay=False),
     ] = None,
     scale: Annotated[float, typer.Option("--scale", help="Motion amplitude factor.")] = 1.0,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of motion and image noise.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of motion and image noise.", min=0)] = 0,
     quiet: QuietOption = False,
 ) -> None:
     """Render the calibration camera's view of a chessboard moving with a simulated motion.
