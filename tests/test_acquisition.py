@@ -172,3 +172,71 @@ def test_source_beams_must_match_the_calibration():
     check_source_matches_rig([2, 1], [1, 2])
     with pytest.raises(SourceError, match=r"beams \[9\] are not in the calibration.*\[2\] are not"):
         check_source_matches_rig([1, 9], [1, 2])
+
+
+def _ends_after_stop(src, stop_after_s: float = 0.2):
+    """Iterate ``src`` in a thread, set its stop event after ``stop_after_s``; return the
+    blocks and the exception (None when the iteration just ended)."""
+    got: list[BeamSamples] = []
+    failure: list[BaseException] = []
+
+    def consume() -> None:
+        try:
+            for block in src.blocks():
+                got.append(block)
+        except BaseException as exc:  # reported to the test
+            failure.append(exc)
+
+    worker = threading.Thread(target=consume, daemon=True)
+    worker.start()
+    threading.Timer(stop_after_s, src.stop_event.set).start()
+    worker.join(timeout=60.0)  # far below the sources' 600 s timeout
+    assert not worker.is_alive(), "the source did not end after its stop event was set"
+    return got, (failure[0] if failure else None)
+
+
+def test_stream_source_stops_while_the_sender_is_silent():
+    r, w = os.pipe()
+    try:
+        os.write(w, b"0.0,1,1.0\n0.001,2,2.0\n")  # data, then silence (the pipe stays open)
+        with os.fdopen(r, "rb", buffering=0) as stream:
+            src = StreamSource(stream, timeout_s=600.0, block_s=0.01)
+            with src:
+                got, failure = _ends_after_stop(src)
+    finally:
+        os.close(w)
+    assert failure is None
+    assert BeamSamples.concatenate(got).beam.tolist() == [1, 2]
+
+
+def test_udp_source_stops_while_no_datagram_arrives():
+    src = UdpSource("127.0.0.1", 0, timeout_s=600.0, block_s=0.01)
+    with src:
+        got, failure = _ends_after_stop(src)
+    assert failure is None and got == []
+
+
+def test_sim_source_paced_stops_while_waiting_for_the_wall_clock(rig):
+    from ldvtool.acquisition.base import STOP_POLL_S
+
+    now = [0.0]
+    sleeps: list[float] = []
+    stop = threading.Event()
+
+    def sleep(s: float) -> None:
+        sleeps.append(s)
+        now[0] += s
+        if len(sleeps) == 3:
+            stop.set()  # Ctrl-C while the first 10 s block is being waited for
+
+    src = SimSource(
+        rig,
+        make_motion("static"),
+        AcquisitionConfig(),
+        block_s=10.0,
+        clock=lambda: now[0],
+        sleep=sleep,
+    )
+    src.stop_event = stop
+    assert list(src.blocks()) == []
+    assert sleeps == [STOP_POLL_S] * 3

@@ -315,6 +315,22 @@ def test_errors_mid_run_are_source_errors_and_close_the_tasks(cal, code, message
         task.close.assert_called_once_with()
 
 
+def test_stop_event_ends_the_acquisition_after_the_current_read(cal):
+    cfg = DaqConfig.from_calibration(cal.acquisition, cal.rig)
+    drv = FakeDriver(_ldv_signal(cfg, np.ones(6)))
+    src = DaqSource(cfg, driver=drv)  # no duration: runs until stopped
+    got = []
+    with src:
+        for block in src.blocks():
+            got.append(block)
+            if len(got) == 2:
+                src.stop_event.set()  # Ctrl-C / SIGTERM
+    assert len(got) == 2 and not src.ended_by_duration
+    assert drv.reader_mock.read_many_sample.call_count == 2
+    for task in drv.tasks:
+        task.close.assert_called_once_with()
+
+
 def test_configuration_error_closes_what_was_opened(cal):
     cfg = DaqConfig.from_calibration(cal.acquisition, cal.rig)
     drv = FakeDriver(_ldv_signal(cfg, np.ones(6)))

@@ -10,6 +10,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import pytest
@@ -88,7 +89,7 @@ def test_plain_status_lines_when_not_a_terminal():
     res = _run("--duration", "1.1", "--block-ms", "50")
     assert res.exit_code == 0, res.output
     assert "in " in res.stderr and "deg/s" in res.stderr and "latency 3.33 ms" in res.stderr
-    assert "duration: 1650 samples -> 1650 twists" in res.output
+    assert "stopped (duration reached): 1650 samples -> 1650 twists" in res.output
 
 
 def _lines(rows) -> str:
@@ -104,6 +105,9 @@ def test_stdin_source_counts_malformed_lines(tmp_path):
     out = json.loads(res.stdout)
     assert out["stop_reason"] == "end of input"
     assert out["samples"] == 60 and out["malformed_lines"] == 2
+    res = _run("--source", "stdin", input=text)
+    assert res.exit_code == 0, res.output
+    assert "stopped (end of input): 60 samples -> 60 twists" in res.stdout
 
 
 @pytest.mark.parametrize(
@@ -156,9 +160,13 @@ def test_nidaqmx_without_a_daq_section_or_driver(tmp_path):
     doc["acquisition"]["daq"] = {"device": "Dev1", "clock_rate_hz": 30000.0}
     cal = tmp_path / "rig.yaml"
     cal.write_text(yaml.safe_dump(doc))
-    res = _run("-c", str(cal), "--source", "nidaqmx", "--duration", "0.1", "-q")
+    rec, tw = tmp_path / "nrec.h5", tmp_path / "ntw.csv"
+    args = ["--source", "nidaqmx", "--duration", "0.1", "-q", "--record", str(rec), "-o", str(tw)]
+    res = _run("-c", str(cal), *args)
     assert res.exit_code == 1
     assert "needs NI's Python package and driver" in _error_line(res)
+    # the source could not be opened: no (header-only) files are left behind
+    assert not rec.exists() and not tw.exists()
 
 
 @pytest.mark.parametrize(
@@ -270,7 +278,7 @@ def test_sigterm_flushes_and_closes_cleanly(tmp_path):
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, err
-    assert "stopped:" in out
+    assert out.startswith("stopped (Ctrl-C or SIGTERM): ")
     samples, _ = read_recording(rec, IDS)
     live, _ = read_twist_table(tw)
     assert len(live) == len(samples)  # the pending estimates were written too
@@ -411,3 +419,248 @@ def test_rig_that_cannot_sense_6_dof_is_refused(tmp_path):
     res = _run("-c", str(cal), "--fast", "--duration", "0.1", "-q")
     assert res.exit_code == 1
     assert "cannot sense 6 DOF" in _error_line(res)
+
+
+# -- stopping while the source is silent ------------------------------------------------------
+def _free_udp_port() -> int:
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = int(probe.getsockname()[1])
+    probe.close()
+    return port
+
+
+def _poll(condition, proc: subprocess.Popen, what: str, timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        if condition():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"{what} did not happen within {timeout_s} s")
+
+
+def _recorded_rows(path: Path) -> int:
+    try:
+        return len(read_recording(path, IDS)[0])
+    except Exception:
+        return -1
+
+
+def _twist_rows(path: Path) -> int:
+    try:
+        return len(read_twist_table(path)[0])
+    except Exception:
+        return -1
+
+
+@pytest.mark.parametrize(
+    ("kind", "sig", "with_data"),
+    [
+        ("stdin", signal.SIGINT, True),
+        ("stdin", signal.SIGTERM, False),
+        ("udp", signal.SIGINT, False),
+        ("udp", signal.SIGTERM, True),
+    ],
+)
+def test_signals_stop_a_silent_source_at_once(tmp_path, kind, sig, with_data):
+    """Ctrl-C / SIGTERM end the run cleanly while the source is silent (before the first
+    sample, or after data flowed and stopped), long before its --timeout."""
+    rec, tw = tmp_path / "rec.csv", tmp_path / "tw.csv"
+    port = _free_udp_port()
+    spec = "stdin" if kind == "stdin" else f"udp:127.0.0.1:{port}"
+    args = ["--source", spec, "--timeout", "600", "--record", str(rec), "-o", str(tw)]
+    proc = subprocess.Popen(
+        [*_ldvtool(), "measure", *args],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdin is not None
+    text = "".join(f"{k / 1500.0!r},{k % 6 + 1},{k % 7 - 3.0!r}\n" for k in range(60))
+    try:
+        # the files are created once the signal handlers are in place and the source is open
+        _poll(tw.exists, proc, "creating the twist file")
+        if with_data:
+            if kind == "stdin":
+                proc.stdin.write(text)
+                proc.stdin.flush()
+            else:
+                with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as out:
+                    out.sendto(text.encode(), ("127.0.0.1", port))
+            # the samples are recorded and processed (the twists they allow are written): the
+            # source is now silent, waiting for more
+            _poll(lambda: _recorded_rows(rec) == 60, proc, "recording the samples")
+            _poll(lambda: _twist_rows(tw) == 55, proc, "writing the twists")
+        proc.send_signal(sig)
+        # stdin stays open (communicate would close it: an end of input); far less than
+        # --timeout: before the fix this waited for the 600 s timeout
+        proc.wait(timeout=60)
+        out, err = proc.communicate()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err
+    n = 60 if with_data else 0
+    assert out.startswith(f"stopped (Ctrl-C or SIGTERM): {n} samples -> {n} twists"), out
+    assert "error" not in err
+    if n:
+        samples, _ = read_recording(rec, IDS)
+        live, _ = read_twist_table(tw)
+        assert len(samples) == n and len(live) == n  # flushed, pending estimates written
+    else:  # closed with their header, no rows
+        assert rec.read_text().endswith("\nt_s,beam,velocity_mm_s,valid\n")
+        assert tw.read_text().endswith(",ok,beams_used\n")
+
+
+def test_run_measurement_stop_reaches_a_silent_source(rig):
+    import threading
+
+    from ldvtool.acquisition.run import Outputs, run_measurement
+    from ldvtool.acquisition.stdin import StreamSource
+    from ldvtool.core.streaming import make_estimator
+
+    r, w = os.pipe()
+    stop = threading.Event()
+    try:
+        os.write(w, _lines([(k / 1500.0, k % 6 + 1, 10.0) for k in range(30)]).encode())
+        with os.fdopen(r, "rb", buffering=0) as stream:
+            src = StreamSource(stream, timeout_s=600.0, block_s=0.01)
+            est = make_estimator("interp", rig, slot_rate_hz=1500.0)
+            threading.Timer(0.3, stop.set).start()
+            with src:
+                summary = run_measurement(src, est, Outputs(), rig_ids=IDS, kappa=1.0, stop=stop)
+    finally:
+        os.close(w)
+    assert summary.stop_reason == "stopped"
+    assert summary.state.samples == 30 and summary.state.estimates == 30
+
+
+# -- warm-up -----------------------------------------------------------------------------------
+def _estimator(rig, name: str, gate: float | None = None, mode: str = "time-division"):
+    from ldvtool.cli.estimator_options import build_estimator, check_estimator_options
+
+    choice = check_estimator_options(name, None, 0.5, "ca", gate, False, live=True)
+    rate = 1500.0 if mode == "time-division" else 250.0
+    return build_estimator(choice, rig, mode, rate, 1.0, None)
+
+
+def _sim_blocks(rig, mode: str = "time-division"):
+    from ldvtool.acquisition.sim import SimSource
+    from ldvtool.core.motion import make_motion
+    from ldvtool.core.simulate import AcquisitionConfig
+
+    acq = {"mode": mode, "slot_rate_hz": 1500.0, "sample_rate_hz": 250.0}
+    config = AcquisitionConfig.from_acquisition(acq, noise_mm_s=1.0, dropout_rate_hz=3.0)
+    src = SimSource(rig, make_motion("random", seed=7), config, seed=7, fast=True, duration_s=0.3)
+    return list(src.blocks())
+
+
+@pytest.mark.parametrize(
+    ("name", "gate", "mode"),
+    [
+        ("interp", None, "time-division"),
+        ("interp", 6.0, "time-division"),
+        ("interp", None, "simultaneous"),
+        ("kalman", None, "time-division"),
+    ],
+)
+def test_warm_up_leaves_the_estimator_untouched(rig, name, gate, mode):
+    from ldvtool.acquisition.run import warm_up
+
+    blocks = _sim_blocks(rig, mode)
+    warmed = _estimator(rig, name, gate, mode)
+    assert warm_up(warmed)
+    got = [warmed.update(b) for b in blocks] + [warmed.finish()]
+    ref_est = _estimator(rig, name, gate, mode)
+    ref = [ref_est.update(b) for b in blocks] + [ref_est.finish()]
+    assert sum(len(s) for s in got) > 0
+    for a, b in zip(got, ref, strict=True):  # the same twists, bit for bit
+        np.testing.assert_array_equal(a.t_s, b.t_s)
+        np.testing.assert_array_equal(a.ok, b.ok)
+        np.testing.assert_array_equal(a.twist, b.twist)
+    assert warmed.stats.estimates == ref_est.stats.estimates
+
+
+class _FirstUseCost:
+    """Stands for compilation on first use: the first ``update`` in the process (of any copy)
+    advances the fake clock by 2 s; later calls take no time."""
+
+    now: ClassVar[list[float]] = [0.0]
+    compiled = False
+
+    @classmethod
+    def hit(cls) -> None:
+        if not cls.compiled:
+            cls.compiled = True
+            cls.now[0] += 2.0
+
+
+def _slow_first_use_estimator(rig):
+    from ldvtool.core.streaming import InterpolationEstimator
+
+    class Est(InterpolationEstimator):
+        def update(self, block):
+            _FirstUseCost.hit()
+            return super().update(block)
+
+    return Est(rig, slot_rate_hz=1500.0)
+
+
+def test_warm_up_keeps_first_use_cost_out_of_the_processing_delay(rig):
+    from ldvtool.acquisition.run import Outputs, run_measurement, warm_up
+
+    def run(est):
+        from ldvtool.acquisition.sim import SimSource
+        from ldvtool.core.motion import make_motion
+        from ldvtool.core.simulate import AcquisitionConfig
+
+        src = SimSource(rig, make_motion("static"), AcquisitionConfig(), fast=True, duration_s=0.1)
+        with src:
+            return run_measurement(
+                src, est, Outputs(), rig_ids=IDS, kappa=1.0, clock=lambda: _FirstUseCost.now[0]
+            )
+
+    _FirstUseCost.compiled = False
+    cold = run(_slow_first_use_estimator(rig))
+    assert cold.delays_ms[0] == pytest.approx(2000.0)  # what the first block used to show
+    _FirstUseCost.compiled = False
+    est = _slow_first_use_estimator(rig)
+    assert warm_up(est)
+    warm = run(est)
+    assert len(warm.delays_ms) == len(cold.delays_ms)
+    assert warm.delays_ms.max() == 0.0 and warm.state.wall_s == 0.0
+    assert warm.state.estimates == cold.state.estimates == 150
+
+
+def test_measure_warms_the_estimator_before_opening_the_source(monkeypatch):
+    import ldvtool.acquisition.run as run_mod
+    from ldvtool.acquisition.sim import SimSource
+
+    calls: list[str] = []
+    real_warm_up, real_open = run_mod.warm_up, SimSource.open
+
+    def warm_up(est):
+        calls.append("warm up")
+        return real_warm_up(est)
+
+    def open_(self):
+        calls.append("open source")
+        real_open(self)
+
+    monkeypatch.setattr(run_mod, "warm_up", warm_up)
+    monkeypatch.setattr(SimSource, "open", open_)
+    res = _run("--fast", "--duration", "0.1", "-q")
+    assert res.exit_code == 0, res.output
+    assert calls == ["warm up", "open source"]
+
+
+def test_input_rate_of_a_steady_stream_is_exact():
+    from ldvtool.acquisition.run import _Rate
+
+    rate = _Rate()
+    for k in range(1, 301):  # 15 samples every 10 ms: 1500 samples/s
+        rate.add(k * 0.01, 15)
+    assert rate.rate(3.0) == pytest.approx(1500.0)

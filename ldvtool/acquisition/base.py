@@ -10,13 +10,16 @@ seconds from the start of acquisition. It is a context manager (the device is op
 
 A source that stops delivering raises :class:`~ldvtool.errors.SourceError` after its timeout;
 a device error does the same. A source that ends by itself (end of input on stdin, the end of
-a finite simulation) simply stops iterating.
+a finite simulation) simply stops iterating. So does a source whose :attr:`Source.stop_event`
+is set (Ctrl-C, SIGTERM): sources never wait for data longer than :data:`STOP_POLL_S` without
+looking at it, so a silent source stops at once instead of waiting for its timeout.
 """
 
 from __future__ import annotations
 
 import abc
 import math
+import threading
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from types import TracebackType
@@ -25,6 +28,9 @@ import numpy as np
 
 from ldvtool.core.samples import BeamSamples
 from ldvtool.errors import SourceError
+
+#: A source waiting for data looks at its stop event at least this often, s.
+STOP_POLL_S = 0.05
 
 
 @dataclass
@@ -64,6 +70,10 @@ class Source(abc.ABC):
     slot_rate_hz:
         Time-division: slots (beam samples) per second; simultaneous: sample instants per
         second; ``None`` when unknown. Used to state the estimator's latency.
+    stop_event:
+        When set (by a signal handler, via
+        :func:`~ldvtool.acquisition.run.run_measurement`'s ``stop``), :meth:`blocks` delivers
+        what it has and ends within :data:`STOP_POLL_S`, even while no data arrives.
     """
 
     name: str = "source"
@@ -75,11 +85,17 @@ class Source(abc.ABC):
         self.stats = SourceStats()
         #: Set when the source stopped because it reached its own ``duration_s``.
         self.ended_by_duration = False
+        self.stop_event = threading.Event()
 
     @property
     def beam_ids(self) -> list[int] | None:
         """The beam ids this source delivers, or ``None`` if only the data will tell."""
         return None
+
+    @property
+    def stop_requested(self) -> bool:
+        """Whether :attr:`stop_event` is set: :meth:`blocks` should end now."""
+        return self.stop_event.is_set()
 
     def open(self) -> None:  # noqa: B027 - optional hook
         """Acquire the device or socket (called by ``__enter__``)."""
@@ -89,7 +105,8 @@ class Source(abc.ABC):
 
     @abc.abstractmethod
     def blocks(self) -> Iterator[BeamSamples]:
-        """Yield non-empty blocks of samples in time order until the source ends.
+        """Yield non-empty blocks of samples in time order until the source ends or
+        :attr:`stop_event` is set.
 
         Raises :class:`~ldvtool.errors.SourceError` on a timeout or a device error.
         """

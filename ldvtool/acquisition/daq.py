@@ -583,7 +583,7 @@ class DaqSource(Source):
         cfg = self.config
         per_read = cfg.samples_per_read
         slot = 0
-        while True:
+        while not self.stop_requested:
             if self.duration_s is not None and slot / cfg.rate_hz >= self.duration_s:
                 self.ended_by_duration = True
                 return

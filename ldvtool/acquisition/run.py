@@ -2,10 +2,14 @@
 
 :func:`run_measurement` is what ``ldvtool measure`` does once the pieces are built; it returns a
 :class:`MeasureSummary`. Library code: it never prints; the display is a callback.
+:func:`warm_up` runs a copy of the estimator on synthetic samples first, so that compiling and
+importing on first use is not counted as the processing delay of the first blocks (and does
+not stall the source).
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import threading
 import time
@@ -48,10 +52,17 @@ class _Rate:
             self._total -= self._events.popleft()[1]
 
     def rate(self, now: float) -> float:
+        """Events per second between the oldest event in the window and ``now``.
+
+        The oldest event's own count arrived at (before) the start of that span, so it is left
+        out: counting it would overstate a steady rate by one block per window.
+        """
         if not self._events:
             return 0.0
-        span = max(now - self._events[0][0], 1e-3)
-        return self._total / span if span >= 0.2 else math.nan
+        span = now - self._events[0][0]
+        if span < 0.2:
+            return math.nan
+        return (self._total - self._events[0][1]) / span
 
 
 @dataclass
@@ -206,6 +217,59 @@ class _PoseIntegrator:
         self._t_last, self._X_last = float(t[-1]), X[-1].copy()
 
 
+#: Scan cycles of synthetic samples :func:`warm_up` feeds the estimator's copy.
+WARM_UP_CYCLES = 12
+
+
+def warm_up(estimator: StreamingEstimator) -> bool:
+    """Run a copy of ``estimator`` on synthetic samples, leaving ``estimator`` untouched.
+
+    The first call of an estimator compiles its numba kernels (or loads them from numba's disk
+    cache) and imports what it needs, which takes 0.5-3 s; the second and later calls take well
+    under a millisecond. Doing that once on a deep copy before the source starts means the
+    measured processing delay and the input rate describe the steady state, and a hardware
+    source is not left waiting while the first block is processed. The synthetic stream has
+    the estimator's mode and rate, the rig's beam ids, one invalid sample, and is fed in two
+    blocks plus :meth:`~StreamingEstimator.finish`; the pose integrator of the live view is
+    exercised on the result too.
+
+    Returns
+    -------
+    bool
+        True if the copy ran. An estimator that cannot be copied, or that fails on the
+        synthetic samples, is not warmed up (False); the real run reports any error it gives
+        on the real data.
+    """
+    try:
+        est = copy.deepcopy(estimator)
+        rig = est.rig
+        ids = np.asarray(rig.ids, dtype=np.int64)
+        n = len(ids)
+        rate = est.slot_rate_hz if est.slot_rate_hz and math.isfinite(est.slot_rate_hz) else 1e3
+        twist = np.array([0.01, -0.02, 0.03, 1.0, -2.0, 3.0])
+        v_beam = np.asarray(rig.matrix(), dtype=np.float64) @ twist
+        if est.mode == "time-division":
+            k = np.arange(WARM_UP_CYCLES * n)
+            t, beam, vel = k / rate, ids[k % n], v_beam[k % n]
+        else:
+            t = np.repeat(np.arange(WARM_UP_CYCLES), n) / rate
+            beam, vel = np.tile(ids, WARM_UP_CYCLES), np.tile(v_beam, WARM_UP_CYCLES)
+        valid = np.ones(len(t), dtype=bool)
+        valid[len(t) // 2] = False
+        block = BeamSamples(t.astype(np.float64), beam, vel, valid)
+        half = (len(block) // 2 // n) * n + 1
+        pose = _PoseIntegrator()
+        for series in (
+            est.update(block.slice(0, half)),
+            est.update(block.slice(half, len(block))),
+            est.finish(),
+        ):
+            pose.add(series)
+    except Exception:  # best effort: the real run reports the errors of real data
+        return False
+    return True
+
+
 class Outputs:
     """Where estimates and samples go (all optional): recorders and the UDP publisher."""
 
@@ -256,13 +320,17 @@ def run_measurement(
     duration_s:
         Wall-clock limit, s (sources with a data-time limit stop by themselves).
     stop:
-        Set by a signal handler (Ctrl-C, SIGTERM) to end the run cleanly.
+        Set by a signal handler (Ctrl-C, SIGTERM) to end the run cleanly; it becomes the
+        source's :attr:`~ldvtool.acquisition.base.Source.stop_event`, so the run ends at once
+        even while the source is silent.
     on_update:
         Called with the :class:`LiveState` after every block (the display).
     integrate_pose:
         Integrate the twists into a pose (shown live and in the summary).
     """
     check_source_matches_rig(source.beam_ids, rig_ids)
+    if stop is not None:
+        source.stop_event = stop
     checker = BlockChecker(rig_ids)
     state = LiveState(
         kappa=kappa, latency_s=estimator.latency_s, source=source.name, estimator=estimator.name

@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterator
 
-from ldvtool.acquisition.base import Source
+from ldvtool.acquisition.base import STOP_POLL_S, Source
 from ldvtool.core.model import Rig
 from ldvtool.core.motion import Motion
 from ldvtool.core.samples import BeamSamples
@@ -94,9 +94,13 @@ class SimSource(Source):
                     return
                 t_b = min(t_b, self.duration_s)
             if not self.fast:
+                # wait for the wall clock in steps, to notice a stop request while waiting
                 wait = start + t_b - self._clock()
-                if wait > 0:
-                    self._sleep(wait)
+                while wait > 0 and not self.stop_requested:
+                    self._sleep(min(wait, STOP_POLL_S))
+                    wait = start + t_b - self._clock()
+            if self.stop_requested:
+                return
             block = self.simulator.generate(t_a, t_b)
             k += 1
             if len(block):

@@ -10,7 +10,7 @@ import time
 from collections.abc import Iterator
 from typing import BinaryIO
 
-from ldvtool.acquisition.base import Source
+from ldvtool.acquisition.base import STOP_POLL_S, Source
 from ldvtool.acquisition.lines import LineParser
 from ldvtool.core.samples import BeamSamples
 from ldvtool.errors import SourceError
@@ -25,7 +25,8 @@ class StreamSource(Source):
         A binary stream with a file descriptor (default: ``sys.stdin.buffer``).
     timeout_s:
         Raise :class:`SourceError` when no byte arrives for this long; the end of the input
-        ends the source normally.
+        ends the source normally, and so does :attr:`stop_event` (at once, even while the
+        input is silent).
     block_s:
         Deliver what has arrived at least this often (s).
     mode:
@@ -89,9 +90,9 @@ class StreamSource(Source):
             deadline = time.monotonic() + self.block_s
             chunks: list[bytes] = []
             eof = False
-            while True:
+            while not self.stop_requested:
                 remaining = deadline - time.monotonic()
-                if not self._wait_readable(remaining if chunks else min(remaining, 0.05)):
+                if not self._wait_readable(min(remaining, STOP_POLL_S)):
                     if chunks or time.monotonic() >= deadline:
                         break
                     continue
@@ -107,7 +108,7 @@ class StreamSource(Source):
             self.stats.malformed = self.parser.malformed
             if len(block):
                 yield self._count(block)
-            if eof:
+            if eof or self.stop_requested:
                 return
             if time.monotonic() - last_data > self.timeout_s:
                 raise SourceError(f"{self.name}: no data for {self.timeout_s:g} s (timeout)")

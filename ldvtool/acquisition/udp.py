@@ -6,7 +6,7 @@ import socket
 import time
 from collections.abc import Iterator
 
-from ldvtool.acquisition.base import Source
+from ldvtool.acquisition.base import STOP_POLL_S, Source
 from ldvtool.acquisition.lines import LineParser
 from ldvtool.core.samples import BeamSamples
 from ldvtool.errors import SourceError
@@ -34,7 +34,8 @@ class UdpSource(Source):
     host, port:
         Where to listen (port 0 picks a free port; see :attr:`address` after ``open``).
     timeout_s:
-        Raise :class:`SourceError` when no datagram arrives for this long.
+        Raise :class:`SourceError` when no datagram arrives for this long (unless
+        :attr:`stop_event` is set first: then the source ends at once).
     block_s:
         Deliver what has arrived at least this often (s).
     """
@@ -87,15 +88,15 @@ class UdpSource(Source):
         while True:
             deadline = time.monotonic() + self.block_s
             datagrams: list[bytes] = []
-            while True:
+            while not self.stop_requested:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     break
-                sock.settimeout(remaining)
+                sock.settimeout(min(remaining, STOP_POLL_S))
                 try:
                     data = sock.recv(65536)
                 except TimeoutError:
-                    break
+                    continue
                 datagrams.append(data if data.endswith(b"\n") else data + b"\n")
                 last_data = time.monotonic()
             if datagrams:
@@ -103,5 +104,7 @@ class UdpSource(Source):
                 self.stats.malformed = self.parser.malformed
                 if len(block):
                     yield self._count(block)
+            if self.stop_requested:
+                return
             if time.monotonic() - last_data > self.timeout_s:
                 raise SourceError(f"{self.name}: no data for {self.timeout_s:g} s (timeout)")

@@ -22,6 +22,13 @@ from ldvtool.cli.estimator_options import (
     ModelOption,
 )
 
+#: The summary line's words for each ``stop_reason`` of the ``--json`` summary.
+STOP_REASONS = {
+    "duration": "duration reached",
+    "end of input": "end of input",
+    "stopped": "Ctrl-C or SIGTERM",
+}
+
 
 def _check_positive(name: str, value: float | None, allow_none: bool = True) -> None:
     from ldvtool.errors import OptionError
@@ -199,7 +206,7 @@ def measure(
     100 ms are missing.
     """
     from ldvtool.acquisition.factory import SimOptions, open_source
-    from ldvtool.acquisition.run import Outputs, run_measurement
+    from ldvtool.acquisition.run import Outputs, run_measurement, warm_up
     from ldvtool.cli.estimator_options import build_estimator, check_estimator_options
     from ldvtool.cli.live_view import LiveView
     from ldvtool.core.solver import condition_number
@@ -261,12 +268,20 @@ def measure(
     except (ValueError, TypeError) as exc:
         raise OptionError(f"--estimator: {exc}") from None
     out = Output(json_mode=json_out, quiet=quiet)
+    # compile and warm the estimator before the source starts (see run.warm_up)
+    warm_up(estimator)
     stop = threading.Event()
     summary = None
+    samples_rec = twist_rec = publisher = None
     with contextlib.ExitStack() as stack:
+        from ldvtool.acquisition.base import check_source_matches_rig
         from ldvtool.io.recorder import open_sample_recorder, open_twist_recorder
 
-        samples_rec = twist_rec = publisher = None
+        stack.enter_context(_stop_on_signals(stop))
+        # the source is opened (and its beams checked) before any file is created, so a source
+        # that cannot even start leaves no empty files behind
+        stack.enter_context(source)
+        check_source_matches_rig(source.beam_ids, list(cal.rig.ids))
         if record is not None:
             samples_rec = stack.enter_context(
                 open_sample_recorder(
@@ -286,8 +301,6 @@ def measure(
             from ldvtool.io.udp_out import TwistPublisher, parse_address
 
             publisher = stack.enter_context(TwistPublisher(*parse_address(udp_out)))
-        stack.enter_context(_stop_on_signals(stop))
-        stack.enter_context(source)
         view = stack.enter_context(LiveView(enabled=not quiet))
         outputs = Outputs(samples_rec, twist_rec, publisher)
         summary = run_measurement(
@@ -318,7 +331,8 @@ def measure(
     st = summary.state
     if not json_out:
         out.print(
-            f"{summary.stop_reason}: {st.samples} samples -> {st.estimates} twists "
+            f"stopped ({STOP_REASONS.get(summary.stop_reason, summary.stop_reason)}): "
+            f"{st.samples} samples -> {st.estimates} twists "
             f"({st.not_estimated} not estimated, {st.invalid} invalid samples, "
             f"{st.malformed} malformed lines) in {st.wall_s:.1f} s; latency "
             f"{st.latency_s * 1e3:.2f} ms + {result['latency']['processing_p50_ms'] or 0:.2f} ms"

@@ -81,15 +81,16 @@ class Column:
     fmt: str
 
 
-# 17 significant digits (``%r``: the shortest text that reads back to the same float), as
-# the batch writers of ``ldvtool.io.recording`` and ``ldvtool.io.results`` write them
+# ``%r``: the shortest text that reads back to the same float (at most 17 significant
+# digits). The batch writers of ``ldvtool.io.recording`` and ``ldvtool.io.results`` write
+# ``%.17g`` instead; both read back exactly, and the readers take either.
 RECORDING_LAYOUT: tuple[Column, ...] = (
     Column("t_s", "f8", "%r"),
     Column("beam", "i8", "%d"),
     Column("velocity_mm_s", "f8", "%r"),
     Column("valid", "u1", "%d"),
 )
-#: The twist table with its ``ok`` and ``beams_used`` columns, as ``replay`` writes it.
+#: The twist table with its ``ok`` and ``beams_used`` columns: the columns ``replay`` writes.
 TWIST_LAYOUT: tuple[Column, ...] = (
     Column("t_s", "f8", "%r"),
     *(Column(name, "f8", "%r") for name in DOF_COLUMNS),
