@@ -171,6 +171,7 @@ def calibrate(
         Path,
         typer.Argument(
             help="Dataset folder: beam_ID/ image folders, and camera.yaml or intrinsics/.",
+            metavar="DATASET",
             show_default=False,
         ),
     ],

@@ -53,6 +53,7 @@ def replay(
         Path,
         typer.Argument(
             help="Recording to solve (.csv or .h5), as written by simulate/measure.",
+            metavar="RECORDING",
             show_default=False,
             dir_okay=False,
         ),

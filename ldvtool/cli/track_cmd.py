@@ -29,6 +29,7 @@ def track(
         Path,
         typer.Argument(
             help="A video file or a folder of numbered images from the calibration camera.",
+            metavar="FRAMES",
             show_default=False,
         ),
     ],
