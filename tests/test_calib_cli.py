@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 
 from ldvtool.calibration.geometry import angle_between_deg
 from ldvtool.cli.main import app
+from ldvtool.errors import InputFileError
 from ldvtool.io.calibration import load_calibration
 
 runner = CliRunner()
@@ -299,9 +300,45 @@ def test_simulate_refuses_to_overwrite(dataset: Path) -> None:
     assert r.exit_code == 1 and "not empty" in _errors(r)[0]
 
 
+def test_wrong_board_stops_the_work_after_a_few_images(small: Path, tmp_path: Path) -> None:
+    out = tmp_path / "rig.yaml"
+    r = _run("calibrate", small, "--board", "8x5", "--square", "30", "-o", out)
+    assert r.exit_code == 1
+    (err,) = _errors(r)
+    assert err == (
+        f"error: {small}: the 8x5 board was not found in any of the first 8 images looked at "
+        "(beam_1, beam_2); 8 of them show a 9x6 board; stopped there: check --board (it counts "
+        "inner corners)"
+    )
+    assert not out.exists()
+
+
+def test_board_misses_wait_for_two_folders_and_end_at_a_found_board() -> None:
+    from ldvtool.calibration.board import parse_board
+    from ldvtool.calibration.dataset import BoardMisses, ImageResult
+
+    board = parse_board("8x5", 30.0)
+    miss = "chessboard with 8x5 inner corners not found"
+    watch = BoardMisses(Path("ds"), board, min_folders=2, after=3)
+    for k in range(5):  # one folder only: a badly lit beam, not yet a wrong board
+        watch(ImageResult(f"ds/beam_1/img_{k}.png", problem=miss))
+    watch(ImageResult("ds/beam_2/img_0.png", problem="cannot read the image"))  # neutral
+    with pytest.raises(InputFileError, match=r"first 6 images looked at \(beam_1, beam_2\)"):
+        watch(ImageResult("ds/beam_2/img_1.png", problem=miss))
+    watch = BoardMisses(Path("ds"), board, after=2)
+    watch(ImageResult("ds/beam_1/a.png", problem=miss))
+    watch(ImageResult("ds/beam_1/b.png", corners_px=np.zeros((40, 2))))  # found: the watch ends
+    for k in range(5):
+        watch(ImageResult(f"ds/beam_2/{k}.png", problem=miss))
+
+
 def test_wrong_board_is_one_short_line_and_a_table_of_every_image(
-    small: Path, tmp_path: Path
+    small: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    """With fewer images than the early stop needs, every image is looked at and listed."""
+    from ldvtool.calibration import dataset as dataset_module
+
+    monkeypatch.setattr(dataset_module, "GIVE_UP_AFTER", 100)
     out = tmp_path / "rig.yaml"
     r = _run("calibrate", small, "--board", "8x5", "--square", "30", "-o", out, "--workers", "1")
     assert r.exit_code == 1

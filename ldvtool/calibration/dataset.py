@@ -241,9 +241,13 @@ def _found_size(g8: NDArray[np.uint8], board: Board) -> tuple[int, int] | None:
     return other
 
 
+def _not_found_text(board: Board) -> str:
+    return f"chessboard with {board} inner corners not found"
+
+
 def _not_found(g8: NDArray[np.uint8], board: Board) -> str:
     other = _found_size(g8, board)
-    msg = f"chessboard with {board} inner corners not found"
+    msg = _not_found_text(board)
     if other is not None:
         msg += f" (the image shows a {other[0]}x{other[1]} board: check --board)"
     return msg
@@ -356,11 +360,61 @@ def _call(job: tuple[Callable[..., ImageResult], tuple[Any, ...]]) -> ImageResul
     return fn(*args)
 
 
+_SHOWN = re.compile(r"the image shows a (\d+x\d+) board")
+
+#: Images whose board is not found, with none found yet, after which the work stops: a wrong
+#: ``--board`` is reported after a few images instead of after all of them.
+GIVE_UP_AFTER = 8
+
+
+class BoardMisses:
+    """Watches the images as they are done, and stops the work (:class:`InputFileError` naming
+    ``root``) once :data:`GIVE_UP_AFTER` images from at least ``min_folders`` folders have
+    been looked at without the board being found in any; the first image where it is found
+    ends the watch. Images that cannot be read count neither way."""
+
+    def __init__(
+        self, root: Path, board: Board, min_folders: int = 1, after: int | None = None
+    ) -> None:
+        self.root = root
+        self.board = board
+        self.min_folders = min_folders
+        self.after = after if after is not None else GIVE_UP_AFTER
+        self.misses: list[ImageResult] = []
+        self.found = False
+
+    def __call__(self, res: ImageResult) -> None:
+        if self.found:
+            return
+        if res.corners_px is not None:
+            self.found = True
+            return
+        if not (res.problem or "").startswith(_not_found_text(self.board)):
+            return
+        self.misses.append(res)
+        folders = {Path(r.path).parent.name for r in self.misses}
+        if len(self.misses) < self.after or len(folders) < self.min_folders:
+            return
+
+        sizes = [m.group(1) for r in self.misses if (m := _SHOWN.search(r.problem or ""))]
+        hint = ""
+        if sizes:
+            common = max(set(sizes), key=sizes.count)
+            hint = f"; {sizes.count(common)} of them show a {common} board"
+        raise InputFileError(
+            self.root,
+            f"the {self.board} board was not found in any of the first {len(self.misses)} "
+            f"images looked at ({', '.join(sorted(folders))}){hint}; stopped there: check "
+            "--board (it counts inner corners)",
+        )
+
+
 def run_jobs(
     jobs: Sequence[tuple[Callable[..., ImageResult], tuple[Any, ...]]],
     *,
     workers: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    watch: Callable[[ImageResult], None] | None = None,
 ) -> list[ImageResult]:
     """Run per-image jobs, in a process pool when there are several workers; keeps the order.
 
@@ -372,6 +426,9 @@ def run_jobs(
         Processes (default: the number of CPUs); 1 runs everything in this process.
     progress:
         Called with (done, total) after each image.
+    watch:
+        Called with each result as it is done; an exception it raises stops the work (the
+        jobs not started are cancelled) and propagates (see :class:`BoardMisses`).
     """
     n = len(jobs)
     if n == 0:
@@ -380,12 +437,14 @@ def run_jobs(
     out: list[ImageResult | None] = [None] * n
     if nw <= 1:
         for k, job in enumerate(jobs):
-            out[k] = _call(job)
+            out[k] = res = _call(job)
+            if watch:
+                watch(res)
             if progress:
                 progress(k + 1, n)
         return [r for r in out if r is not None]
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 
     # spawn: forking a process that already runs OpenCV's threads can deadlock the children
     ctx = multiprocessing.get_context("spawn")
@@ -394,11 +453,31 @@ def run_jobs(
         single_threaded_children(),
         ProcessPoolExecutor(max_workers=nw, initializer=_worker_init, mp_context=ctx) as pool,
     ):
-        futs = {pool.submit(_call, job): k for k, job in enumerate(jobs)}
-        for done, fut in enumerate(as_completed(futs), start=1):
-            out[futs[fut]] = fut.result()
-            if progress:
-                progress(done, n)
+        # a few jobs ahead of the workers, not all of them: when ``watch`` stops the work,
+        # only those are left to finish
+        queue = iter(enumerate(jobs))
+        running: dict[Future[ImageResult], int] = {}
+        done = 0
+        try:
+            while True:
+                for k, job in queue:
+                    running[pool.submit(_call, job)] = k
+                    if len(running) >= 2 * nw:
+                        break
+                if not running:
+                    break
+                finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    out[running.pop(fut)] = res = fut.result()
+                    done += 1
+                    if watch:
+                        watch(res)
+                    if progress:
+                        progress(done, n)
+        except BaseException:
+            for fut in running:
+                fut.cancel()
+            raise
     return [r for r in out if r is not None]
 
 

@@ -25,6 +25,7 @@ from ldvtool.calibration.camera import (
 )
 from ldvtool.calibration.dataset import (
     IMAGE_EXTENSIONS,
+    BoardMisses,
     ImageResult,
     Layout,
     analyse_beam_image,
@@ -257,7 +258,8 @@ def resolve_camera(
             "folder of chessboard images in the dataset",
         )
     jobs = [(analyse_intrinsics_image, (str(p), board)) for p in layout.intrinsics_images]
-    results = run_jobs(jobs, workers=workers, progress=progress)
+    watch = BoardMisses(layout.root, board)
+    results = run_jobs(jobs, workers=workers, progress=progress, watch=watch)
     good = [r for r in results if r.ok and r.corners_px is not None]
     folder = layout.root / "intrinsics"
     if not good:
@@ -343,7 +345,9 @@ def calibrate_dataset(
         for bid, files in layout.beams.items()
         for p in files
     ]
-    results = run_jobs(jobs, workers=workers, progress=stage("beams"))
+    # a wrong --board stops the work once images of two beams have shown no such board
+    watch = BoardMisses(layout.root, board, min_folders=min(2, len(layout.beams)))
+    results = run_jobs(jobs, workers=workers, progress=stage("beams"), watch=watch)
     if spot_override is not None:
         for r in results:
             spot_override(r)
