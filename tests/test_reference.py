@@ -42,6 +42,22 @@ def test_constant_screw_motion_is_recovered_exactly(seed: int) -> None:
     np.testing.assert_allclose(out[ok], np.tile(X, (ok.sum(), 1)), rtol=1e-7, atol=1e-6)
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_lost_frames_inside_a_bridged_gap_get_the_twist_too(seed: int) -> None:
+    """Frames where the body was lost, in gaps up to max_gap_s, get a twist from the fit
+    around their own (fitted) pose: exact for a constant screw motion."""
+    rng = np.random.default_rng(seed)
+    c = rng.uniform(-200, 200, 3) + np.array([0.0, 0.0, 1000.0])
+    X = random_twist(rng)
+    t = np.arange(0, 0.6, 1 / 500)
+    T = poses_from_twist_truth(ConstantTwist(X, c).pose(t), c, board_start(rng))
+    T[[100, 200, 201, 250, 251, 252, 253, 254, 255]] = np.nan
+    out, ok = twist_from_poses(t, T, c, window_s=0.03, polyorder=1, max_gap_s=0.006)
+    assert ok[[100, 200, 201]].all()  # one and two lost frames: bridged
+    assert not ok[250:256].any()  # six: a gap longer than max_gap_s
+    np.testing.assert_allclose(out[[100, 200, 201]], np.tile(X, (3, 1)), rtol=1e-7, atol=1e-6)
+
+
 @pytest.mark.parametrize("name", ["wx", "vy", "random", "rotate-z"])
 def test_smooth_motion_twist_from_exact_poses(name: str) -> None:
     rng = np.random.default_rng(3)

@@ -99,7 +99,7 @@ def test_missing_and_unreadable_frames_keep_the_others_in_time(
     est, _ = read_twist_table(ref)
     np.testing.assert_allclose(est.t_s, np.arange(40) / 250)
     assert not est.ok[10:15].any()  # five frames lost: more than --max-gap-frames
-    assert est.ok[24] and est.ok[26]  # windows across one lost frame are fitted
+    assert est.ok[24:27].all()  # one lost frame is bridged, and gets a twist of its own
     tru, _ = read_twist_table(rotating / "truth.csv")
     err = np.degrees(est.twist[est.ok, 2] - tru.twist[est.ok, 2])
     assert np.sqrt(np.mean(err**2)) < 0.6  # the frames after the gap are at their own times

@@ -92,10 +92,12 @@ def track(
 
     For each frame the board pose (the same detector and planar PnP as calibrate, in the
     calibration camera's frame); then the twist at the calibration's origin by a local
-    polynomial fit (Savitzky-Golay) of the pose's SE(3) logarithm over --window seconds. Frames
-    where the board is lost are reported; gaps of up to --max-gap-frames are bridged by the fit,
-    longer ones leave rows with ok = 0. The window and degree go into the table's metadata
-    (window_s, polyorder), so that ldvtool refine smooths the beams alike.
+    polynomial fit (Savitzky-Golay) of the pose's SE(3) logarithm over --window seconds. In a
+    folder, frame times follow the numbers in the file names. Frames where the board is lost,
+    frame numbers missing and unreadable images are reported; gaps of up to --max-gap-frames
+    are bridged by the fit (their frames get a twist too), longer ones leave rows with ok = 0.
+    The window and degree go into the table's metadata (window_s, polyorder), so that ldvtool
+    refine smooths the beams alike.
     """
     import numpy as np
 

@@ -12,7 +12,10 @@ polynomial of degree ``polyorder`` in ``t_j - t_k`` is fitted to each component 
 ``X_0(t_k)`` exactly for poses that are a polynomial motion of that degree, and the fit averages
 the tracking noise over the window. A frame whose window holds fewer than ``polyorder + 2``
 tracked frames, does not reach three quarters of the way to both of its ends (the ends of the
-sequence), or has a gap longer than ``max_gap_s``, gets no twist (NaN).
+sequence), or has a gap longer than ``max_gap_s``, gets no twist (NaN). A frame where the body
+was not tracked, inside a gap no longer than ``max_gap_s``, gets one too: its pose is first
+taken from the fit around the nearest tracked frame, and the poses of its window are then
+expressed relative to that pose.
 
 Time offset
 -----------
@@ -34,7 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ldvtool.core.model import shift_twist
-from ldvtool.core.se3 import invert, so3_left_jacobian, so3_log
+from ldvtool.core.se3 import invert, se3_exp, so3_left_jacobian, so3_log
 
 FloatArray = NDArray[np.float64]
 
@@ -114,29 +117,34 @@ def twist_from_poses(
         return out, ok
     tt = t[idx]
     TT = T[idx]
-    Tinv = invert(TT)
     half = window_s / 2
     # frames at exactly half a window (a window of a whole number of frame periods) belong to
     # it, whatever the rounding of their times
     edge = half * (1 + WINDOW_EDGE_TOL)
-    lo = np.searchsorted(tt, tt - edge, side="left")
-    hi = np.searchsorted(tt, tt + edge, side="right")
-    for n, k in enumerate(idx):
-        a, b = lo[n], hi[n]
+    lo = np.searchsorted(tt, t - edge, side="left")
+    hi = np.searchsorted(tt, t + edge, side="right")
+    reach = 0.75 * half
+    for k in range(len(t)):
+        a, b = lo[k], hi[k]
         if b - a < polyorder + 2:
             continue
         tw = tt[a:b]
         # frames reaching most of the way to both ends of the window (a one-sided fit at the
         # ends of the sequence is biased), and no gap in it longer than max_gap_s
-        reach = 0.75 * half
         if not (tw[0] <= t[k] - reach and tw[-1] >= t[k] + reach):
             continue
         if np.max(np.diff(tw)) > gap + 1e-12:
             continue
-        xi = se3_log(TT[a:b] @ Tinv[n])
-        tau = tw - t[k]
-        V = np.vander(tau, polyorder + 1, increasing=True)
-        coef, *_ = np.linalg.lstsq(V, xi, rcond=None)
+        V = np.vander(tw - t[k], polyorder + 1, increasing=True)
+        if tracked[k]:
+            centre = T[k]
+        else:
+            # a lost frame inside a bridged gap: its pose from the fit around the nearest
+            # tracked frame, then the fit around that pose as around a tracked one
+            near = TT[a + int(np.argmin(np.abs(tw - t[k])))]
+            first, *_ = np.linalg.lstsq(V, se3_log(TT[a:b] @ invert(near)), rcond=None)
+            centre = se3_exp(first[0]) @ near
+        coef, *_ = np.linalg.lstsq(V, se3_log(TT[a:b] @ invert(centre)), rcond=None)
         out[k] = coef[1]
         ok[k] = True
     out[ok] = shift_twist(out[ok], np.zeros(3), origin_mm)
