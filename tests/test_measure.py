@@ -169,9 +169,22 @@ def test_nidaqmx_without_a_daq_section_or_driver(tmp_path):
     assert not rec.exists() and not tw.exists()
 
 
+@pytest.mark.parametrize("udp_out", ["foo", "nohost.invalid:9000"])
+def test_a_run_that_cannot_start_leaves_existing_files_as_they_were(tmp_path, udp_out):
+    rec, tw = tmp_path / "rec.csv", tmp_path / "tw.csv"
+    rec.write_text("an earlier recording\n")
+    tw.write_text("earlier twists\n")
+    res = _run("--fast", "--duration", "0.1", "-q", "--record", str(rec), "-o", str(tw),
+               "--udp-out", udp_out)  # fmt: skip
+    assert res.exit_code == 1, res.output
+    assert _error_line(res).startswith("error: ")
+    assert rec.read_text() == "an earlier recording\n" and tw.read_text() == "earlier twists\n"
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
+        (["--seed", "-1"], "--seed must be >= 0, got -1"),
         (["--duration", "-1"], "--duration must be a positive number"),
         (["--source", "serial"], "expected sim, stdin, udp:HOST:PORT or nidaqmx"),
         (["--record", "rec.txt"], "use .csv or .h5"),

@@ -205,7 +205,15 @@ def test_twist_rows_marked_not_ok_read_back_as_not_estimated(tmp_path, ext) -> N
         path.write_text("\n".join([*lines[:-1], ",".join(row)]) + "\n")
         back, _ = read_twist_table(path)
         assert not back.ok[-1] and np.isnan(back.twist[-1]).all()
-        row[7] = "2"
-        path.write_text("\n".join([*lines[:-1], ",".join(row)]) + "\n")
-        with pytest.raises(RecordingError, match=r"row 6 \(line \d+\): ok must be 0 or 1, got 2"):
-            read_twist_table(path)
+        for flag, fields, message in (
+            ("2", None, "ok must be 0 or 1, got 2"),
+            ("", None, "ok must be 0 or 1, got an empty field"),
+            ("1", {2: ""}, "ok is 1 but wy_rad_s is not a number"),
+        ):
+            edited = list(row)
+            edited[7] = flag
+            for j, text in (fields or {}).items():
+                edited[j] = text
+            path.write_text("\n".join([*lines[:-1], ",".join(edited)]) + "\n")
+            with pytest.raises(RecordingError, match=r"row 6 \(line \d+\): " + message):
+                read_twist_table(path)

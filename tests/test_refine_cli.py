@@ -184,6 +184,15 @@ def test_replay_against_a_reference_finds_its_clock_offset(tmp_path: Path) -> No
     )
     assert res.exit_code == 1 and "does not overlap" in res.stderr
     assert not out2.exists()
+    before = ref.read_bytes()
+    for args, message in (
+        (["-o", str(ref), "--reference", str(ref)], "-o must differ from --reference"),
+        (["-o", str(truth), "--truth", str(truth)], "-o must differ from --truth"),
+        (["-o", str(out2), "--max-offset", "1"], "--max-offset needs --reference"),
+    ):
+        res = runner.invoke(app, ["replay", str(rec), "-c", RIG, *args])
+        assert res.exit_code == 1 and message in res.stderr, res.stderr
+    assert ref.read_bytes() == before and not out2.exists()
 
 
 def test_refine_smooths_the_beams_like_the_reference(tmp_path: Path) -> None:
@@ -288,7 +297,7 @@ def test_refine_refuses_windows_that_do_not_fit_and_worse_lines(tmp_path: Path) 
     res = runner.invoke(app, [*base, "--window", "2"])
     assert res.exit_code == 1, res.output
     assert "the beams were smoothed over 2 s (--window), the reference over 0.2 s" in res.stderr
-    assert "error: " + str(ref) + ": not written: the refined lines fit the held-out" in res.stderr
+    assert "error: " + str(rig) + ": not written: the refined lines fit the held-out" in res.stderr
     assert rig.read_bytes() == before
     tr, _ = read_twist_table(truth)
     bad = tmp_path / "bad.csv"

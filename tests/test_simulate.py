@@ -227,3 +227,35 @@ def test_calibration_dataset_bad_options(tmp_path: Path, args: list[str], line: 
     res = runner.invoke(app, ["simulate", "calibration", "-o", str(tmp_path / "dsB"), *args])
     assert _one_error(res) == line
     assert not (tmp_path / "dsB").exists()
+
+
+def test_sigterm_leaves_no_temporary_file_and_too_much_memory_is_one_line(tmp_path: Path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "big.csv"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ldvtool", "simulate", "recording", "-o", str(out), "--duration",
+         "100000", "-q"],
+        stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        while not list(tmp_path.glob(".big.csv.*")) and time.monotonic() < deadline:
+            assert proc.poll() is None, proc.communicate()
+            time.sleep(0.05)
+        assert list(tmp_path.glob(".big.csv.*")), "the write never started"
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert err.strip().splitlines()[-1] == "error: terminated (SIGTERM)"
+    assert list(tmp_path.iterdir()) == []
+    res = runner.invoke(
+        app, ["simulate", "frames", "-o", str(tmp_path / "f"), "--duration", "1e12", "-q"]
+    )
+    assert res.exit_code == 1
+    assert _one_error(res).startswith("error: not enough memory: Unable to allocate")
+    assert not (tmp_path / "f").exists()

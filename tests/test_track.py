@@ -248,3 +248,55 @@ def test_frames_are_searched_near_the_previous_corners(
     # runs of frames start afresh in each worker: the same corners to cornerSubPix's tolerance
     assert np.allclose(one.poses[:, :3, :3], two.poses[:, :3, :3], atol=1e-4)
     assert np.allclose(one.poses[:, :3, 3], two.poses[:, :3, 3], atol=0.05)  # mm
+
+
+def test_wrong_board_size_and_wrong_intrinsics_stop_tracking(
+    tmp_path: Path, rig_with_camera: Path, rotating: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from ldvtool.calibration import track as track_module
+
+    monkeypatch.setattr(track_module, "GIVE_UP_FRAMES", 10)
+    frames, ref = rotating / "frames", tmp_path / "ref.csv"
+    base = ["track", str(frames), "-o", str(ref), "--fps", "250", "--workers", "1"]
+    res = runner.invoke(app, [*base, "-c", str(rig_with_camera), "--board", "10x7"])
+    assert res.exit_code == 1
+    assert res.stderr.strip() == (
+        f"error: {frames}: the 10x7 board was found in none of the first 10 frames; stopped "
+        "there: check --board (it counts inner corners)"
+    )
+    other = tmp_path / "rig800.yaml"
+    cal = load_calibration(example_rig_path())
+    save_calibration(
+        other, cal.rig, cal.document, replace={"camera": default_camera((800, 600)).section()}
+    )
+    res = runner.invoke(app, [*base, "-c", str(other)])
+    assert res.exit_code == 1
+    assert "frame 0 is 640x480 px, the intrinsics are for 800x600 px" in res.stderr
+    assert not ref.exists()
+    res = runner.invoke(app, [*base, "-c", str(rig_with_camera), "--t0", "1e17"])
+    assert res.exit_code == 1 and "--t0 1e+17 s is too large" in res.stderr
+
+
+def test_a_video_with_fewer_frames_than_its_header_is_reported(
+    tmp_path: Path, rig_with_camera: Path, rotating: Path
+) -> None:
+    import cv2
+
+    video = tmp_path / "board.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 250, (640, 480))
+    for name in sorted((rotating / "frames").glob("*.png")):
+        writer.write(cv2.imread(str(name)))
+    writer.release()
+    data = video.read_bytes()
+    cut = tmp_path / "cut.avi"
+    cut.write_bytes(data[: len(data) * 2 // 3])  # the header still announces 40 frames
+    ref = tmp_path / "ref.csv"
+    res = runner.invoke(
+        app,
+        ["track", str(cut), "-c", str(rig_with_camera), "--fps", "250", "--window", "0.04",
+         "--polyorder", "2", "-o", str(ref), "--workers", "1", "--json"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    n = json.loads(res.stdout)["frames"]
+    assert 0 < n < 40
+    assert f"the video's header announces 40 frames, {n} could be decoded" in res.stderr

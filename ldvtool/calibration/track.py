@@ -97,8 +97,6 @@ def _open_video(path: Path) -> tuple[Any, str]:
             os.close(sys_err)
         sink.seek(0)
         text = sink.read(4096).decode("utf-8", "replace")
-    # later decoding problems are the reading loop's to report, not FFmpeg's to print
-    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
     lines = [" ".join(line.split()) for line in text.splitlines() if line.strip()]
     # FFmpeg prefixes its messages with "[demuxer @ address]"
     said = [re.sub(r"^\[[^\]]*@ ?0x[0-9a-f]+\]\s*", "", line) for line in lines]
@@ -210,6 +208,29 @@ class TrackResult:
         return [k for k, why in self.problems if kind_of(why) == kind]
 
 
+#: The reason given for a frame in which the board is not found.
+NO_BOARD = "no chessboard found"
+#: Frames read without finding the board, none with it, after which tracking stops.
+GIVE_UP_FRAMES = 50
+
+
+def _sized(
+    frames: Iterator[tuple[int, NDArray[np.uint8] | None, str]],
+    source: str | Path,
+    camera: CameraModel,
+) -> Iterator[tuple[int, NDArray[np.uint8] | None, str]]:
+    """``frames``, each image checked against the intrinsics' image size."""
+    for k, img, why in frames:
+        if img is not None and (img.shape[1], img.shape[0]) != tuple(camera.image_size):
+            w, h = camera.image_size
+            raise InputFileError(
+                source,
+                f"frame {k} is {img.shape[1]}x{img.shape[0]} px, the intrinsics are for "
+                f"{w}x{h} px: give the intrinsics of the camera that took the frames",
+            )
+        yield k, img, why
+
+
 #: Consecutive frames handed to a worker at once: each after the first is searched near the
 #: corners of the one before.
 RUN_FRAMES = 16
@@ -228,7 +249,7 @@ def _pose_of(
             if ordered is not None:
                 det = Detection(ordered, det.method)
     if det is None:
-        return (None, "no chessboard found"), None
+        return (None, NO_BOARD), None
     try:
         pose = board_pose(det.corners_px, board, camera)
     except ValueError as exc:
@@ -278,19 +299,36 @@ def track_board(
         Processes for detection (1: in this process).
     progress:
         Optional callable ``progress(frames_done)``.
+
+    Raises
+    ------
+    InputFileError
+        No frame can be read; a frame's size is not the intrinsics' image size; or the board
+        is found in none of the first :data:`GIVE_UP_FRAMES` frames with an image (a wrong
+        board size, most likely), which stops the work there.
     """
-    frames = iter_frames(source)
+    frames = _sized(iter_frames(source), source, camera)
     poses: list[FloatArray] = []
     rms: list[float] = []
     problems: list[tuple[int, str]] = []
     ambiguous: list[int] = []
+    misses = [0]  # frames read without the board, before the first with it
 
     def record(k: int, res: tuple[Any, ...]) -> None:
         if res[0] is None:
             poses.append(np.full((4, 4), np.nan))
             rms.append(np.nan)
             problems.append((k, str(res[1])))
+            if misses[0] >= 0 and res[1] == NO_BOARD:
+                misses[0] += 1
+                if misses[0] >= GIVE_UP_FRAMES:
+                    raise InputFileError(
+                        source,
+                        f"the {board} board was found in none of the first {misses[0]} frames; "
+                        "stopped there: check --board (it counts inner corners)",
+                    )
         else:
+            misses[0] = -1  # found: the watch ends
             poses.append(res[0])
             rms.append(float(res[1]))
             if res[2]:

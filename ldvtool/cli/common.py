@@ -47,7 +47,8 @@ def fail(message: str) -> typer.Exit:
 
 
 def handle_errors(func: F) -> F:
-    """Turn :class:`LdvError` raised by a command into one ``error:`` line and exit 1."""
+    """Turn :class:`LdvError` (and running out of memory) raised by a command into one
+    ``error:`` line and exit 1."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -55,6 +56,13 @@ def handle_errors(func: F) -> F:
             return func(*args, **kwargs)
         except LdvError as exc:
             raise fail(str(exc)) from None
+        except MemoryError as exc:
+            # numpy says how much it could not allocate
+            detail = f": {exc}" if str(exc) else ""
+            raise fail(
+                f"not enough memory{detail}; ask for less (a shorter --duration, fewer samples, "
+                "frames or images)"
+            ) from None
 
     return wrapper  # type: ignore[return-value]
 

@@ -130,13 +130,29 @@ app.command("refine")(refine_cmd.refine)
 simulate_cmd.simulate_app.command("frames")(track_cmd.frames)
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that every ``with`` block unwinds (temporary
+    files of atomic writes are removed) as for Ctrl-C."""
+
+
+def _terminate(signum: int, frame: Any) -> None:
+    raise Terminated
+
+
 def main() -> None:
     """Console-script entry point."""
+    import signal
+
+    # measure installs its own handlers (a clean stop) for the length of a run
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         app()
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         sys.exit(130)
+    except Terminated:
+        print("error: terminated (SIGTERM)", file=sys.stderr)
+        sys.exit(128 + signal.SIGTERM)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -169,7 +169,7 @@ def measure(
         float,
         typer.Option("--dropout-rate", help="sim: speckle dropout bursts per second per beam."),
     ] = 0.0,
-    seed: Annotated[int, typer.Option("--seed", help="sim: seed of motion and noise.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", help="sim: seed of motion and noise.", min=0)] = 0,
     sim_calibration: Annotated[
         Path | None,
         typer.Option(
@@ -278,8 +278,12 @@ def measure(
         from ldvtool.io.recorder import open_sample_recorder, open_twist_recorder
 
         stack.enter_context(_stop_on_signals(stop))
-        # the source is opened (and its beams checked) before any file is created, so a source
-        # that cannot even start leaves no empty files behind
+        # the publisher and the source are opened (and the source's beams checked) before any
+        # file is created, so that a run that cannot even start leaves the files as they were
+        if udp_out is not None:
+            from ldvtool.io.udp_out import TwistPublisher, parse_address
+
+            publisher = stack.enter_context(TwistPublisher(*parse_address(udp_out)))
         stack.enter_context(source)
         check_source_matches_rig(source.beam_ids, list(cal.rig.ids))
         if record is not None:
@@ -297,10 +301,6 @@ def measure(
                     upstream=samples_rec,
                 )
             )
-        if udp_out is not None:
-            from ldvtool.io.udp_out import TwistPublisher, parse_address
-
-            publisher = stack.enter_context(TwistPublisher(*parse_address(udp_out)))
         view = stack.enter_context(LiveView(enabled=not quiet))
         outputs = Outputs(samples_rec, twist_rec, publisher)
         summary = run_measurement(

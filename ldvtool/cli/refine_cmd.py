@@ -226,7 +226,8 @@ def refine(
             reference=(shifted.t_s[shifted.ok], shifted.twist[shifted.ok]),
         )
     except RefineError as exc:
-        raise RigError(f"{reference}: {exc}") from None
+        why = f" (with --window {window_s:g} s)" if window is not None else ""
+        raise RigError(f"{reference}{why}: {exc}") from None
     # the offset to add to the reference's times: the correlation's, less the fitted residual
     # (the shifted reference is read at t + tau)
     from ldvtool.core.reference import TimeOffset
@@ -248,7 +249,7 @@ def refine(
     written = None
     if not dry_run and _overall_ratio(res) > 1.0:
         raise RigError(
-            f"{reference}: not written: the refined lines fit the held-out data worse than "
+            f"{target}: not written: the refined lines fit the held-out data worse than "
             f"the calibration (error {_overall_ratio(res):.3g} times as large, over the six "
             "DOFs); see the figures above"
         )

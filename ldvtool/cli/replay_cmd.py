@@ -198,6 +198,11 @@ def replay(
             raise OptionError(f"{p}: output files must differ from each other and the recording")
     if Path(output).resolve() == Path(recording).resolve():
         raise OptionError("-o must not be the recording itself")
+    for name, p in (("--truth", truth), ("--reference", reference)):
+        if p is not None and Path(p).resolve() == Path(output).resolve():
+            raise OptionError(f"-o must differ from {name}: it would overwrite it")
+    if max_offset is not None and reference is None:
+        raise OptionError("--max-offset needs --reference")
     check_writable(output, pose_out, plot)
     cal = load_calibration(Path(calibration))
     rig = cal.rig

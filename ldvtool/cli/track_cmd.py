@@ -125,6 +125,11 @@ def track(
         raise OptionError(f"--max-gap-frames must be >= 0, got {max_gap}")
     if not math.isfinite(t0):
         raise OptionError(f"--t0 must be a finite number of s, got {t0}")
+    if math.ulp(abs(t0)) * fps > 1e-3:
+        raise OptionError(
+            f"--t0 {t0:g} s is too large: frame times near it are only resolved to "
+            f"{math.ulp(abs(t0)):.3g} s, against a frame period of {1 / fps:.3g} s"
+        )
     if workers is not None and workers < 1:
         raise OptionError(f"--workers must be at least 1, got {workers}")
     if window * fps < polyorder + 2:
@@ -167,7 +172,12 @@ def track(
         t, res.poses, cal.rig.origin_mm, window, polyorder, max_gap_s=(max_gap + 1) / fps
     )
     if not ok.any():
-        raise InputFileError(frames, "too few consecutive frames with the board for a twist")
+        raise InputFileError(
+            frames,
+            f"too few consecutive frames with the board for a twist (found in {found} of {n} "
+            f"frames; a --window of {window:g} s needs {polyorder + 2} or more around a frame, "
+            f"with gaps of at most {max_gap} frames: check --board and --window)",
+        )
     meta = {
         "source": str(frames),
         "fps": fps,
@@ -192,6 +202,12 @@ def track(
         f"tracked {frames}: board {b} in {found} of {n} frames at {fps:g} fps; "
         f"{int(ok.sum())} twists (window {window * 1e3:.3g} ms); wrote {output}"
     )
+    if total is not None and not frames.is_dir() and n < total:
+        out.warn(
+            f"{frames}: the video's header announces {total} frames, {n} could be decoded: "
+            "frames may be missing, and the times of those after them early (a folder of "
+            "numbered images keeps lost frames in their place)"
+        )
     for kind, what in (
         ("missing", "missing from the folder (no file with their number)"),
         ("unreadable", "that cannot be read"),

@@ -393,7 +393,15 @@ def _series_from(
         bad = ~np.isin(flag, (0.0, 1.0))
         if bad.any():
             k = int(np.argmax(bad))
-            raise RecordingError(path, f"{where(k)}: ok must be 0 or 1, got {flag[k]:g}")
+            got = "an empty field" if np.isnan(flag[k]) else f"{flag[k]:g}"
+            raise RecordingError(path, f"{where(k)}: ok must be 0 or 1, got {got}")
+        missing = (flag == 1.0) & ~ok
+        if missing.any():
+            k = int(np.argmax(missing))
+            j = int(np.argmax(~np.isfinite(tw[k])))
+            raise RecordingError(
+                path, f"{where(k)}: ok is 1 but {TWIST_COLUMNS[j + 1]} is not a number"
+            )
         ok &= flag == 1.0
         tw = np.where(ok[:, None], tw, np.nan)
     return TwistSeries(t, tw, origin_arr, ok)
