@@ -173,3 +173,45 @@ def test_refinement_against_a_camera_like_reference(seed: int) -> None:
     )
     z = np.abs(res.theta - truth) / res.theta_sigma
     assert np.mean(z < 3.0) > 0.8, z
+
+
+def _offset_and_line_z(seed: int, duration: float, window: float) -> tuple[float, np.ndarray]:
+    """One seeded run of the camera-like refinement: (offset error, line errors) in sigmas."""
+    from ldvtool.core.reference import resample
+    from ldvtool.core.refine import smoothed_beam_values
+    from ldvtool.core.simulate import perturb_rig
+
+    rng = np.random.default_rng(seed)
+    rig = well_conditioned_rig(rng)
+    c = rig.origin_mm
+    true_rig = perturb_rig(rig, seed=seed, angle_sigma_rad=np.radians(0.2), offset_sigma_mm=1.0)
+    motion = make_motion("random", seed=seed, origin_mm=c, scale=0.5)
+    s, cols = _samples(rig, motion, duration, 1.0, seed, true_rig)
+    t_cam = np.arange(0.0, duration, 1 / 250)
+    ref, ok = _tracked_reference(
+        motion, c, t_cam + 0.004, seed, window, [2e-4, 2e-4, 1e-4, 5e-3, 5e-3, 0.1]
+    )
+    t_ref, ref = t_cam[ok] + 0.001, ref[ok]  # true offset: -3 ms
+    vals, avail = smoothed_beam_values(
+        t_ref, s.t_s, cols, s.velocity_mm_s, s.valid, 6, window, 3, 0.01
+    )
+    full = avail.all(axis=1)
+    tk, B = t_ref[full], vals[full]
+    res = refine_beams(rig, tk, B, resample(t_ref, ref, tk), reference=(t_ref, ref))
+    truth = np.array(
+        [true_params(cb, tb) for cb, tb in zip(rig.beams, true_rig.beams, strict=True)]
+    )
+    z_tau = (res.time_offset_s + 0.003) / res.time_offset_sigma_s
+    return z_tau, ((res.theta - truth) / res.theta_sigma).ravel()
+
+
+def test_refinement_uncertainties_are_not_optimistic() -> None:
+    """A small seeded Monte-Carlo on short recordings with a long window (few windows for 24
+    lines and an offset, where the fit's own residuals understate the noise): the errors in
+    units of the reported sigmas have an RMS near 1 (benchmarks/bench_refine_sigma.py for
+    more runs; with the fit's own residuals it was 2.2 for both)."""
+    runs = [_offset_and_line_z(seed, 3.5, 0.5) for seed in range(12)]
+    z_tau = np.array([r[0] for r in runs])
+    z_lines = np.concatenate([r[1] for r in runs])
+    assert 0.6 < np.sqrt(np.mean(z_tau**2)) < 1.6, z_tau
+    assert 0.7 < np.sqrt(np.mean(z_lines**2)) < 1.4

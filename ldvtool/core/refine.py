@@ -43,7 +43,12 @@ covariance of the parameters (and of the clock offset) is the sandwich
 ``(J^T J)^-1 S (J^T J)^-1``, with ``S`` the long-run covariance of the scores ``J_k^T r_k`` of
 the reference times (Newey-West: Bartlett weights over three times the lag at which the
 residuals' autocorrelation falls below 0.05), not ``s^2 (J^T J)^-1``, which would treat every
-row as independent.
+row as independent. The scores are those of the residuals that each block of that many rows
+has against the fit linearised without it (a block jackknife), not of the fit's own residuals:
+with noise correlated over the window, a recording of a few seconds holds only a few dozen
+independent windows for the 4N + 1 parameters, the fit absorbs a sizeable part of their noise,
+and its own residuals made the sigmas optimistic by 1.3 to 3 times in repeated simulations
+(``benchmarks/bench_refine_sigma.py``).
 
 Part of the reference is held out of the fit (every third block of ``holdout_block_s``), and the
 RMS error of the twists on it is reported before and after.
@@ -185,19 +190,50 @@ def correlation_lags(r: FloatArray, t: FloatArray) -> int:
     return int(below[0]) if len(below) else max_lag
 
 
+def _left_out_residuals(
+    J: FloatArray, fun: FloatArray, t: FloatArray, ncol: int, block: int
+) -> FloatArray:
+    """(K, ncol) residuals of every block of ``block`` consecutive rows against the fit without it.
+
+    At the optimum the fit has absorbed part of every row's noise, the more where a row
+    weighs more in it (its leverage). With noise correlated over the window, the residuals of
+    one window are absorbed together, and with a few dozen windows for 4N + 1 parameters
+    their scores understate the noise (by 1.3 to 3 times in sigma on 4-8 s recordings). The fit
+    linearised without block ``b`` predicts its rows with residuals
+    ``r_b + J_b (J^T J - J_b^T J_b)^-1 J_b^T r_b`` (Woodbury: ``(I - H_bb)^-1 r_b``), the
+    block jackknife's (CR3 of the cluster-robust covariance, with the blocks as clusters).
+    """
+    P = J.shape[1]
+    J3 = J.reshape(-1, ncol, P)
+    rr = fun.reshape(-1, ncol)
+    out = rr.copy()
+    JtJ = J.T @ J
+    for s in _segments(t):
+        for a in range(s.start, s.stop, block):
+            b = min(a + block, s.stop)
+            Jb = J3[a:b].reshape(-1, P)
+            rb = rr[a:b].ravel()
+            rest = JtJ - Jb.T @ Jb
+            step = np.linalg.lstsq(rest, Jb.T @ rb, rcond=1e-12)[0]
+            out[a:b] = (rb + Jb @ step).reshape(-1, ncol)
+    return out
+
+
 def _long_run_scores(J: FloatArray, fun: FloatArray, t: FloatArray, ncol: int = 6) -> FloatArray:
     """(P, P) long-run covariance of the scores ``J_k^T r_k`` of the K residual rows.
 
     ``J`` (6K, P) and ``fun`` (6K,) are the weighted Jacobian and residuals, six per row; the
     rows are correlated over a span of :func:`correlation_lags` (both streams are smoothed),
     so the sum of the scores' products is taken over lags up to three times that span with
-    Bartlett weights (Newey-West), within each run of consecutive rows.
+    Bartlett weights (Newey-West), within each run of consecutive rows. The residuals are those
+    of every block of that many rows left out of the fit (:func:`_left_out_residuals`), not the
+    fit's own, which it has partly absorbed.
     """
     P = J.shape[1]
-    rr = fun.reshape(-1, ncol)
-    g = np.einsum("kdp,kd->kp", J.reshape(-1, ncol, P), rr)
-    span = correlation_lags(rr, t)
+    span = correlation_lags(fun.reshape(-1, ncol), t)
     L = 3 * span
+    rr = _left_out_residuals(J, fun, t, ncol, max(L, 1))
+    g = np.einsum("kdp,kd->kp", J.reshape(-1, ncol, P), rr)
     S = np.zeros((P, P))
     for s in _segments(t):
         gs = g[s]
@@ -205,8 +241,7 @@ def _long_run_scores(J: FloatArray, fun: FloatArray, t: FloatArray, ncol: int = 
         for lag in range(1, min(L, len(gs) - 1) + 1):
             c = gs[:-lag].T @ gs[lag:]
             S += (1.0 - lag / (L + 1)) * (c + c.T)
-    k = len(g)
-    return S * k / max(k - P, 1)
+    return S
 
 
 def _rms(e: FloatArray) -> FloatArray:
