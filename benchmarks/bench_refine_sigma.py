@@ -51,7 +51,6 @@ LAG_S = 0.004
 LABEL_S = 0.001
 TAU_TRUE = LABEL_S - LAG_S
 FPS = 500.0
-CAMERA_SIGMA = (2e-4, 2e-4, 1e-4, 5e-3, 5e-3, 0.1)
 WHITE_SIGMA = (2e-4,) * 3 + (0.1,) * 3
 
 
@@ -68,22 +67,6 @@ def true_params(cb, tb) -> list[float]:  # type: ignore[no-untyped-def]
         float((p - cb.origin_mm) @ e1),
         float((p - cb.origin_mm) @ e2),
     ]
-
-
-def _camera_reference(motion, c, t, seed: int, window: float, scale: float):  # type: ignore[no-untyped-def]
-    from ldvtool.core.reference import poses_from_twist_truth, twist_from_poses
-    from ldvtool.core.se3 import se3_exp
-
-    rng = np.random.default_rng([seed, 7])
-    start = np.eye(4)
-    start[:3, 3] = c
-    T = poses_from_twist_truth(motion.pose(t), c, start)
-    D = np.eye(4)
-    D[:3, 3] = -c
-    Dinv = np.eye(4)
-    Dinv[:3, 3] = c
-    noise = se3_exp(rng.normal(0, 1, (len(t), 6)) * np.asarray(CAMERA_SIGMA) * scale)
-    return twist_from_poses(t, Dinv @ noise @ D @ T, c, window, 3)
 
 
 def _white_reference(motion, t, seed: int, window: float, scale: float):  # type: ignore[no-untyped-def]
@@ -113,7 +96,7 @@ def one_run(
     from conftest import well_conditioned_rig
 
     from ldvtool.core.motion import make_motion
-    from ldvtool.core.reference import resample
+    from ldvtool.core.reference import CAMERA_POSE_SIGMA, resample, tracked_twist
     from ldvtool.core.refine import refine_beams, smoothed_beam_values
     from ldvtool.core.simulate import AcquisitionConfig, perturb_rig, simulate
     from ldvtool.io.calibration import load_rig
@@ -129,7 +112,14 @@ def one_run(
     cols = np.array([rig.index_of(int(b)) for b in s.beam])
     t_cam = np.arange(0.0, duration, 1 / FPS)
     if kind == "camera":
-        ref, ok = _camera_reference(motion, c, t_cam + LAG_S, seed, window, ref_noise)
+        ref, ok = tracked_twist(
+            motion,
+            c,
+            t_cam + LAG_S,
+            window,
+            np.asarray(CAMERA_POSE_SIGMA) * ref_noise,
+            rng=np.random.default_rng([seed, 7]),
+        )
     else:
         ref, ok = _white_reference(motion, t_cam + LAG_S, seed, window, ref_noise)
     t_ref, ref = t_cam[ok] + LABEL_S, ref[ok]

@@ -8,6 +8,7 @@ from conftest import well_conditioned_rig
 
 from ldvtool.core.model import beam_velocities
 from ldvtool.core.motion import make_motion
+from ldvtool.core.reference import tracked_twist
 from ldvtool.core.refine import RefineError, _twists, holdout_mask, perturbed_rig, refine_beams
 from ldvtool.core.solver import predicted_sigma
 from ldvtool.io.calibration import load_rig
@@ -81,24 +82,6 @@ def _samples(rig, motion, duration: float, noise: float, seed: int, true_rig=Non
     return s, cols
 
 
-def _tracked_reference(motion, c, t, seed: int, window: float, sigma_pose):
-    """A camera-like reference: exact poses with per-frame noise about c (rotation rad x3,
-    translation mm x3, depth the worst), differentiated by twist_from_poses."""
-    from ldvtool.core.reference import poses_from_twist_truth, twist_from_poses
-    from ldvtool.core.se3 import se3_exp
-
-    rng = np.random.default_rng(seed)
-    start = np.eye(4)
-    start[:3, 3] = c
-    T = poses_from_twist_truth(motion.pose(t), c, start)
-    D = np.eye(4)
-    D[:3, 3] = -c
-    Dinv = np.eye(4)
-    Dinv[:3, 3] = c
-    noise = se3_exp(rng.normal(0, 1, (len(t), 6)) * np.asarray(sigma_pose))
-    return twist_from_poses(t, Dinv @ noise @ D @ T, c, window, 3)
-
-
 @pytest.mark.parametrize("seed", range(3))
 def test_smoothed_beams_see_the_motion_through_the_references_filter(seed: int) -> None:
     from ldvtool.core.reference import derivative_fit_weights
@@ -147,9 +130,7 @@ def test_refinement_against_a_camera_like_reference(seed: int) -> None:
     s, cols = _samples(rig, motion, 6.0, 1.0, seed, true_rig)
     lag, window = 0.004, 0.3
     t_cam = np.arange(0.0, 6.0, 1 / 500)
-    ref, ok = _tracked_reference(
-        motion, c, t_cam + lag, seed, window, [2e-4, 2e-4, 1e-4, 5e-3, 5e-3, 0.1]
-    )
+    ref, ok = tracked_twist(motion, c, t_cam + lag, window, rng=np.random.default_rng(seed))
     t_ref, ref = t_cam[ok] + 0.001, ref[ok]  # the cross-correlation left 3 ms of offset
     vals, avail = smoothed_beam_values(
         t_ref, s.t_s, cols, s.velocity_mm_s, s.valid, 6, window, 3, 0.01
@@ -188,9 +169,7 @@ def _offset_and_line_z(seed: int, duration: float, window: float) -> tuple[float
     motion = make_motion("random", seed=seed, origin_mm=c, scale=0.5)
     s, cols = _samples(rig, motion, duration, 1.0, seed, true_rig)
     t_cam = np.arange(0.0, duration, 1 / 250)
-    ref, ok = _tracked_reference(
-        motion, c, t_cam + 0.004, seed, window, [2e-4, 2e-4, 1e-4, 5e-3, 5e-3, 0.1]
-    )
+    ref, ok = tracked_twist(motion, c, t_cam + 0.004, window, rng=np.random.default_rng(seed))
     t_ref, ref = t_cam[ok] + 0.001, ref[ok]  # true offset: -3 ms
     vals, avail = smoothed_beam_values(
         t_ref, s.t_s, cols, s.velocity_mm_s, s.valid, 6, window, 3, 0.01

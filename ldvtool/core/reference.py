@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -167,6 +168,43 @@ def poses_from_twist_truth(
     Dinv = np.eye(4)
     Dinv[:3, 3] = c
     return np.asarray(Dinv @ G @ D @ np.asarray(start, dtype=np.float64))
+
+
+#: Per-frame pose noise of a camera-like tracker about c, for :func:`tracked_twist`: rotation
+#: (rad about x, y, z) and translation (mm), depth (z) the worst, as a monocular camera has it.
+CAMERA_POSE_SIGMA = (2e-4, 2e-4, 1e-4, 5e-3, 5e-3, 0.1)
+
+
+def tracked_twist(
+    motion: Any,
+    origin_mm: ArrayLike,
+    t_s: ArrayLike,
+    window_s: float,
+    pose_sigma: ArrayLike = CAMERA_POSE_SIGMA,
+    polyorder: int = DEFAULT_POLYORDER,
+    rng: np.random.Generator | None = None,
+) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """A simulated camera reference: the motion's exact poses at ``t_s`` with independent
+    per-frame noise about ``origin_mm`` (``pose_sigma``: rad x3, mm x3), differentiated by
+    :func:`twist_from_poses` (a fit of degree ``polyorder`` over ``window_s``), without
+    rendering images: the reference's noise is then correlated over the window, and far larger
+    in depth, as a tracked camera's is. For tests and benchmarks.
+
+    Returns the (K, 6) twists at ``origin_mm`` and where they are estimated, as
+    :func:`twist_from_poses` does.
+    """
+    c = np.asarray(origin_mm, dtype=np.float64).reshape(3)
+    t = np.asarray(t_s, dtype=np.float64).reshape(-1)
+    rng = rng if rng is not None else np.random.default_rng()
+    start = np.eye(4)
+    start[:3, 3] = c
+    T = poses_from_twist_truth(motion.pose(t), c, start)
+    D = np.eye(4)
+    D[:3, 3] = -c
+    Dinv = np.eye(4)
+    Dinv[:3, 3] = c
+    noise = se3_exp(rng.normal(0, 1, (len(t), 6)) * np.asarray(pose_sigma, dtype=np.float64))
+    return twist_from_poses(t, Dinv @ noise @ D @ T, c, window_s, polyorder)
 
 
 @dataclass(frozen=True)
