@@ -312,23 +312,21 @@ def track_board(
     rms: list[float] = []
     problems: list[tuple[int, str]] = []
     ambiguous: list[int] = []
-    misses = [0]  # frames read without the board, before the first with it
 
     def record(k: int, res: tuple[Any, ...]) -> None:
         if res[0] is None:
             poses.append(np.full((4, 4), np.nan))
             rms.append(np.nan)
             problems.append((k, str(res[1])))
-            if misses[0] >= 0 and res[1] == NO_BOARD:
-                misses[0] += 1
-                if misses[0] >= GIVE_UP_FRAMES:
+            if len(problems) == len(poses):  # no pose yet: is the board the wrong one?
+                misses = sum(why == NO_BOARD for _, why in problems)
+                if misses >= GIVE_UP_FRAMES:
                     raise InputFileError(
                         source,
-                        f"the {board} board was found in none of the first {misses[0]} frames; "
+                        f"the {board} board was found in none of the first {misses} frames; "
                         "stopped there: check --board (it counts inner corners)",
                     )
         else:
-            misses[0] = -1  # found: the watch ends
             poses.append(res[0])
             rms.append(float(res[1]))
             if res[2]:

@@ -197,3 +197,34 @@ def progress_callback(
             bars.update(task, completed=done, total=total)
 
         yield progress
+
+
+def reference_smoothing(meta: dict[str, Any], path: Path) -> tuple[float, int]:
+    """A reference twist table's fitting window (s; 0 when it states none) and degree (2 when
+    it states none), from its metadata (``window_s``, ``polyorder``, as ``ldvtool track``
+    writes them); :class:`InputFileError` for values that are not positive numbers."""
+    from ldvtool.errors import InputFileError
+
+    def number(key: str) -> float | None:
+        value = meta.get(key)
+        if value is None:
+            return None
+        try:
+            x = float(value)
+        except (TypeError, ValueError):
+            raise InputFileError(
+                path, f"{key} in the metadata is not a number: {value!r}"
+            ) from None
+        if not (math.isfinite(x) and x > 0):
+            raise InputFileError(path, f"{key} in the metadata must be positive, got {value!r}")
+        return x
+
+    return float(number("window_s") or 0.0), int(number("polyorder") or 2)
+
+
+def require_estimates(series: Any, path: Path) -> None:
+    """Raise :class:`InputFileError` for a twist table without a valid row."""
+    from ldvtool.errors import InputFileError
+
+    if not series.ok.any():
+        raise InputFileError(path, f"has no valid row (ok = 0 in all {len(series)} rows)")

@@ -15,6 +15,8 @@ from ldvtool.cli.common import (
     QuietOption,
     fmt_vec,
     handle_errors,
+    reference_smoothing,
+    require_estimates,
 )
 
 
@@ -131,8 +133,10 @@ def refine(
     clock offset fitted alongside so that a timing error is not absorbed into the lines.
     Uncertainties allow for the residuals' correlation in time. Reports each line's change with
     its uncertainty, the offset, and the twist errors against the reference before and after on
-    data held out of the fit (every third --holdout-block). Writes into the calibration file (or
-    -o) unless --dry-run.
+    data held out of the fit (every third --holdout-block), with warnings for DOFs whose
+    held-out error grew and for lines the motion determines less well than the chessboard did.
+    Writes into the calibration file (or -o) unless --dry-run, or unless the held-out error
+    grew over the six DOFs (then nothing is written, exit 1).
     """
     import numpy as np
 
@@ -164,9 +168,10 @@ def refine(
     rig = cal.rig
     samples, meta = read_recording(recording, known_ids=rig.ids)
     ref, ref_meta = read_twist_table(reference)
-    check_usable_reference(ref, reference)
-    window_s, order = reference_filter(ref_meta, window, polyorder, reference)
-    stated_s, _ = reference_filter(ref_meta, None, None, reference)
+    require_estimates(ref, reference)
+    stated_s, stated_order = reference_smoothing(ref_meta, reference)
+    window_s = window if window is not None else stated_s
+    order = polyorder if polyorder is not None else stated_order
     if window is None and window_s == 0:
         out.warn(
             f"{reference} does not state its fitting window (window_s): the beams are not "
@@ -247,11 +252,12 @@ def refine(
         out.warn(message)
     target = output if output is not None else Path(calibration)
     written = None
-    if not dry_run and _overall_ratio(res) > 1.0:
+    worse = _overall_ratio(res)
+    if not dry_run and worse > 1.0:
         raise RigError(
             f"{target}: not written: the refined lines fit the held-out data worse than "
-            f"the calibration (error {_overall_ratio(res):.3g} times as large, over the six "
-            "DOFs); see the figures above"
+            f"the calibration (error {worse:.3g} times as large, over the six DOFs); see the "
+            "figures above"
         )
     if not dry_run:
         save_calibration(
@@ -312,14 +318,6 @@ def _overall_ratio(res: Any) -> float:
 
     ratio = np.asarray(res.rms_after) / np.asarray(res.rms_before)
     return float(np.sqrt(np.mean(ratio**2)))
-
-
-def check_usable_reference(ref: Any, path: Path) -> None:
-    """Raise :class:`InputFileError` for a reference table without a valid row."""
-    from ldvtool.errors import InputFileError
-
-    if not ref.ok.any():
-        raise InputFileError(path, f"has no valid row (ok = 0 in all {len(ref)} rows)")
 
 
 def refine_warnings(rig: Any, res: Any, smoothing: str | None = None) -> list[str]:
@@ -384,31 +382,6 @@ def with_refinement_stats(res: Any, reference: str) -> Any:
         }
         beams.append(Beam(b.id, b.origin_mm, b.direction, {**b.extra, "refined": stats}))
     return res.rig.with_beams(beams)
-
-
-def reference_filter(
-    meta: dict[str, Any], window: float | None, polyorder: int | None, path: Path
-) -> tuple[float, int]:
-    """The smoothing window (s, 0 for none) and degree: the options, else the reference's own."""
-    from ldvtool.errors import InputFileError
-
-    def number(key: str) -> float | None:
-        value = meta.get(key)
-        if value is None:
-            return None
-        try:
-            x = float(value)
-        except (TypeError, ValueError):
-            raise InputFileError(
-                path, f"{key} in the metadata is not a number: {value!r}"
-            ) from None
-        if not (math.isfinite(x) and x > 0):
-            raise InputFileError(path, f"{key} in the metadata must be positive, got {value!r}")
-        return x
-
-    w = window if window is not None else number("window_s") or 0.0
-    p = polyorder if polyorder is not None else int(number("polyorder") or 2)
-    return float(w), p
 
 
 def _rms_dict(rms: Any) -> dict[str, float]:

@@ -15,6 +15,8 @@ from ldvtool.cli.common import (
     QuietOption,
     fmt_vec,
     handle_errors,
+    reference_smoothing,
+    require_estimates,
 )
 from ldvtool.cli.estimator_options import (
     BandwidthOption,
@@ -159,7 +161,6 @@ def replay(
 
     import numpy as np
 
-    from ldvtool.cli.refine_cmd import check_usable_reference
     from ldvtool.core.pipeline import (
         DEFAULT_GAP_PERIODS,
         SilenceTracker,
@@ -221,7 +222,7 @@ def replay(
         from ldvtool.io.results import read_twist_table
 
         truth_series, truth_meta = read_twist_table(compare_to)
-        check_usable_reference(truth_series, compare_to)
+        require_estimates(truth_series, compare_to)
         if like_reference:
             ref_filter = _reference_window(truth_meta, compare_to)
         if not np.allclose(truth_series.origin_mm, rig.origin_mm):
@@ -541,10 +542,9 @@ def _align(
 def _reference_window(meta: dict[str, Any], path: Path) -> tuple[float, int]:
     """The reference's fitting window (s) and degree, from its metadata (for
     ``--like-reference``)."""
-    from ldvtool.cli.refine_cmd import reference_filter
     from ldvtool.errors import InputFileError
 
-    window_s, order = reference_filter(meta, None, None, path)
+    window_s, order = reference_smoothing(meta, path)
     if window_s == 0:
         raise InputFileError(
             path,
