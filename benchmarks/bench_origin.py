@@ -55,7 +55,7 @@ def random_rig(rng: np.random.Generator) -> Rig:
 
 def grid_reference(rig: Rig) -> tuple[float, np.ndarray]:
     """Dense grid search then Nelder-Mead from the 5 best, well-separated grid points."""
-    m = line_moments(rig.origins_mm, rig.directions)
+    m = line_moments(rig.points_mm, rig.directions)
     lv = rig.directions
     axes = [
         np.arange(lo, hi + GRID_STEP_MM / 2, GRID_STEP_MM)
@@ -107,7 +107,7 @@ def numerical_variance_optimum(rig: Rig) -> tuple[float, np.ndarray]:
         res = minimize(
             trace_v,
             x,
-            args=(rig.origins_mm, rig.directions),
+            args=(rig.points_mm, rig.directions),
             method="Powell",
             options={"xtol": 1e-10, "ftol": 1e-15},
         )

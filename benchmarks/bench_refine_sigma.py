@@ -60,12 +60,12 @@ def true_params(cb, tb) -> list[float]:  # type: ignore[no-untyped-def]
 
     e1, e2 = _basis(cb.direction)
     d = tb.direction / (tb.direction @ cb.direction)
-    p = tb.origin_mm + ((cb.origin_mm - tb.origin_mm) @ tb.direction) * tb.direction
+    p = tb.point_mm + ((cb.point_mm - tb.point_mm) @ tb.direction) * tb.direction
     return [
         math.atan(d @ e1),
         math.atan(d @ e2),
-        float((p - cb.origin_mm) @ e1),
-        float((p - cb.origin_mm) @ e2),
+        float((p - cb.point_mm) @ e1),
+        float((p - cb.point_mm) @ e2),
     ]
 
 

@@ -380,6 +380,6 @@ def test_hardware_time_division_acquires(cal):  # pragma: no cover - needs hardw
 
 
 def test_rig_without_scan_voltages_is_refused(cal):
-    beams = [type(b)(b.id, b.origin_mm, b.direction, {}) for b in cal.rig.beams]
+    beams = [type(b)(b.id, b.point_mm, b.direction, {}) for b in cal.rig.beams]
     with pytest.raises(CalibrationError, match=r"beams\[0\].scan: missing"):
         DaqConfig.from_calibration(cal.acquisition, Rig(tuple(beams), cal.rig.origin_mm))

@@ -57,8 +57,8 @@ def test_fits_recover_exact_lines(rng: np.random.Generator, fit) -> None:
         P = _points(rng, o, d, int(rng.integers(2, 12)), noise=0.0)
         f = fit(P)
         assert angle_between_deg(f.direction, d) < 1e-6
-        np.testing.assert_allclose(f.origin_mm, o, atol=1e-6)
-        assert f.origin_mm[2] == pytest.approx(0.0, abs=1e-9)
+        np.testing.assert_allclose(f.point_mm, o, atol=1e-6)
+        assert f.point_mm[2] == pytest.approx(0.0, abs=1e-9)
         assert f.direction[2] > 0
         assert f.rms_mm < 1e-6
 

@@ -62,7 +62,7 @@ def test_no_spot_and_two_spots_are_reported() -> None:
     with pytest.raises(SpotError, match="no laser spot"):
         find_spot(img, BOARD, pose, CAM)
     hit2 = R @ np.array([6.5 * SQ, 3.5 * SQ, 0.0]) + t
-    beam2 = Beam(2, beam.origin_mm, hit2 - beam.origin_mm)
+    beam2 = Beam(2, beam.point_mm, hit2 - beam.point_mm)
     img, truth = render_view(CAM, BOARD, View(R, t, (beam, beam2), seed=2))
     with pytest.raises(SpotError, match="2 laser spots") as info:
         find_spot(img, BOARD, pose, CAM)

@@ -102,7 +102,7 @@ def test_too_few_distinct_beams_fails_the_first_condition() -> None:
     # replace beam 6 by a copy of beam 5's line, stored at another point of it
     b5 = rig.beams[4]
     dup = b5.moved_along(321.0)
-    beams = [*rig.beams[:5], type(b5)(6, dup.origin_mm, dup.direction)]
+    beams = [*rig.beams[:5], type(b5)(6, dup.point_mm, dup.direction)]
     rep = analyse_rig(rig.with_beams(beams))
     assert rep.n_beams == 6 and rep.n_distinct_beams == 5
     assert not rep.six_beams
@@ -119,7 +119,7 @@ def test_viewpoint_tolerance_groups_nearly_intersecting_beams() -> None:
     jittered = []
     for b in rig.beams:
         n = np.cross(b.direction, rng.normal(size=3))
-        jittered.append(type(b)(b.id, b.origin_mm + 0.3 * n / np.linalg.norm(n), b.direction))
+        jittered.append(type(b)(b.id, b.point_mm + 0.3 * n / np.linalg.norm(n), b.direction))
     noisy = rig.with_beams(jittered)
     assert len(viewpoints(noisy, tol_mm=2.0)) == 3
     assert len(viewpoints(noisy, tol_mm=0.01)) == 6

@@ -35,7 +35,7 @@ def test_layout_viewpoints_and_target_points(pattern: str, n_vp: int, bpv: int) 
     pts, vp_of = design.target_points_mm(layout)
     for k, beam in enumerate(rig.beams):
         # every beam leaves its viewpoint and hits its fixed target point
-        np.testing.assert_allclose(beam.origin_mm, vps[vp_of[k]], atol=1e-9)
+        np.testing.assert_allclose(beam.point_mm, vps[vp_of[k]], atol=1e-9)
         np.testing.assert_allclose(beam.point_at_z(1200.0), pts[k], atol=1e-6)
     radius = np.linalg.norm(pts[:, :2] - [30.0, -20.0], axis=1)
     assert np.all(radius <= layout.pattern_radius_mm + 1e-9)

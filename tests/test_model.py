@@ -38,7 +38,7 @@ def test_twist_recovered_exactly_from_physical_beam_readings(
     # a random surface point along the beam, projected on the beam (Eq. 2)
     b = np.empty(rig.n_beams)
     for k, beam in enumerate(rig.beams):
-        hit = beam.origin_mm + rng.uniform(500, 2500) * beam.direction
+        hit = beam.point_mm + rng.uniform(500, 2500) * beam.direction
         b[k] = rigid_point_velocity(X, rig.origin_mm, hit) @ beam.direction
     A = rig.matrix()
     np.testing.assert_allclose(A @ X, b, rtol=1e-9, atol=1e-7)
@@ -56,7 +56,7 @@ def test_moving_origin_along_line_changes_nothing(seed: int) -> None:
     np.testing.assert_allclose(moved.matrix(), rig.matrix(), rtol=1e-9, atol=1e-6)
     canon = rig.with_beams([b.canonical() for b in rig.beams])
     np.testing.assert_allclose(canon.matrix(), rig.matrix(), rtol=1e-9, atol=1e-6)
-    assert np.allclose(canon.origins_mm[:, 2], 0.0, atol=1e-9)
+    assert np.allclose(canon.points_mm[:, 2], 0.0, atol=1e-9)
 
 
 @settings(max_examples=30, deadline=None)
@@ -157,7 +157,7 @@ def test_condition_number_is_unit_dependent_but_sigmas_are_not() -> None:
     rng = np.random.default_rng(2)
     rig = well_conditioned_rig(rng)
     # the same rig in metres: rotational columns shrink by 1000
-    rig_m = Rig.from_arrays(rig.origins_mm / 1000, rig.directions, origin_mm=rig.origin_mm / 1000)
+    rig_m = Rig.from_arrays(rig.points_mm / 1000, rig.directions, origin_mm=rig.origin_mm / 1000)
     k_mm = condition_number(rig.matrix())
     k_m = condition_number(rig_m.matrix())
     assert abs(k_mm - k_m) / k_mm > 0.1

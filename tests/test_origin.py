@@ -46,7 +46,7 @@ def test_batched_matrices_and_kappa_match_the_model(rng: np.random.Generator) ->
     for _ in range(10):
         rig = make_random_rig(rng)
         cs = rng.uniform(-2000, 2000, (7, 3))
-        m = orig.line_moments(rig.origins_mm, rig.directions)
+        m = orig.line_moments(rig.points_mm, rig.directions)
         A = orig.matrices_at(m, rig.directions, cs)
         for k, c in enumerate(cs):
             np.testing.assert_allclose(A[k], rig.matrix(c), atol=1e-9)
@@ -58,7 +58,7 @@ def test_batched_matrices_and_kappa_match_the_model(rng: np.random.Generator) ->
 def test_log_kappa_gradient_matches_finite_differences(rng: np.random.Generator) -> None:
     for _ in range(10):
         rig = well_conditioned_rig(rng)
-        m = orig.line_moments(rig.origins_mm, rig.directions)
+        m = orig.line_moments(rig.points_mm, rig.directions)
         c = rng.uniform([-500, -500, 0], [500, 500, 3000])
         _, g = orig.log_kappa_and_gradient(m, rig.directions, c)
         h = 1e-3
@@ -116,7 +116,7 @@ def test_variance_optimum_matches_numerical_minimisation(rng: np.random.Generato
             res = minimize(
                 trace_v,
                 x,
-                args=(rig.origins_mm, rig.directions),
+                args=(rig.points_mm, rig.directions),
                 method="Powell",
                 options={"xtol": 1e-10, "ftol": 1e-15},
             )
@@ -164,7 +164,7 @@ def test_optimum_moves_with_the_rig(rng: np.random.Generator) -> None:
         res = orig.global_method(rig, n_samples=1000, n_starts=4, seed=2)
         R = random_rotation(rng)
         t = rng.uniform(-200, 200, 3)
-        moved = Rig.from_arrays(rig.origins_mm @ R.T + t, rig.directions @ R.T)
+        moved = Rig.from_arrays(rig.points_mm @ R.T + t, rig.directions @ R.T)
         box = orig.Box(R @ np.array([0.0, 0, 1500]) + t, np.full(3, 3000.0))
         res2 = orig.global_method(moved, box, n_samples=1000, n_starts=4, seed=3)
         assert res2.kappa == pytest.approx(res.kappa, rel=1e-6)
@@ -225,7 +225,7 @@ def test_batched_refinement_never_raises_kappa_and_reaches_known_minima(
     rng: np.random.Generator,
 ) -> None:
     rigs = [orthogonal_rig(rng) for _ in range(20)]
-    o = np.array([r.origins_mm for r, _, _ in rigs])
+    o = np.array([r.points_mm for r, _, _ in rigs])
     lv = np.array([r.directions for r, _, _ in rigs])
     m = orig.line_moments(o, lv)
     start = np.array([c0 for _, c0, _ in rigs]) + rng.normal(0, 30.0, (20, 3))

@@ -56,8 +56,8 @@ def true_params(cb, tb) -> list[float]:
 
     e1, e2 = _basis(cb.direction)
     d = tb.direction / (tb.direction @ cb.direction)
-    p = tb.origin_mm + ((cb.origin_mm - tb.origin_mm) @ tb.direction) * tb.direction
-    return [np.arctan(d @ e1), np.arctan(d @ e2), (p - cb.origin_mm) @ e1, (p - cb.origin_mm) @ e2]
+    p = tb.point_mm + ((cb.point_mm - tb.point_mm) @ tb.direction) * tb.direction
+    return [np.arctan(d @ e1), np.arctan(d @ e2), (p - cb.point_mm) @ e1, (p - cb.point_mm) @ e2]
 
 
 def test_refinement_refuses_too_little_motion() -> None:

@@ -89,7 +89,7 @@ def test_refine_warns_of_lines_it_pins_worse_and_of_larger_held_out_errors() -> 
         [
             Beam(
                 b.id,
-                b.origin_mm,
+                b.point_mm,
                 b.direction,
                 {} if p is None else {"fit": {"direction_sigma_deg": p}},
             )

@@ -43,7 +43,7 @@ def test_round_trip_keeps_lines_and_unknown_sections(tmp_path: Path) -> None:
     cal = load_calibration(path)
     np.testing.assert_allclose(cal.rig.origin_mm, rig.origin_mm, atol=1e-8)
     np.testing.assert_allclose(cal.rig.matrix(), rig.matrix(), rtol=1e-9, atol=1e-7)
-    assert np.allclose(cal.rig.origins_mm[:, 2], 0.0)  # stored at the z = 0 crossing
+    assert np.allclose(cal.rig.points_mm[:, 2], 0.0)  # stored at the z = 0 crossing
     assert cal.document["lab_notes"] == {"operator": "A. B.", "run": 3}
     assert cal.camera == {"image_size": [1280, 1024]}
     prov = cal.document["provenance"]

@@ -45,7 +45,7 @@ class LineFit:
     ----------
     method:
         ``"robust"`` (total least squares with outlier rejection) or ``"paper"`` (Sec. 3.3).
-    origin_mm:
+    point_mm:
         (3,) the point where the line crosses z = 0, mm (the point files store).
     direction:
         (3,) unit direction, oriented towards +z.
@@ -60,7 +60,7 @@ class LineFit:
     z_range_mm:
         (2,) smallest and largest depth z of the used points, mm.
     covariance:
-        (6, 6) covariance of ``(origin_mm, direction)`` (mm and unit-vector components), from
+        (6, 6) covariance of ``(point_mm, direction)`` (mm and unit-vector components), from
         the scatter of the used points about the line; NaN when there are too few points.
     direction_sigma_deg:
         1-sigma angular uncertainty of the direction, deg (root of the larger eigenvalue of the
@@ -68,7 +68,7 @@ class LineFit:
     """
 
     method: str
-    origin_mm: FloatArray
+    point_mm: FloatArray
     direction: FloatArray
     inliers: BoolArray
     distances_mm: FloatArray
@@ -90,7 +90,7 @@ class LineFit:
     def point_at_z(self, z_mm: float) -> FloatArray:
         """(3,) the point of the line at depth ``z_mm``, mm."""
         return np.asarray(
-            self.origin_mm + (z_mm - self.origin_mm[2]) / self.direction[2] * self.direction,
+            self.point_mm + (z_mm - self.point_mm[2]) / self.direction[2] * self.direction,
             dtype=np.float64,
         )
 
@@ -150,12 +150,12 @@ def intersect_rays_with_board(
 
 
 def point_line_distances(
-    points_mm: ArrayLike, origin_mm: ArrayLike, direction: ArrayLike
+    points_mm: ArrayLike, line_point_mm: ArrayLike, direction: ArrayLike
 ) -> FloatArray:
-    """(K,) distances (mm) of (K, 3) points from the line through ``origin_mm`` along
+    """(K,) distances (mm) of (K, 3) points from the line through ``line_point_mm`` along
     ``direction``."""
     P = as_points(points_mm)
-    o = as_vector3(origin_mm, "origin_mm")
+    o = as_vector3(line_point_mm, "line_point_mm")
     d = as_vector3(direction, "direction")
     d = d / np.linalg.norm(d)
     q = P - o
@@ -182,7 +182,9 @@ def _perpendicular_basis(d: FloatArray) -> tuple[FloatArray, FloatArray]:
     return e1, e2
 
 
-def line_covariance(points_mm: ArrayLike, origin_mm: ArrayLike, direction: ArrayLike) -> FloatArray:
+def line_covariance(
+    points_mm: ArrayLike, line_point_mm: ArrayLike, direction: ArrayLike
+) -> FloatArray:
     """Covariance (6, 6) of a line's ``(origin at z = 0 [mm], unit direction)`` from its points.
 
     The points' offsets perpendicular to the line are modelled as independent, isotropic and of
@@ -195,12 +197,12 @@ def line_covariance(points_mm: ArrayLike, origin_mm: ArrayLike, direction: Array
     ----------
     points_mm:
         (K, 3) the points used in the fit, mm.
-    origin_mm, direction:
+    line_point_mm, direction:
         (3,) the fitted line.
     """
     P = as_points(points_mm)
     d = _orient(as_vector3(direction, "direction"))
-    o = as_vector3(origin_mm, "origin_mm")
+    o = as_vector3(line_point_mm, "line_point_mm")
     K = P.shape[0]
     if K < 3:
         return np.full((6, 6), np.nan)
@@ -256,7 +258,7 @@ def _make_fit(
     cov = line_covariance(used, o, d)
     return LineFit(
         method=method,
-        origin_mm=o,
+        point_mm=o,
         direction=d,
         inliers=inliers.copy(),
         distances_mm=dist,

@@ -87,7 +87,7 @@ class BeamCalibration:
         z_mid = float(np.mean(fit.z_range_mm))
         return {
             "method": fit.method,
-            "origin_mm": fit.origin_mm.tolist(),
+            "origin_mm": fit.point_mm.tolist(),
             "direction": fit.direction.tolist(),
             "points_used": fit.n_used,
             "points_rejected": fit.n_rejected,
@@ -112,7 +112,7 @@ class BeamCalibration:
         stats["images"] = len(self.images)
         if self.paper is not None and self.chosen != "paper":
             stats["paper_fit"] = {
-                "origin": self.paper.origin_mm.tolist(),
+                "origin": self.paper.point_mm.tolist(),
                 "direction": self.paper.direction.tolist(),
                 "rms_mm": self.paper.rms_mm,
                 "angle_to_robust_deg": angle_between_deg(
@@ -211,7 +211,7 @@ class CalibrationRun:
             if bid in old:
                 extra.update({k: v for k, v in old[bid].extra.items() if k not in LINE_KEYS})
             extra.update(bc.extra())
-            beams.append(Beam(bid, bc.fit.origin_mm, bc.fit.direction, extra))
+            beams.append(Beam(bid, bc.fit.point_mm, bc.fit.direction, extra))
         origin = base.origin_mm if base is not None else np.zeros(3)
         return Rig(tuple(beams), origin)
 

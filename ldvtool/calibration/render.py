@@ -269,8 +269,8 @@ def render_view(
         denom_b = float(n @ lz)
         if abs(denom_b) < 1e-9:
             continue
-        k = float(n @ (t - beam.origin_mm)) / denom_b
-        hit = beam.origin_mm + k * lz
+        k = float(n @ (t - beam.point_mm)) / denom_b
+        hit = beam.point_mm + k * lz
         px = project_points(hit, camera)[0]
         spots.append({"beam": beam.id, "point_mm": hit, "pixel": px})
         # only a window around the spot needs the beam profile

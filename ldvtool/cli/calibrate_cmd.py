@@ -71,7 +71,7 @@ def run_dict(run: Any, rig: Any, report: Any) -> dict[str, Any]:
         out["images"].append(item)
     if rig is not None:
         out["rig"] = [
-            {"id": b.id, "origin": b.origin_mm.tolist(), "direction": b.direction.tolist()}
+            {"id": b.id, "origin": b.point_mm.tolist(), "direction": b.direction.tolist()}
             for b in rig.beams
         ]
     return out

@@ -47,7 +47,7 @@ def report_dict(report: Any, rig: Any) -> dict[str, Any]:
         "beam_list": [
             {
                 "id": b.id,
-                "origin_mm": b.origin_mm.tolist(),
+                "origin_mm": b.point_mm.tolist(),
                 "direction": b.direction.tolist(),
                 "viewpoint": report.viewpoint_of(b.id),
             }
@@ -69,7 +69,7 @@ def print_report(out: Output, report: Any, rig: Any, title: str) -> None:
     for b in rig.beams:
         beams.add_row(
             str(b.id),
-            fmt_vec(b.origin_mm, 1),
+            fmt_vec(b.point_mm, 1),
             fmt_vec(b.direction, 4),
             str(report.viewpoint_of(b.id) + 1),
         )

@@ -380,7 +380,7 @@ def with_refinement_stats(res: Any, reference: str) -> Any:
             "direction_sigma_deg": sd,
             "position_sigma_mm": sp,
         }
-        beams.append(Beam(b.id, b.origin_mm, b.direction, {**b.extra, "refined": stats}))
+        beams.append(Beam(b.id, b.point_mm, b.direction, {**b.extra, "refined": stats}))
     return res.rig.with_beams(beams)
 
 

@@ -138,7 +138,7 @@ def overlapping_pairs(
     parallel_tol_deg: float = DEFAULT_PARALLEL_TOL_DEG,
 ) -> list[tuple[int, int]]:
     """Pairs of beams that lie on the same line (parallel and within ``tol_mm``)."""
-    o, d = rig.origins_mm, rig.directions
+    o, d = rig.points_mm, rig.directions
     cos_tol = np.cos(np.radians(parallel_tol_deg))
     pairs = []
     for i in range(len(o)):
@@ -179,7 +179,7 @@ def viewpoints(
     parallel_tol_deg:
         Beams closer than this in direction are parallel: they do not define a common point.
     """
-    o, d = rig.origins_mm, rig.directions
+    o, d = rig.points_mm, rig.directions
     n = len(o)
     overl = overlapping_pairs(rig, tol_mm, parallel_tol_deg)
     distinct = _distinct_indices(rig, overl)

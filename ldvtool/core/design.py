@@ -257,7 +257,7 @@ def separation_study(
     n_st = np.zeros(len(d), dtype=np.int64)
     for j, dj in enumerate(d):
         rig = separation_rig(float(dj), layout)
-        m = line_moments(rig.origins_mm, rig.directions)
+        m = line_moments(rig.points_mm, rig.directions)
         k_frame[j] = float(kappa_of_stack(matrices_at(m, rig.directions, np.zeros(3))))
         if np.isfinite(k_frame[j]) and k_frame[j] < 1e12:
             try:

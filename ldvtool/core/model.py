@@ -59,9 +59,10 @@ class Beam:
     ----------
     id:
         The beam's integer id (recordings name beams by it).
-    origin_mm:
-        (3,) a point of the line, mm, calibration frame. Any point is as good as any other
-        (Eq. 4); files store the point where the line crosses z = 0.
+    point_mm:
+        (3,) a point o_i of the line, mm, calibration frame. Any point is as good as any other
+        (Eq. 4); files store the point where the line crosses z = 0 (the YAML key ``origin``).
+        Not to be confused with :attr:`Rig.origin_mm`, the computation origin c.
     direction:
         (3,) unit vector from the rig towards the target.
     extra:
@@ -70,17 +71,17 @@ class Beam:
     """
 
     id: int
-    origin_mm: FloatArray
+    point_mm: FloatArray
     direction: FloatArray
     extra: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        o = as_vector3(self.origin_mm, "origin_mm")
+        o = as_vector3(self.point_mm, "point_mm")
         d = as_vector3(self.direction, "direction")
         n = float(np.linalg.norm(d))
         if not np.isfinite(n) or n == 0.0:
             raise ValueError("direction must be a non-zero finite vector")
-        object.__setattr__(self, "origin_mm", o)
+        object.__setattr__(self, "point_mm", o)
         object.__setattr__(self, "direction", d / n)
         object.__setattr__(self, "id", int(self.id))
 
@@ -89,18 +90,18 @@ class Beam:
         lz = self.direction[2]
         if abs(lz) < 1e-12:
             raise ValueError(f"beam {self.id} is parallel to the plane z = {z_mm}")
-        s = (z_mm - self.origin_mm[2]) / lz
-        return np.asarray(self.origin_mm + s * self.direction, dtype=np.float64)
+        s = (z_mm - self.point_mm[2]) / lz
+        return np.asarray(self.point_mm + s * self.direction, dtype=np.float64)
 
     def canonical(self) -> Beam:
-        """The same line with its origin where it crosses z = 0 (kept as is if l_z ~ 0)."""
+        """The same line with its point where it crosses z = 0 (kept as is if l_z ~ 0)."""
         if abs(self.direction[2]) < 1e-9:
             return self
         return Beam(self.id, self.point_at_z(0.0), self.direction, dict(self.extra))
 
     def moved_along(self, s_mm: float) -> Beam:
-        """The same line with its origin moved by ``s_mm`` along the direction."""
-        return Beam(self.id, self.origin_mm + s_mm * self.direction, self.direction, self.extra)
+        """The same line with its point moved by ``s_mm`` along the direction."""
+        return Beam(self.id, self.point_mm + s_mm * self.direction, self.direction, self.extra)
 
 
 @dataclass(frozen=True, eq=False)
@@ -128,13 +129,13 @@ class Rig:
     @classmethod
     def from_arrays(
         cls,
-        origins_mm: ArrayLike,
+        points_mm: ArrayLike,
         directions: ArrayLike,
         ids: Sequence[int] | None = None,
         origin_mm: ArrayLike = (0.0, 0.0, 0.0),
     ) -> Rig:
         """Build a rig from (N, 3) line points and (N, 3) directions (normalised here)."""
-        o = as_points(origins_mm, "origins_mm")
+        o = as_points(points_mm, "points_mm")
         d = as_points(directions, "directions")
         if o.shape != d.shape:
             raise ValueError(f"origins {o.shape} and directions {d.shape} differ in shape")
@@ -153,9 +154,9 @@ class Rig:
         return [b.id for b in self.beams]
 
     @property
-    def origins_mm(self) -> FloatArray:
+    def points_mm(self) -> FloatArray:
         """(N, 3) the stored point of each line, mm."""
-        return np.array([b.origin_mm for b in self.beams], dtype=np.float64).reshape(-1, 3)
+        return np.array([b.point_mm for b in self.beams], dtype=np.float64).reshape(-1, 3)
 
     @property
     def directions(self) -> FloatArray:
@@ -172,7 +173,7 @@ class Rig:
     def matrix(self, origin_mm: ArrayLike | None = None) -> FloatArray:
         """The measurement matrix A(c), shape (N, 6); c defaults to the rig's origin."""
         c = self.origin_mm if origin_mm is None else as_vector3(origin_mm, "origin_mm")
-        return measurement_matrix(self.origins_mm, self.directions, c)
+        return measurement_matrix(self.points_mm, self.directions, c)
 
     def with_origin(self, origin_mm: ArrayLike) -> Rig:
         """The same beams with another computation origin."""
@@ -188,13 +189,13 @@ class Rig:
 
 
 def measurement_matrix(
-    origins_mm: ArrayLike, directions: ArrayLike, origin_mm: ArrayLike = (0.0, 0.0, 0.0)
+    points_mm: ArrayLike, directions: ArrayLike, origin_mm: ArrayLike = (0.0, 0.0, 0.0)
 ) -> FloatArray:
     """Measurement matrix A(c) of Eqs. 5 and 13.
 
     Parameters
     ----------
-    origins_mm:
+    points_mm:
         (N, 3) a point o_i of each beam's line, mm.
     directions:
         (N, 3) unit directions l_i.
@@ -206,7 +207,7 @@ def measurement_matrix(
     (N, 6) array; row i is ``[((o_i - c) x l_i)^T, l_i^T]`` so that ``A @ X`` gives mm/s for
     ``X = (w [rad/s], v [mm/s])``.
     """
-    o = as_points(origins_mm, "origins_mm")
+    o = as_points(points_mm, "points_mm")
     d = as_points(directions, "directions")
     c = as_vector3(origin_mm, "origin_mm")
     return np.hstack([np.cross(o - c, d), d])

@@ -126,9 +126,9 @@ class Box:
 # ----------------------------------------------------------------------------- kappa(c)
 
 
-def line_moments(origins_mm: ArrayLike, directions: ArrayLike) -> FloatArray:
+def line_moments(points_mm: ArrayLike, directions: ArrayLike) -> FloatArray:
     """Moments ``m_i = o_i x l_i`` of the beams' lines, shape (..., N, 3), mm."""
-    return np.asarray(np.cross(np.asarray(origins_mm), np.asarray(directions)), dtype=np.float64)
+    return np.asarray(np.cross(np.asarray(points_mm), np.asarray(directions)), dtype=np.float64)
 
 
 def matrices_at(moments_mm: ArrayLike, directions: ArrayLike, origins_mm: ArrayLike) -> FloatArray:
@@ -167,7 +167,7 @@ def kappa_of_stack(A: ArrayLike) -> FloatArray:
 def kappa_at(rig: Rig, origins_mm: ArrayLike) -> FloatArray | float:
     """kappa(A(c)) of ``rig`` at one origin (3,) -> float, or at many (M, 3) -> (M,)."""
     c = np.asarray(origins_mm, dtype=np.float64)
-    m = line_moments(rig.origins_mm, rig.directions)
+    m = line_moments(rig.points_mm, rig.directions)
     k = kappa_of_stack(matrices_at(m, rig.directions, c))
     return float(k) if c.ndim == 1 else k
 
@@ -214,7 +214,7 @@ def _weighted(rig: Rig, sigma_mm_s: float | ArrayLike) -> tuple[FloatArray, Floa
     sig = np.broadcast_to(np.asarray(sigma_mm_s, dtype=np.float64), (rig.n_beams,))
     if not np.all(np.isfinite(sig)) or np.any(sig <= 0):
         raise ValueError("sigma must be finite and positive")
-    m = line_moments(rig.origins_mm, rig.directions)
+    m = line_moments(rig.points_mm, rig.directions)
     return m / sig[:, None], rig.directions / sig[:, None]
 
 
@@ -420,7 +420,7 @@ def paper_method(
         raise ValueError("n_samples must be at least 1")
     box = box or Box.paper()
     rng = np.random.default_rng(seed)
-    m = line_moments(rig.origins_mm, rig.directions)
+    m = line_moments(rig.points_mm, rig.directions)
     lv = rig.directions
     samples = box.sample(rng, n_samples)
     sample_kappa = kappa_of_stack(matrices_at(m, lv, samples))
@@ -568,7 +568,7 @@ def global_method(
         raise ValueError("n_samples and n_starts must be at least 1")
     box = box or Box.paper()
     rng = np.random.default_rng(seed)
-    m = line_moments(rig.origins_mm, rig.directions)
+    m = line_moments(rig.points_mm, rig.directions)
     lv = rig.directions
     samples = box.sample(rng, n_samples)
     sample_kappa = kappa_of_stack(matrices_at(m, lv, samples))

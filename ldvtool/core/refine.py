@@ -95,7 +95,7 @@ def perturbed_rig(rig: Rig, theta: ArrayLike) -> Rig:
     for b, (a1, a2, s1, s2) in zip(rig.beams, th, strict=True):
         e1, e2 = _basis(b.direction)
         d = b.direction + math.tan(a1) * e1 + math.tan(a2) * e2
-        beams.append(Beam(b.id, b.origin_mm + s1 * e1 + s2 * e2, d, dict(b.extra)))
+        beams.append(Beam(b.id, b.point_mm + s1 * e1 + s2 * e2, d, dict(b.extra)))
     return rig.with_beams(beams)
 
 

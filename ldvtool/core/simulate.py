@@ -160,7 +160,7 @@ def perturb_rig(
         d = R @ b.direction
         shift = rng.normal(0.0, offset_sigma_mm, 3)
         shift -= np.dot(shift, d) * d
-        beams.append(Beam(b.id, b.origin_mm + shift, d, dict(b.extra)))
+        beams.append(Beam(b.id, b.point_mm + shift, d, dict(b.extra)))
     return rig.with_beams(beams)
 
 

@@ -491,7 +491,7 @@ def build_document(
         b = beam.canonical()
         entry: dict[str, Any] = {
             "id": b.id,
-            "origin": [_round(x) for x in b.origin_mm],
+            "origin": [_round(x) for x in b.point_mm],
             "direction": [_round(x) for x in b.direction],
         }
         entry.update(_plain(dict(b.extra)))
@@ -548,6 +548,6 @@ def save_calibration(
 def rig_summary(rig: Rig) -> list[dict[str, Any]]:
     """Beams as plain dicts ``{id, origin, direction}`` (for ``--json`` output)."""
     return [
-        {"id": b.id, "origin": b.origin_mm.tolist(), "direction": b.direction.tolist()}
+        {"id": b.id, "origin": b.point_mm.tolist(), "direction": b.direction.tolist()}
         for b in rig.beams
     ]
