@@ -47,7 +47,8 @@ def make_random_rig(
             origins.append(vp)
             directions.append(spot - vp)
     c = rng.uniform([-300, -300, 0], [300, 300, target_z_mm])
-    # move each beam's stored point somewhere else along its line: Eq. 4 says it must not matter
+    # each beam's stored point is its viewpoint, off the z = 0 plane where files store it (Eq. 4
+    # says the point on the line does not matter; test_origin slides points along the lines)
     rig = Rig.from_arrays(np.array(origins), np.array(directions), origin_mm=c)
     return rig
 

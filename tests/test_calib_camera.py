@@ -63,8 +63,11 @@ def test_board_pose_flags_the_two_fold_ambiguity() -> None:
     """A small, far, face-on board is ambiguous; a close, tilted one is not."""
     import cv2
 
+    from ldvtool.calibration.board import AMBIGUITY_MARGIN_PX, AMBIGUITY_RATIO
+
     rng = np.random.default_rng(7)
     cam = default_camera((640, 512))
+    centre = np.array([(BOARD.cols - 1) / 2, (BOARD.rows - 1) / 2, 0.0]) * BOARD.square_mm
     flags = {}
     for name, tilt, z in (("far", 0.0, 3000.0), ("near", 0.5, 700.0)):
         R, _ = cv2.Rodrigues(np.array([tilt, 0.3 * tilt, 0.0]))
@@ -72,7 +75,23 @@ def test_board_pose_flags_the_two_fold_ambiguity() -> None:
         px = project_points(BOARD.object_points() @ R.T + t, cam)
         pose = board_pose(px + rng.normal(0, 0.1, px.shape), BOARD, cam)
         flags[name] = pose.ambiguous
-        assert np.allclose(pose.normal_cam @ R[:, 2], 1.0, atol=0.05) or pose.ambiguous
+        # either way the pose explains the corners to their noise, and places the board
+        assert pose.rms_px < 0.2
+        assert np.linalg.norm(pose.t_cam_board_mm - t) < 0.01 * z
+        close_enough = max(AMBIGUITY_RATIO * pose.rms_px, pose.rms_px + AMBIGUITY_MARGIN_PX)
+        n = pose.normal_cam
+        if name == "far":
+            # the other solution fits as well, and the true normal is one of the two: the one
+            # found, or its mirror image about the line of sight to the board's centre
+            assert pose.alternative_rms_px < close_enough
+            sight = pose.R_cam_board @ centre + pose.t_cam_board_mm
+            sight /= np.linalg.norm(sight)
+            mirrored = 2.0 * (n @ sight) * sight - n
+            assert max(n @ R[:, 2], mirrored @ R[:, 2]) == pytest.approx(1.0, abs=0.05)
+        else:
+            # the other solution fits clearly worse, and the normal found is the true one
+            assert pose.alternative_rms_px >= close_enough
+            assert np.allclose(n @ R[:, 2], 1.0, atol=0.05)
     assert flags == {"far": True, "near": False}
 
 

@@ -185,13 +185,16 @@ def test_global_method_beats_the_samples_and_the_paper_method(rng: np.random.Gen
         assert len(p.sample_kappa) == orig.PAPER_SAMPLES
         assert g.spread is not None
         assert 1 <= g.spread.n_agree <= g.spread.n_starts
-        # the paper method's stopping rule: its last step changed kappa by less than 10,
-        # or it stopped at its first step
+        # the paper method's stopping rule: every step but the last lowered kappa by at least
+        # 10, the last one by less (kappa is smooth along these descents: they stop by the
+        # rule, neither where no step along the gradient lowers kappa nor at the step limit)
         kap = np.asarray(orig.kappa_at(rig, p.path_mm))
+        assert p.stop_reason == "kappa change below tolerance"
+        assert len(p.path_mm) == p.iterations + 1 >= 2
+        assert p.kappa == pytest.approx(kap[-1], rel=1e-12)
         assert np.all(np.diff(kap) < 0)
         assert np.all(-np.diff(kap)[:-1] >= orig.PAPER_KAPPA_TOL)
-        if p.stop_reason == "kappa change below tolerance":
-            assert kap[-2] - kap[-1] < orig.PAPER_KAPPA_TOL
+        assert kap[-2] - kap[-1] < orig.PAPER_KAPPA_TOL
 
 
 def test_sampling_is_seeded_and_inside_the_box(rng: np.random.Generator) -> None:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 from conftest import make_random_rig
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from ldvtool.errors import CalibrationError, InputFileError, LdvError
@@ -225,16 +225,87 @@ yaml_values = st.recursive(
 )
 
 
-@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+#: Where a problem of a calibration file can be: a key of the format, down to an element
+#: (``beams[2].direction``, ``origin[1]``, ``camera.matrix[0]``); an acquisition key is any text.
+PLACE = (
+    r"(format|version|units(\.length)?|origin(\[\d+\])?|provenance"
+    r"|beams(\[\d+\](\.(id|origin|direction|scan)(\[\d+\])?)?)?"
+    r"|camera(\.(image_size|matrix(\[\d+\](\[\d+\])?)?|distortion(\[\d+\])?))?"
+    r"|acquisition(\..*)?)"
+)
+#: The problems of the document as a whole, which have no place inside it.
+WHOLE_FILE = ("the file is empty", "expected a mapping at the top level, got ")
+
+
+def check_error_with_place_or_valid_rig(text: str, path: str) -> None:
+    """Parsing ``text`` either fails with an :class:`LdvError` naming the file and the place of
+    every problem, or gives a valid rig: finite numbers, unit directions, distinct ids, the
+    values the file holds, and the same lines and origin once written back and read again."""
+    import re
+
+    try:
+        cal = parse_calibration(text, path)
+    except LdvError as exc:
+        msg = str(exc)
+        assert isinstance(exc, InputFileError), repr(exc)
+        assert exc.path == path and msg.startswith(f"{path}: "), msg
+        if not isinstance(exc, CalibrationError):  # not YAML: its line and column, or the
+            # position of a character YAML does not allow (PyYAML's two-line message)
+            assert re.match(r"line \d+, column \d+: \S", exc.detail) or re.fullmatch(
+                r"not valid YAML: unacceptable character .*, position \d+", exc.detail, re.DOTALL
+            ), msg
+            return
+        assert exc.problems and "\n" not in msg, msg
+        for place, problem in exc.problems:
+            assert problem, msg
+            if place:
+                assert re.fullmatch(PLACE, place, flags=re.DOTALL), (place, msg)
+                assert f"{place}: {problem}" in msg
+            else:
+                assert problem.startswith(WHOLE_FILE), msg
+        return
+    rig = cal.rig
+    ids = [b.id for b in rig.beams]
+    assert rig.n_beams >= 6 and len(set(ids)) == len(ids)
+    for arr in (rig.origin_mm, rig.points_mm, rig.directions):
+        assert np.all(np.isfinite(arr))
+    np.testing.assert_allclose(np.linalg.norm(rig.directions, axis=1), 1.0, rtol=0, atol=1e-12)
+    doc = yaml.safe_load(text)
+    assert ids == [b["id"] for b in doc["beams"]]
+    assert rig.origin_mm.tolist() == [float(x) for x in doc["origin"]]
+    for beam, entry in zip(rig.beams, doc["beams"], strict=True):
+        assert beam.point_mm.tolist() == [float(x) for x in entry["origin"]]
+        d = np.array(entry["direction"], dtype=np.float64)
+        assert abs(np.linalg.norm(d) - 1.0) <= 1e-3  # the file's tolerance
+        np.testing.assert_allclose(beam.direction, d / np.linalg.norm(d), rtol=0, atol=1e-15)
+    again = parse_calibration(dump_document(build_document(rig, cal.document)), path).rig
+    assert [b.id for b in again.beams] == ids
+    np.testing.assert_allclose(again.origin_mm, rig.origin_mm, rtol=1e-11, atol=1e-12)
+    np.testing.assert_allclose(again.directions, rig.directions, rtol=0, atol=1e-11)
+    for b1, b2 in zip(rig.beams, again.beams, strict=True):
+        # the stored point moved along the line (to z = 0), not off it
+        scale = 1.0 + float(np.linalg.norm(b1.point_mm) + np.linalg.norm(b2.point_mm))
+        off = np.cross(b2.point_mm - b1.point_mm, b1.direction)
+        assert np.linalg.norm(off) <= 1e-9 * scale, (b1.point_mm, b2.point_mm)
+
+
+#: The fuzz tests draw the same examples on every run.
+FUZZ = settings(deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+
+
+@settings(FUZZ, max_examples=200)
 @given(garbage=yaml_values)
 def test_garbage_documents_give_clean_errors(garbage: object) -> None:
-    try:
-        parse_calibration(yaml.safe_dump(garbage), "g.yaml")
-    except LdvError:
-        pass
+    check_error_with_place_or_valid_rig(yaml.safe_dump(garbage), "g.yaml")
 
 
-@settings(max_examples=200, deadline=None)
+@settings(FUZZ, max_examples=200)
+# always tried as well: a NaN origin and a direction of norm sqrt(2) (refused), no camera
+# section and a beam along z (valid)
+@example(
+    key="origin", value=[0.0, float("nan"), 0.0], beam=2, beam_key="direction", beam_value=[1, 1, 0]
+)
+@example(key="camera", value=None, beam=4, beam_key="direction", beam_value=[0, 0, 1])
 @given(
     key=st.sampled_from(
         ["origin", "beams", "units", "version", "camera", "acquisition", "provenance"]
@@ -253,19 +324,14 @@ def test_corrupted_good_documents_give_clean_errors(
     variant2 = copy.deepcopy(doc)
     variant2["beams"][beam][beam_key] = beam_value
     for d in (variant, variant2):
-        try:
-            parse_calibration(yaml.safe_dump(d), "g.yaml")
-        except LdvError:
-            pass
+        check_error_with_place_or_valid_rig(yaml.safe_dump(d), "g.yaml")
 
 
-@settings(max_examples=300, deadline=None)
+@settings(FUZZ, max_examples=300)
+@example(text=example_rig_path().read_text(encoding="utf-8"))  # a valid file
 @given(text=st.text(max_size=200))
 def test_garbage_text_gives_clean_errors(text: str) -> None:
-    try:
-        parse_calibration(text, "t.yaml")
-    except LdvError:
-        pass
+    check_error_with_place_or_valid_rig(text, "t.yaml")
 
 
 def test_written_files_get_ordinary_permissions(tmp_path: Path) -> None:
