@@ -16,7 +16,7 @@ README_MAX_LINES = 220
 PAGES = [ROOT / "README.md", *sorted(DOCS.glob("*.md"))]
 
 _FENCE = re.compile(r"^\s*(```|~~~)")
-_CODE_SPAN = re.compile(r"(`+).*?\1")
+_CODE_SPAN = re.compile(r"(`+).*?\1", re.DOTALL)
 _LINK = re.compile(r"!?\[(?:[^\[\]]|\[[^\]]*\])*\]\(\s*<?([^)\s>]+)>?(?:\s+\"[^\"]*\")?\s*\)")
 _HEADING = re.compile(r"^(#{1,6})\s+(.*?)\s*#*\s*$")
 _SCHEME = re.compile(r"^[a-zA-Z][a-zA-Z0-9+.-]*:")
@@ -60,12 +60,18 @@ def anchors(path: Path) -> set[str]:
 
 
 def links(path: Path) -> list[tuple[int, str]]:
-    """(line number, target) of every Markdown link and image outside code."""
-    out = []
-    for number, line in prose_lines(path):
-        for m in _LINK.finditer(_CODE_SPAN.sub("", line)):
-            out.append((number, m.group(1)))
-    return out
+    """(line number, target) of every Markdown link and image outside code (a link's text may
+    run over a line break)."""
+    lines = dict(prose_lines(path))
+    n = max(lines, default=0)
+    text = "\n".join(lines.get(k, "") for k in range(1, n + 1))
+    # code spans do not cross blank lines: blank them out paragraph by paragraph, keeping every
+    # character's position (and so its line number)
+    text = "\n\n".join(
+        _CODE_SPAN.sub(lambda m: re.sub(r"[^\n]", " ", m.group(0)), para)
+        for para in text.split("\n\n")
+    )
+    return [(text.count("\n", 0, m.start()) + 1, m.group(1)) for m in _LINK.finditer(text)]
 
 
 def broken_links(path: Path) -> list[str]:
@@ -110,9 +116,16 @@ def test_the_checks_find_broken_links(tmp_path: Path, monkeypatch: pytest.Monkey
     (tmp_path / "a.md").write_text(
         "# Page A\n\n## The `x` section: done\n\n"
         "[ok](b.md#title-here) [ok](#the-x-section-done) [ok](https://example.org/none)\n"
+        "[a link over\ntwo lines](nothing.md) `code over\ntwo lines [x](none.md)`\n"
         "`[not a link](nowhere.md)`\n```\n[in code](nowhere.md)\n```\n"
         "[bad file](missing.md) [bad anchor](b.md#nope) [bad here](#page-b)\n"
     )
     (tmp_path / "b.md").write_text("# Title, here!\n")
     problems = broken_links(tmp_path / "a.md")
-    assert [p.split(": ")[1] for p in problems] == ["missing.md", "b.md#nope", "#page-b"]
+    assert [p.split(": ")[1] for p in problems] == [
+        "nothing.md",
+        "missing.md",
+        "b.md#nope",
+        "#page-b",
+    ]
+    assert problems[0].startswith("a.md:6: ")
