@@ -18,7 +18,6 @@ import pytest
 from ldvtool.acquisition.daq import (
     ERROR_OVERRUN,
     ERROR_TIMEOUT,
-    DaqConfig,
     DaqDriver,
     DaqSource,
     NidaqmxDriver,
@@ -30,6 +29,7 @@ from ldvtool.core.model import Rig
 from ldvtool.core.samples import BeamSamples
 from ldvtool.errors import CalibrationError, SourceError
 from ldvtool.io.calibration import load_calibration
+from ldvtool.io.daq_config import DaqConfig
 
 READ_ALL_AVAILABLE = -1
 

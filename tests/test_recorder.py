@@ -16,8 +16,6 @@ import pytest
 from ldvtool.core.samples import BeamSamples, TwistSeries
 from ldvtool.errors import OptionError, RecordingError
 from ldvtool.io.recorder import (
-    RECORDING_LAYOUT,
-    TWIST_LAYOUT,
     CsvSink,
     SampleRecorder,
     TwistRecorder,
@@ -26,6 +24,7 @@ from ldvtool.io.recorder import (
 )
 from ldvtool.io.recording import read_recording
 from ldvtool.io.results import read_twist_table
+from ldvtool.io.tables import LIVE_RECORDING_LAYOUT, LIVE_TWIST_LAYOUT
 
 
 def _samples(rng: np.random.Generator, n: int, t0: float = 0.0) -> BeamSamples:
@@ -69,7 +68,7 @@ def test_twists_round_trip_with_flagged_rows(tmp_path, rng, ext):
 
 def test_rows_reach_the_file_within_the_flush_interval(tmp_path, rng):
     now = [0.0]
-    sink = CsvSink(tmp_path / "rec.csv", RECORDING_LAYOUT, {})
+    sink = CsvSink(tmp_path / "rec.csv", LIVE_RECORDING_LAYOUT, {})
     rec = SampleRecorder(sink, flush_interval_s=0.05, background=False, clock=lambda: now[0])
     rec.append_samples(_samples(rng, 10))
     assert rec.rows_written == 0  # buffered
@@ -86,13 +85,13 @@ def test_rows_reach_the_file_within_the_flush_interval(tmp_path, rng):
 def test_twists_never_reach_the_file_before_their_samples(tmp_path, rng):
     now = [0.0]
     samples = SampleRecorder(
-        CsvSink(tmp_path / "rec.csv", RECORDING_LAYOUT, {}),
+        CsvSink(tmp_path / "rec.csv", LIVE_RECORDING_LAYOUT, {}),
         flush_interval_s=0.05,
         background=False,
         clock=lambda: now[0],
     )
     twists = TwistRecorder(
-        CsvSink(tmp_path / "tw.csv", TWIST_LAYOUT, {}),
+        CsvSink(tmp_path / "tw.csv", LIVE_TWIST_LAYOUT, {}),
         flush_interval_s=0.05,
         background=False,
         clock=lambda: now[0],
@@ -140,7 +139,7 @@ class _FullDisk:
 
 def test_full_disk_stops_with_a_clear_error_and_a_readable_file(tmp_path, rng):
     path = tmp_path / "rec.csv"
-    sink = CsvSink(path, RECORDING_LAYOUT, {"mode": "time-division"}, write=_FullDisk(6000))
+    sink = CsvSink(path, LIVE_RECORDING_LAYOUT, {"mode": "time-division"}, write=_FullDisk(6000))
     rec = SampleRecorder(sink, flush_interval_s=0.0, background=False)
     with pytest.raises(RecordingError, match="disk is full") as info:
         for k in range(100):

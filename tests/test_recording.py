@@ -181,7 +181,7 @@ def test_twist_table_written_in_blocks_with_early_writeback(tmp_path, ext, monke
 def test_times_going_backwards_are_shown_with_the_digits_that_tell_them_apart(
     t: float, before: float, text: str
 ) -> None:
-    from ldvtool.io.recording import backwards_in_time
+    from ldvtool.io.tables import backwards_in_time
 
     assert backwards_in_time(t, before) == f"t_s goes backwards {text}"
 

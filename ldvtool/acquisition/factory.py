@@ -127,7 +127,8 @@ def open_source(
         src = UdpSource(host, port, timeout_s=timeout_s, mode=mode)
         _rates_from_calibration(src, acq, cal.rig.n_beams)
         return src
-    from ldvtool.acquisition.daq import DaqConfig, DaqSource
+    from ldvtool.acquisition.daq import DaqSource
+    from ldvtool.io.daq_config import DaqConfig
 
     config_daq = DaqConfig.from_calibration(acq, cal.rig, cal.path)
     return DaqSource(config_daq, driver=daq_driver, duration_s=duration_s)

@@ -163,9 +163,19 @@ class Detection:
     method: str
 
 
-def _scale_for(gray: NDArray[np.uint8]) -> int:
-    side = max(gray.shape[:2])
-    return max(1, math.ceil(side / DETECT_MAX_SIDE_PX))
+def reduced_for_detection(gray: NDArray[np.uint8]) -> tuple[NDArray[np.uint8], int]:
+    """The grey image (H, W) reduced by the smallest integer factor f that brings its longest
+    side to :data:`DETECT_MAX_SIDE_PX` at most (area averaging), and f (1: the image itself).
+
+    A corner found at ``p`` in the reduced image is at ``(p + 0.5) f - 0.5`` in the original.
+    """
+    import cv2
+
+    f = max(1, math.ceil(max(gray.shape[:2]) / DETECT_MAX_SIDE_PX))
+    if f == 1:
+        return gray, 1
+    small = cv2.resize(gray, None, fx=1.0 / f, fy=1.0 / f, interpolation=cv2.INTER_AREA)
+    return small, f  # type: ignore[return-value]
 
 
 def detect_corners(gray: NDArray[np.uint8], board: Board) -> Detection | None:
@@ -177,12 +187,7 @@ def detect_corners(gray: NDArray[np.uint8], board: Board) -> Detection | None:
     """
     import cv2
 
-    f = _scale_for(gray)
-    small = (
-        gray
-        if f == 1
-        else cv2.resize(gray, None, fx=1.0 / f, fy=1.0 / f, interpolation=cv2.INTER_AREA)
-    )
+    small, f = reduced_for_detection(gray)
     pattern = board.pattern_size
     ok, c = cv2.findChessboardCornersSB(small, pattern, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
     if ok:
@@ -273,12 +278,7 @@ def probe_board_size(gray: NDArray[np.uint8], board: Board) -> tuple[int, int] |
     is asked for any board of at least 3 x 3 corners and reports the size it found."""
     import cv2
 
-    f = _scale_for(gray)
-    small = (
-        gray
-        if f == 1
-        else cv2.resize(gray, None, fx=1.0 / f, fy=1.0 / f, interpolation=cv2.INTER_AREA)
-    )
+    small, _ = reduced_for_detection(gray)
     flags = cv2.CALIB_CB_LARGER | cv2.CALIB_CB_NORMALIZE_IMAGE
     try:
         ok, _, meta = cv2.findChessboardCornersSBWithMeta(small, (3, 3), flags)

@@ -29,9 +29,11 @@ from numpy.typing import NDArray
 from ldvtool.calibration.board import (
     Board,
     BoardPose,
+    Detection,
     board_pose,
     detect_corners,
     probe_board_size,
+    reduced_for_detection,
     square_px,
 )
 from ldvtool.calibration.camera import CameraModel, pixel_rays
@@ -224,13 +226,8 @@ def _found_size(g8: NDArray[np.uint8], board: Board) -> tuple[int, int] | None:
         return None
     import cv2
 
-    from ldvtool.calibration.board import _scale_for
-
     cols, rows = other
-    f = _scale_for(g8)
-    small = (
-        g8 if f == 1 else cv2.resize(g8, None, fx=1.0 / f, fy=1.0 / f, interpolation=cv2.INTER_AREA)
-    )
+    small, _ = reduced_for_detection(g8)
 
     def found(c: int, r: int) -> bool:
         ok, _ = cv2.findChessboardCornersSB(small, (c, r), flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
@@ -253,21 +250,39 @@ def _not_found(g8: NDArray[np.uint8], board: Board) -> str:
     return msg
 
 
-def analyse_intrinsics_image(path: str, board: Board) -> ImageResult:
-    """Detect the board's corners in a chessboard-only image."""
-    res = ImageResult(path)
+def _read_board(
+    res: ImageResult, board: Board, camera: CameraModel | None = None
+) -> tuple[NDArray[Any], float, Detection] | None:
+    """Read the image ``res.path`` and find the board's corners in it, filling in ``res``'s
+    image size, detector and corners. Returns the image at its bit depth, its saturation level
+    and the detection; None, with ``res.problem`` said, when the image cannot be read, is not
+    of ``camera``'s size or does not show the board."""
     try:
-        _, g8, _ = read_image(path)
+        img, g8, sat = read_image(res.path)
     except InputFileError as exc:
         res.problem = exc.detail
-        return res
+        return None
     res.image_size = (int(g8.shape[1]), int(g8.shape[0]))
+    if camera is not None and res.image_size != tuple(camera.image_size):
+        w, h = camera.image_size
+        res.problem = (
+            f"image is {res.image_size[0]}x{res.image_size[1]} px but the camera's intrinsics "
+            f"are for {w}x{h}"
+        )
+        return None
     det = detect_corners(g8, board)
     if det is None:
         res.problem = _not_found(g8, board)
-        return res
+        return None
     res.method = det.method
     res.corners_px = det.corners_px
+    return img, sat, det
+
+
+def analyse_intrinsics_image(path: str, board: Board) -> ImageResult:
+    """Detect the board's corners in a chessboard-only image."""
+    res = ImageResult(path)
+    _read_board(res, board)
     return res
 
 
@@ -276,25 +291,10 @@ def analyse_beam_image(path: str, beam: int, board: Board, camera: CameraModel) 
     from ldvtool.calibration.spot import SpotError, find_spot
 
     res = ImageResult(path, beam)
-    try:
-        img, g8, sat = read_image(path)
-    except InputFileError as exc:
-        res.problem = exc.detail
+    found = _read_board(res, board, camera)
+    if found is None:
         return res
-    res.image_size = (int(g8.shape[1]), int(g8.shape[0]))
-    if res.image_size != tuple(camera.image_size):
-        w, h = camera.image_size
-        res.problem = (
-            f"image is {res.image_size[0]}x{res.image_size[1]} px but the camera's intrinsics "
-            f"are for {w}x{h}"
-        )
-        return res
-    det = detect_corners(g8, board)
-    if det is None:
-        res.problem = _not_found(g8, board)
-        return res
-    res.method = det.method
-    res.corners_px = det.corners_px
+    img, sat, det = found
     try:
         pose = board_pose(det.corners_px, board, camera)
     except ValueError as exc:

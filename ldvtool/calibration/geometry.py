@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ldvtool.core.model import as_points, as_vector3
+from ldvtool.core.se3 import perpendicular_basis
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -174,14 +175,6 @@ def _z0_point(point: FloatArray, direction: FloatArray) -> FloatArray:
     return np.asarray(point - point[2] / direction[2] * direction, dtype=np.float64)
 
 
-def _perpendicular_basis(d: FloatArray) -> tuple[FloatArray, FloatArray]:
-    a = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(d, a)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(d, e1)
-    return e1, e2
-
-
 def line_covariance(
     points_mm: ArrayLike, line_point_mm: ArrayLike, direction: ArrayLike
 ) -> FloatArray:
@@ -209,7 +202,7 @@ def line_covariance(
     c = P.mean(axis=0)
     # the line's point nearest the centroid
     c = o + ((c - o) @ d) * d
-    e1, e2 = _perpendicular_basis(d)
+    e1, e2 = perpendicular_basis(d)
     q = P - c
     t = q @ d
     r1, r2 = q @ e1, q @ e2

@@ -23,12 +23,9 @@ Layout written by :func:`write_dataset` (the one ``ldvtool calibrate`` reads)::
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
-import shutil
-import tempfile
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,6 +37,7 @@ from ldvtool.calibration.board import Board, box_inside, printed_pattern, sample
 from ldvtool.calibration.camera import CameraModel, project_points
 from ldvtool.core.model import Beam, Rig
 from ldvtool.errors import InputFileError, OptionError
+from ldvtool.io.atomic import staged_folder
 
 FloatArray = NDArray[np.float64]
 
@@ -469,24 +467,6 @@ def _pose_entry(R: FloatArray, t: FloatArray) -> dict[str, Any]:
     return {"rvec": np.asarray(r).ravel().tolist(), "t_cam_board_mm": np.asarray(t).tolist()}
 
 
-@contextlib.contextmanager
-def _staged_folder(out: Path) -> Iterator[Path]:
-    """A temporary folder beside ``out`` to build it in, moved into place (replacing ``out``)
-    when the block succeeds and removed when it fails, so that ``out`` is never half-written."""
-    parent = out.resolve().parent
-    if not parent.is_dir():
-        raise InputFileError(out, f"cannot write: folder {parent} does not exist")
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
-    try:
-        yield tmp
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-
-
 def _write_camera_file(path: Path, camera: CameraModel) -> None:
     """The intrinsics in ldvtool's form (``camera.yaml``), for ``--intrinsics``."""
     import yaml
@@ -544,7 +524,7 @@ def write_dataset(
             rel = f"beam_{beam.id}/img_{k:03d}.png"
             jobs.append((rel, View(R, t, (beam,), int(rng.integers(2**31)))))
             truth_images.append({"file": rel, "beam": beam.id, **_pose_entry(R, t)})
-    with _staged_folder(out) as tmp:
+    with staged_folder(out) as tmp:
         for rel, _ in jobs:
             (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
         (tmp / "truth").mkdir()
@@ -607,7 +587,7 @@ def write_frames(
     G = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
     width = len(str(len(G)))
     names = [f"frame_{k:0{width}d}.png" for k in range(len(G))]
-    with _staged_folder(out) as tmp:
+    with staged_folder(out) as tmp:
         st = RenderSettings()
         views = [View(g[:3, :3], g[:3, 3], (), seed=seed * 100_003 + k) for k, g in enumerate(G)]
         args = [(camera, board, v, st, str(tmp / n)) for v, n in zip(views, names, strict=True)]

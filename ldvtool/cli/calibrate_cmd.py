@@ -251,7 +251,7 @@ def calibrate(
     # the outputs are checked before the long work: a bad name fails at once
     check_calibration_output(output, "--output")
     if report is not None:
-        from ldvtool.plots.origin import figure_path
+        from ldvtool.plots.figures import figure_path
 
         figure_path(report, "--report")
     base = None

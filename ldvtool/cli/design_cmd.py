@@ -162,7 +162,7 @@ def separation(
     _positive(radius, "--radius", "mm")
     _positive(noise, "--noise", "mm/s")
     if plot is not None:
-        from ldvtool.plots.origin import figure_path
+        from ldvtool.plots.figures import figure_path
 
         figure_path(plot)
     layout = Layout(
@@ -315,7 +315,7 @@ def patterns(
     _positive(radius, "--radius", "mm")
     _positive(noise, "--noise", "mm/s")
     if plot is not None:
-        from ldvtool.plots.origin import figure_path
+        from ldvtool.plots.figures import figure_path
 
         figure_path(plot)
     out = Output(json_out, quiet)

@@ -17,21 +17,13 @@ from typing import Any, TextIO
 import numpy as np
 
 from ldvtool.acquisition.run import LiveState
+from ldvtool.plots.figures import TWIST_LABELS
 
 SPARK = "▁▂▃▄▅▆▇█"
 #: The panel is redrawn at most this often, Hz.
 REFRESH_HZ = 10.0
 #: Plain lines are printed this often, s.
 PLAIN_PERIOD_S = 1.0
-
-_LABELS = (
-    ("wx", "deg/s"),
-    ("wy", "deg/s"),
-    ("wz", "deg/s"),
-    ("vx", "mm/s"),
-    ("vy", "mm/s"),
-    ("vz", "mm/s"),
-)
 
 
 def sparkline(values: np.ndarray, width: int | None = None) -> str:
@@ -112,7 +104,7 @@ def render(state: LiveState) -> Any:
     has_sigma = bool(np.any(np.isfinite(S)))
     if has_sigma:
         table.add_column("1-sigma", justify="right")
-    for k, (name, unit) in enumerate(_LABELS):
+    for k, (name, unit) in enumerate(TWIST_LABELS):
         col = trend[:, k] if len(trend) else np.zeros(0)
         if len(col) and k < 3:
             col = np.degrees(col)

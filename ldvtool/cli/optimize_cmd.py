@@ -180,7 +180,7 @@ def optimize_origin(
         else:
             check_writable(calibration)
     if plot is not None:
-        from ldvtool.plots.origin import figure_path
+        from ldvtool.plots.figures import figure_path
 
         figure_path(plot)
 

@@ -173,8 +173,9 @@ def replay(
     from ldvtool.io.atomic import check_writable
     from ldvtool.io.calibration import load_calibration
     from ldvtool.io.provenance import provenance_entry
-    from ldvtool.io.recording import RecordingReader, file_kind
+    from ldvtool.io.recording import RecordingReader
     from ldvtool.io.results import TwistTableWriter
+    from ldvtool.io.tables import file_kind
 
     out = Output(json_out, quiet)
     choice = check_estimator_options(

@@ -218,8 +218,9 @@ def recording(
     from ldvtool.io.calibration import load_calibration
     from ldvtool.io.examples import example_rig_path
     from ldvtool.io.provenance import provenance_entry
-    from ldvtool.io.recording import RecordingWriter, file_kind
+    from ldvtool.io.recording import RecordingWriter
     from ldvtool.io.results import write_twist_table
+    from ldvtool.io.tables import file_kind
 
     out = Output(json_out, quiet)
     _positive(duration, "--duration", "s")

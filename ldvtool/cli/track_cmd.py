@@ -110,8 +110,8 @@ def track(
     from ldvtool.io.atomic import check_writable
     from ldvtool.io.calibration import load_calibration
     from ldvtool.io.provenance import provenance_entry
-    from ldvtool.io.recording import file_kind
     from ldvtool.io.results import write_pose, write_twist_table
+    from ldvtool.io.tables import file_kind
 
     out = Output(json_out, quiet)
     b = parse_board(board, square)
@@ -305,8 +305,8 @@ def frames(
     from ldvtool.io.atomic import check_writable
     from ldvtool.io.calibration import load_calibration
     from ldvtool.io.examples import example_rig_path
-    from ldvtool.io.recording import file_kind
     from ldvtool.io.results import write_twist_table
+    from ldvtool.io.tables import file_kind
 
     out = Output(False, quiet)
     b = parse_board(board, square)

@@ -385,6 +385,18 @@ def _check_rank(rig: Rig) -> None:
         raise ValueError(f"rank(A) = {rank} < 6 at every origin")
 
 
+def _sample_box(
+    rig: Rig, box: Box | None, n_samples: int, seed: int | None
+) -> tuple[Box, np.random.Generator, FloatArray, FloatArray]:
+    """Where both optimisers start: the box (default :meth:`Box.paper`), the generator seeded
+    by ``seed`` (for further draws), ``n_samples`` origins drawn in the box (M, 3) mm, and
+    kappa at each of them (M,)."""
+    box = box or Box.paper()
+    rng = np.random.default_rng(seed)
+    samples = box.sample(rng, n_samples)
+    return box, rng, samples, np.asarray(kappa_at(rig, samples), dtype=np.float64)
+
+
 def paper_method(
     rig: Rig,
     box: Box | None = None,
@@ -418,12 +430,9 @@ def paper_method(
     _check_rank(rig)
     if n_samples < 1:
         raise ValueError("n_samples must be at least 1")
-    box = box or Box.paper()
-    rng = np.random.default_rng(seed)
+    box, _, samples, sample_kappa = _sample_box(rig, box, n_samples, seed)
     m = line_moments(rig.points_mm, rig.directions)
     lv = rig.directions
-    samples = box.sample(rng, n_samples)
-    sample_kappa = kappa_of_stack(matrices_at(m, lv, samples))
     start = samples[int(np.argmin(sample_kappa))]
 
     def kappa(c: FloatArray) -> float:
@@ -554,24 +563,19 @@ def global_method(
     ----------
     rig:
         A rig that can sense 6 DOF (``ValueError`` otherwise).
-    box:
-        Where to sample (default :meth:`Box.paper`).
+    box, seed:
+        Where to sample (default :meth:`Box.paper`), and the seed of the sampling.
     n_samples, n_starts:
         Box samples, and starts drawn from them (plus the variance optimum and the rig origin).
-    seed:
-        Seed of the sampling.
     extra_starts_mm:
         More (3,) start points, mm.
     """
     _check_rank(rig)
     if n_samples < 1 or n_starts < 1:
         raise ValueError("n_samples and n_starts must be at least 1")
-    box = box or Box.paper()
-    rng = np.random.default_rng(seed)
+    box, rng, samples, sample_kappa = _sample_box(rig, box, n_samples, seed)
     m = line_moments(rig.points_mm, rig.directions)
     lv = rig.directions
-    samples = box.sample(rng, n_samples)
-    sample_kappa = kappa_of_stack(matrices_at(m, lv, samples))
     n_best = max(1, (n_starts + 1) // 2)
     best_idx = _diverse_best(samples, sample_kappa, n_best, float(np.min(box.size_mm)) / 10.0)
     others = np.setdiff1d(np.arange(n_samples), best_idx)

@@ -32,6 +32,17 @@ def hat(w: ArrayLike) -> FloatArray:
     return out
 
 
+def perpendicular_basis(direction: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Two unit vectors (3,) perpendicular to the unit vector ``direction`` (3,) and to each
+    other, ``e2 = direction x e1``: the axes along which a beam's line is tilted and shifted."""
+    d = np.asarray(direction, dtype=np.float64)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(d, helper)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(d, e1)
+    return e1, e2
+
+
 def _series(theta: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """``sin(t)/t``, ``(1 - cos t)/t^2`` and ``(t - sin t)/t^3``, with Taylor series near 0."""
     t2 = theta * theta
@@ -43,24 +54,27 @@ def _series(theta: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     return a, b, c
 
 
+def _rodrigues(K: FloatArray, K2: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
+    """``I + a K + b K^2`` for stacks (..., 3, 3) of K and K^2 and coefficients (...,): Rodrigues'
+    form, that of the exponential of SO(3), of its Jacobian and of SE(3)'s V."""
+    eye = np.broadcast_to(np.eye(3), K.shape)
+    return np.asarray(eye + a[..., None, None] * K + b[..., None, None] * K2)
+
+
 def so3_exp(rotvec: ArrayLike) -> FloatArray:
     """Rotation matrices from rotation vectors (rad): (3,) -> (3, 3), (M, 3) -> (M, 3, 3)."""
     r = np.asarray(rotvec, dtype=np.float64)
-    theta = np.linalg.norm(r, axis=-1)
-    a, b, _ = _series(theta)
+    a, b, _ = _series(np.linalg.norm(r, axis=-1))
     K = hat(r)
-    eye = np.broadcast_to(np.eye(3), K.shape)
-    return np.asarray(eye + a[..., None, None] * K + b[..., None, None] * (K @ K))
+    return _rodrigues(K, K @ K, a, b)
 
 
 def so3_left_jacobian(rotvec: ArrayLike) -> FloatArray:
     """Left Jacobian J(r) of SO(3): ``d exp(r)/dt exp(r)^T = (J(r) dr/dt)^``; shape as so3_exp."""
     r = np.asarray(rotvec, dtype=np.float64)
-    theta = np.linalg.norm(r, axis=-1)
-    _, b, c = _series(theta)
+    _, b, c = _series(np.linalg.norm(r, axis=-1))
     K = hat(r)
-    eye = np.broadcast_to(np.eye(3), K.shape)
-    return np.asarray(eye + b[..., None, None] * K + c[..., None, None] * (K @ K))
+    return _rodrigues(K, K @ K, b, c)
 
 
 def so3_log(R: ArrayLike) -> FloatArray:
@@ -90,11 +104,9 @@ def se3_exp(twist: ArrayLike, dt_s: ArrayLike = 1.0) -> FloatArray:
     a, b, c = _series(theta)
     K = hat(w)
     K2 = K @ K
-    eye = np.broadcast_to(np.eye(3), K.shape)
-    R = eye + a[..., None, None] * K + b[..., None, None] * K2
-    V = eye + b[..., None, None] * K + c[..., None, None] * K2
+    V = _rodrigues(K, K2, b, c)
     out = np.zeros((*w.shape[:-1], 4, 4))
-    out[..., :3, :3] = R
+    out[..., :3, :3] = _rodrigues(K, K2, a, b)
     out[..., :3, 3] = np.einsum("...ij,...j->...i", V, v)
     out[..., 3, 3] = 1.0
     return out

@@ -1,4 +1,5 @@
-"""Atomic file writes: write a temporary file beside the target, then rename it over the target.
+"""Atomic writes: build a temporary file (or folder) beside the target, then rename it over the
+target.
 
 A reader never sees a half-written file, and a failed write leaves the old file (or none) in
 place.
@@ -8,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -61,6 +63,25 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
         raise
 
 
+@contextlib.contextmanager
+def staged_folder(out: str | os.PathLike[str]) -> Iterator[Path]:
+    """A temporary folder beside ``out`` to build it in, moved into place (replacing ``out``)
+    when the block succeeds and removed when it fails, so that ``out`` is never half-written."""
+    target = Path(out)
+    parent = target.resolve().parent
+    if not parent.is_dir():
+        raise InputFileError(target, f"cannot write: folder {parent} does not exist")
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=parent))
+    try:
+        yield tmp
+        if target.exists():
+            shutil.rmtree(target)
+        os.replace(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
 def _umask() -> int:
     # /proc tells the umask without changing it (os.umask would, for a moment, in every thread)
     try:
@@ -75,10 +96,15 @@ def _umask() -> int:
     return current
 
 
+def cannot_write(path: str | os.PathLike[str], exc: OSError) -> InputFileError:
+    """The error for a write to ``path`` that failed with ``exc``."""
+    return InputFileError(path, f"cannot write: {exc.strerror or exc}")
+
+
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
     """Write ``text`` (UTF-8) to ``path`` atomically."""
     try:
         with atomic_path(path) as tmp:
             tmp.write_text(text, encoding="utf-8")
     except OSError as exc:
-        raise InputFileError(path, f"cannot write: {exc.strerror or exc}") from exc
+        raise cannot_write(path, exc) from exc

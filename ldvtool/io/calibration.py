@@ -28,7 +28,7 @@ import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 import yaml
@@ -38,6 +38,9 @@ from ldvtool.errors import CalibrationError, InputFileError, OptionError
 from ldvtool.io.atomic import check_writable, write_text_atomic
 from ldvtool.io.files import read_input_bytes
 from ldvtool.io.provenance import provenance_entry
+
+if TYPE_CHECKING:
+    from typing_extensions import Unpack
 
 FORMAT_NAME = "ldvtool-calibration"
 #: The version this ldvtool writes.
@@ -524,21 +527,27 @@ def dump_document(doc: Mapping[str, Any]) -> str:
     )
 
 
+class DocumentChanges(TypedDict, total=False):
+    """The keyword arguments of :func:`build_document` after ``rig`` and ``base``."""
+
+    command: str | None
+    details: Mapping[str, Any] | None
+    replace: Mapping[str, Any] | None
+
+
 def save_calibration(
     path: str | os.PathLike[str],
     rig: Rig,
     base: Mapping[str, Any] | None = None,
-    *,
-    command: str | None = None,
-    details: Mapping[str, Any] | None = None,
-    replace: Mapping[str, Any] | None = None,
+    **changes: Unpack[DocumentChanges],
 ) -> dict[str, Any]:
     """Validate and write a calibration file atomically; return the document written.
 
-    See :func:`build_document` for the parameters. The text is re-parsed and validated before
-    it replaces ``path``, so an invalid file is never written.
+    ``rig``, ``base`` and the keyword arguments (``command``, ``details``, ``replace``) are
+    those of :func:`build_document`. The text is re-parsed and validated before it replaces
+    ``path``, so an invalid file is never written.
     """
-    doc = build_document(rig, base, command=command, details=details, replace=replace)
+    doc = build_document(rig, base, **changes)
     text = dump_document(doc)
     parse_calibration(text, path, min_beams=min(6, rig.n_beams))  # validate on write
     write_text_atomic(path, text)

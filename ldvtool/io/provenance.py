@@ -8,7 +8,7 @@ import sys
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from ldvtool import __version__
+from ldvtool._version import __version__
 
 
 def command_line(argv: Sequence[str] | None = None) -> str:

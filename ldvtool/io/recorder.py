@@ -46,16 +46,26 @@ import os
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ldvtool.core.model import DOF_COLUMNS
 from ldvtool.core.samples import BeamSamples, TwistSeries
 from ldvtool.errors import OptionError, RecordingError
+from ldvtool.io.tables import (
+    CSV_SUFFIXES,
+    H5_SUFFIXES,
+    LIVE_RECORDING_LAYOUT,
+    LIVE_TWIST_LAYOUT,
+    LIVE_TWIST_SIGMA_LAYOUT,
+    Column,
+    create_h5_columns,
+    csv_head,
+    twist_table_columns,
+    write_h5_attrs,
+)
 
 #: Rows are handed to the OS at most this long after being appended, s (the guarantee is 0.1 s).
 FLUSH_INTERVAL_S = 0.05
@@ -65,43 +75,6 @@ FSYNC_INTERVAL_S = 1.0
 H5_CHUNK_ROWS = 1 << 14
 #: Free space kept beyond the chunks an HDF5 write touches, for HDF5's metadata, bytes.
 H5_SPACE_MARGIN_BYTES = 256 * 1024
-
-#: Columns of a recording (design contract).
-RECORDING_COLUMNS: tuple[str, ...] = ("t_s", "beam", "velocity_mm_s", "valid")
-#: Columns of a twist table (design contract) plus ``ok`` (0: not estimated) and ``beams_used``.
-TWIST_COLUMNS: tuple[str, ...] = ("t_s", *DOF_COLUMNS, "ok", "beams_used")
-
-
-@dataclass(frozen=True)
-class Column:
-    """One column of an appended table: its name, numpy dtype and CSV format (``%`` style)."""
-
-    name: str
-    dtype: str
-    fmt: str
-
-
-# ``%r``: the shortest text that reads back to the same float (at most 17 significant
-# digits). The batch writers of ``ldvtool.io.recording`` and ``ldvtool.io.results`` write
-# ``%.17g`` instead; both read back exactly, and the readers take either.
-RECORDING_LAYOUT: tuple[Column, ...] = (
-    Column("t_s", "f8", "%r"),
-    Column("beam", "i8", "%d"),
-    Column("velocity_mm_s", "f8", "%r"),
-    Column("valid", "u1", "%d"),
-)
-#: The twist table with its ``ok`` and ``beams_used`` columns: the columns ``replay`` writes.
-TWIST_LAYOUT: tuple[Column, ...] = (
-    Column("t_s", "f8", "%r"),
-    *(Column(name, "f8", "%r") for name in DOF_COLUMNS),
-    Column("ok", "u1", "%d"),
-    Column("beams_used", "i8", "%d"),
-)
-#: The same with the 1-sigma of each DOF (``--covariance``).
-TWIST_SIGMA_LAYOUT: tuple[Column, ...] = (
-    *TWIST_LAYOUT,
-    *(Column(f"sigma_{name}", "f8", "%r") for name in DOF_COLUMNS),
-)
 
 
 def _disk_error_text(exc: OSError) -> str:
@@ -165,10 +138,7 @@ class CsvSink(TableSink):
         except OSError as exc:
             raise RecordingError(path, f"cannot create: {exc.strerror or exc}") from exc
         self._good_size = 0
-        from ldvtool.io.recording import metadata_lines
-
-        header = metadata_lines(self.metadata) + ",".join(c.name for c in self.layout) + "\n"
-        self._write_all(header.encode())
+        self._write_all(csv_head(self.metadata, (c.name for c in self.layout)).encode())
 
     def _write_all(self, data: bytes) -> None:
         assert self._fd is not None
@@ -233,22 +203,14 @@ class H5Sink(TableSink):
         super().__init__(path, layout, metadata)
         import h5py
 
-        from ldvtool.io.recording import h5_attr_value
-
         self.swmr = swmr
         try:
             self._file: Any = h5py.File(path, "w", **({"libver": "latest"} if swmr else {}))
         except OSError as exc:
             raise RecordingError(path, f"cannot create: {exc}") from exc
         try:
-            for key, value in self.metadata.items():
-                self._file.attrs[key] = h5_attr_value(value)
-            self._datasets = [
-                self._file.create_dataset(
-                    c.name, shape=(0,), maxshape=(None,), chunks=(H5_CHUNK_ROWS,), dtype=c.dtype
-                )
-                for c in self.layout
-            ]
+            write_h5_attrs(self._file, self.metadata)
+            self._datasets = create_h5_columns(self._file, self.layout, H5_CHUNK_ROWS)
             if swmr:
                 self._file.swmr_mode = True
             else:
@@ -334,9 +296,9 @@ def make_sink(
     ext = p.suffix.lower()
     if not p.parent.is_dir():
         raise RecordingError(p, f"cannot write: folder {p.parent} does not exist")
-    if ext == ".csv":
+    if ext in CSV_SUFFIXES:
         return CsvSink(p, layout, metadata)
-    if ext in (".h5", ".hdf5"):
+    if ext in H5_SUFFIXES:
         return H5Sink(p, layout, metadata)
     raise OptionError(f"{p}: unknown file type {ext or '(none)'!r}; use .csv or .h5")
 
@@ -524,28 +486,15 @@ class TwistRecorder(TableRecorder):
 
     def append_twists(self, series: TwistSeries) -> None:
         """Queue estimates (K rows)."""
-        X = series.twist
-        if not np.all(series.ok):
-            X = X.copy()
-            X[~series.ok] = np.nan
-        used = getattr(series, "n_used", None)
-        if used is None:
-            used = np.full(len(series), -1, dtype=np.int64)
-        cols = [series.t_s, *X.T, series.ok.astype(np.uint8), np.asarray(used)]
-        if len(self.sink.layout) > len(TWIST_LAYOUT):
-            sig = np.full((len(series), 6), np.nan)
-            if series.covariance is not None:
-                with np.errstate(invalid="ignore"):
-                    sig = np.sqrt(np.diagonal(series.covariance, axis1=1, axis2=2))
-            cols += list(sig.T)
-        self.append(cols)
+        sigmas = len(self.sink.layout) > len(LIVE_TWIST_LAYOUT)
+        self.append(twist_table_columns(series, flags=True, sigmas=sigmas))
 
 
 def open_sample_recorder(
     path: str | os.PathLike[str], metadata: Mapping[str, Any], **kwargs: Any
 ) -> SampleRecorder:
     """A recorder of raw samples at ``path`` (``.csv`` or ``.h5``), with file metadata."""
-    return SampleRecorder(make_sink(path, RECORDING_LAYOUT, metadata), **kwargs)
+    return SampleRecorder(make_sink(path, LIVE_RECORDING_LAYOUT, metadata), **kwargs)
 
 
 def open_twist_recorder(
@@ -556,5 +505,5 @@ def open_twist_recorder(
 ) -> TwistRecorder:
     """A recorder of twists at ``path`` (``.csv`` or ``.h5``), with file metadata; with
     ``sigma_columns`` each row also gets its 1-sigma per DOF."""
-    layout = TWIST_SIGMA_LAYOUT if sigma_columns else TWIST_LAYOUT
+    layout = LIVE_TWIST_SIGMA_LAYOUT if sigma_columns else LIVE_TWIST_LAYOUT
     return TwistRecorder(make_sink(path, layout, metadata), **kwargs)

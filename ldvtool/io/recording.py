@@ -46,12 +46,10 @@ from __future__ import annotations
 
 import io
 import itertools
-import json
 import math
 import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 import numpy as np
@@ -59,95 +57,29 @@ from numpy.typing import NDArray
 
 from ldvtool.core.samples import BeamSamples
 from ldvtool.errors import InputFileError, RecordingError
-from ldvtool.io.atomic import atomic_path
+from ldvtool.io.tables import (
+    RECORDING_COLUMNS,
+    RECORDING_LAYOUT,
+    RECORDING_REQUIRED,
+    AtomicTableWriter,
+    append_h5,
+    backwards_in_time,
+    create_h5_columns,
+    csv_head,
+    file_kind,
+    h5_read_attrs,
+    open_h5,
+    read_csv_header,
+    require_columns,
+    split_data_lines,
+)
 
 FORMAT_NAME = "ldvtool-recording"
 FORMAT_VERSION = 1
-COLUMNS = ("t_s", "beam", "velocity_mm_s", "valid")
-REQUIRED = ("t_s", "beam", "velocity_mm_s")
-CSV_SUFFIXES = (".csv",)
-H5_SUFFIXES = (".h5", ".hdf5")
 #: Rows per chunk when reading.
 DEFAULT_CHUNK_ROWS = 1 << 18
-
-
-def file_kind(path: str | os.PathLike[str]) -> str:
-    """``csv`` or ``h5`` from the extension; :class:`InputFileError` otherwise."""
-    suffix = Path(path).suffix.lower()
-    if suffix in CSV_SUFFIXES:
-        return "csv"
-    if suffix in H5_SUFFIXES:
-        return "h5"
-    raise InputFileError(path, f"unknown file type {suffix!r}: use .csv, .h5 or .hdf5")
-
-
-# -- metadata --------------------------------------------------------------------------------
-def parse_metadata_line(line: str) -> tuple[str, Any] | None:
-    """``# key: value`` -> (key, JSON value or text); None for other comment lines."""
-    body = line.lstrip("#").strip()
-    key, sep, value = body.partition(":")
-    key = key.strip()
-    if not sep or not key or " " in key:
-        return None
-    value = value.strip()
-    try:
-        return key, json.loads(value)
-    except ValueError:
-        return key, value
-
-
-def backwards_in_time(t_s: float, before_s: float) -> str:
-    """``t_s goes backwards (0.1 s after 5.185 s)``: both times with the fewest significant
-    digits (6 to 17) that tell them apart."""
-    for digits in range(6, 18):
-        a, b = f"{t_s:.{digits}g}", f"{before_s:.{digits}g}"
-        if a != b:
-            break
-    return f"t_s goes backwards ({a} s after {b} s)"
-
-
-def metadata_lines(metadata: dict[str, Any]) -> str:
-    """The ``# key: json`` lines of a metadata mapping (with a trailing newline)."""
-    return "".join(
-        f"# {k}: {json.dumps(v, sort_keys=True, allow_nan=False, default=_plain)}\n"
-        for k, v in metadata.items()
-    )
-
-
-def _plain(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    raise TypeError(f"cannot store {type(value).__name__} in metadata")
-
-
-def h5_attr_value(value: Any) -> Any:
-    """A metadata value as an HDF5 attribute: scalars as is, the rest as JSON text."""
-    if isinstance(value, (bool, np.bool_)):
-        return int(value)
-    if isinstance(value, (int, float, str, np.integer, np.floating)):
-        return value
-    return json.dumps(value, sort_keys=True, default=_plain)
-
-
-def h5_read_attrs(attrs: Any) -> dict[str, Any]:
-    """HDF5 attributes back to metadata (JSON text decoded, numpy scalars made plain)."""
-    out: dict[str, Any] = {}
-    for key, value in attrs.items():
-        if isinstance(value, bytes):
-            value = value.decode("utf-8", "replace")
-        if isinstance(value, np.generic):
-            value = value.item()
-        if isinstance(value, np.ndarray):
-            value = value.tolist()
-        if isinstance(value, str) and value[:1] in "[{":
-            try:
-                value = json.loads(value)
-            except ValueError:
-                pass
-        out[str(key)] = value
-    return out
+#: Rows per HDF5 chunk of the recording datasets.
+H5_CHUNK_ROWS = 1 << 16
 
 
 # -- validation ------------------------------------------------------------------------------
@@ -179,95 +111,93 @@ class _Checker:
         valid_f: NDArray[Any] | None,
         lines: NDArray[np.int64] | None = None,
     ) -> BeamSamples:
-        """Validate one chunk; integer or boolean columns skip the float checks."""
-        if beam_f.dtype.kind in "iu" and (valid_f is None or valid_f.dtype.kind in "iub"):
-            return self._check_fast(t, beam_f, v, valid_f, lines)
-        return self._check_float(t, beam_f, v, valid_f, lines)
-
-    def _check_fast(
-        self,
-        t: NDArray[np.float64],
-        beam: NDArray[Any],
-        v: NDArray[np.float64],
-        valid_i: NDArray[Any] | None,
-        lines: NDArray[np.int64] | None,
-    ) -> BeamSamples:
-        if valid_i is not None and valid_i.dtype.kind != "b" and np.any(valid_i > 1):
-            return self._check_float(t, beam.astype(np.float64), v, valid_i.astype(float), lines)
-        if valid_i is not None and valid_i.dtype.kind == "i" and np.any(valid_i < 0):
-            return self._check_float(t, beam.astype(np.float64), v, valid_i.astype(float), lines)
-        if not (np.isfinite(t).all() and np.isfinite(v).all()):
-            return self._check_float(t, beam.astype(np.float64), v, None, lines)
-        valid = np.ones(len(t), bool) if valid_i is None else valid_i.astype(bool)
-        return self._check_order_ids(t, beam.astype(np.int64), v, valid, lines)
-
-    def _check_float(
-        self,
-        t: NDArray[np.float64],
-        beam_f: NDArray[Any],
-        v: NDArray[np.float64],
-        valid_f: NDArray[Any] | None,
-        lines: NDArray[np.int64] | None,
-    ) -> BeamSamples:
-        for name, col in (("t_s", t), ("beam", beam_f), ("velocity_mm_s", v)):
-            bad = ~np.isfinite(col)
-            if np.any(bad):
-                k = int(np.argmax(bad))
-                raise self.fail(k, lines, f"{name} is {col[k]}, not a finite number")
-        frac = beam_f != np.round(beam_f)
-        if np.any(frac):
-            k = int(np.argmax(frac))
-            raise self.fail(k, lines, f"beam id {beam_f[k]:g} is not an integer")
+        """Validate one chunk (``valid_f`` None: all valid); raise :class:`RecordingError`
+        naming the first bad row. Integer or boolean columns that hold only acceptable values
+        skip the checks of each value."""
+        if not _exact_columns(t, beam_f, v, valid_f):
+            beam_f = np.asarray(beam_f, dtype=np.float64)
+            valid_f = None if valid_f is None else np.asarray(valid_f, dtype=np.float64)
+            self._raise_first(lines, _value_problem(t, beam_f, v, valid_f))
         beam = beam_f.astype(np.int64)
-        if valid_f is None:
-            valid = np.ones(len(t), dtype=bool)
-        else:
-            badv = ~np.isin(valid_f, (0.0, 1.0))
-            if np.any(badv):
-                k = int(np.argmax(badv))
-                raise self.fail(k, lines, f"valid is {valid_f[k]:g}; expected 0 or 1")
-            valid = valid_f.astype(bool)
-        return self._check_order_ids(t, beam, v, valid, lines)
-
-    def _check_order_ids(
-        self,
-        t: NDArray[np.float64],
-        beam: NDArray[np.int64],
-        v: NDArray[np.float64],
-        valid: NDArray[np.bool_],
-        lines: NDArray[np.int64] | None,
-    ) -> BeamSamples:
+        valid = np.ones(len(t), dtype=bool) if valid_f is None else valid_f.astype(bool)
         if len(t):
-            back = np.empty(len(t), dtype=bool)
-            back[0] = t[0] < self.last_t
-            np.less(t[1:], t[:-1], out=back[1:])
-            if back.any():
-                prev = np.concatenate([[self.last_t], t[:-1]])
-                k = int(np.argmax(back))
-                raise self.fail(
-                    k,
-                    lines,
-                    f"{backwards_in_time(float(t[k]), float(prev[k]))}; rows must be in time order",
-                )
+            self._raise_first(lines, self._order_problem(t))
             self.last_t = float(t[-1])
-        lo_id, hi_id = (int(beam.min()), int(beam.max())) if len(beam) else (0, 0)
-        if (
-            self.known is not None
-            and len(beam)
-            and not (self._consecutive and lo_id >= self.known[0] and hi_id <= self.known[-1])
-        ):
-            pos = np.minimum(np.searchsorted(self.known, beam), len(self.known) - 1)
-            unknown = self.known[pos] != beam
-            if np.any(unknown):
-                k = int(np.argmax(unknown))
-                raise self.fail(
-                    k,
-                    lines,
-                    f"beam {beam[k]} is not in the calibration "
-                    f"(its beams are {', '.join(map(str, self.known.tolist()))})",
-                )
+        self._raise_first(lines, self._id_problem(beam))
         self.rows += len(t)
         return BeamSamples(t, beam, v, valid)
+
+    def _raise_first(
+        self, lines: NDArray[np.int64] | None, problem: tuple[int, str] | None
+    ) -> None:
+        if problem is not None:
+            raise self.fail(problem[0], lines, problem[1])
+
+    def _order_problem(self, t: NDArray[np.float64]) -> tuple[int, str] | None:
+        back = np.empty(len(t), dtype=bool)
+        back[0] = t[0] < self.last_t
+        np.less(t[1:], t[:-1], out=back[1:])
+        if not back.any():
+            return None
+        prev = np.concatenate([[self.last_t], t[:-1]])
+        k = int(np.argmax(back))
+        going_back = backwards_in_time(float(t[k]), float(prev[k]))
+        return k, f"{going_back}; rows must be in time order"
+
+    def _id_problem(self, beam: NDArray[np.int64]) -> tuple[int, str] | None:
+        known = self.known
+        if known is None or not len(beam):
+            return None
+        if self._consecutive and int(beam.min()) >= known[0] and int(beam.max()) <= known[-1]:
+            return None
+        pos = np.minimum(np.searchsorted(known, beam), len(known) - 1)
+        unknown = known[pos] != beam
+        if not np.any(unknown):
+            return None
+        k = int(np.argmax(unknown))
+        return k, (
+            f"beam {beam[k]} is not in the calibration "
+            f"(its beams are {', '.join(map(str, known.tolist()))})"
+        )
+
+
+def _exact_columns(
+    t: NDArray[np.float64], beam: NDArray[Any], v: NDArray[np.float64], valid: NDArray[Any] | None
+) -> bool:
+    """Whether the chunk needs no check of each value: integer ids, 0/1 flags, finite numbers."""
+    if beam.dtype.kind not in "iu":
+        return False
+    if valid is not None:
+        kind = valid.dtype.kind
+        if kind not in "iub" or (kind != "b" and np.any(valid > 1)):
+            return False
+        if kind == "i" and np.any(valid < 0):
+            return False
+    return bool(np.isfinite(t).all() and np.isfinite(v).all())
+
+
+def _value_problem(
+    t: NDArray[np.float64],
+    beam_f: NDArray[np.float64],
+    v: NDArray[np.float64],
+    valid_f: NDArray[np.float64] | None,
+) -> tuple[int, str] | None:
+    """The first row with a value that is not finite, a fractional id or a flag not 0 or 1."""
+    for name, col in (("t_s", t), ("beam", beam_f), ("velocity_mm_s", v)):
+        bad = ~np.isfinite(col)
+        if np.any(bad):
+            k = int(np.argmax(bad))
+            return k, f"{name} is {col[k]}, not a finite number"
+    frac = beam_f != np.round(beam_f)
+    if np.any(frac):
+        k = int(np.argmax(frac))
+        return k, f"beam id {beam_f[k]:g} is not an integer"
+    if valid_f is not None:
+        badv = ~np.isin(valid_f, (0.0, 1.0))
+        if np.any(badv):
+            k = int(np.argmax(badv))
+            return k, f"valid is {valid_f[k]:g}; expected 0 or 1"
+    return None
 
 
 def check_beam_ids(path: Path, metadata: dict[str, Any], known_ids: Sequence[int] | None) -> None:
@@ -333,36 +263,19 @@ class RecordingReader:
         except OSError as exc:
             raise InputFileError(self.path, f"cannot read: {exc.strerror or exc}") from exc
         with fh:
-            line_no = 0
-            header = None
-            for line in fh:
-                line_no += 1
-                text = line.strip()
-                if not text:
-                    continue
-                if text.startswith("#"):
-                    item = parse_metadata_line(text)
-                    if item is not None:
-                        self.metadata[item[0]] = item[1]
-                    continue
-                header = text
-                break
+            header, line_no = read_csv_header(fh, self.metadata)
         if header is None:
             raise RecordingError(
                 self.path,
                 "empty file: expected a header line 't_s,beam,velocity_mm_s[,valid]' and rows",
             )
         names = [c.strip() for c in header.split(",")]
-        missing = [c for c in REQUIRED if c not in names]
-        if missing:
-            raise RecordingError(
-                self.path,
-                f"line {line_no}: header {header!r} lacks column(s) {', '.join(missing)} "
-                "(expected t_s,beam,velocity_mm_s[,valid])",
-            )
+        problem = f"line {line_no}: header {header!r} lacks column(s)"
+        hint = " (expected t_s,beam,velocity_mm_s[,valid])"
+        require_columns(self.path, RECORDING_REQUIRED, names, problem, hint)
         self._csv_header_line = line_no
         self._csv_names = names
-        self._csv_cols = [names.index(c) for c in COLUMNS if c in names]
+        self._csv_cols = [names.index(c) for c in RECORDING_COLUMNS if c in names]
         self._csv_has_valid = "valid" in names
 
     def _csv_chunks(self) -> Iterator[BeamSamples]:
@@ -376,19 +289,7 @@ class RecordingReader:
                 raw = list(itertools.islice(fh, self.chunk_rows))
                 if not raw:
                     break
-                data: list[str] = []
-                lines: list[int] = []
-                for k, line in enumerate(raw, start=line_no + 1):
-                    s = line.strip()
-                    if not s:
-                        continue
-                    if s.startswith("#"):
-                        item = parse_metadata_line(s)
-                        if item is not None:
-                            self.metadata.setdefault(item[0], item[1])
-                        continue
-                    data.append(s)
-                    lines.append(k)
+                data, lines = split_data_lines(raw, line_no + 1, self.metadata, overwrite=False)
                 line_no += len(raw)
                 if not data:
                     continue
@@ -439,21 +340,12 @@ class RecordingReader:
     def _open_h5(self) -> None:
         import h5py
 
-        try:
-            f = h5py.File(self.path, "r")
-        except OSError as exc:
-            raise RecordingError(self.path, f"not a readable HDF5 file ({exc})") from exc
-        with f:
+        with open_h5(self.path) as f:
             self.metadata = h5_read_attrs(f.attrs)
-            missing = [c for c in REQUIRED if c not in f]
-            if missing:
-                raise RecordingError(
-                    self.path,
-                    f"missing dataset(s) {', '.join(missing)} "
-                    "(expected t_s, beam, velocity_mm_s[, valid])",
-                )
+            hint = " (expected t_s, beam, velocity_mm_s[, valid])"
+            require_columns(self.path, RECORDING_REQUIRED, f, "missing dataset(s)", hint)
             lengths = {}
-            for c in COLUMNS:
+            for c in RECORDING_COLUMNS:
                 if c in f:
                     ds = f[c]
                     if not isinstance(ds, h5py.Dataset) or ds.ndim != 1:
@@ -508,68 +400,6 @@ def read_recording(
 
 
 # -- writers ---------------------------------------------------------------------------------
-class AtomicTableWriter:
-    """What the table writers share: a ``.csv`` or ``.h5`` file built at a temporary path and
-    moved into place only when the ``with`` block ends without an exception (then the HDF5
-    file's metadata go into its attributes); on an exception nothing is left behind, and a
-    failed write is an :class:`InputFileError` naming the file.
-
-    Subclasses set ``path``, ``kind`` (``"csv"`` or ``"h5"``) and ``metadata``, and implement
-    :meth:`_open` (the handle of the temporary file, ready for rows); :meth:`_finish` runs
-    before closing on success, :meth:`_close` closes.
-    """
-
-    path: Path
-    kind: str
-    metadata: dict[str, Any]
-    _fh: Any = None
-    _ctx: Any = None
-
-    def _open(self, tmp: Path) -> Any:
-        raise NotImplementedError
-
-    def _finish(self) -> None:
-        """Complete the file before it is closed (only when the block succeeded)."""
-
-    def _close(self) -> None:
-        self._fh.close()
-
-    def __enter__(self) -> Any:
-        self._fh = None
-        self._ctx = atomic_path(self.path)
-        tmp = self._ctx.__enter__()
-        try:
-            self._fh = self._open(tmp)
-        except BaseException as err:
-            if self._fh is not None:
-                self._fh.close()
-            self._ctx.__exit__(type(err), err, err.__traceback__)
-            raise
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        try:
-            if exc_type is None:
-                self._finish()
-                if self.kind == "h5":
-                    for k, v in self.metadata.items():
-                        self._fh.attrs[k] = h5_attr_value(v)
-            if self._fh is not None:
-                self._close()
-        except BaseException as err:
-            self._ctx.__exit__(type(err), err, err.__traceback__)
-            raise
-        try:
-            self._ctx.__exit__(exc_type, exc, tb)
-        except OSError as err:
-            raise InputFileError(self.path, f"cannot write: {err.strerror or err}") from err
-
-
 class RecordingWriter(AtomicTableWriter):
     """Write a recording chunk by chunk; the file appears (atomically) only on success.
 
@@ -594,15 +424,12 @@ class RecordingWriter(AtomicTableWriter):
     def _open(self, tmp: Path) -> Any:
         if self.kind == "csv":
             fh = open(tmp, "w", encoding="utf-8", newline="\n")
-            fh.write(metadata_lines(self.metadata))
-            fh.write(",".join(COLUMNS) + "\n")
+            fh.write(csv_head(self.metadata, RECORDING_COLUMNS))
             return fh
         import h5py
 
         f = h5py.File(tmp, "w")
-        columns = (("t_s", "f8"), ("beam", "i4"), ("velocity_mm_s", "f8"), ("valid", "u1"))
-        for name, dtype in columns:
-            f.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(1 << 16,))
+        create_h5_columns(f, RECORDING_LAYOUT, H5_CHUNK_ROWS)
         return f
 
     def write(self, samples: BeamSamples) -> None:
@@ -619,17 +446,14 @@ class RecordingWriter(AtomicTableWriter):
             table["b"] = samples.beam
             table["v"] = samples.velocity_mm_s
             table["ok"] = samples.valid
-            np.savetxt(self._fh, table, fmt=["%.17g", "%d", "%.17g", "%d"], delimiter=",")
+            np.savetxt(self._fh, table, fmt=[c.fmt for c in RECORDING_LAYOUT], delimiter=",")
         else:
-            for name, col in (
-                ("t_s", samples.t_s),
-                ("beam", samples.beam),
-                ("velocity_mm_s", samples.velocity_mm_s),
-                ("valid", samples.valid.astype(np.uint8)),
-            ):
-                ds = self._fh[name]
-                ds.resize((self.rows + n,))
-                ds[self.rows :] = col
+            valid = samples.valid.astype(np.uint8)
+            columns: list[NDArray[Any]] = [samples.t_s, samples.beam, samples.velocity_mm_s, valid]
+            # each dataset opened only while it is written: more open at once change the bytes
+            # HDF5 writes (the data stay the same), and the files are kept byte for byte
+            datasets = (self._fh[c.name] for c in RECORDING_LAYOUT)
+            append_h5(datasets, columns, self.rows)
         self.rows += n
 
 

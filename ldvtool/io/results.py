@@ -31,36 +31,22 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ldvtool.core.model import DOF_COLUMNS
 from ldvtool.core.samples import TwistSeries
 from ldvtool.core.se3 import rotation_to_quaternion
 from ldvtool.errors import InputFileError, RecordingError
-from ldvtool.io.atomic import atomic_path
-from ldvtool.io.recording import (
-    AtomicTableWriter,
-    backwards_in_time,
-    file_kind,
-    h5_read_attrs,
-    metadata_lines,
-    parse_metadata_line,
-)
+from ldvtool.io import tables
+from ldvtool.io.atomic import atomic_path, cannot_write
 
 TWIST_FORMAT = "ldvtool-twist"
-TWIST_COLUMNS = ("t_s", *DOF_COLUMNS)
-#: Optional 1-sigma columns, one per DOF (rad/s, mm/s).
-SIGMA_COLUMNS = tuple(f"sigma_{c}" for c in DOF_COLUMNS)
-POSE_CSV_COLUMNS = ("t_s", "x_mm", "y_mm", "z_mm", "qx", "qy", "qz", "qw")
 #: Rows per HDF5 chunk of the twist datasets (512 kB of float64).
 H5_CHUNK_ROWS = 1 << 16
 #: Bytes written between two starts of the disk writes (see :class:`_Writeback`).
 WRITEBACK_BYTES = 64 << 20
+#: Rows formatted at a time in CSV.
+CSV_BLOCK_ROWS = 1 << 16
 
 
-def _write_failed(path: Path, exc: OSError) -> InputFileError:
-    return InputFileError(path, f"cannot write: {exc.strerror or exc}")
-
-
-class TwistTableWriter(AtomicTableWriter):
+class TwistTableWriter(tables.AtomicTableWriter):
     """Write a twist table block by block; the file appears (atomically) only on success.
 
     Parameters
@@ -72,11 +58,11 @@ class TwistTableWriter(AtomicTableWriter):
     metadata:
         Extra metadata.
     extras:
-        Add the ``ok`` and ``beams_used`` columns (``beams_used`` from a ``n_used`` attribute
-        of the series written).
+        Add the ``ok`` and ``beams_used`` columns (``beams_used`` from the ``n_used`` of the
+        series written).
     sigma_columns:
-        Add the 1-sigma of each DOF (:data:`SIGMA_COLUMNS`, from the diagonal of the series'
-        covariance; empty/NaN where an estimate has none).
+        Add the 1-sigma of each DOF (:data:`~ldvtool.io.tables.TWIST_SIGMAS`, from the
+        diagonal of the series' covariance; empty/NaN where an estimate has none).
     """
 
     def __init__(
@@ -89,16 +75,17 @@ class TwistTableWriter(AtomicTableWriter):
     ) -> None:
         self.path = Path(path)
         self.sigma_columns = sigma_columns
-        self.kind = file_kind(self.path)
+        self.kind = tables.file_kind(self.path)
         self.metadata = {
             "format": TWIST_FORMAT,
             "origin_mm": np.asarray(origin_mm, dtype=np.float64).tolist(),
             **(metadata or {}),
         }
         self.extras = extras
+        self.layout = tables.layout(tables.twist_columns(flags=extras, sigmas=sigma_columns))
         self.rows = 0
         self._header_done = False
-        self._datasets: dict[str, Any] = {}
+        self._datasets: list[Any] = []
 
     def __enter__(self) -> TwistTableWriter:
         return super().__enter__()  # type: ignore[no-any-return]
@@ -110,13 +97,7 @@ class TwistTableWriter(AtomicTableWriter):
             import h5py
 
             fh = h5py.File(tmp, "w")
-            names = list(TWIST_COLUMNS) + (["ok", "beams_used"] if self.extras else [])
-            names += list(SIGMA_COLUMNS) if self.sigma_columns else []
-            for name in names:
-                dtype = "u1" if name == "ok" else "i4" if name == "beams_used" else "f8"
-                fh.create_dataset(
-                    name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(H5_CHUNK_ROWS,)
-                )
+            self._datasets = tables.create_h5_columns(fh, self.layout, H5_CHUNK_ROWS)
         try:
             self._writeback = _Writeback(tmp)
         except BaseException:
@@ -127,54 +108,23 @@ class TwistTableWriter(AtomicTableWriter):
     def write(self, series: TwistSeries) -> None:
         """Append rows (those with ``ok`` False get empty, or NaN, twist values)."""
         n = len(series)
-        n_used = getattr(series, "n_used", None)
-        if not np.all(series.ok):
-            series = TwistSeries(
-                series.t_s,
-                np.where(series.ok[:, None], series.twist, np.nan),
-                series.origin_mm,
-                series.ok,
-                series.covariance,
-            )
+        if self.kind == "csv" and not self._header_done:
+            self._fh.write(tables.csv_head(self.metadata, (c.name for c in self.layout)))
+            self._header_done = True
+        if n == 0:
+            return
+        columns = tables.twist_table_columns(series, flags=self.extras, sigmas=self.sigma_columns)
         if self.kind == "csv":
-            if not self._header_done:
-                self._fh.write(metadata_lines(self.metadata))
-                cols = list(TWIST_COLUMNS)
-                if self.extras:
-                    cols += ["ok", "beams_used"]
-                if self.sigma_columns:
-                    cols += list(SIGMA_COLUMNS)
-                self._fh.write(",".join(cols) + "\n")
-                self._header_done = True
-            if n == 0:
-                return
-            used = n_used if n_used is not None else np.full(n, -1)
-            step = 1 << 16
-            for lo in range(0, n, step):
-                hi = min(n, lo + step)
-                self._fh.write(_twist_rows(series, lo, hi, self.extras, used, self.sigma_columns))
+            fmt = [c.fmt for c in self.layout]
+            for lo in range(0, n, CSV_BLOCK_ROWS):
+                hi = min(n, lo + CSV_BLOCK_ROWS)
+                self._fh.write(_csv_rows([col[lo:hi] for col in columns], fmt))
             self._writeback.wrote(n * 160, self._fh.flush)
-        elif n:
-            data: list[tuple[str, Any]] = [("t_s", series.t_s)]
-            # the columns of the twist, contiguous (no copy when the twist is column-major)
-            cols_t = np.ascontiguousarray(series.twist.T)
-            data += [(name, cols_t[k]) for k, name in enumerate(DOF_COLUMNS)]
-            if self.extras:
-                used = n_used if n_used is not None else np.full(n, -1)
-                ok = np.ascontiguousarray(series.ok, dtype=bool).view(np.uint8)
-                data += [("ok", ok), ("beams_used", np.asarray(used).astype(np.int32))]
-            if self.sigma_columns:
-                sig = _sigmas(series)
-                data += [(name, sig[:, k]) for k, name in enumerate(SIGMA_COLUMNS)]
-            nbytes = 0
-            for name, col in data:
-                ds = self._datasets.get(name)
-                if ds is None:
-                    ds = self._datasets[name] = self._fh[name]
-                ds.resize((self.rows + n,))
-                ds[self.rows :] = col
-                nbytes += col.nbytes
-            self._writeback.wrote(nbytes)
+        else:
+            stored = zip(columns, self.layout, strict=True)
+            columns = [np.asarray(col, c.dtype) for col, c in stored]
+            tables.append_h5(self._datasets, columns, self.rows)
+            self._writeback.wrote(sum(col.nbytes for col in columns))
         self.rows += n
 
     def _finish(self) -> None:
@@ -236,37 +186,11 @@ def write_twist_table(
         w.write(series)
 
 
-def _sigmas(series: TwistSeries) -> NDArray[np.float64]:
-    """(K, 6) 1-sigma of each DOF from the series' covariance (NaN without one)."""
-    if series.covariance is None:
-        return np.full((len(series), 6), np.nan)
-    d = np.diagonal(series.covariance, axis1=1, axis2=2)
-    with np.errstate(invalid="ignore"):
-        return np.sqrt(d)
-
-
-def _twist_rows(
-    series: TwistSeries,
-    lo: int,
-    hi: int,
-    extras: bool,
-    n_used: NDArray[Any] | None,
-    sigma_columns: bool = False,
-) -> str:
-    """CSV text of rows [lo, hi): 17 significant digits, empty fields for NaN."""
+def _csv_rows(columns: list[NDArray[Any]], fmt: list[str]) -> str:
+    """CSV text of rows given as columns, with one ``%`` format per column; NaN fields are
+    left empty."""
     buf = io.StringIO()
-    cols: list[NDArray[Any]] = [series.t_s[lo:hi, None], series.twist[lo:hi]]
-    fmt = ["%.17g"] * 7
-    if extras:
-        cols.append(series.ok[lo:hi, None].astype(np.float64))
-        fmt.append("%d")
-        if n_used is not None:
-            cols.append(np.asarray(n_used[lo:hi], np.float64)[:, None])
-            fmt.append("%d")
-    if sigma_columns:
-        cols.append(_sigmas(series)[lo:hi])
-        fmt += ["%.6g"] * 6
-    table = np.hstack(cols)
+    table = np.column_stack([np.asarray(col, np.float64) for col in columns])
     if np.all(np.isfinite(table)):
         np.savetxt(buf, table, fmt=fmt, delimiter=",")
         return buf.getvalue()
@@ -285,41 +209,26 @@ def read_twist_table(path: str | os.PathLike[str]) -> tuple[TwistSeries, dict[st
     Raises :class:`RecordingError` naming the file, row and problem.
     """
     path = Path(path)
-    kind = file_kind(path)
+    kind = tables.file_kind(path)
     if not path.is_file():
         raise InputFileError(path, "no such file")
     if kind == "h5":
         return _read_twist_h5(path)
     md: dict[str, Any] = {}
-    header: list[str] | None = None
-    rows: list[str] = []
-    line_nos: list[int] = []
     with open(path, encoding="utf-8") as fh:
-        for k, line in enumerate(fh, start=1):
-            s = line.strip()
-            if not s:
-                continue
-            if s.startswith("#"):
-                item = parse_metadata_line(s)
-                if item is not None:
-                    md[item[0]] = item[1]
-                continue
-            if header is None:
-                header = [c.strip() for c in s.split(",")]
-                header_line = k
-                continue
-            rows.append(s)
-            line_nos.append(k)
+        header_text, header_line = tables.read_csv_header(fh, md)
+        rows, line_nos = tables.split_data_lines(fh, header_line + 1, md, overwrite=True)
+    header = None if header_text is None else [c.strip() for c in header_text.split(",")]
     if header is None:
-        raise RecordingError(path, "empty file: expected a header line " + ",".join(TWIST_COLUMNS))
-    missing = [c for c in TWIST_COLUMNS if c not in header]
-    if missing:
         raise RecordingError(
-            path, f"line {header_line}: header lacks column(s) {', '.join(missing)}"
+            path, "empty file: expected a header line " + ",".join(tables.TWIST_REQUIRED)
         )
+    tables.require_columns(
+        path, tables.TWIST_REQUIRED, header, f"line {header_line}: header lacks column(s)"
+    )
     if not rows:
         raise RecordingError(path, "no rows after the header")
-    cols = [header.index(c) for c in TWIST_COLUMNS]
+    cols = [header.index(c) for c in tables.TWIST_REQUIRED]
     if "ok" in header:
         cols.append(header.index("ok"))
     data = np.empty((len(rows), len(cols)))
@@ -345,19 +254,11 @@ def read_twist_table(path: str | os.PathLike[str]) -> tuple[TwistSeries, dict[st
 
 
 def _read_twist_h5(path: Path) -> tuple[TwistSeries, dict[str, Any]]:
-    import h5py
-
-    try:
-        f = h5py.File(path, "r")
-    except OSError as exc:
-        raise RecordingError(path, f"not a readable HDF5 file ({exc})") from exc
-    with f:
-        missing = [c for c in TWIST_COLUMNS if c not in f]
-        if missing:
-            raise RecordingError(path, f"missing dataset(s) {', '.join(missing)}")
-        names = [*TWIST_COLUMNS, *(["ok"] if "ok" in f else [])]
+    with tables.open_h5(path) as f:
+        tables.require_columns(path, tables.TWIST_REQUIRED, f, "missing dataset(s)")
+        names = [*tables.TWIST_REQUIRED, *(["ok"] if "ok" in f else [])]
         data = np.column_stack([np.asarray(f[c][:], dtype=np.float64) for c in names])
-        md = h5_read_attrs(f.attrs)
+        md = tables.h5_read_attrs(f.attrs)
     if len(data) == 0:
         raise RecordingError(path, "no rows")
     return _series_from(path, data, md, None), md
@@ -377,7 +278,9 @@ def _series_from(
     back = np.flatnonzero(np.diff(t) < 0)
     if len(back):
         k = int(back[0]) + 1
-        raise RecordingError(path, f"{where(k)}: {backwards_in_time(float(t[k]), float(t[k - 1]))}")
+        raise RecordingError(
+            path, f"{where(k)}: {tables.backwards_in_time(float(t[k]), float(t[k - 1]))}"
+        )
     origin = md.get("origin_mm", [0.0, 0.0, 0.0])
     try:
         origin_arr = np.asarray(origin, dtype=np.float64).reshape(3)
@@ -400,7 +303,7 @@ def _series_from(
             k = int(np.argmax(missing))
             j = int(np.argmax(~np.isfinite(tw[k])))
             raise RecordingError(
-                path, f"{where(k)}: ok is 1 but {TWIST_COLUMNS[j + 1]} is not a number"
+                path, f"{where(k)}: ok is 1 but {tables.TWIST_REQUIRED[j + 1]} is not a number"
             )
         ok &= flag == 1.0
         tw = np.where(ok[:, None], tw, np.nan)
@@ -437,7 +340,7 @@ def write_pose(
         sign = np.cumprod(np.where(np.concatenate([[False], flips]), -1.0, 1.0))
         q = q * sign[:, None]
     p_mm = poses[:, :3, 3]
-    head = metadata_lines(metadata or {})
+    head = tables.metadata_lines(metadata or {})
     try:
         with atomic_path(path) as tmp:
             with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
@@ -448,8 +351,8 @@ def write_pose(
                     np.savetxt(fh, table, fmt="%.9f", delimiter=" ")
                 else:
                     fh.write(head)
-                    fh.write(",".join(POSE_CSV_COLUMNS) + "\n")
+                    fh.write(",".join(tables.POSE_CSV_COLUMNS) + "\n")
                     table = np.column_stack([t_s, p_mm, q])
                     np.savetxt(fh, table, fmt="%.9g", delimiter=",")
     except OSError as exc:
-        raise _write_failed(path, exc) from exc
+        raise cannot_write(path, exc) from exc

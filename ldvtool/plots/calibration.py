@@ -7,6 +7,8 @@ from typing import Any
 
 import numpy as np
 
+from ldvtool.plots.figures import figure_path, pyplot, save_figure
+
 
 def plot_calibration_report(run: Any, rig: Any, path: str | Path) -> None:
     """Write the calibration report figure (PNG or PDF by extension).
@@ -25,16 +27,11 @@ def plot_calibration_report(run: Any, rig: Any, path: str | Path) -> None:
     path:
         Output file.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from ldvtool.core.conditions import analyse_rig
     from ldvtool.errors import InputFileError
-    from ldvtool.plots.origin import figure_path, save_figure
 
     figure_path(path, "--report")
+    plt = pyplot()
 
     fig = plt.figure(figsize=(14, 9), constrained_layout=True)
     gs = fig.add_gridspec(2, 2, width_ratios=[1.0, 1.2])

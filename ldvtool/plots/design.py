@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from ldvtool.plots.origin import figure_path, save_figure
+from ldvtool.plots.figures import figure_path, pyplot, save_figure
 
 
 def plot_separation(study: Any, path: str | Path, *, paper_point: bool = True) -> Path:
@@ -18,10 +18,7 @@ def plot_separation(study: Any, path: str | Path, *, paper_point: bool = True) -
     paper's. Returns the path written (``.png`` or ``.pdf``).
     """
     out = figure_path(path)
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     d = np.asarray(study.d_mm, dtype=float)
     fig, ax = plt.subplots(figsize=(7.0, 4.5))
@@ -59,10 +56,7 @@ def plot_patterns(study: Any, path: str | Path) -> Path:
     Returns the path written (``.png`` or ``.pdf``).
     """
     out = figure_path(path)
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     k = np.asarray(study.kappa, dtype=float)
     finite = k[np.isfinite(k)]

@@ -8,45 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-FIGURE_SUFFIXES = (".png", ".pdf")
-
-
-def figure_path(path: str | Path, option: str = "--plot") -> Path:
-    """``path`` as a Path if a figure can be written there: it ends in .png or .pdf
-    (:class:`~ldvtool.errors.OptionError` naming ``option`` otherwise) and its folder exists
-    and it is not a folder (:func:`~ldvtool.io.atomic.check_writable`). Commands call it before
-    any work, so that a bad figure path fails at once and nothing else is written."""
-    from ldvtool.io.atomic import check_writable
-
-    p = Path(path)
-    if p.suffix.lower() not in FIGURE_SUFFIXES:
-        from ldvtool.errors import OptionError
-
-        raise OptionError(
-            f"{p}: {option} figures are written as .png or .pdf, got {p.suffix or 'no suffix'!r}"
-        )
-    check_writable(p)
-    return p
-
-
-def save_figure(fig: Any, path: str | Path, dpi: int = 120) -> Path:
-    """Write a matplotlib figure atomically (format from the suffix) and close it."""
-    import matplotlib.pyplot as plt
-
-    from ldvtool.errors import InputFileError
-    from ldvtool.io.atomic import atomic_path
-
-    out = Path(path)
-    try:
-        with atomic_path(out) as tmp:
-            fig.savefig(tmp, dpi=dpi, format=out.suffix.lstrip(".").lower() or "png")
-    except (OSError, ValueError) as exc:
-        raise InputFileError(
-            out, f"cannot write the figure: {getattr(exc, 'strerror', None) or exc}"
-        ) from None
-    finally:
-        plt.close(fig)
-    return out
+from ldvtool.plots.figures import figure_path, pyplot, save_figure
 
 
 def plot_origin_search(
@@ -76,10 +38,7 @@ def plot_origin_search(
     The path written. Axes are the calibration frame's x, y, z in mm.
     """
     out = figure_path(path)
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     from matplotlib.colors import LogNorm
 
     pts = np.asarray(result.samples_mm, dtype=float)
@@ -126,29 +85,9 @@ def plot_origin_search(
             zorder=9,
         )
     if variance_origin_mm is not None:
-        v = np.asarray(variance_origin_mm, dtype=float)
-        ax.scatter(
-            *v,
-            marker="D",
-            s=70,
-            c="orange",
-            edgecolors="black",
-            label="variance optimum (closed form)",
-            depthshade=False,
-            zorder=11,
-        )
+        _mark(ax, variance_origin_mm, "variance optimum (closed form)", 11, marker="D", c="orange")
     if stored_origin_mm is not None:
-        s = np.asarray(stored_origin_mm, dtype=float)
-        ax.scatter(
-            *s,
-            marker="o",
-            s=70,
-            facecolors="none",
-            edgecolors="black",
-            label="stored origin",
-            depthshade=False,
-            zorder=12,
-        )
+        _mark(ax, stored_origin_mm, "stored origin", 12, marker="o", facecolors="none")
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.set_zlabel("z (mm)")
@@ -159,3 +98,9 @@ def plot_origin_search(
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     return save_figure(fig, out)
+
+
+def _mark(ax: Any, point_mm: ArrayLike, label: str, zorder: int, **style: Any) -> None:
+    """One further origin (3,) mm, drawn above the samples with a black edge."""
+    p = np.asarray(point_mm, dtype=float)
+    ax.scatter(*p, s=70, edgecolors="black", label=label, depthshade=False, zorder=zorder, **style)

@@ -3,34 +3,16 @@
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ldvtool.errors import InputFileError
+from ldvtool.plots.figures import POSE_LABELS, TWIST_LABELS, figure_path, pyplot, save_figure
 
 FloatArray = NDArray[np.float64]
 
 #: At most this many points per curve (longer series are decimated for drawing).
 MAX_POINTS = 20000
-
-_VEL_LABELS = (
-    ("wx", "deg/s"),
-    ("wy", "deg/s"),
-    ("wz", "deg/s"),
-    ("vx", "mm/s"),
-    ("vy", "mm/s"),
-    ("vz", "mm/s"),
-)
-_POSE_LABELS = (
-    ("rx", "deg"),
-    ("ry", "deg"),
-    ("rz", "deg"),
-    ("x", "mm"),
-    ("y", "mm"),
-    ("z", "mm"),
-)
 
 
 def _decimate(n: int) -> slice:
@@ -64,45 +46,35 @@ def plot_replay(
     truth_label:
         Legend of the comparison curves ("truth", "reference").
     """
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix not in (".png", ".pdf"):
-        raise InputFileError(path, f"unknown figure type {suffix!r}: use .png or .pdf")
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from ldvtool.io.atomic import atomic_path
+    out = figure_path(path)
+    plt = pyplot()
 
     sl = _decimate(len(t_s))
     t = t_s[sl] - (t_s[0] if len(t_s) else 0.0)
     scale = np.array([180 / np.pi] * 3 + [1.0] * 3)
     fig, axes = plt.subplots(4, 3, figsize=(13, 10), sharex=True, constrained_layout=True)
+
+    def panel(
+        row: int,
+        k: int,
+        label: tuple[str, str],
+        curve: tuple[FloatArray, str, str],
+        truth: FloatArray | None,
+    ) -> None:
+        ax = axes[row + k // 3, k % 3]
+        values, colour, name = curve
+        if truth is not None:
+            ax.plot(t, truth[sl, k] * scale[k], color="0.3", lw=1.6, label=truth_label)
+        ax.plot(t, values[sl, k] * scale[k], color=colour, lw=0.8, label=name)
+        ax.set_ylabel(f"{label[0]} ({label[1]})")
+        ax.grid(alpha=0.3)
+
     for k in range(6):
-        ax = axes[k // 3, k % 3]
-        name, unit = _VEL_LABELS[k]
-        if truth_twist is not None:
-            ax.plot(t, truth_twist[sl, k] * scale[k], color="0.3", lw=1.6, label=truth_label)
-        ax.plot(t, twist[sl, k] * scale[k], color="tab:blue", lw=0.8, label="measured")
-        ax.set_ylabel(f"{name} ({unit})")
-        ax.grid(alpha=0.3)
-        ax = axes[2 + k // 3, k % 3]
-        name, unit = _POSE_LABELS[k]
-        if truth_pose is not None:
-            ax.plot(t, truth_pose[sl, k] * scale[k], color="0.3", lw=1.6, label=truth_label)
-        ax.plot(t, pose[sl, k] * scale[k], color="tab:red", lw=0.8, label="integrated")
-        ax.set_ylabel(f"{name} ({unit})")
-        ax.grid(alpha=0.3)
+        panel(0, k, TWIST_LABELS[k], (twist, "tab:blue", "measured"), truth_twist)
+        panel(2, k, POSE_LABELS[k], (pose, "tab:red", "integrated"), truth_pose)
     for ax in axes[-1]:
         ax.set_xlabel("time (s)")
     axes[0, 0].legend(loc="best", fontsize=8)
     axes[2, 0].legend(loc="best", fontsize=8)
     fig.suptitle(title or "Velocity (top) and integrated pose (bottom)")
-    try:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, format=suffix[1:], dpi=110)
-    except OSError as exc:
-        raise InputFileError(path, f"cannot write: {exc.strerror or exc}") from exc
-    finally:
-        plt.close(fig)
+    save_figure(fig, out, dpi=110)

@@ -1,0 +1,375 @@
+"""Tables on disk: what recordings, twist tables and the live recorder share.
+
+A table is a ``.csv`` or an ``.h5``/``.hdf5`` file (:func:`file_kind`):
+
+- **CSV**: ``# key: value`` metadata lines (the value in JSON; a value that does not parse as
+  JSON is kept as text; other ``#`` lines are comments), a header line naming the columns, then
+  one line per row; an empty field is NaN.
+- **HDF5**: one 1-D dataset per column at the root, all of the same length; metadata are
+  attributes of the root group (numbers and strings as themselves, lists and mappings as JSON
+  text).
+
+The columns of each table (:data:`RECORDING_COLUMNS`, :func:`twist_columns`,
+:data:`POSE_CSV_COLUMNS`) are named here once; :func:`layout` gives their stored form (HDF5
+dtype and CSV number format). Two writers exist for each table, with the same columns:
+
+- the batch writers (:class:`AtomicTableWriter` and its subclasses in
+  :mod:`ldvtool.io.recording` and :mod:`ldvtool.io.results`): floats with 17 significant digits
+  (:data:`EXACT_FLOAT`), 1-sigma columns with 6 (:data:`SIGMA_FLOAT`), 32-bit integers in HDF5;
+- the append-only recorder of ``ldvtool measure`` (:mod:`ldvtool.io.recorder`, the ``LIVE_``
+  layouts): floats as the shortest text that reads back to the same number
+  (:data:`SHORTEST_FLOAT`), 64-bit integers in HDF5.
+
+Both read back exactly, and the readers take either.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Container, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ldvtool.core.model import DOF_COLUMNS
+from ldvtool.core.samples import TwistSeries
+from ldvtool.errors import InputFileError, RecordingError
+from ldvtool.io.atomic import atomic_path, cannot_write
+
+CSV_SUFFIXES = (".csv",)
+H5_SUFFIXES = (".h5", ".hdf5")
+
+# -- columns ---------------------------------------------------------------------------------
+#: A recording (design contract): sample time s, beam id, velocity mm/s, valid 0/1.
+RECORDING_COLUMNS: tuple[str, ...] = ("t_s", "beam", "velocity_mm_s", "valid")
+#: The columns a recording must have (``valid`` defaults to 1).
+RECORDING_REQUIRED: tuple[str, ...] = RECORDING_COLUMNS[:3]
+#: The seven columns every twist table has (design contract): time, then the twist
+#: (rad/s, mm/s) at the calibration's origin.
+TWIST_REQUIRED: tuple[str, ...] = ("t_s", *DOF_COLUMNS)
+#: The flags ``replay`` and ``measure`` add: ``ok`` (0: not estimated, empty twist fields) and
+#: ``beams_used`` (-1 when unknown).
+TWIST_FLAGS: tuple[str, ...] = ("ok", "beams_used")
+#: Optional 1-sigma columns, one per DOF (rad/s, mm/s).
+TWIST_SIGMAS: tuple[str, ...] = tuple(f"sigma_{c}" for c in DOF_COLUMNS)
+#: A pose table in CSV (mm; ``.tum`` has its own fixed layout).
+POSE_CSV_COLUMNS: tuple[str, ...] = ("t_s", "x_mm", "y_mm", "z_mm", "qx", "qy", "qz", "qw")
+
+
+def twist_columns(*, flags: bool, sigmas: bool = False) -> tuple[str, ...]:
+    """The columns of a twist table, in file order: :data:`TWIST_REQUIRED`, then
+    :data:`TWIST_FLAGS` (``flags``), then :data:`TWIST_SIGMAS` (``sigmas``)."""
+    return TWIST_REQUIRED + (TWIST_FLAGS if flags else ()) + (TWIST_SIGMAS if sigmas else ())
+
+
+# -- number formats and layouts --------------------------------------------------------------
+#: 17 significant digits: every float64 reads back to the same number.
+EXACT_FLOAT = "%.17g"
+#: The shortest text that reads back to the same float64 (at most 17 significant digits).
+SHORTEST_FLOAT = "%r"
+#: 1-sigma columns of the batch writers: 6 significant digits.
+SIGMA_FLOAT = "%.6g"
+#: Integers and 0/1 flags.
+INTEGER = "%d"
+
+
+@dataclass(frozen=True)
+class Column:
+    """One stored column: its name, numpy (HDF5) dtype and CSV format (``%`` style)."""
+
+    name: str
+    dtype: str
+    fmt: str
+
+
+def layout(names: Sequence[str], *, live: bool = False) -> tuple[Column, ...]:
+    """The stored form of the columns ``names``: 0/1 flags (``valid``, ``ok``) as ``u1``, ids
+    and counts (``beam``, ``beams_used``) as integers, everything else as ``f8``.
+
+    ``live`` selects the recorder's form (:data:`SHORTEST_FLOAT`, 64-bit integers) instead of
+    the batch writers' (:data:`EXACT_FLOAT`, :data:`SIGMA_FLOAT` for 1-sigma columns, 32-bit
+    integers); see the module docstring.
+    """
+    columns = []
+    for name in names:
+        if name in ("valid", "ok"):
+            columns.append(Column(name, "u1", INTEGER))
+        elif name in ("beam", "beams_used"):
+            columns.append(Column(name, "i8" if live else "i4", INTEGER))
+        elif live:
+            columns.append(Column(name, "f8", SHORTEST_FLOAT))
+        else:
+            columns.append(Column(name, "f8", SIGMA_FLOAT if name in TWIST_SIGMAS else EXACT_FLOAT))
+    return tuple(columns)
+
+
+#: A recording as the batch writer stores it.
+RECORDING_LAYOUT = layout(RECORDING_COLUMNS)
+#: A recording as ``measure --record`` appends it.
+LIVE_RECORDING_LAYOUT = layout(RECORDING_COLUMNS, live=True)
+#: A twist table with its flags as ``measure -o`` appends it (the columns ``replay`` writes).
+LIVE_TWIST_LAYOUT = layout(twist_columns(flags=True), live=True)
+#: The same with the 1-sigma of each DOF (``--covariance``).
+LIVE_TWIST_SIGMA_LAYOUT = layout(twist_columns(flags=True, sigmas=True), live=True)
+
+
+def file_kind(path: str | os.PathLike[str]) -> str:
+    """``csv`` or ``h5`` from the extension; :class:`InputFileError` otherwise."""
+    suffix = Path(path).suffix.lower()
+    if suffix in CSV_SUFFIXES:
+        return "csv"
+    if suffix in H5_SUFFIXES:
+        return "h5"
+    raise InputFileError(path, f"unknown file type {suffix!r}: use .csv, .h5 or .hdf5")
+
+
+# -- twist columns of a series ---------------------------------------------------------------
+def twist_sigmas(series: TwistSeries) -> NDArray[np.float64]:
+    """(K, 6) 1-sigma of each DOF from the series' covariance (NaN without one)."""
+    if series.covariance is None:
+        return np.full((len(series), 6), np.nan)
+    d = np.diagonal(series.covariance, axis1=1, axis2=2)
+    with np.errstate(invalid="ignore"):
+        return np.sqrt(d)
+
+
+def twist_table_columns(
+    series: TwistSeries, *, flags: bool, sigmas: bool = False
+) -> list[NDArray[Any]]:
+    """The columns of :func:`twist_columns` for ``series``, one (K,) array each: the twist is
+    NaN where ``ok`` is False, ``beams_used`` (the series' ``n_used``) -1
+    when unknown."""
+    twist = series.twist
+    if not np.all(series.ok):
+        twist = np.where(series.ok[:, None], twist, np.nan)
+    # the columns of the twist, contiguous (no copy when the twist is column-major)
+    columns: list[NDArray[Any]] = [series.t_s, *np.ascontiguousarray(twist.T)]
+    if flags:
+        used = getattr(series, "n_used", None)
+        columns.append(series.ok.astype(np.uint8))
+        columns.append(np.full(len(series), -1, np.int64) if used is None else np.asarray(used))
+    if sigmas:
+        columns += list(twist_sigmas(series).T)
+    return columns
+
+
+# -- CSV -------------------------------------------------------------------------------------
+def _plain(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"cannot store {type(value).__name__} in metadata")
+
+
+def metadata_lines(metadata: Mapping[str, Any]) -> str:
+    """The ``# key: json`` lines of a metadata mapping (with a trailing newline)."""
+    return "".join(
+        f"# {k}: {json.dumps(v, sort_keys=True, allow_nan=False, default=_plain)}\n"
+        for k, v in metadata.items()
+    )
+
+
+def csv_head(metadata: Mapping[str, Any], names: Iterable[str]) -> str:
+    """The start of a CSV table: its metadata lines and the header line naming ``names``."""
+    return metadata_lines(metadata) + ",".join(names) + "\n"
+
+
+def parse_metadata_line(line: str) -> tuple[str, Any] | None:
+    """``# key: value`` -> (key, JSON value or text); None for other comment lines."""
+    body = line.lstrip("#").strip()
+    key, sep, value = body.partition(":")
+    key = key.strip()
+    if not sep or not key or " " in key:
+        return None
+    value = value.strip()
+    try:
+        return key, json.loads(value)
+    except ValueError:
+        return key, value
+
+
+def _store_metadata(line: str, metadata: dict[str, Any], overwrite: bool) -> None:
+    """Put a ``# key: value`` line into ``metadata`` (other comment lines are skipped)."""
+    item = parse_metadata_line(line)
+    if item is None:
+        return
+    if overwrite:
+        metadata[item[0]] = item[1]
+    else:
+        metadata.setdefault(item[0], item[1])
+
+
+def read_csv_header(lines: Iterable[str], metadata: dict[str, Any]) -> tuple[str | None, int]:
+    """Read ``lines`` up to the header line, putting the metadata lines before it into
+    ``metadata``; return the header's text and its line number (from 1), or None and the
+    number of lines read when there is no header."""
+    line_no = 0
+    for line in lines:
+        line_no += 1
+        text = line.strip()
+        if text and text[0] != "#":
+            return text, line_no
+        if text:
+            _store_metadata(text, metadata, overwrite=True)
+    return None, line_no
+
+
+def split_data_lines(
+    lines: Iterable[str], first_line: int, metadata: dict[str, Any], *, overwrite: bool
+) -> tuple[list[str], list[int]]:
+    """The data lines among ``lines`` (stripped) and their line numbers (the first line is
+    number ``first_line``); blank lines are skipped, metadata lines go into ``metadata``
+    (replacing an earlier value with ``overwrite``, else keeping it)."""
+    data: list[str] = []
+    numbers: list[int] = []
+    for k, line in enumerate(lines, start=first_line):
+        text = line.strip()
+        if text and text[0] != "#":
+            data.append(text)
+            numbers.append(k)
+        elif text:
+            _store_metadata(text, metadata, overwrite)
+    return data, numbers
+
+
+def require_columns(
+    path: Path, required: Sequence[str], present: Container[str], problem: str, hint: str = ""
+) -> None:
+    """Raise :class:`RecordingError` ``{problem} {missing columns}{hint}`` when some of
+    ``required`` are not in ``present``."""
+    missing = [c for c in required if c not in present]
+    if missing:
+        raise RecordingError(path, f"{problem} {', '.join(missing)}{hint}")
+
+
+def backwards_in_time(t_s: float, before_s: float) -> str:
+    """``t_s goes backwards (0.1 s after 5.185 s)``: both times with the fewest significant
+    digits (6 to 17) that tell them apart."""
+    for digits in range(6, 18):
+        a, b = f"{t_s:.{digits}g}", f"{before_s:.{digits}g}"
+        if a != b:
+            break
+    return f"t_s goes backwards ({a} s after {b} s)"
+
+
+# -- HDF5 ------------------------------------------------------------------------------------
+def h5_attr_value(value: Any) -> Any:
+    """A metadata value as an HDF5 attribute: scalars as is, the rest as JSON text."""
+    if isinstance(value, (bool, np.bool_)):
+        return int(value)
+    if isinstance(value, (int, float, str, np.integer, np.floating)):
+        return value
+    return json.dumps(value, sort_keys=True, default=_plain)
+
+
+def write_h5_attrs(f: Any, metadata: Mapping[str, Any]) -> None:
+    """Store ``metadata`` as the attributes of the open HDF5 file ``f``."""
+    for key, value in metadata.items():
+        f.attrs[key] = h5_attr_value(value)
+
+
+def h5_read_attrs(attrs: Any) -> dict[str, Any]:
+    """HDF5 attributes back to metadata (JSON text decoded, numpy scalars made plain)."""
+    out: dict[str, Any] = {}
+    for key, value in attrs.items():
+        if isinstance(value, bytes):
+            value = value.decode("utf-8", "replace")
+        if isinstance(value, np.generic):
+            value = value.item()
+        if isinstance(value, np.ndarray):
+            value = value.tolist()
+        if isinstance(value, str) and value[:1] in "[{":
+            try:
+                value = json.loads(value)
+            except ValueError:
+                pass
+        out[str(key)] = value
+    return out
+
+
+def open_h5(path: Path) -> Any:
+    """``h5py.File(path, "r")``; :class:`RecordingError` when it is not a readable HDF5 file."""
+    import h5py
+
+    try:
+        return h5py.File(path, "r")
+    except OSError as exc:
+        raise RecordingError(path, f"not a readable HDF5 file ({exc})") from exc
+
+
+def create_h5_columns(f: Any, columns: Sequence[Column], chunk_rows: int) -> list[Any]:
+    """One empty, resizable, chunked 1-D dataset per column in the open HDF5 file ``f``."""
+    return [
+        f.create_dataset(c.name, shape=(0,), maxshape=(None,), dtype=c.dtype, chunks=(chunk_rows,))
+        for c in columns
+    ]
+
+
+def append_h5(datasets: Iterable[Any], columns: Sequence[NDArray[Any]], rows: int) -> None:
+    """Append ``columns`` (equal lengths) to ``datasets``, which hold ``rows`` rows (taken
+    from ``datasets`` one at a time)."""
+    for ds, col in zip(datasets, columns, strict=True):
+        ds.resize((rows + len(col),))
+        ds[rows:] = col
+
+
+# -- batch writers ---------------------------------------------------------------------------
+class AtomicTableWriter:
+    """What the batch table writers share: a ``.csv`` or ``.h5`` file built at a temporary path
+    and moved into place only when the ``with`` block ends without an exception (then the HDF5
+    file's metadata go into its attributes); on an exception nothing is left behind, and a
+    failed write is an :class:`InputFileError` naming the file.
+
+    Subclasses set ``path``, ``kind`` (``"csv"`` or ``"h5"``) and ``metadata``, and implement
+    :meth:`_open` (the handle of the temporary file, ready for rows); :meth:`_finish` runs
+    before closing on success, :meth:`_close` closes.
+    """
+
+    path: Path
+    kind: str
+    metadata: dict[str, Any]
+    _fh: Any = None
+    _ctx: Any = None
+
+    def _open(self, tmp: Path) -> Any:
+        raise NotImplementedError
+
+    def _finish(self) -> None:
+        """Complete the file before it is closed (only when the block succeeded)."""
+
+    def _close(self) -> None:
+        self._fh.close()
+
+    def __enter__(self) -> Any:
+        self._fh = None
+        self._ctx = atomic_path(self.path)
+        tmp = self._ctx.__enter__()
+        try:
+            self._fh = self._open(tmp)
+        except BaseException as err:
+            if self._fh is not None:
+                self._fh.close()
+            self._ctx.__exit__(type(err), err, err.__traceback__)
+            raise
+        return self
+
+    def __exit__(self, *exc_info: Any) -> None:
+        try:
+            if exc_info[0] is None:
+                self._finish()
+                if self.kind == "h5":
+                    write_h5_attrs(self._fh, self.metadata)
+            if self._fh is not None:
+                self._close()
+        except BaseException as err:
+            self._ctx.__exit__(type(err), err, err.__traceback__)
+            raise
+        try:
+            self._ctx.__exit__(*exc_info)
+        except OSError as err:
+            raise cannot_write(self.path, err) from err
