@@ -23,7 +23,8 @@ CSV layout (``.csv``)::
 Metadata lines start with ``#`` and read ``# key: value`` with the value in JSON (lines that
 do not parse as JSON keep the value as text, other ``#`` lines are comments); they may appear
 anywhere, conventionally before the header. The header line names the columns, in any order;
-unknown extra columns are ignored.
+unknown extra columns are ignored. (What recordings share with the other tables, the CSV
+metadata lines, HDF5 attributes and column layouts, lives in :mod:`ldvtool.io.tables`.)
 
 HDF5 layout (``.h5`` / ``.hdf5``): one-dimensional datasets at the root, all of the same
 length: ``t_s`` (float64), ``beam`` (integer), ``velocity_mm_s`` (float64) and optionally
@@ -450,8 +451,9 @@ class RecordingWriter(AtomicTableWriter):
         else:
             valid = samples.valid.astype(np.uint8)
             columns: list[NDArray[Any]] = [samples.t_s, samples.beam, samples.velocity_mm_s, valid]
-            # each dataset opened only while it is written: more open at once change the bytes
-            # HDF5 writes (the data stay the same), and the files are kept byte for byte
+            # each dataset is opened only while it is written: holding all four open changes
+            # where HDF5 puts its metadata in the file (not the data), and recordings are kept
+            # byte for byte as they have always been written
             datasets = (self._fh[c.name] for c in RECORDING_LAYOUT)
             append_h5(datasets, columns, self.rows)
         self.rows += n
