@@ -8,8 +8,9 @@ from conftest import make_random_rig
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ldvtool.core.conditions import analyse_rig, numerical_rank, points_collinear, viewpoints
+from ldvtool.core.conditions import analyse_rig, numerical_rank, points_collinear
 from ldvtool.core.model import Rig
+from ldvtool.core.viewpoints import viewpoints
 from ldvtool.io.calibration import load_rig
 from ldvtool.io.examples import example_rig_path
 
