@@ -1,4 +1,14 @@
-"""What every command shares: error handling, output streams, JSON, common options."""
+"""What every command shares: output streams, JSON, option types and their checks.
+
+The options that several commands take are declared here once. Those whose help is the same
+everywhere are aliases (``calibration: CalibrationOption``); the others are option factories
+that take the command's own help text, used as the metadata of an ``Annotated`` parameter
+(``seed: Annotated[int, seed_option("Seed of the patterns.")] = 0``). Value checks that typer's
+``min=`` cannot express (strictly positive, finite, a unit in the message) are callbacks that
+raise :class:`BadValue`; the entry point (:class:`ldvtool.cli.main.LdvGroup`) turns them, and
+every :class:`~ldvtool.errors.LdvError`, into one ``error: ...`` line and exit status 1. The
+callbacks keep ``--help`` as it is (``min=`` would add a range to the type column).
+"""
 
 from __future__ import annotations
 
@@ -16,6 +26,51 @@ import typer
 from ldvtool.errors import LdvError
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+
+class BadValue(typer.BadParameter):
+    """An option value refused by one of the checks below; its message follows the option's
+    name in the error line (``must be a positive number of s, got 0.0``)."""
+
+
+Check = Callable[[Any], Any]
+
+
+def checked(ok: Callable[[Any], bool], must: str) -> Check:
+    """An option callback that refuses a value (not None) for which ``ok`` is false, with
+    ``--name must be <must>, got <value>``."""
+
+    def check(value: Any) -> Any:
+        if value is not None and not ok(value):
+            raise BadValue(f"must be {must}, got {value}")
+        return value
+
+    return check
+
+
+def _of(unit: str) -> str:
+    return f" of {unit}" if unit else ""
+
+
+def positive(unit: str = "") -> Check:
+    """``must be a positive number [of unit]``: finite and > 0."""
+    return checked(lambda x: math.isfinite(x) and x > 0, f"a positive number{_of(unit)}")
+
+
+def non_negative(unit: str = "") -> Check:
+    """``must be a non-negative number [of unit]``: finite and >= 0."""
+    return checked(lambda x: math.isfinite(x) and x >= 0, f"a non-negative number{_of(unit)}")
+
+
+def finite(unit: str = "") -> Check:
+    """``must be a finite number [of unit]``."""
+    return checked(math.isfinite, f"a finite number{_of(unit)}")
+
+
+def at_least(n: int, why: str = "") -> Check:
+    """``must be at least n[ why]`` for whole numbers."""
+    return checked(lambda k: k >= n, f"at least {n}{why}")
+
 
 CalibrationOption = Annotated[
     Path,
@@ -38,6 +93,54 @@ QuietOption = Annotated[
     bool,
     typer.Option("--quiet", "-q", help="No progress bars or tables; warnings and errors only."),
 ]
+BoardOption = Annotated[str, typer.Option("--board", help="Chessboard inner corners COLSxROWS.")]
+SquareOption = Annotated[float, typer.Option("--square", help="Square side, mm.")]
+FpsOption = Annotated[
+    float,
+    typer.Option("--fps", help="Frame rate, frames per second.", callback=positive()),
+]
+
+
+def calibration_option(help: str) -> Any:
+    """``-c/--calibration`` where it may be left out (``Path | None``)."""
+    return typer.Option("--calibration", "-c", help=help, dir_okay=False)
+
+
+def output_option(help: str, *, folder: bool = False, **kwargs: Any) -> Any:
+    """``-o/--output``: a file, or with ``folder`` a folder."""
+    if folder:
+        return typer.Option("--output", "-o", help=help, file_okay=False, **kwargs)
+    return typer.Option("--output", "-o", help=help, dir_okay=False, **kwargs)
+
+
+def file_option(name: str, help: str, **kwargs: Any) -> Any:
+    """An option naming a file (not a folder): ``--truth``, ``--plot``, ``--intrinsics`` ..."""
+    return typer.Option(name, help=help, dir_okay=False, **kwargs)
+
+
+def seed_option(help: str) -> Any:
+    """``--seed``, a whole number >= 0."""
+    return typer.Option("--seed", help=help, min=0)
+
+
+def duration_option(help: str, unit: str = "s") -> Any:
+    """``-d/--duration``, a positive number of seconds."""
+    return typer.Option("--duration", "-d", help=help, callback=positive(unit))
+
+
+def pattern_option(help: str) -> Any:
+    """``-p/--pattern``, a motion of :func:`ldvtool.core.motion.make_motion`."""
+    return typer.Option("--pattern", "-p", help=help)
+
+
+def noise_option(help: str, check: Check | None = None) -> Any:
+    """``--noise`` (by default a positive number of mm/s)."""
+    return typer.Option("--noise", help=help, callback=check or positive("mm/s"))
+
+
+def workers_option(help: str, **kwargs: Any) -> Any:
+    """``--workers``, processes (at least 1; None: the library's default)."""
+    return typer.Option("--workers", help=help, callback=at_least(1), **kwargs)
 
 
 def fail(message: str) -> typer.Exit:
@@ -48,7 +151,10 @@ def fail(message: str) -> typer.Exit:
 
 def handle_errors(func: F) -> F:
     """Turn :class:`LdvError` (and running out of memory) raised by a command into one
-    ``error:`` line and exit 1."""
+    ``error:`` line and exit 1.
+
+    To go: the root group (:class:`ldvtool.cli.main.LdvGroup`) does this for every command;
+    remove it from the commands that still use it, then remove it."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:

@@ -12,11 +12,6 @@ import typer
 from ldvtool.cli.common import JsonOption, Output, QuietOption, fmt_vec, handle_errors
 from ldvtool.errors import OptionError
 
-design_app = typer.Typer(
-    no_args_is_help=True,
-    help="Plan a rig: kappa and the predicted per-DOF noise against the layout (paper Fig. 2).",
-)
-
 NoiseOption = Annotated[
     float, typer.Option("--noise", help="1-sigma noise of each beam, mm/s, for the sigmas.")
 ]
@@ -105,7 +100,6 @@ def _sigma_json(sigma: Any) -> dict[str, float]:
     }
 
 
-@design_app.command("separation")
 @handle_errors
 def separation(
     separations: Annotated[
@@ -247,7 +241,6 @@ def separation(
     )
 
 
-@design_app.command("patterns")
 @handle_errors
 def patterns(
     n_patterns: Annotated[

@@ -10,15 +10,6 @@ import typer
 
 from ldvtool.cli.common import JsonOption, Output, QuietOption, handle_errors
 
-simulate_app = typer.Typer(
-    no_args_is_help=True,
-    help=(
-        "Synthetic data with ground truth, from the same physics as the solver: recordings "
-        "(time-division or simultaneous), calibration image sets, and chessboard frames for "
-        "ldvtool track."
-    ),
-)
-
 #: Rows generated and written per block.
 BLOCK_ROWS = 1 << 18
 
@@ -95,7 +86,6 @@ def _check_motion(motion: Any, duration: float, options: str) -> None:
         )
 
 
-@simulate_app.command("recording")
 @handle_errors
 def recording(
     output: Annotated[
