@@ -56,3 +56,17 @@ class OptionError(LdvError):
 
 class SourceError(LdvError):
     """A data source failed: a device error, a timeout, a missing driver."""
+
+
+class UnknownBeamError(LdvError, ValueError):
+    """A beam id that the rig (the calibration) does not have.
+
+    Parameters
+    ----------
+    beam_id:
+        The id (kept as :attr:`beam_id`).
+    """
+
+    def __init__(self, beam_id: int) -> None:
+        self.beam_id = int(beam_id)
+        super().__init__(f"unknown beam id {self.beam_id}")

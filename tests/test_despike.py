@@ -22,7 +22,7 @@ def test_spikes_flagged_clean_samples_kept_and_blocks_do_not_matter() -> None:
     spikes = rng.choice(np.arange(100, len(s)), 150, replace=False)
     v[spikes] += rng.choice([-1, 1], 150) * rng.uniform(30, 1000, 150)
     dirty = BeamSamples(s.t_s, s.beam, v, s.valid)
-    rows = np.array([rig.index_of(int(b)) for b in s.beam])
+    rows = rig.rows_of(s.beam)
     sigma = estimate_beam_noise(rows, v, rig.n_beams)
     d = Despiker(rig.ids, sigma, 5.0)
     out = d.apply(dirty)

@@ -17,6 +17,7 @@ from ldvtool.core.solver import (
     solve,
     solve_weighted,
 )
+from ldvtool.errors import UnknownBeamError
 
 seeds = st.integers(min_value=0, max_value=2**32 - 1)
 
@@ -165,3 +166,24 @@ def test_condition_number_is_unit_dependent_but_sigmas_are_not() -> None:
     s_m = predicted_sigma(rig_m.matrix(), 1e-3)  # 1 mm/s = 1e-3 m/s
     np.testing.assert_allclose(s_m[:3], s_mm[:3], rtol=1e-6)
     np.testing.assert_allclose(s_m[3:] * 1000, s_mm[3:], rtol=1e-6)
+
+
+@pytest.mark.parametrize("ids", [[1, 2, 3, 4, 5, 6], [7, 3, 12, 4, 40, 5], [-2, -1, 0, 1, 2, 3]])
+def test_rows_of_maps_beam_ids_to_rows_of_A(ids: list[int]) -> None:
+    rng = np.random.default_rng(4)
+    base = well_conditioned_rig(rng)
+    rig = Rig.from_arrays(base.points_mm, base.directions, ids)
+    beam = np.array(ids)[rng.integers(0, 6, 500)]
+    rows = rig.rows_of(beam)
+    assert rows.dtype == np.int64 and rows.shape == (500,)
+    np.testing.assert_array_equal(np.array(rig.ids)[rows], beam)
+    assert rig.rows_of(np.array(ids).reshape(2, 3)).tolist() == [[0, 1, 2], [3, 4, 5]]
+    assert rig.rows_of(np.zeros(0, dtype=np.int64)).shape == (0,)
+    assert [rig.index_of(i) for i in ids] == list(range(6))
+    assert rig.subset(ids[::-1]).ids == ids[::-1]
+    for bad in (max(ids) + 1, min(ids) - 1, 8 if 8 not in ids else 41):
+        with pytest.raises(UnknownBeamError, match=f"unknown beam id {bad}$") as err:
+            rig.rows_of(np.append(beam, bad))
+        assert err.value.beam_id == bad
+        with pytest.raises(UnknownBeamError):
+            rig.index_of(bad)

@@ -157,8 +157,9 @@ def test_twist_table_written_in_blocks_with_early_writeback(tmp_path, ext, monke
     path = tmp_path / f"twist{ext}"
     with results.TwistTableWriter(path, np.zeros(3)) as w:
         for a, b in ((0, 7), (7, 300), (300, 301), (301, n)):
-            part = TwistSeries(np.arange(a, b) * 0.01, np.asfortranarray(tw[a:b]), np.zeros(3))
-            part.n_used = used[a:b]  # type: ignore[attr-defined]
+            part = TwistSeries(
+                np.arange(a, b) * 0.01, np.asfortranarray(tw[a:b]), np.zeros(3), n_used=used[a:b]
+            )
             w.write(part)
     back, _ = read_twist_table(path)
     np.testing.assert_array_equal(back.twist, tw)

@@ -27,8 +27,9 @@ import math
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from ldvtool.core.model import BeamRows
 from ldvtool.core.samples import BeamSamples
 
 _KERNEL: Any = None
@@ -141,10 +142,8 @@ class Despiker:
     def __init__(
         self, beam_ids: ArrayLike, sigma_mm_s: ArrayLike = 1.0, threshold: float = 5.0
     ) -> None:
-        ids = np.asarray(beam_ids, dtype=np.int64).reshape(-1)
-        n = ids.size
-        self._ids_sorted = np.sort(ids)
-        self._row_of_sorted = np.argsort(ids).astype(np.int64)
+        self._rows = BeamRows(beam_ids)
+        n = self._rows.n
         sig = np.broadcast_to(np.asarray(sigma_mm_s, dtype=np.float64), (n,))
         if not np.all(np.isfinite(sig)) or np.any(sig <= 0):
             raise ValueError("sigma_mm_s must be finite and positive")
@@ -162,15 +161,11 @@ class Despiker:
         self._rej_n = np.zeros(n, dtype=np.int64)
         self.n_rejected = 0
 
-    def _rows(self, beam: NDArray[np.int64]) -> NDArray[np.int64]:
-        pos = np.minimum(np.searchsorted(self._ids_sorted, beam), len(self._ids_sorted) - 1)
-        bad = self._ids_sorted[pos] != beam
-        if np.any(bad):
-            raise ValueError(f"unknown beam id {int(beam[np.argmax(bad)])}")
-        return np.ascontiguousarray(self._row_of_sorted[pos])
-
     def apply(self, block: BeamSamples) -> BeamSamples:
-        """The block with the spikes it finds marked ``valid = False`` (a new object)."""
+        """The block with the spikes it finds marked ``valid = False`` (a new object).
+
+        Raises :class:`~ldvtool.errors.UnknownBeamError` for a beam id not in ``beam_ids``.
+        """
         if len(block) == 0:
             return block
         out_valid = np.empty(len(block), dtype=np.bool_)

@@ -15,12 +15,16 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ldvtool.errors import UnknownBeamError
+
 FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 
 #: Names of the six twist components, in the order of X.
 DOF_NAMES: tuple[str, ...] = ("wx", "wy", "wz", "vx", "vy", "vz")
@@ -49,6 +53,51 @@ def as_points(value: ArrayLike, name: str = "points") -> FloatArray:
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise ValueError(f"{name} must have shape (N, 3), got {arr.shape}")
     return arr
+
+
+class BeamRows:
+    """The position of each beam id in a fixed list of ids, looked up for many ids at once.
+
+    :meth:`Rig.rows_of` is this lookup for the rig's ids (the rows of A); modules that know
+    only a list of ids use it directly.
+
+    Parameters
+    ----------
+    ids:
+        (N,) distinct beam ids; id ``ids[k]`` maps to ``k``.
+    """
+
+    def __init__(self, ids: ArrayLike) -> None:
+        ids_ = np.asarray(ids, dtype=np.int64).reshape(-1)
+        self.n = len(ids_)
+        self._order = np.argsort(ids_, kind="stable").astype(np.int64)
+        self._sorted = ids_[self._order]
+        if self.n > 1 and np.any(self._sorted[1:] == self._sorted[:-1]):
+            raise ValueError(f"duplicate beam ids in {ids_.tolist()}")
+        # ids k0, k0 + 1, ... in this order map to positions by a subtraction
+        consecutive = self.n > 0 and np.array_equal(ids_, ids_[0] + np.arange(self.n))
+        self._first: int | None = int(ids_[0]) if consecutive else None
+
+    def __call__(self, beam_ids: ArrayLike) -> IntArray:
+        """The position of each id: a new contiguous int64 array of the shape of ``beam_ids``.
+
+        Raises :class:`~ldvtool.errors.UnknownBeamError` (naming the first such id) for an id
+        that is not in the list.
+        """
+        ids = np.asarray(beam_ids, dtype=np.int64)
+        if self._first is not None:
+            rows = ids - self._first
+            if rows.size == 0 or (rows.min() >= 0 and rows.max() < self.n):
+                return rows
+        if self.n == 0:
+            if ids.size:
+                raise UnknownBeamError(int(ids.reshape(-1)[0]))
+            return np.zeros(ids.shape, dtype=np.int64)
+        pos = np.minimum(np.searchsorted(self._sorted, ids), self.n - 1)
+        bad = self._sorted[pos] != ids
+        if np.any(bad):
+            raise UnknownBeamError(int(ids.reshape(-1)[np.argmax(bad.reshape(-1))]))
+        return self._order[pos]
 
 
 @dataclass(frozen=True, eq=False)
@@ -163,12 +212,20 @@ class Rig:
         """(N, 3) the unit direction of each beam."""
         return np.array([b.direction for b in self.beams], dtype=np.float64).reshape(-1, 3)
 
+    @cached_property
+    def _rows(self) -> BeamRows:
+        return BeamRows(self.ids)
+
+    def rows_of(self, beam_ids: ArrayLike) -> IntArray:
+        """The row of A of each beam id: (K,) int64 for (K,) ids (any shape is kept).
+
+        Raises :class:`~ldvtool.errors.UnknownBeamError` for an id the rig does not have.
+        """
+        return self._rows(beam_ids)
+
     def index_of(self, beam_id: int) -> int:
-        """Row of A for beam ``beam_id``; ``KeyError`` if the rig has no such beam."""
-        for k, b in enumerate(self.beams):
-            if b.id == beam_id:
-                return k
-        raise KeyError(beam_id)
+        """Row of A for one beam id (see :meth:`rows_of`)."""
+        return int(self.rows_of(beam_id))
 
     def matrix(self, origin_mm: ArrayLike | None = None) -> FloatArray:
         """The measurement matrix A(c), shape (N, 6); c defaults to the rig's origin."""
@@ -185,7 +242,7 @@ class Rig:
 
     def subset(self, ids: Sequence[int]) -> Rig:
         """The rig restricted to the beams ``ids`` (in that order)."""
-        return Rig(tuple(self.beams[self.index_of(i)] for i in ids), self.origin_mm)
+        return Rig(tuple(self.beams[k] for k in self.rows_of(list(ids)).tolist()), self.origin_mm)
 
 
 def measurement_matrix(

@@ -89,6 +89,9 @@ class TwistSeries:
         (K,) False where too few valid beams were available and the row was not estimated.
     covariance:
         Optional (K, 6, 6) covariance of each estimate, (rad/s, mm/s) units.
+    n_used:
+        Optional (K,) number of beams each estimate used (the paper's pipeline gives it; twist
+        tables write it as ``beams_used``).
     """
 
     t_s: FloatArray
@@ -96,6 +99,7 @@ class TwistSeries:
     origin_mm: FloatArray = field(default_factory=lambda: np.zeros(3))
     ok: BoolArray = field(default_factory=lambda: np.ones(0, dtype=bool))
     covariance: FloatArray | None = None
+    n_used: IntArray | None = None
 
     def __post_init__(self) -> None:
         self.t_s = np.asarray(self.t_s, dtype=np.float64).reshape(-1)
@@ -106,6 +110,12 @@ class TwistSeries:
         self.ok = np.asarray(self.ok, dtype=bool).reshape(-1)
         if not (len(self.t_s) == len(self.twist) == len(self.ok)):
             raise ValueError("t_s, twist and ok differ in length")
+        if self.n_used is not None:
+            self.n_used = np.asarray(self.n_used, dtype=np.int64).reshape(-1)
+            if len(self.n_used) != len(self.t_s):
+                raise ValueError(
+                    f"n_used has {len(self.n_used)} rows, the estimates {len(self.t_s)}"
+                )
 
     def __len__(self) -> int:
         return int(self.t_s.shape[0])

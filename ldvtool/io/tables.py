@@ -149,7 +149,7 @@ def twist_table_columns(
     # the columns of the twist, contiguous (no copy when the twist is column-major)
     columns: list[NDArray[Any]] = [series.t_s, *np.ascontiguousarray(twist.T)]
     if flags:
-        used = getattr(series, "n_used", None)
+        used = series.n_used
         columns.append(series.ok.astype(np.uint8))
         columns.append(np.full(len(series), -1, np.int64) if used is None else np.asarray(used))
     if sigmas:
