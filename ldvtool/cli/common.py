@@ -72,6 +72,18 @@ def at_least(n: int, why: str = "") -> Check:
     return checked(lambda k: k >= n, f"at least {n}{why}")
 
 
+def one_of(choices: tuple[str, ...]) -> Check:
+    """``must be one of a, b, got 'x'``: a value among ``choices`` (the help keeps its type
+    column, where a ``click.Choice`` would list them)."""
+
+    def check(value: Any) -> Any:
+        if value is not None and value not in choices:
+            raise BadValue(f"must be one of {', '.join(choices)}, got {value!r}")
+        return value
+
+    return check
+
+
 CalibrationOption = Annotated[
     Path,
     typer.Option(
@@ -194,6 +206,43 @@ def json_safe(value: Any) -> Any:
     return value
 
 
+#: The twist's components, in the order of ``X = (wx, wy, wz, vx, vy, vz)``.
+DOF_NAMES = ("wx", "wy", "wz", "vx", "vy", "vz")
+
+
+def sigma_json(sigma: Any) -> dict[str, float]:
+    """Per-DOF 1-sigma (6,) in rad/s and mm/s -> ``{"wx_deg_s": ..., "vz_mm_s": ...}``."""
+    return {
+        (f"{n}_deg_s" if k < 3 else f"{n}_mm_s"): (
+            math.degrees(float(sigma[k])) if k < 3 else float(sigma[k])
+        )
+        for k, n in enumerate(DOF_NAMES)
+    }
+
+
+def sigma_table(title: str, first: str | None = None) -> Any:
+    """A rich table for per-DOF 1-sigma rows: an optional ``first`` column, then wx, wy, wz
+    (deg/s) and vx, vy, vz (mm/s)."""
+    from rich.table import Table
+
+    table = Table(title=title, title_justify="left")
+    if first is not None:
+        table.add_column(first, justify="right")
+    for name in DOF_NAMES:
+        table.add_column(f"{name} ({'deg/s' if name[0] == 'w' else 'mm/s'})", justify="right")
+    return table
+
+
+def sigma_cells(sigma: Any, digits: int = 3) -> list[str]:
+    """Per-DOF 1-sigma (6,) in rad/s and mm/s as table cells in deg/s and mm/s (all ``-``
+    when one is not finite)."""
+    if not all(math.isfinite(float(s)) for s in sigma):
+        return ["-"] * 6
+    return [f"{math.degrees(float(s)):.{digits}g}" for s in sigma[:3]] + [
+        f"{float(s):.{digits}g}" for s in sigma[3:]
+    ]
+
+
 #: Width of tables written to a file or a pipe (rich's default there is 80 columns).
 PIPE_WIDTH = 160
 
@@ -247,6 +296,27 @@ def fmt_vec(values: Any, digits: int = 2) -> str:
     half = 0.5 * 10.0**-digits
     shown = [0.0 if abs(float(x)) < half else float(x) for x in values]
     return "[" + ", ".join(f"{v:.{digits}f}" for v in shown) + "]"
+
+
+def parse_triple(
+    text: str, option: str, example: str = "1000,1000,3000"
+) -> tuple[float, float, float]:
+    """``"x,y,z"`` -> three finite floats, or :class:`OptionError` naming the option (with
+    ``example``, a value that fits it)."""
+    from ldvtool.errors import OptionError
+
+    parts = [p for p in text.replace(" ", ",").split(",") if p]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise OptionError(
+            f"{option} expects three numbers in mm like {example}, got {text!r}"
+        ) from None
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise OptionError(
+            f"{option} expects three finite numbers in mm like {example}, got {text!r}"
+        )
+    return values[0], values[1], values[2]
 
 
 def parse_image_size(text: str) -> tuple[int, int]:

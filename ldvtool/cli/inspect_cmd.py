@@ -9,22 +9,22 @@ from typing import Annotated, Any
 import typer
 
 from ldvtool.cli.common import (
+    DOF_NAMES,
     CalibrationOption,
     JsonOption,
     Output,
-    fail,
     fmt_vec,
-    handle_errors,
+    noise_option,
+    positive,
+    sigma_cells,
+    sigma_json,
+    sigma_table,
 )
 
 
 def report_dict(report: Any, rig: Any) -> dict[str, Any]:
     """The ``--json`` form of a :class:`~ldvtool.core.conditions.RigReport`."""
-    sigma = {}
-    for name in ("wx", "wy", "wz"):
-        sigma[f"{name}_deg_s"] = math.degrees(report.sigma[name])
-    for name in ("vx", "vy", "vz"):
-        sigma[f"{name}_mm_s"] = report.sigma[name]
+    sigma = sigma_json([report.sigma[name] for name in DOF_NAMES])
     return {
         "beams": report.n_beams,
         "distinct_beams": report.n_distinct_beams,
@@ -114,31 +114,20 @@ def print_report(out: Output, report: Any, rig: Any, title: str) -> None:
         f"(mm, rad/s; c = {fmt_vec(report.origin_mm, 1)} mm)"
     )
     if report.can_sense_6dof:
-        sig = Table(
-            title=f"Predicted 1-sigma error for {report.noise_mm_s:g} mm/s noise per beam",
-            title_justify="left",
-        )
-        for name in ("wx", "wy", "wz"):
-            sig.add_column(f"{name} (deg/s)", justify="right")
-        for name in ("vx", "vy", "vz"):
-            sig.add_column(f"{name} (mm/s)", justify="right")
-        sig.add_row(
-            *[f"{math.degrees(report.sigma[n]):.4g}" for n in ("wx", "wy", "wz")],
-            *[f"{report.sigma[n]:.4g}" for n in ("vx", "vy", "vz")],
-        )
+        sig = sigma_table(f"Predicted 1-sigma error for {report.noise_mm_s:g} mm/s noise per beam")
+        sig.add_row(*sigma_cells([report.sigma[n] for n in DOF_NAMES], digits=4))
         out.print(sig)
 
 
-@handle_errors
 def inspect(
     calibration: CalibrationOption,
-    noise: Annotated[
-        float, typer.Option("--noise", help="1-sigma noise of each beam, mm/s.")
-    ] = 1.0,
+    noise: Annotated[float, noise_option("1-sigma noise of each beam, mm/s.")] = 1.0,
     viewpoint_tol: Annotated[
         float,
         typer.Option(
-            "--viewpoint-tol", help="Lines passing within this distance (mm) share a viewpoint."
+            "--viewpoint-tol",
+            help="Lines passing within this distance (mm) share a viewpoint.",
+            callback=positive("mm"),
         ),
     ] = 2.0,
     json_out: JsonOption = False,
@@ -151,13 +140,9 @@ def inspect(
     status 1 when 6-DOF sensing is impossible.
     """
     from ldvtool.core.conditions import analyse_rig
-    from ldvtool.errors import OptionError
+    from ldvtool.errors import RigError
     from ldvtool.io.calibration import load_calibration
 
-    if not (math.isfinite(noise) and noise > 0):
-        raise OptionError(f"--noise must be a positive number of mm/s, got {noise}")
-    if not (math.isfinite(viewpoint_tol) and viewpoint_tol > 0):
-        raise OptionError(f"--viewpoint-tol must be a positive number of mm, got {viewpoint_tol}")
     cal = load_calibration(Path(calibration))
     report = analyse_rig(cal.rig, noise_mm_s=noise, viewpoint_tol_mm=viewpoint_tol)
     out = Output(json_out)
@@ -165,7 +150,7 @@ def inspect(
     out.emit_json(report_dict(report, cal.rig))
     if not report.can_sense_6dof:
         failed = ", ".join(report.failed_conditions()) or "the beams are degenerate"
-        raise fail(
+        raise RigError(
             f"{calibration}: this rig cannot sense 6 DOF: "
             f"rank(A) = {report.rank} < 6 (failed: {failed})"
         )

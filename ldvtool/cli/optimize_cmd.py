@@ -9,50 +9,23 @@ from typing import Annotated, Any
 import typer
 
 from ldvtool.cli.common import (
+    DOF_NAMES,
     CalibrationOption,
     JsonOption,
     Output,
     QuietOption,
+    checked,
+    file_option,
     fmt_vec,
-    handle_errors,
+    noise_option,
+    one_of,
+    parse_triple,
+    seed_option,
+    sigma_json,
 )
-from ldvtool.errors import OptionError, RigError
-
-OBJECTIVES = ("condition", "variance")
-METHODS = ("paper", "global")
+from ldvtool.core.origin import METHODS, OBJECTIVES
 
 
-def parse_triple(
-    text: str, option: str, example: str = "1000,1000,3000"
-) -> tuple[float, float, float]:
-    """``"x,y,z"`` -> three finite floats, or :class:`OptionError` naming the option (with
-    ``example``, a value that fits it)."""
-    parts = [p for p in text.replace(" ", ",").split(",") if p]
-    try:
-        values = [float(p) for p in parts]
-    except ValueError:
-        raise OptionError(
-            f"{option} expects three numbers in mm like {example}, got {text!r}"
-        ) from None
-    if len(values) != 3 or not all(math.isfinite(v) for v in values):
-        raise OptionError(
-            f"{option} expects three finite numbers in mm like {example}, got {text!r}"
-        )
-    return values[0], values[1], values[2]
-
-
-def _sigma_dict(sigma: Any) -> dict[str, float]:
-    names = ("wx", "wy", "wz", "vx", "vy", "vz")
-    out: dict[str, float] = {}
-    for k, name in enumerate(names):
-        if k < 3:
-            out[f"{name}_deg_s"] = math.degrees(float(sigma[k]))
-        else:
-            out[f"{name}_mm_s"] = float(sigma[k])
-    return out
-
-
-@handle_errors
 def optimize_origin(
     calibration: CalibrationOption,
     objective: Annotated[
@@ -61,6 +34,7 @@ def optimize_origin(
             "--objective",
             help="What to minimise: 'condition' = kappa(A(c)) (the paper, Eq. 14); 'variance' = "
             "the trace of the predicted covariance of the linear velocity (closed form).",
+            callback=one_of(OBJECTIVES),
         ),
     ] = "condition",
     method: Annotated[
@@ -72,6 +46,7 @@ def optimize_origin(
             "variance optimum and the stored origin), each distinct end point polished by "
             "Nelder-Mead, with the starts' agreement reported; 'paper' = Sec. 3.4 exactly (box "
             "sampling, then steepest descent until kappa changes by less than --kappa-tol).",
+            callback=one_of(METHODS),
         ),
     ] = "global",
     box_size: Annotated[
@@ -103,11 +78,15 @@ def optimize_origin(
     ] = 10,
     kappa_tol: Annotated[
         float,
-        typer.Option("--kappa-tol", help="Paper method: stop when kappa changes by less."),
+        typer.Option(
+            "--kappa-tol",
+            help="Paper method: stop when kappa changes by less.",
+            callback=checked(lambda x: math.isfinite(x) and x > 0, "positive"),
+        ),
     ] = 10.0,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the origin sampling.", min=0)] = 0,
+    seed: Annotated[int, seed_option("Seed of the origin sampling.")] = 0,
     noise: Annotated[
-        float, typer.Option("--noise", help="1-sigma noise of each beam, mm/s, for the sigmas.")
+        float, noise_option("1-sigma noise of each beam, mm/s, for the sigmas.")
     ] = 1.0,
     out_path: Annotated[
         Path | None,
@@ -123,11 +102,10 @@ def optimize_origin(
     ] = False,
     plot: Annotated[
         Path | None,
-        typer.Option(
+        file_option(
             "--plot",
-            help="Write a figure like the paper's Fig. 5 (sampled origins coloured by kappa); "
+            "Write a figure like the paper's Fig. 5 (sampled origins coloured by kappa); "
             ".png or .pdf.",
-            dir_okay=False,
         ),
     ] = None,
     json_out: JsonOption = False,
@@ -146,41 +124,22 @@ def optimize_origin(
     import numpy as np
 
     from ldvtool.core.conditions import analyse_rig
-    from ldvtool.core.origin import (
-        Box,
-        global_method,
-        kappa_at,
-        paper_method,
-        translational_trace,
-        variance_optimal_origin,
-    )
-    from ldvtool.core.solver import predicted_sigma
-    from ldvtool.io.calibration import load_calibration, save_calibration
+    from ldvtool.core.origin import Box, choose_origin
+    from ldvtool.errors import OptionError, RigError
+    from ldvtool.io.atomic import check_writable
+    from ldvtool.io.calibration import check_calibration_output, load_calibration, save_calibration
 
-    if objective not in OBJECTIVES:
-        raise OptionError(f"--objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
-    if method not in METHODS:
-        raise OptionError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
     size = parse_triple(box_size, "--box-size")
     centre = parse_triple(box_centre, "--box-centre", "0,0,1500")
     if min(size) <= 0:
         raise OptionError(f"--box-size must be three positive lengths in mm, got {box_size!r}")
-    if not (math.isfinite(noise) and noise > 0):
-        raise OptionError(f"--noise must be a positive number of mm/s, got {noise}")
-    if not (math.isfinite(kappa_tol) and kappa_tol > 0):
-        raise OptionError(f"--kappa-tol must be positive, got {kappa_tol}")
-    box = Box(np.array(centre), np.array(size))
     # every output is checked before any work, so that nothing is written when one is bad
-    from ldvtool.io.atomic import check_writable
-    from ldvtool.io.calibration import check_calibration_output
-
-    if not dry_run:
-        if out_path is not None:
-            check_calibration_output(out_path, "--out")
-        else:
-            check_writable(calibration)
+    if not dry_run and out_path is not None:
+        check_calibration_output(out_path, "--out")
+    elif not dry_run:
+        check_writable(calibration)
     if plot is not None:
-        from ldvtool.plots.figures import figure_path
+        from ldvtool.plots.origin import figure_path
 
         figure_path(plot)
 
@@ -194,36 +153,31 @@ def optimize_origin(
             f"{failed}); moving the origin cannot change the rank"
         )
     out = Output(json_out, quiet)
-
-    if method == "paper":
-        result = paper_method(rig, box, n_samples=samples or 1000, kappa_tol=kappa_tol, seed=seed)
-    else:
-        result = global_method(rig, box, n_samples=samples or 4000, n_starts=starts, seed=seed)
-    var_opt = variance_optimal_origin(rig, noise)
-
-    candidates = [
-        ("stored origin", rig.origin_mm),
-        (f"kappa optimum, {method}", result.origin_mm),
-        ("variance optimum", var_opt.origin_mm),
+    box = Box(np.array(centre), np.array(size))
+    choice = choose_origin(
+        rig,
+        box,
+        objective=objective,
+        method=method,
+        n_samples=samples,
+        n_starts=starts,
+        kappa_tol=kappa_tol,
+        seed=seed,
+        noise_mm_s=noise,
+    )
+    result, chosen = choice.search, choice.origin_mm
+    rows: list[dict[str, Any]] = [
+        {
+            "label": c.label,
+            "origin_mm": c.origin_mm.tolist(),
+            "kappa": c.kappa,
+            "trace_cov_v_mm2_s2": c.trace_cov_v_mm2_s2,
+            "sigma": sigma_json(c.sigma),
+        }
+        for c in choice.candidates
     ]
-    rows = []
-    for label, c in candidates:
-        A = rig.matrix(c)
-        rows.append(
-            {
-                "label": label,
-                "origin_mm": np.asarray(c, dtype=float).tolist(),
-                "kappa": float(kappa_at(rig, c)),
-                "trace_cov_v_mm2_s2": translational_trace(rig, c, noise),
-                "sigma": _sigma_dict(predicted_sigma(A, noise)),
-            }
-        )
-    chosen = result.origin_mm if objective == "condition" else var_opt.origin_mm
-    kappa_before = rows[0]["kappa"]
-    kappa_after = float(kappa_at(rig, chosen))
-
-    _print_table(out, rows, 1 if objective == "condition" else 2, noise, calibration)
-    evidence = _evidence(result)
+    _print_table(out, rows, choice.chosen, noise, calibration)
+    evidence = result.evidence()
     out.print(evidence["text"])
     if method == "global" and result.spread is not None and result.spread.n_agree < 2:
         out.warn(
@@ -232,27 +186,14 @@ def optimize_origin(
         )
     out.print(
         f"objective {objective}: origin {fmt_vec(rig.origin_mm, 1)} -> {fmt_vec(chosen, 1)} mm, "
-        f"kappa {kappa_before:.1f} -> {kappa_after:.1f}"
+        f"kappa {choice.kappa_before:.1f} -> {choice.kappa_after:.1f}"
     )
 
-    target = Path(out_path) if out_path is not None else Path(calibration)
-    written = None
-    if not dry_run:
-        details = {
-            "objective": objective,
-            "method": method if objective == "condition" else "closed form",
-            "kappa_before": round(kappa_before, 3),
-            "kappa_after": round(kappa_after, 3),
-            "origin_before_mm": [round(float(x), 6) for x in rig.origin_mm],
-            "box_centre_mm": list(centre),
-            "box_size_mm": list(size),
-            "seed": seed,
-        }
-        save_calibration(target, rig.with_origin(chosen), cal.document, details=details)
-        written = str(target)
-        out.print(f"wrote origin to {target}")
-    else:
-        out.print("dry run: no file written")
+    written = None if dry_run else Path(out_path or calibration)
+    if written is not None:
+        details = choice.provenance(rig, box, seed)
+        save_calibration(written, rig.with_origin(chosen), cal.document, details=details)
+    out.print("dry run: no file written" if written is None else f"wrote origin to {written}")
 
     if plot is not None:
         from ldvtool.plots.origin import plot_origin_search
@@ -260,7 +201,7 @@ def optimize_origin(
         plot_origin_search(
             result,
             plot,
-            variance_origin_mm=var_opt.origin_mm,
+            variance_origin_mm=choice.variance.origin_mm,
             stored_origin_mm=rig.origin_mm,
             title=f"kappa(A(c)) over origins c: {Path(calibration).name}",
         )
@@ -273,56 +214,20 @@ def optimize_origin(
             "method": method,
             "origin_before_mm": rig.origin_mm.tolist(),
             "origin_after_mm": np.asarray(chosen).tolist(),
-            "kappa_before": kappa_before,
-            "kappa_after": kappa_after,
+            "kappa_before": choice.kappa_before,
+            "kappa_after": choice.kappa_after,
             "noise_mm_s": noise,
             "candidates": rows,
             "evidence": evidence,
             "box": {"centre_mm": list(centre), "size_mm": list(size)},
             "samples": len(result.sample_kappa),
             "written": written,
-            "plot": str(plot) if plot is not None else None,
+            "plot": plot,
         }
     )
 
 
-def _evidence(result: Any) -> dict[str, Any]:
-    """How the kappa optimum was reached, as data and as one line of text."""
-    import numpy as np
-
-    n = len(result.sample_kappa)
-    best_sample = float(np.min(result.sample_kappa))
-    if result.spread is None:
-        return {
-            "best_sample_kappa": best_sample,
-            "descent_steps": result.iterations,
-            "stop_reason": result.stop_reason,
-            "text": (
-                f"paper method: best of {n} sampled origins kappa {best_sample:.1f}, then "
-                f"{result.iterations} steepest-descent steps to kappa {result.kappa:.1f} "
-                f"(stopped: {result.stop_reason})"
-            ),
-        }
-    sp = result.spread
-    return {
-        "best_sample_kappa": best_sample,
-        "starts": sp.n_starts,
-        "starts_agreeing": sp.n_agree,
-        "agree_spread_mm": sp.agree_spread_mm,
-        "local_minima": sp.n_minima,
-        "start_kappas": sp.kappas.tolist(),
-        "text": (
-            f"global method: {sp.n_agree} of {sp.n_starts} starts ended within 0.1 % of the "
-            f"best kappa, their descents within {sp.agree_spread_mm:.2g} mm of the optimum; "
-            f"{sp.n_minima} distinct local minim{'um' if sp.n_minima == 1 else 'a'} found "
-            f"(best of {n} samples: {best_sample:.1f})"
-        ),
-    }
-
-
-def _print_table(
-    out: Output, rows: list[dict[str, Any]], chosen: int, noise: float, cal: Any
-) -> None:
+def _print_table(out: Output, rows: list[Any], chosen: int, noise: float, cal: Any) -> None:
     """The candidate origins side by side: one column each, one row per quantity."""
     from rich.table import Table
 
@@ -336,11 +241,9 @@ def _print_table(
     table.add_row("c (mm)", *[fmt_vec(r["origin_mm"], 1) for r in rows])
     table.add_row("kappa (mm, rad/s)", *[f"{r['kappa']:.1f}" for r in rows])
     table.add_row("tr Cov v ((mm/s)^2)", *[f"{r['trace_cov_v_mm2_s2']:.4g}" for r in rows])
-    for name in ("wx", "wy", "wz"):
-        table.add_row(
-            f"sigma {name} (deg/s)", *[f"{r['sigma'][name + '_deg_s']:.4g}" for r in rows]
-        )
-    for name in ("vx", "vy", "vz"):
-        table.add_row(f"sigma {name} (mm/s)", *[f"{r['sigma'][name + '_mm_s']:.4g}" for r in rows])
+    for k, name in enumerate(DOF_NAMES):
+        unit = "deg/s" if k < 3 else "mm/s"
+        key = f"{name}_{unit.replace('/', '_')}"
+        table.add_row(f"sigma {name} ({unit})", *[f"{r['sigma'][key]:.4g}" for r in rows])
     out.print(table)
     out.print("* the optimum of --objective; the rotational sigmas do not depend on the origin")

@@ -48,6 +48,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -374,6 +375,38 @@ class OriginResult:
     spread: StartsSpread | None = None
     path_mm: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
     stop_reason: str = ""
+
+    def evidence(self) -> dict[str, Any]:
+        """How the optimum was reached (best sample, descent steps or the starts' agreement),
+        as data and as one line of text (``text``)."""
+        n = len(self.sample_kappa)
+        best_sample = float(np.min(self.sample_kappa))
+        if self.spread is None:
+            return {
+                "best_sample_kappa": best_sample,
+                "descent_steps": self.iterations,
+                "stop_reason": self.stop_reason,
+                "text": (
+                    f"paper method: best of {n} sampled origins kappa {best_sample:.1f}, then "
+                    f"{self.iterations} steepest-descent steps to kappa {self.kappa:.1f} "
+                    f"(stopped: {self.stop_reason})"
+                ),
+            }
+        sp = self.spread
+        return {
+            "best_sample_kappa": best_sample,
+            "starts": sp.n_starts,
+            "starts_agreeing": sp.n_agree,
+            "agree_spread_mm": sp.agree_spread_mm,
+            "local_minima": sp.n_minima,
+            "start_kappas": sp.kappas.tolist(),
+            "text": (
+                f"global method: {sp.n_agree} of {sp.n_starts} starts ended within 0.1 % of the "
+                f"best kappa, their descents within {sp.agree_spread_mm:.2g} mm of the optimum; "
+                f"{sp.n_minima} distinct local minim{'um' if sp.n_minima == 1 else 'a'} found "
+                f"(best of {n} samples: {best_sample:.1f})"
+            ),
+        }
 
 
 def _check_rank(rig: Rig) -> None:
@@ -759,3 +792,159 @@ def refine_origins_stack(
         logk[idx] = logk_n
         grad[idx] = grad_n
     return c, np.exp(logk)
+
+
+# ----------------------------------------------------------------------------- the choice
+
+#: What :func:`choose_origin` can minimise: kappa (the paper) or tr Cov(v) (closed form).
+OBJECTIVES = ("condition", "variance")
+#: The optimisers of kappa.
+METHODS = ("paper", "global")
+
+
+@dataclass(frozen=True)
+class OriginCandidate:
+    """One origin in the comparison of :func:`choose_origin`.
+
+    Attributes
+    ----------
+    label:
+        ``stored origin``, ``kappa optimum, <method>`` or ``variance optimum``.
+    origin_mm:
+        (3,) c, mm, calibration frame.
+    kappa:
+        kappa(A(c)), mm with rad/s.
+    trace_cov_v_mm2_s2:
+        tr Cov(v at c), (mm/s)^2, for the beam noise given.
+    sigma:
+        (6,) predicted 1-sigma error per DOF at c: rad/s for w, mm/s for v.
+    """
+
+    label: str
+    origin_mm: FloatArray
+    kappa: float
+    trace_cov_v_mm2_s2: float
+    sigma: FloatArray
+
+
+@dataclass(frozen=True)
+class OriginChoice:
+    """The stored origin, the kappa optimum and the variance optimum side by side, and the
+    one chosen by the objective.
+
+    Attributes
+    ----------
+    objective, method:
+        As given to :func:`choose_origin`.
+    search:
+        The kappa search (box samples, starts, descent).
+    variance:
+        The closed-form variance optimum.
+    candidates:
+        Stored origin, kappa optimum, variance optimum, in this order.
+    chosen:
+        Index in ``candidates`` of the optimum of ``objective`` (1 or 2).
+    """
+
+    objective: str
+    method: str
+    search: OriginResult
+    variance: VarianceOptimum
+    candidates: tuple[OriginCandidate, ...]
+    chosen: int
+
+    @property
+    def origin_mm(self) -> FloatArray:
+        """(3,) the chosen origin, mm."""
+        return self.candidates[self.chosen].origin_mm
+
+    @property
+    def kappa_before(self) -> float:
+        """kappa at the stored origin."""
+        return self.candidates[0].kappa
+
+    @property
+    def kappa_after(self) -> float:
+        """kappa at the chosen origin."""
+        return self.candidates[self.chosen].kappa
+
+    def provenance(self, rig: Rig, box: Box, seed: int | None) -> dict[str, Any]:
+        """What a calibration file's provenance records of this choice."""
+        return {
+            "objective": self.objective,
+            "method": self.method if self.objective == "condition" else "closed form",
+            "kappa_before": round(self.kappa_before, 3),
+            "kappa_after": round(self.kappa_after, 3),
+            "origin_before_mm": [round(float(x), 6) for x in rig.origin_mm],
+            "box_centre_mm": [float(x) for x in box.centre_mm],
+            "box_size_mm": [float(x) for x in box.size_mm],
+            "seed": seed,
+        }
+
+
+def choose_origin(
+    rig: Rig,
+    box: Box,
+    *,
+    objective: str = "condition",
+    method: str = "global",
+    n_samples: int | None = None,
+    n_starts: int = 10,
+    kappa_tol: float = PAPER_KAPPA_TOL,
+    seed: int | None = 0,
+    noise_mm_s: float = 1.0,
+) -> OriginChoice:
+    """Search the kappa optimum with ``method`` in ``box``, compute the variance optimum, and
+    compare both with the rig's stored origin.
+
+    Parameters
+    ----------
+    rig:
+        The rig (rank 6).
+    box:
+        Where origins are sampled.
+    objective:
+        ``condition`` (kappa, Eq. 14) or ``variance`` (tr Cov(v)): which optimum is chosen.
+    method:
+        ``global`` (:func:`global_method`) or ``paper`` (:func:`paper_method`).
+    n_samples:
+        Origins sampled in the box (default: 1000 for paper, 4000 for global).
+    n_starts:
+        Local searches of the global method.
+    kappa_tol:
+        The paper method's stopping tolerance on kappa.
+    seed:
+        Seed of the sampling.
+    noise_mm_s:
+        1-sigma noise of each beam, mm/s, for the traces and sigmas.
+    """
+    from ldvtool.core.solver import predicted_sigma
+
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
+    if method == "paper":
+        search = paper_method(
+            rig, box, n_samples=n_samples or PAPER_SAMPLES, kappa_tol=kappa_tol, seed=seed
+        )
+    elif method == "global":
+        search = global_method(rig, box, n_samples=n_samples or 4000, n_starts=n_starts, seed=seed)
+    else:
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    var_opt = variance_optimal_origin(rig, noise_mm_s)
+    candidates = tuple(
+        OriginCandidate(
+            label,
+            np.asarray(c, dtype=np.float64),
+            float(kappa_at(rig, c)),
+            translational_trace(rig, c, noise_mm_s),
+            predicted_sigma(rig.matrix(c), noise_mm_s),
+        )
+        for label, c in (
+            ("stored origin", rig.origin_mm),
+            (f"kappa optimum, {method}", search.origin_mm),
+            ("variance optimum", var_opt.origin_mm),
+        )
+    )
+    return OriginChoice(
+        objective, method, search, var_opt, candidates, 1 if objective == "condition" else 2
+    )
