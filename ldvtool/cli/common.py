@@ -155,6 +155,23 @@ def workers_option(help: str, **kwargs: Any) -> Any:
     return typer.Option("--workers", help=help, callback=at_least(1), **kwargs)
 
 
+# the design studies' options
+DistanceOption = Annotated[
+    float, typer.Option("--distance", help="Target distance D, mm.", callback=positive("mm"))
+]
+SigmaNoiseOption = Annotated[
+    float, noise_option("1-sigma noise of each beam, mm/s, for the sigmas.")
+]
+StudyPlotOption = Annotated[
+    Path | None, file_option("--plot", "Write the study's figure (.png or .pdf).")
+]
+
+
+def radius_option(help: str) -> Any:
+    """``--radius`` of a design study's target pattern, a positive number of mm."""
+    return typer.Option("--radius", help=help, callback=positive("mm"))
+
+
 def fail(message: str) -> typer.Exit:
     """Print ``error: message`` on stderr and return the exit to raise (status 1)."""
     print(f"error: {message}", file=sys.stderr, flush=True)
@@ -317,6 +334,52 @@ def parse_triple(
             f"{option} expects three finite numbers in mm like {example}, got {text!r}"
         )
     return values[0], values[1], values[2]
+
+
+def parse_values(
+    text: str,
+    option: str,
+    *,
+    integer: bool = False,
+    examples: tuple[str, str] = ("6,9,12", "100:1200:100"),
+) -> list[float]:
+    """``"a,b,c"`` or ``"start:stop:step"`` (stop included) -> numbers, or OptionError naming
+    ``option`` (with ``examples``, a list and a range that fit it)."""
+    from ldvtool.errors import OptionError
+
+    text = text.strip()
+    usage = f"numbers like {examples[0]} or start:stop:step like {examples[1]}"
+    try:
+        if ":" in text:
+            parts = [float(p) for p in text.split(":")]
+            if len(parts) != 3:
+                raise ValueError
+        else:
+            parts = []
+            values = [float(p) for p in text.replace(" ", ",").split(",") if p]
+    except ValueError:
+        raise OptionError(f"{option} expects {usage}, got {text!r}") from None
+    if parts:
+        start, stop, step = parts
+        if not all(math.isfinite(v) for v in parts):
+            raise OptionError(f"{option} expects finite numbers, got {text!r}")
+        if step <= 0:
+            raise OptionError(f"{option} {text!r}: the step must be > 0, got {step:g}")
+        if stop < start:
+            raise OptionError(
+                f"{option} {text!r}: the stop ({stop:g}) is below the start ({start:g})"
+            )
+        n = math.floor((stop - start) / step + 1e-9) + 1
+        if n > 10_000:
+            raise OptionError(f"{option} {text!r} gives {n} values; at most 10000")
+        values = [start + k * step for k in range(n)]
+    if not values or not all(math.isfinite(v) for v in values):
+        raise OptionError(f"{option} expects finite {usage}, got {text!r}")
+    if integer:
+        if any(v != int(v) for v in values):
+            raise OptionError(f"{option} expects whole numbers, got {text!r}")
+        values = [float(int(v)) for v in values]
+    return values
 
 
 def parse_image_size(text: str) -> tuple[int, int]:

@@ -206,12 +206,12 @@ class DesignGroup(LazyGroup):
 
     lazy: ClassVar[dict[str, LazyCommand]] = {
         "separation": _command(
-            "design_cmd",
+            "design_separation_cmd",
             "separation",
             "kappa against viewpoint separation d, for the paper's Fig. 2(a) layout.",
         ),
         "patterns": _command(
-            "design_cmd",
+            "design_patterns_cmd",
             "patterns",
             "The distribution of kappa over random scan patterns (paper Sec. 2.2.2).",
         ),

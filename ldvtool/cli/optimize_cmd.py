@@ -14,10 +14,10 @@ from ldvtool.cli.common import (
     JsonOption,
     Output,
     QuietOption,
+    SigmaNoiseOption,
     checked,
     file_option,
     fmt_vec,
-    noise_option,
     one_of,
     parse_triple,
     seed_option,
@@ -85,9 +85,7 @@ def optimize_origin(
         ),
     ] = 10.0,
     seed: Annotated[int, seed_option("Seed of the origin sampling.")] = 0,
-    noise: Annotated[
-        float, noise_option("1-sigma noise of each beam, mm/s, for the sigmas.")
-    ] = 1.0,
+    noise: SigmaNoiseOption = 1.0,
     out_path: Annotated[
         Path | None,
         typer.Option(
@@ -139,7 +137,7 @@ def optimize_origin(
     elif not dry_run:
         check_writable(calibration)
     if plot is not None:
-        from ldvtool.plots.origin import figure_path
+        from ldvtool.plots.figures import figure_path
 
         figure_path(plot)
 

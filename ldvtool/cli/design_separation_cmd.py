@@ -1,0 +1,167 @@
+"""``ldvtool design separation``: kappa against viewpoint separation (paper Fig. 2(a)).
+
+The study is :func:`ldvtool.core.design.separation_study`; this module parses the options and
+prints its result.
+"""
+
+from __future__ import annotations
+
+import math
+from contextlib import contextmanager
+from typing import Annotated, Any
+
+import typer
+
+from ldvtool.cli.common import (
+    DistanceOption,
+    JsonOption,
+    Output,
+    QuietOption,
+    SigmaNoiseOption,
+    StudyPlotOption,
+    fmt_vec,
+    parse_values,
+    radius_option,
+    seed_option,
+    sigma_cells,
+    sigma_json,
+    sigma_table,
+)
+from ldvtool.errors import OptionError
+
+
+@contextmanager
+def _progress(out: Output, total: int, what: str) -> Any:
+    if not out.progress_enabled:
+        yield None
+        return
+    from rich.progress import Progress
+
+    with Progress(transient=True) as bar:
+        task = bar.add_task(what, total=total)
+        yield lambda n: bar.advance(task, n)
+
+
+def separation(
+    separations: Annotated[
+        str,
+        typer.Option(
+            "--separations",
+            "-d",
+            help="Viewpoint separations d, mm: a list (300,650) or start:stop:step.",
+        ),
+    ] = "100:1200:100",
+    viewpoints: Annotated[
+        int, typer.Option("--viewpoints", help="Viewpoints on the plane z = 0 (>= 2).", min=2)
+    ] = 3,
+    beams_per_viewpoint: Annotated[
+        int, typer.Option("--beams-per-viewpoint", help="Beams from each viewpoint.", min=1)
+    ] = 2,
+    distance: DistanceOption = 1500.0,
+    pattern: Annotated[
+        str,
+        typer.Option(
+            "--pattern",
+            help="Target points: 'interleaved' (a ring, point p from viewpoint p mod V), "
+            "'grouped' (a ring, consecutive points from one viewpoint) or 'random' (in the disc).",
+        ),
+    ] = "interleaved",
+    radius: Annotated[float, radius_option("Radius of the target pattern, mm.")] = 100.0,
+    seed: Annotated[int, seed_option("Seed (random pattern, origin search).")] = 0,
+    noise: SigmaNoiseOption = 1.0,
+    plot: StudyPlotOption = None,
+    json_out: JsonOption = False,
+    quiet: QuietOption = False,
+) -> None:
+    """kappa against viewpoint separation d, for the paper's Fig. 2(a) layout.
+
+    Viewpoint 1 at [0, 0, 0], viewpoints 2 and 3 on the x and y axes at
+    distance d (more viewpoints: at distance d between the x and y axes), each
+    sending its beams to fixed points on a target plane at --distance mm. For
+    each d: kappa at the optimised origin c* (global search), kappa at the
+    frame origin, c*, and the predicted 1-sigma error per DOF at c* (deg/s,
+    mm/s) for --noise mm/s per beam.
+    """
+    from rich.table import Table
+
+    from ldvtool.core.design import PATTERNS, Layout, separation_study
+    from ldvtool.plots.figures import figure_path
+
+    d_values = parse_values(separations, "--separations", examples=("300,650", "100:1200:100"))
+    if any(d < 0 for d in d_values):
+        raise OptionError(f"--separations must be >= 0 mm, got {separations!r}")
+    if pattern not in PATTERNS:
+        raise OptionError(f"--pattern must be one of {', '.join(PATTERNS)}, got {pattern!r}")
+    if plot is not None:
+        figure_path(plot)
+    layout = Layout(
+        n_viewpoints=viewpoints,
+        beams_per_viewpoint=beams_per_viewpoint,
+        target_distance_mm=distance,
+        pattern=pattern,
+        pattern_radius_mm=radius,
+        seed=seed,
+    )
+    out = Output(json_out, quiet)
+    with _progress(out, len(d_values), "separation study") as advance:
+        study = separation_study(d_values, layout, noise_mm_s=noise, seed=seed, progress=advance)
+
+    table = Table(
+        title=(
+            f"kappa against viewpoint separation: {viewpoints} viewpoints x "
+            f"{beams_per_viewpoint} beams, target at {distance:g} mm, {pattern} pattern "
+            f"R = {radius:g} mm"
+        ),
+        title_justify="left",
+    )
+    for col in ("d (mm)", "kappa at c*", "kappa at [0,0,0]", "c* (mm)"):
+        table.add_column(col, justify="right")
+    sig_table = sigma_table(f"Predicted 1-sigma error at c* for {noise:g} mm/s per beam", "d (mm)")
+    rows = []
+    for j, d in enumerate(study.d_mm):
+        k = float(study.kappa[j])
+        kf = float(study.kappa_frame_origin[j])
+        table.add_row(
+            f"{d:g}",
+            f"{k:.1f}" if math.isfinite(k) else "inf",
+            f"{kf:.1f}" if math.isfinite(kf) else "inf",
+            fmt_vec(study.origin_mm[j], 1) if math.isfinite(k) else "-",
+        )
+        sig_table.add_row(f"{d:g}", *sigma_cells(study.sigma[j]))
+        rows.append(
+            {
+                "d_mm": float(d),
+                "kappa": k,
+                "kappa_frame_origin": kf,
+                "origin_mm": study.origin_mm[j].tolist(),
+                "starts_agreeing": int(study.n_agree[j]),
+                "starts": int(study.n_starts[j]),
+                "sigma": sigma_json(study.sigma[j]),
+            }
+        )
+    out.print(table)
+    out.print(sig_table)
+    out.print("kappa in mm with rad/s; 'inf': rank(A) < 6 (fewer than 3 non-collinear viewpoints)")
+    if plot is not None:
+        from ldvtool.plots.design import plot_separation
+
+        paper_like = (viewpoints, beams_per_viewpoint, distance) == (3, 2, 1500.0)
+        plot_separation(study, plot, paper_point=paper_like)
+        out.print(f"wrote plot {plot}")
+    out.emit_json(
+        {
+            "study": "separation",
+            "layout": {
+                "viewpoints": viewpoints,
+                "beams_per_viewpoint": beams_per_viewpoint,
+                "target_distance_mm": distance,
+                "pattern": pattern,
+                "pattern_radius_mm": radius,
+                "seed": seed,
+            },
+            "origin": "optimised (global method); kappa_frame_origin at [0, 0, 0]",
+            "noise_mm_s": noise,
+            "rows": rows,
+            "plot": plot,
+        }
+    )
