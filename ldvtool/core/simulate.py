@@ -142,6 +142,31 @@ class AcquisitionConfig:
         return d
 
 
+#: A simulated motion faster than this is refused as absurd (the simulated numbers would lose
+#: all precision, or overflow): mm/s ...
+MAX_SPEED_MM_S = 1e9
+#: ... and rad/s.
+MAX_RATE_RAD_S = 1e6
+
+
+def motion_out_of_range(motion: Motion, duration_s: float) -> str | None:
+    """What is wrong with simulating ``motion`` from 0 to ``duration_s`` (s): ``overflows``
+    (a twist or pose that is not finite) or ``reaches W rad/s and V mm/s`` (faster than
+    :data:`MAX_RATE_RAD_S` or :data:`MAX_SPEED_MM_S`), checked on a fine time grid; None when
+    it can be simulated."""
+    t = np.linspace(0.0, duration_s, 2001)
+    with np.errstate(all="ignore"):
+        twist = motion.twist(t)
+        pose = motion.pose(t[::100])
+        w = float(np.max(np.linalg.norm(twist[:, :3], axis=1)))
+        v = float(np.max(np.linalg.norm(twist[:, 3:], axis=1)))
+    if not (np.all(np.isfinite(twist)) and np.all(np.isfinite(pose))):
+        return "overflows"
+    if not (w <= MAX_RATE_RAD_S and v <= MAX_SPEED_MM_S):
+        return f"reaches {w:.3g} rad/s and {v:.3g} mm/s"
+    return None
+
+
 def perturb_rig(
     rig: Rig, seed: int, angle_sigma_rad: float = 0.0, offset_sigma_mm: float = 0.0
 ) -> Rig:
@@ -340,6 +365,43 @@ class Simulator:
         if self.true_rig is not self.rig:
             md["calibration_error"] = True
         return md
+
+
+def recording_simulator(
+    rig: Rig,
+    acquisition: Mapping[str, Any],
+    *,
+    pattern: str,
+    seed: int = 0,
+    scale: float = 1.0,
+    rate_rad_s: float = math.pi / 2,
+    speed_mm_s: float = 100.0,
+    beam_error_rad: float = 0.0,
+    beam_error_mm: float = 0.0,
+    **config: Any,
+) -> Simulator:
+    """The simulator of a recording: the acquisition from a calibration's ``acquisition``
+    section overridden by ``config`` (the :class:`AcquisitionConfig` fields that are not
+    None), the motion ``pattern`` of :func:`~ldvtool.core.motion.make_motion` about the rig's
+    origin, and (``beam_error_rad``, ``beam_error_mm``: 1-sigma direction and offset errors)
+    beams perturbed by :func:`perturb_rig` for the data while ``rig`` solves them.
+    :class:`ValueError` for settings that do not fit.
+    """
+    from ldvtool.core.motion import make_motion
+
+    cfg = AcquisitionConfig.from_acquisition(acquisition, **config)
+    motion = make_motion(
+        pattern,
+        seed=seed,
+        origin_mm=rig.origin_mm,
+        scale=scale,
+        rate_rad_s=rate_rad_s,
+        speed_mm_s=speed_mm_s,
+    )
+    true_rig = None
+    if beam_error_rad > 0 or beam_error_mm > 0:
+        true_rig = perturb_rig(rig, seed, beam_error_rad, beam_error_mm)
+    return Simulator(rig, motion, cfg, seed, true_rig)
 
 
 @dataclass
