@@ -157,7 +157,7 @@ def test_beams_through_one_target_point_calibrated() -> None:
     np.testing.assert_allclose(rep.crossings[0].point_mm, point, atol=1e-6)
     assert len(rep.viewpoints) == 6 and rep.fewest_points == 1
     assert set(rep.failed_conditions()) == {"three_viewpoints", "non_collinear"}
-    assert any("only 1 common points" in n for n in rep.notes)
+    assert any("only 1 common point:" in n for n in rep.notes)
 
 
 def test_one_target_point_calibrated_from_noisy_spots() -> None:
@@ -266,3 +266,26 @@ def test_crossing_design_fitted_from_noisy_spots(n_spots: int) -> None:
     print(f"{right} of {n} rigs with the three scanners, {crossings} of {3 * n} crossings")
     assert right >= 0.95 * n
     assert crossings >= 0.9 * 3 * n  # the crossings are exact: found as often as viewpoints
+
+
+def test_extrapolated_uncertainty_matches_monte_carlo(example_calibration: Rig) -> None:
+    """Beams 3 and 4 meet 1.7 m behind their spots. Drawn from their stored covariance (taken
+    as exact: no fit statistics), the pair must be rejected as often as a normal deviate
+    exceeds 3 sigma, 0.27 % of the time (5.4 of 2000); a covariance extrapolated 1.5 times too
+    wide or too narrow would give none or about 90."""
+    truth = load_rig(EXAMPLE / "truth" / "rig.yaml")
+    pair = truth.with_beams([truth.beams[2], truth.beams[3]])
+    cal = example_calibration.with_beams(
+        [
+            Beam(b.id, b.point_mm, b.direction, {"covariance": b.extra["covariance"]})
+            for b in example_calibration.beams[2:4]
+        ]
+    )
+    rng = np.random.default_rng(7)
+    rejected = 0
+    for _ in range(2000):
+        m = find_meetings(perturbed(pair, cal, rng))
+        assert m.statistical
+        rejected += len(m.viewpoints) != 1
+    print(f"{rejected} of 2000 draws rejected")
+    assert 1 <= rejected <= 14

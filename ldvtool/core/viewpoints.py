@@ -45,8 +45,9 @@ target). Any other meeting is a candidate viewpoint, whichever side it lies on: 
 known of the target, six beams through one point are one viewpoint, and that is what the rank
 sees.
 
-**Grouping.** Every accepted pair is grown into a largest group (adding, while the test passes,
-the line that fits best), and groups contained in others are dropped. Each beam then joins a
+**Grouping.** Every accepted pair that is not yet part of a group, best first, is grown into a
+largest group (adding, while the test passes, the line that fits best), and groups contained in
+others are dropped. Each beam then joins a
 rig-side group, larger groups first, then the ones that fit best; a beam that lies in two
 rig-side groups that cannot be merged is *ambiguous*: it is named in ``ambiguous`` and in a
 note, shown with the group that won. Beams in no rig-side group are viewpoints of their own,
@@ -69,6 +70,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ldvtool.core.model import Rig
+from ldvtool.core.se3 import perpendicular_basis
 
 FloatArray = NDArray[np.float64]
 
@@ -214,13 +216,6 @@ def distinct_indices(rig: Rig, pairs: list[tuple[int, int]]) -> list[int]:
     return [k for k in range(rig.n_beams) if k not in drop]
 
 
-def _perpendicular_basis(d: FloatArray) -> FloatArray:
-    a = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(d, a)
-    e1 /= np.linalg.norm(e1)
-    return np.column_stack([e1, np.cross(d, e1)])
-
-
 def _stored_covariance(extra: Any) -> FloatArray | None:
     """A beam's ``covariance`` entry as a finite, symmetric, positive semi-definite (6, 6)."""
     raw = extra.get("covariance") if hasattr(extra, "get") else None
@@ -278,7 +273,7 @@ def _lines(rig: Rig) -> tuple[list[_Line], float]:
         zmin = _nearest_spot_z(fit)
         spot_s = (zmin - p0[2]) / d[2] if zmin is not None and abs(d[2]) > 1e-9 else None
         cov = _stored_covariance(b.extra)
-        out.append(_Line(p0, d, _perpendicular_basis(d), cov, spot_s))
+        out.append(_Line(p0, d, np.column_stack(perpendicular_basis(d)), cov, spot_s))
         if cov is not None:
             factors.append(_variance_factor(fit))
     if not factors or any(f is None for f in factors):
@@ -428,7 +423,8 @@ def _fit(ctx: _Context, members: frozenset[int]) -> _Fit:
 def _maximal_groups(
     ctx: _Context, distinct: list[int], parallel_tol_deg: float
 ) -> list[frozenset[int]]:
-    """Every accepted pair grown into a largest group; groups inside others dropped."""
+    """Every accepted pair not yet in a group, best first, grown into a largest group; groups
+    inside others dropped."""
     cos_tol = np.cos(np.radians(parallel_tol_deg))
     seeds = []
     neighbours: dict[int, set[int]] = {k: set() for k in distinct}
@@ -446,6 +442,8 @@ def _maximal_groups(
     found: set[frozenset[int]] = set()
     for _, i, j in seeds:
         group = frozenset((i, j))
+        if any(group <= g for g in found):
+            continue
         while True:
             near = set().union(*(neighbours[m] for m in group)) - group
             best: tuple[float, int] | None = None
@@ -550,8 +548,7 @@ def find_meetings(
             (k,) = members
             return Meeting(rig.points_mm[k].copy(), tuple(ids[m] for m in every), 0.0, 0.0, side)
         f = _fit(ctx, members)
-        # + 0.0: no -0.0 in tables
-        return Meeting(f.point + 0.0, tuple(ids[m] for m in every), f.spread, f.sigma, side)
+        return Meeting(f.point.copy(), tuple(ids[m] for m in every), f.spread, f.sigma, side)
 
     rig_groups = sorted(
         (g for g in groups if sides[g] == "rig"),
@@ -577,16 +574,17 @@ def find_meetings(
         home = next(c for c in chosen if k in c)
         others = "; ".join(f"beams {_names(ids, g)} at {_vec(_fit(ctx, g).point)} mm" for g in mine)
         notes.append(
-            f"beam {ids[k]} meets two groups before the spots ({others}): its viewpoint is "
-            f"ambiguous, shown with beams {_names(ids, home)}"
+            f"beam {ids[k]} meets two groups on the rig's side of the target ({others}): its "
+            f"viewpoint is ambiguous, shown with beams {_names(ids, home)}"
         )
     fewest = _fewest_points(distinct, groups)
     crossings = [g for g in groups if sides[g] == "target"]
     if crossings and fewest < len(chosen):
         notes.append(
             f"counting the crossings ({', '.join(f'beams {_names(ids, g)}' for g in crossings)}), "
-            f"every beam passes through one of only {fewest} common points: rows of A through "
-            "one point span at most 3 dimensions, whichever side of the target it lies on"
+            f"every beam passes through one of only {fewest} common point"
+            f"{'' if fewest == 1 else 's'}: rows of A through one point span at most 3 "
+            "dimensions, whichever side of the target it lies on"
         )
     return Meetings(
         viewpoints=tuple(meeting(g, "rig") for g in chosen),
