@@ -374,3 +374,83 @@ def track_board(
     if not poses:
         raise InputFileError(source, "no frames")
     return TrackResult(np.array(poses), np.array(rms), problems, ambiguous)
+
+
+@dataclass(frozen=True)
+class ReferenceTrack:
+    """The reference motion of a frame sequence: the board's poses and their twist.
+
+    Attributes
+    ----------
+    track:
+        The board's pose in every frame, with the frames that have none.
+    t_s:
+        (K,) frame times, s.
+    twist:
+        (K, 6) spatial twist at the origin given, (rad/s, mm/s); NaN where ``ok`` is false.
+    ok:
+        (K,) frames that have a twist.
+    """
+
+    track: TrackResult
+    t_s: FloatArray
+    twist: FloatArray
+    ok: NDArray[np.bool_]
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.t_s)
+
+    @property
+    def n_found(self) -> int:
+        """Frames with a board pose."""
+        return self.n_frames - len(self.track.problems)
+
+
+def track_reference(
+    source: str | Path,
+    board: Board,
+    camera: CameraModel,
+    *,
+    origin_mm: Any,
+    fps: float,
+    window_s: float,
+    polyorder: int,
+    max_gap_frames: int,
+    t0_s: float = 0.0,
+    workers: int = 1,
+    progress: Any = None,
+) -> ReferenceTrack:
+    """Track the board in every frame of ``source`` (:func:`track_board`) and differentiate
+    its pose into the twist at ``origin_mm`` (3,) mm by a local polynomial fit of degree
+    ``polyorder`` over ``window_s`` seconds (:func:`ldvtool.core.reference.twist_from_poses`),
+    bridging gaps of up to ``max_gap_frames`` lost frames; frame k is at ``t0_s + k / fps``.
+
+    Raises
+    ------
+    InputFileError
+        As :func:`track_board`; the board is found in no frame; or no frame has enough
+        neighbours with the board for a twist.
+    """
+    from ldvtool.core.reference import twist_from_poses
+
+    res = track_board(source, board, camera, workers=workers, progress=progress)
+    n = len(res.poses)
+    found = n - len(res.problems)
+    if found == 0:
+        first = res.problems[0][1] if res.problems else "no frames"
+        raise InputFileError(
+            source, f"the {board} board was found in none of the {n} frames ({first})"
+        )
+    t = t0_s + np.arange(n) / fps
+    twist, ok = twist_from_poses(
+        t, res.poses, origin_mm, window_s, polyorder, max_gap_s=(max_gap_frames + 1) / fps
+    )
+    if not ok.any():
+        raise InputFileError(
+            source,
+            f"too few consecutive frames with the board for a twist (found in {found} of {n} "
+            f"frames; a --window of {window_s:g} s needs {polyorder + 2} or more around a "
+            f"frame, with gaps of at most {max_gap_frames} frames: check --board and --window)",
+        )
+    return ReferenceTrack(res, t, twist, ok)

@@ -234,7 +234,7 @@ class SimulateGroup(LazyGroup):
             "beams.",
         ),
         "frames": _command(
-            "track_cmd",
+            "simulate_frames_cmd",
             "frames",
             "Render the calibration camera's view of a chessboard moving with a simulated motion.",
         ),

@@ -2,57 +2,74 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
 from ldvtool.cli.common import (
+    BoardOption,
     JsonOption,
     Output,
     QuietOption,
-    handle_errors,
+    SquareOption,
+    at_least,
+    calibration_option,
+    checked,
+    noise_option,
+    non_negative,
+    output_option,
     parse_image_size,
+    positive,
     progress_callback,
+    seed_option,
+    workers_option,
 )
 
 
-@handle_errors
 def calibration(
     output: Annotated[
-        Path,
-        typer.Option(
-            "--output",
-            "-o",
-            help="Dataset folder to create (must not exist or be empty).",
-            file_okay=False,
-        ),
+        Path, output_option("Dataset folder to create (must not exist or be empty).", folder=True)
     ],
     calibration_file: Annotated[
         Path | None,
-        typer.Option(
-            "--calibration",
-            "-c",
-            help="Calibration file whose beams are rendered; default: the bundled example rig.",
-            dir_okay=False,
+        calibration_option(
+            "Calibration file whose beams are rendered; default: the bundled example rig."
         ),
     ] = None,
-    board: Annotated[
-        str, typer.Option("--board", help="Chessboard inner corners COLSxROWS.")
-    ] = "9x6",
-    square: Annotated[float, typer.Option("--square", help="Square side, mm.")] = 30.0,
+    board: BoardOption = "9x6",
+    square: SquareOption = 30.0,
     size: Annotated[str, typer.Option("--size", help="Image size WIDTHxHEIGHT, px.")] = "1280x1024",
-    poses: Annotated[int, typer.Option("--poses", help="Images (board poses) per beam.")] = 8,
+    poses: Annotated[
+        int,
+        typer.Option(
+            "--poses",
+            help="Images (board poses) per beam.",
+            callback=at_least(2, " (a line needs two points)"),
+        ),
+    ] = 8,
+    # a depth range of 0 puts every spot of a beam at one depth: no line can be fitted
     depth: Annotated[
-        float, typer.Option("--depth", help="Centre of the spots' depth range (z), mm.")
+        float,
+        typer.Option(
+            "--depth", help="Centre of the spots' depth range (z), mm.", callback=positive("mm")
+        ),
     ] = 1500.0,
     depth_range: Annotated[
-        float, typer.Option("--depth-range", help="Depth range covered by each beam's spots, mm.")
+        float,
+        typer.Option(
+            "--depth-range",
+            help="Depth range covered by each beam's spots, mm.",
+            callback=positive("mm"),
+        ),
     ] = 500.0,
     intrinsic_views: Annotated[
         int,
-        typer.Option("--intrinsic-views", help="Chessboard-only views in intrinsics/ (0: none)."),
+        typer.Option(
+            "--intrinsic-views",
+            help="Chessboard-only views in intrinsics/ (0: none).",
+            callback=checked(lambda n: n == 0 or n >= 3, "0 or at least 3"),
+        ),
     ] = 12,
     camera_file: Annotated[
         bool,
@@ -62,12 +79,10 @@ def calibration(
         ),
     ] = False,
     noise: Annotated[
-        float, typer.Option("--noise", help="Read noise, DN (1 sigma), on 8-bit images.")
+        float, noise_option("Read noise, DN (1 sigma), on 8-bit images.", non_negative("DN"))
     ] = 1.5,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of everything random.", min=0)] = 0,
-    workers: Annotated[
-        int | None, typer.Option("--workers", help="Processes for rendering.")
-    ] = None,
+    seed: Annotated[int, seed_option("Seed of everything random.")] = 0,
+    workers: Annotated[int | None, workers_option("Processes for rendering.")] = None,
     force: Annotated[
         bool, typer.Option("--force", help="Replace an existing dataset folder.")
     ] = False,
@@ -94,22 +109,10 @@ def calibration(
 
     b = parse_board(board, square)
     wh = parse_image_size(size)
-    if poses < 2:
-        raise OptionError(f"--poses must be at least 2 (a line needs two points), got {poses}")
-    if intrinsic_views < 0 or (0 < intrinsic_views < 3):
-        raise OptionError(f"--intrinsic-views must be 0 or at least 3, got {intrinsic_views}")
-    for name, value in (("--depth", depth), ("--depth-range", depth_range)):
-        # a depth range of 0 puts every spot of a beam at one depth: no line can be fitted
-        if not (math.isfinite(value) and value > 0):
-            raise OptionError(f"{name} must be a positive number of mm, got {value}")
     if depth_range >= 2 * depth:
         raise OptionError(
             f"--depth-range {depth_range} mm reaches behind the camera (--depth {depth} mm)"
         )
-    if not (math.isfinite(noise) and noise >= 0):
-        raise OptionError(f"--noise must be a non-negative number of DN, got {noise}")
-    if workers is not None and workers < 1:
-        raise OptionError(f"--workers must be at least 1, got {workers}")
     if intrinsic_views == 0 and not camera_file:
         camera_file = True  # a dataset needs intrinsics from somewhere
     rig_path = calibration_file or example_rig_path()

@@ -437,3 +437,24 @@ def simulate(
     t_unique = np.unique(samples.t_s)
     truth = TwistSeries(t_unique, sim.truth(t_unique), rig.origin_mm)
     return Simulation(samples, truth, sim.metadata())
+
+
+def board_poses(
+    motion: Motion, t_s: ArrayLike, origin_mm: ArrayLike, grid_mm: tuple[float, float]
+) -> FloatArray:
+    """(K, 4, 4) board-to-camera poses, mm, of a chessboard moving with ``motion`` at the
+    times ``t_s`` (K,) s.
+
+    At t = 0 the board faces the camera (its normal along the camera's -z), the centre of its
+    inner-corner grid (``grid_mm``: width and height, mm) on ``origin_mm`` (3,), tilted by
+    20 deg and 15 deg about the camera's x and y axes: a board seen square-on has a two-fold
+    ambiguous planar pose.
+    """
+    from ldvtool.core.reference import poses_from_twist_truth
+    from ldvtool.core.se3 import so3_exp
+
+    c = np.asarray(origin_mm, dtype=np.float64).reshape(3)
+    start = np.eye(4)
+    start[:3, :3] = so3_exp(np.radians([20.0, 15.0, 0.0])) @ np.diag([1.0, -1.0, -1.0])
+    start[:3, 3] = c - start[:3, :3] @ np.array([grid_mm[0] / 2, grid_mm[1] / 2, 0.0])
+    return poses_from_twist_truth(motion.pose(np.asarray(t_s, dtype=np.float64)), c, start)
