@@ -21,6 +21,7 @@ from ldvtool.calibration.camera import (
     CameraModel,
     IntrinsicsResult,
     calibrate_intrinsics,
+    frame_rotation_sigma_deg,
     load_intrinsics,
 )
 from ldvtool.calibration.dataset import (
@@ -196,6 +197,70 @@ class CalibrationRun:
             + (f" (beams {', '.join(map(str, beams))})" if beams else "")
             + f": {why}",
         )
+
+    def to_dict(self, rig: Rig | None = None, report: Any = None) -> dict[str, Any]:
+        """The run as the ``--json`` output of ``ldvtool calibrate`` shows it, with the rig
+        written (``rig``) and its sensing report (``report``, a
+        :class:`~ldvtool.core.conditions.RigReport`), when there are."""
+        cam = self.camera
+        out: dict[str, Any] = {
+            "dataset": str(self.layout.root),
+            "board": {
+                "cols": self.board.cols,
+                "rows": self.board.rows,
+                "square_mm": self.board.square_mm,
+            },
+            "camera": cam.section(),
+            "intrinsics": None,
+            "beams": [],
+            "images": [],
+            "problems": [{"image": n, "problem": p} for n, p in self.problems()],
+            "warnings": list(self.warnings),
+            "can_sense_6dof": None if report is None else bool(report.can_sense_6dof),
+            "condition_number": None if report is None else report.condition_number,
+        }
+        if self.intrinsics is not None:
+            intr = self.intrinsics
+            out["intrinsics"] = {
+                "rms_px": cam.rms_px,
+                "views_used": int(intr.used.sum()),
+                "views": [
+                    {"image": n, "used": bool(u), "rms_px": float(e)}
+                    for n, u, e in zip(intr.view_names, intr.used, intr.view_rms_px, strict=True)
+                ],
+                "rejected": intr.rejected,
+                "std_devs": intr.std_devs,
+                "frame_rotation_sigma_deg": frame_rotation_sigma_deg(intr.std_devs, cam.matrix),
+            }
+        for bid, bc in self.beams.items():
+            entry = {"id": bid, "stored_fit": bc.chosen, "robust": bc.fit_dict(bc.robust)}
+            entry["paper"] = bc.fit_dict(bc.paper) if bc.paper is not None else None
+            if bc.paper is not None:
+                entry["angle_robust_paper_deg"] = angle_between_deg(
+                    bc.robust.direction, bc.paper.direction
+                )
+            entry["covariance"] = bc.fit.covariance.tolist()
+            out["beams"].append(entry)
+        for r in self.beam_images:
+            item: dict[str, Any] = {"image": r.name, "beam": r.beam, "problem": r.problem}
+            if r.pose is not None:
+                item["pose"] = r.pose.to_dict()
+            if r.spot is not None:
+                item["spot"] = r.spot
+            if r.point_mm is not None:
+                item["point_mm"] = r.point_mm.tolist()
+                of = self.beams.get(r.beam) if r.beam is not None else None
+                if of is not None and r.name in of.images:
+                    k = of.images.index(r.name)
+                    item["distance_mm"] = float(of.fit.distances_mm[k])
+                    item["used"] = bool(of.fit.inliers[k])
+            out["images"].append(item)
+        if rig is not None:
+            out["rig"] = [
+                {"id": b.id, "origin": b.point_mm.tolist(), "direction": b.direction.tolist()}
+                for b in rig.beams
+            ]
+        return out
 
     def rig(self, base: Rig | None = None) -> Rig:
         """The calibrated beams as a rig (origin and per-beam extras of ``base`` kept).

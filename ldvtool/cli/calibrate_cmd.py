@@ -13,68 +13,10 @@ from ldvtool.cli.common import (
     Output,
     QuietOption,
     fmt_vec,
-    handle_errors,
     progress_bars,
 )
-
-
-def run_dict(run: Any, rig: Any, report: Any) -> dict[str, Any]:
-    """The ``--json`` form of a calibration run."""
-    from ldvtool.calibration.camera import frame_rotation_sigma_deg
-
-    cam = run.camera
-    out: dict[str, Any] = {
-        "dataset": str(run.layout.root),
-        "board": {"cols": run.board.cols, "rows": run.board.rows, "square_mm": run.board.square_mm},
-        "camera": cam.section(),
-        "intrinsics": None,
-        "beams": [],
-        "images": [],
-        "problems": [{"image": n, "problem": p} for n, p in run.problems()],
-        "warnings": list(run.warnings),
-        "can_sense_6dof": None if report is None else bool(report.can_sense_6dof),
-        "condition_number": None if report is None else report.condition_number,
-    }
-    if run.intrinsics is not None:
-        intr = run.intrinsics
-        out["intrinsics"] = {
-            "rms_px": cam.rms_px,
-            "views_used": int(intr.used.sum()),
-            "views": [
-                {"image": n, "used": bool(u), "rms_px": float(e)}
-                for n, u, e in zip(intr.view_names, intr.used, intr.view_rms_px, strict=True)
-            ],
-            "rejected": intr.rejected,
-            "std_devs": intr.std_devs,
-            "frame_rotation_sigma_deg": frame_rotation_sigma_deg(intr.std_devs, cam.matrix),
-        }
-    for bid, bc in run.beams.items():
-        entry = {"id": bid, "stored_fit": bc.chosen, "robust": bc.fit_dict(bc.robust)}
-        entry["paper"] = bc.fit_dict(bc.paper) if bc.paper is not None else None
-        if bc.paper is not None:
-            entry["angle_robust_paper_deg"] = _angle(bc.robust.direction, bc.paper.direction)
-        entry["covariance"] = bc.fit.covariance.tolist()
-        out["beams"].append(entry)
-    for r in run.beam_images:
-        item: dict[str, Any] = {"image": r.name, "beam": r.beam, "problem": r.problem}
-        if r.pose is not None:
-            item["pose"] = r.pose.to_dict()
-        if r.spot is not None:
-            item["spot"] = r.spot
-        if r.point_mm is not None:
-            item["point_mm"] = r.point_mm.tolist()
-            bc = run.beams.get(r.beam)
-            if bc is not None and r.name in bc.images:
-                k = bc.images.index(r.name)
-                item["distance_mm"] = float(bc.fit.distances_mm[k])
-                item["used"] = bool(bc.fit.inliers[k])
-        out["images"].append(item)
-    if rig is not None:
-        out["rig"] = [
-            {"id": b.id, "origin": b.point_mm.tolist(), "direction": b.direction.tolist()}
-            for b in rig.beams
-        ]
-    return out
+from ldvtool.cli.options import file_option, output_option, workers_option
+from ldvtool.cli.rig_report import warn_near_degenerate
 
 
 def _angle(a: Any, b: Any) -> float:
@@ -157,15 +99,6 @@ def print_run(out: Output, run: Any) -> None:
     out.print(t)
 
 
-def _parse_workers(workers: int | None) -> int | None:
-    from ldvtool.errors import OptionError
-
-    if workers is not None and workers < 1:
-        raise OptionError(f"--workers must be at least 1, got {workers}")
-    return workers
-
-
-@handle_errors
 def calibrate(
     dataset: Annotated[
         Path,
@@ -188,32 +121,23 @@ def calibrate(
     ],
     output: Annotated[
         Path,
-        typer.Option(
-            "--output",
-            "-o",
-            help="Calibration file to write (rig.yaml). If it exists, its beams and camera are "
+        output_option(
+            "Calibration file to write (rig.yaml). If it exists, its beams and camera are "
             "replaced and every other section is kept.",
-            dir_okay=False,
             show_default=False,
         ),
     ],
     intrinsics: Annotated[
         Path | None,
-        typer.Option(
+        file_option(
             "--intrinsics",
-            help="Camera intrinsics file (ldvtool, OpenCV FileStorage YAML/XML or ROS "
-            "camera_info); "
+            "Camera intrinsics file (ldvtool, OpenCV FileStorage YAML/XML or ROS camera_info); "
             "default: DATASET/camera.yaml, else a calibration from DATASET/intrinsics/.",
-            dir_okay=False,
         ),
     ] = None,
     report: Annotated[
         Path | None,
-        typer.Option(
-            "--report",
-            help="Write a figure (PNG or PDF): residuals, beams, board poses.",
-            dir_okay=False,
-        ),
+        file_option("--report", "Write a figure (PNG or PDF): residuals, beams, board poses."),
     ] = None,
     fit: Annotated[
         str,
@@ -224,8 +148,7 @@ def calibrate(
         ),
     ] = "robust",
     workers: Annotated[
-        int | None,
-        typer.Option("--workers", help="Processes for image detection (default: all CPUs)."),
+        int | None, workers_option("Processes for image detection (default: all CPUs).")
     ] = None,
     json_out: JsonOption = False,
     quiet: QuietOption = False,
@@ -241,12 +164,10 @@ def calibrate(
     """
     from ldvtool.calibration.board import parse_board
     from ldvtool.core.conditions import analyse_rig
-    from ldvtool.io.calibration import load_calibration, save_calibration
+    from ldvtool.io.calibration import check_calibration_output, load_calibration, save_calibration
 
     b = parse_board(board, square)
-    nw = _parse_workers(workers)
     out = Output(json_out, quiet)
-    from ldvtool.io.calibration import check_calibration_output
 
     # the outputs are checked before the long work: a bad name fails at once
     check_calibration_output(output, "--output")
@@ -254,10 +175,9 @@ def calibrate(
         from ldvtool.plots.figures import figure_path
 
         figure_path(report, "--report")
-    base = None
-    if output.exists():
-        base = load_calibration(output, min_beams=1)  # refuse to overwrite a broken file
-    run = _run_with_progress(out, dataset, b, intrinsics, fit, nw)
+    # an existing file is read first: a broken one is refused, not overwritten
+    base = load_calibration(output, min_beams=1) if output.exists() else None
+    run = _run_with_progress(out, dataset, b, intrinsics, fit, workers)
     print_run(out, run)
     for w in run.warnings:
         out.warn(w)
@@ -274,11 +194,8 @@ def calibrate(
     if not rep.can_sense_6dof:
         failed = ", ".join(rep.failed_conditions()) or "the beams are degenerate"
         out.warn(f"this rig cannot sense 6 DOF: rank(A) = {rep.rank} < 6 (failed: {failed})")
-    elif rep.failed_conditions():
-        out.warn(
-            "rank(A) is 6 only through small deviations from a degenerate layout "
-            f"({', '.join(rep.failed_conditions())}); expect poor conditioning"
-        )
+    else:
+        warn_near_degenerate(out, rep)
     details = {
         "calibrate": {
             "dataset": str(dataset),
@@ -306,7 +223,7 @@ def calibrate(
         f"{run.camera.image_size[1]}; kappa(A(c)) = {kappa:.1f} at "
         f"c = {fmt_vec(rig.origin_mm, 1)} mm" + ("" if report is None else f"; report {report}")
     )
-    out.emit_json(run_dict(run, rig, rep))
+    out.emit_json(run.to_dict(rig, rep))
 
 
 def _run_with_progress(

@@ -1,13 +1,5 @@
-"""What every command shares: output streams, JSON, option types and their checks.
-
-The options that several commands take are declared here once. Those whose help is the same
-everywhere are aliases (``calibration: CalibrationOption``); the others are option factories
-that take the command's own help text, used as the metadata of an ``Annotated`` parameter
-(``seed: Annotated[int, seed_option("Seed of the patterns.")] = 0``). Value checks that typer's
-``min=`` cannot express (strictly positive, finite, a unit in the message) are callbacks that
-raise :class:`BadValue`; the entry point (:class:`ldvtool.cli.main.LdvGroup`) turns them, and
-every :class:`~ldvtool.errors.LdvError`, into one ``error: ...`` line and exit status 1. The
-callbacks keep ``--help`` as it is (``min=`` would add a range to the type column).
+"""What every command shares: the error line, output streams, JSON, progress bars, the
+calibration/--json/--quiet options (the other shared options are in :mod:`ldvtool.cli.options`).
 """
 
 from __future__ import annotations
@@ -26,62 +18,6 @@ import typer
 from ldvtool.errors import LdvError
 
 F = TypeVar("F", bound=Callable[..., Any])
-
-
-class BadValue(typer.BadParameter):
-    """An option value refused by one of the checks below; its message follows the option's
-    name in the error line (``must be a positive number of s, got 0.0``)."""
-
-
-Check = Callable[[Any], Any]
-
-
-def checked(ok: Callable[[Any], bool], must: str) -> Check:
-    """An option callback that refuses a value (not None) for which ``ok`` is false, with
-    ``--name must be <must>, got <value>``."""
-
-    def check(value: Any) -> Any:
-        if value is not None and not ok(value):
-            raise BadValue(f"must be {must}, got {value}")
-        return value
-
-    return check
-
-
-def _of(unit: str) -> str:
-    return f" of {unit}" if unit else ""
-
-
-def positive(unit: str = "") -> Check:
-    """``must be a positive number [of unit]``: finite and > 0."""
-    return checked(lambda x: math.isfinite(x) and x > 0, f"a positive number{_of(unit)}")
-
-
-def non_negative(unit: str = "") -> Check:
-    """``must be a non-negative number [of unit]``: finite and >= 0."""
-    return checked(lambda x: math.isfinite(x) and x >= 0, f"a non-negative number{_of(unit)}")
-
-
-def finite(unit: str = "") -> Check:
-    """``must be a finite number [of unit]``."""
-    return checked(math.isfinite, f"a finite number{_of(unit)}")
-
-
-def at_least(n: int, why: str = "") -> Check:
-    """``must be at least n[ why]`` for whole numbers."""
-    return checked(lambda k: k >= n, f"at least {n}{why}")
-
-
-def one_of(choices: tuple[str, ...]) -> Check:
-    """``must be one of a, b, got 'x'``: a value among ``choices`` (the help keeps its type
-    column, where a ``click.Choice`` would list them)."""
-
-    def check(value: Any) -> Any:
-        if value is not None and value not in choices:
-            raise BadValue(f"must be one of {', '.join(choices)}, got {value!r}")
-        return value
-
-    return check
 
 
 CalibrationOption = Annotated[
@@ -105,77 +41,25 @@ QuietOption = Annotated[
     bool,
     typer.Option("--quiet", "-q", help="No progress bars or tables; warnings and errors only."),
 ]
-BoardOption = Annotated[str, typer.Option("--board", help="Chessboard inner corners COLSxROWS.")]
-SquareOption = Annotated[float, typer.Option("--square", help="Square side, mm.")]
-FpsOption = Annotated[
-    float,
-    typer.Option("--fps", help="Frame rate, frames per second.", callback=positive()),
-]
-
-
-def calibration_option(help: str) -> Any:
-    """``-c/--calibration`` where it may be left out (``Path | None``)."""
-    return typer.Option("--calibration", "-c", help=help, dir_okay=False)
-
-
-def output_option(help: str, *, folder: bool = False, **kwargs: Any) -> Any:
-    """``-o/--output``: a file, or with ``folder`` a folder."""
-    if folder:
-        return typer.Option("--output", "-o", help=help, file_okay=False, **kwargs)
-    return typer.Option("--output", "-o", help=help, dir_okay=False, **kwargs)
-
-
-def file_option(name: str, help: str, **kwargs: Any) -> Any:
-    """An option naming a file (not a folder): ``--truth``, ``--plot``, ``--intrinsics`` ..."""
-    return typer.Option(name, help=help, dir_okay=False, **kwargs)
-
-
-def seed_option(help: str) -> Any:
-    """``--seed``, a whole number >= 0."""
-    return typer.Option("--seed", help=help, min=0)
-
-
-def duration_option(help: str, unit: str = "s") -> Any:
-    """``-d/--duration``, a positive number of seconds."""
-    return typer.Option("--duration", "-d", help=help, callback=positive(unit))
-
-
-def pattern_option(help: str) -> Any:
-    """``-p/--pattern``, a motion of :func:`ldvtool.core.motion.make_motion`."""
-    return typer.Option("--pattern", "-p", help=help)
-
-
-def noise_option(help: str, check: Check | None = None) -> Any:
-    """``--noise`` (by default a positive number of mm/s)."""
-    return typer.Option("--noise", help=help, callback=check or positive("mm/s"))
-
-
-def workers_option(help: str, **kwargs: Any) -> Any:
-    """``--workers``, processes (at least 1; None: the library's default)."""
-    return typer.Option("--workers", help=help, callback=at_least(1), **kwargs)
-
-
-# the design studies' options
-DistanceOption = Annotated[
-    float, typer.Option("--distance", help="Target distance D, mm.", callback=positive("mm"))
-]
-SigmaNoiseOption = Annotated[
-    float, noise_option("1-sigma noise of each beam, mm/s, for the sigmas.")
-]
-StudyPlotOption = Annotated[
-    Path | None, file_option("--plot", "Write the study's figure (.png or .pdf).")
-]
-
-
-def radius_option(help: str) -> Any:
-    """``--radius`` of a design study's target pattern, a positive number of mm."""
-    return typer.Option("--radius", help=help, callback=positive("mm"))
 
 
 def fail(message: str) -> typer.Exit:
     """Print ``error: message`` on stderr and return the exit to raise (status 1)."""
     print(f"error: {message}", file=sys.stderr, flush=True)
     return typer.Exit(1)
+
+
+def user_error_line(exc: LdvError | MemoryError) -> str:
+    """The one line (after ``error: ``) for an error a user can cause: the message of an
+    :class:`LdvError`, or what to do when the memory runs out."""
+    if isinstance(exc, MemoryError):
+        # numpy says how much it could not allocate
+        detail = f": {exc}" if str(exc) else ""
+        return (
+            f"not enough memory{detail}; ask for less (a shorter --duration, fewer samples, "
+            "frames or images)"
+        )
+    return str(exc)
 
 
 def handle_errors(func: F) -> F:
@@ -189,15 +73,8 @@ def handle_errors(func: F) -> F:
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return func(*args, **kwargs)
-        except LdvError as exc:
-            raise fail(str(exc)) from None
-        except MemoryError as exc:
-            # numpy says how much it could not allocate
-            detail = f": {exc}" if str(exc) else ""
-            raise fail(
-                f"not enough memory{detail}; ask for less (a shorter --duration, fewer samples, "
-                "frames or images)"
-            ) from None
+        except (LdvError, MemoryError) as exc:
+            raise fail(user_error_line(exc)) from None
 
     return wrapper  # type: ignore[return-value]
 
@@ -221,43 +98,6 @@ def json_safe(value: Any) -> Any:
     if isinstance(value, Path):
         return str(value)
     return value
-
-
-#: The twist's components, in the order of ``X = (wx, wy, wz, vx, vy, vz)``.
-DOF_NAMES = ("wx", "wy", "wz", "vx", "vy", "vz")
-
-
-def sigma_json(sigma: Any) -> dict[str, float]:
-    """Per-DOF 1-sigma (6,) in rad/s and mm/s -> ``{"wx_deg_s": ..., "vz_mm_s": ...}``."""
-    return {
-        (f"{n}_deg_s" if k < 3 else f"{n}_mm_s"): (
-            math.degrees(float(sigma[k])) if k < 3 else float(sigma[k])
-        )
-        for k, n in enumerate(DOF_NAMES)
-    }
-
-
-def sigma_table(title: str, first: str | None = None) -> Any:
-    """A rich table for per-DOF 1-sigma rows: an optional ``first`` column, then wx, wy, wz
-    (deg/s) and vx, vy, vz (mm/s)."""
-    from rich.table import Table
-
-    table = Table(title=title, title_justify="left")
-    if first is not None:
-        table.add_column(first, justify="right")
-    for name in DOF_NAMES:
-        table.add_column(f"{name} ({'deg/s' if name[0] == 'w' else 'mm/s'})", justify="right")
-    return table
-
-
-def sigma_cells(sigma: Any, digits: int = 3) -> list[str]:
-    """Per-DOF 1-sigma (6,) in rad/s and mm/s as table cells in deg/s and mm/s (all ``-``
-    when one is not finite)."""
-    if not all(math.isfinite(float(s)) for s in sigma):
-        return ["-"] * 6
-    return [f"{math.degrees(float(s)):.{digits}g}" for s in sigma[:3]] + [
-        f"{float(s):.{digits}g}" for s in sigma[3:]
-    ]
 
 
 #: Width of tables written to a file or a pipe (rich's default there is 80 columns).
@@ -315,85 +155,6 @@ def fmt_vec(values: Any, digits: int = 2) -> str:
     return "[" + ", ".join(f"{v:.{digits}f}" for v in shown) + "]"
 
 
-def parse_triple(
-    text: str, option: str, example: str = "1000,1000,3000"
-) -> tuple[float, float, float]:
-    """``"x,y,z"`` -> three finite floats, or :class:`OptionError` naming the option (with
-    ``example``, a value that fits it)."""
-    from ldvtool.errors import OptionError
-
-    parts = [p for p in text.replace(" ", ",").split(",") if p]
-    try:
-        values = [float(p) for p in parts]
-    except ValueError:
-        raise OptionError(
-            f"{option} expects three numbers in mm like {example}, got {text!r}"
-        ) from None
-    if len(values) != 3 or not all(math.isfinite(v) for v in values):
-        raise OptionError(
-            f"{option} expects three finite numbers in mm like {example}, got {text!r}"
-        )
-    return values[0], values[1], values[2]
-
-
-def parse_values(
-    text: str,
-    option: str,
-    *,
-    integer: bool = False,
-    examples: tuple[str, str] = ("6,9,12", "100:1200:100"),
-) -> list[float]:
-    """``"a,b,c"`` or ``"start:stop:step"`` (stop included) -> numbers, or OptionError naming
-    ``option`` (with ``examples``, a list and a range that fit it)."""
-    from ldvtool.errors import OptionError
-
-    text = text.strip()
-    usage = f"numbers like {examples[0]} or start:stop:step like {examples[1]}"
-    try:
-        if ":" in text:
-            parts = [float(p) for p in text.split(":")]
-            if len(parts) != 3:
-                raise ValueError
-        else:
-            parts = []
-            values = [float(p) for p in text.replace(" ", ",").split(",") if p]
-    except ValueError:
-        raise OptionError(f"{option} expects {usage}, got {text!r}") from None
-    if parts:
-        start, stop, step = parts
-        if not all(math.isfinite(v) for v in parts):
-            raise OptionError(f"{option} expects finite numbers, got {text!r}")
-        if step <= 0:
-            raise OptionError(f"{option} {text!r}: the step must be > 0, got {step:g}")
-        if stop < start:
-            raise OptionError(
-                f"{option} {text!r}: the stop ({stop:g}) is below the start ({start:g})"
-            )
-        n = math.floor((stop - start) / step + 1e-9) + 1
-        if n > 10_000:
-            raise OptionError(f"{option} {text!r} gives {n} values; at most 10000")
-        values = [start + k * step for k in range(n)]
-    if not values or not all(math.isfinite(v) for v in values):
-        raise OptionError(f"{option} expects finite {usage}, got {text!r}")
-    if integer:
-        if any(v != int(v) for v in values):
-            raise OptionError(f"{option} expects whole numbers, got {text!r}")
-        values = [float(int(v)) for v in values]
-    return values
-
-
-def parse_image_size(text: str) -> tuple[int, int]:
-    """``"WIDTHxHEIGHT"`` in pixels (each at least 64); :class:`OptionError` otherwise."""
-    import re
-
-    from ldvtool.errors import OptionError
-
-    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text or "")
-    if not m or int(m.group(1)) < 64 or int(m.group(2)) < 64:
-        raise OptionError(f"--size must be WIDTHxHEIGHT in pixels (at least 64x64), got {text!r}")
-    return int(m.group(1)), int(m.group(2))
-
-
 @contextlib.contextmanager
 def progress_bars(out: Output) -> Iterator[Any]:
     """Rich progress bars on stderr (description, bar, done/total, time left), or None when
@@ -418,6 +179,20 @@ def progress_bars(out: Output) -> Iterator[Any]:
         transient=True,
     ) as bar:
         yield bar
+
+
+@contextlib.contextmanager
+def progress_steps(out: Output, total: int, label: str) -> Iterator[Callable[[int], None] | None]:
+    """A bar of ``total`` steps (rich's default columns): yields ``advance(n)``, or None when
+    progress is not shown."""
+    if not out.progress_enabled:
+        yield None
+        return
+    from rich.progress import Progress
+
+    with Progress(transient=True) as bar:
+        task = bar.add_task(label, total=total)
+        yield lambda n: bar.advance(task, n)
 
 
 @contextlib.contextmanager

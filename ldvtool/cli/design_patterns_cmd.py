@@ -6,39 +6,22 @@ prints its result.
 
 from __future__ import annotations
 
-from contextlib import contextmanager
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 
-from ldvtool.cli.common import (
+from ldvtool.cli.common import JsonOption, Output, QuietOption, progress_steps
+from ldvtool.cli.options import (
     DistanceOption,
-    JsonOption,
-    Output,
-    QuietOption,
     SigmaNoiseOption,
     StudyPlotOption,
-    parse_values,
     positive,
     radius_option,
     seed_option,
-    sigma_cells,
-    sigma_json,
-    sigma_table,
 )
+from ldvtool.cli.parsing import parse_values
+from ldvtool.cli.rig_report import sigma_cells, sigma_json, sigma_table
 from ldvtool.errors import OptionError
-
-
-@contextmanager
-def _progress(out: Output, total: int, what: str) -> Any:
-    if not out.progress_enabled:
-        yield None
-        return
-    from rich.progress import Progress
-
-    with Progress(transient=True) as bar:
-        task = bar.add_task(what, total=total)
-        yield lambda n: bar.advance(task, n)
 
 
 def patterns(
@@ -111,7 +94,7 @@ def patterns(
     if plot is not None:
         figure_path(plot)
     out = Output(json_out, quiet)
-    with _progress(out, len(counts), "pattern study") as advance:
+    with progress_steps(out, len(counts), "pattern study") as advance:
         study = pattern_study(
             n_patterns=n_patterns,
             n_points=counts,

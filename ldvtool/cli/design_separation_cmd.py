@@ -7,39 +7,21 @@ prints its result.
 from __future__ import annotations
 
 import math
-from contextlib import contextmanager
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 
-from ldvtool.cli.common import (
+from ldvtool.cli.common import JsonOption, Output, QuietOption, fmt_vec, progress_steps
+from ldvtool.cli.options import (
     DistanceOption,
-    JsonOption,
-    Output,
-    QuietOption,
     SigmaNoiseOption,
     StudyPlotOption,
-    fmt_vec,
-    parse_values,
     radius_option,
     seed_option,
-    sigma_cells,
-    sigma_json,
-    sigma_table,
 )
+from ldvtool.cli.parsing import parse_values
+from ldvtool.cli.rig_report import sigma_cells, sigma_json, sigma_table
 from ldvtool.errors import OptionError
-
-
-@contextmanager
-def _progress(out: Output, total: int, what: str) -> Any:
-    if not out.progress_enabled:
-        yield None
-        return
-    from rich.progress import Progress
-
-    with Progress(transient=True) as bar:
-        task = bar.add_task(what, total=total)
-        yield lambda n: bar.advance(task, n)
 
 
 def separation(
@@ -103,7 +85,7 @@ def separation(
         seed=seed,
     )
     out = Output(json_out, quiet)
-    with _progress(out, len(d_values), "separation study") as advance:
+    with progress_steps(out, len(d_values), "separation study") as advance:
         study = separation_study(d_values, layout, noise_mm_s=noise, seed=seed, progress=advance)
 
     table = Table(

@@ -8,17 +8,14 @@ from typing import Annotated, Any
 
 import typer
 
-from ldvtool.cli.common import (
+from ldvtool.cli.common import CalibrationOption, JsonOption, Output, fmt_vec
+from ldvtool.cli.options import noise_option, positive
+from ldvtool.cli.rig_report import (
     DOF_NAMES,
-    CalibrationOption,
-    JsonOption,
-    Output,
-    fmt_vec,
-    noise_option,
-    positive,
     sigma_cells,
     sigma_json,
     sigma_table,
+    warn_near_degenerate,
 )
 
 
@@ -154,8 +151,4 @@ def inspect(
             f"{calibration}: this rig cannot sense 6 DOF: "
             f"rank(A) = {report.rank} < 6 (failed: {failed})"
         )
-    if report.failed_conditions():
-        out.warn(
-            "rank(A) is 6 only through small deviations from a degenerate layout "
-            f"({', '.join(report.failed_conditions())}); expect poor conditioning"
-        )
+    warn_near_degenerate(out, report)

@@ -8,21 +8,10 @@ from typing import Annotated, Any
 
 import typer
 
-from ldvtool.cli.common import (
-    DOF_NAMES,
-    CalibrationOption,
-    JsonOption,
-    Output,
-    QuietOption,
-    SigmaNoiseOption,
-    checked,
-    file_option,
-    fmt_vec,
-    one_of,
-    parse_triple,
-    seed_option,
-    sigma_json,
-)
+from ldvtool.cli.common import CalibrationOption, JsonOption, Output, QuietOption, fmt_vec
+from ldvtool.cli.options import SigmaNoiseOption, checked, file_option, one_of, seed_option
+from ldvtool.cli.parsing import parse_triple
+from ldvtool.cli.rig_report import DOF_NAMES, sigma_json
 from ldvtool.core.origin import METHODS, OBJECTIVES
 
 

@@ -7,11 +7,9 @@ from typing import Annotated, Any
 
 import typer
 
-from ldvtool.cli.common import (
+from ldvtool.cli.common import JsonOption, Output, QuietOption, progress_callback
+from ldvtool.cli.options import (
     BoardOption,
-    JsonOption,
-    Output,
-    QuietOption,
     SquareOption,
     at_least,
     calibration_option,
@@ -19,12 +17,11 @@ from ldvtool.cli.common import (
     noise_option,
     non_negative,
     output_option,
-    parse_image_size,
     positive,
-    progress_callback,
     seed_option,
     workers_option,
 )
+from ldvtool.cli.parsing import parse_image_size
 
 
 def calibration(

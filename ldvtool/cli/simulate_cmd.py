@@ -13,10 +13,8 @@ from typing import Annotated, Any
 
 import typer
 
-from ldvtool.cli.common import (
-    JsonOption,
-    Output,
-    QuietOption,
+from ldvtool.cli.common import JsonOption, Output, QuietOption, progress_callback
+from ldvtool.cli.options import (
     calibration_option,
     checked,
     duration_option,
@@ -28,7 +26,6 @@ from ldvtool.cli.common import (
     output_option,
     pattern_option,
     positive,
-    progress_callback,
     seed_option,
 )
 from ldvtool.core.simulate import MODES

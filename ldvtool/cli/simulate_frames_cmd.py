@@ -12,22 +12,20 @@ from typing import Annotated
 
 import typer
 
-from ldvtool.cli.common import (
+from ldvtool.cli.common import Output, QuietOption, progress_callback
+from ldvtool.cli.options import (
     BoardOption,
     FpsOption,
-    Output,
-    QuietOption,
     SquareOption,
     calibration_option,
     duration_option,
     file_option,
     output_option,
-    parse_image_size,
     pattern_option,
     positive,
-    progress_callback,
     seed_option,
 )
+from ldvtool.cli.parsing import parse_image_size
 
 
 def frames(

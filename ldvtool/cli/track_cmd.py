@@ -13,13 +13,10 @@ from typing import Annotated
 
 import typer
 
-from ldvtool.cli.common import (
+from ldvtool.cli.common import CalibrationOption, JsonOption, Output, QuietOption, progress_callback
+from ldvtool.cli.options import (
     BoardOption,
-    CalibrationOption,
     FpsOption,
-    JsonOption,
-    Output,
-    QuietOption,
     SquareOption,
     at_least,
     checked,
@@ -27,7 +24,6 @@ from ldvtool.cli.common import (
     finite,
     output_option,
     positive,
-    progress_callback,
     workers_option,
 )
 

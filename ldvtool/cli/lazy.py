@@ -1,0 +1,71 @@
+"""Command groups whose commands are imported only when one of them runs.
+
+A :class:`LazyGroup` knows each command by name, the module and function that run it and its
+short help (the first paragraph of the function's docstring): its ``--help`` lists them
+without importing anything, and ``ldvtool <cmd>`` imports ``<cmd>``'s module only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from typer.core import TyperCommand, TyperGroup
+
+
+@dataclass(frozen=True)
+class LazyCommand:
+    """A command known by the function that runs it, imported only when it is needed."""
+
+    module: str
+    function: str
+    #: The first paragraph of the function's docstring, shown in its group's ``--help``.
+    short_help: str
+
+
+class LazyGroup(TyperGroup):
+    """A group whose commands (:attr:`lazy`) are imported when one of them is resolved to
+    run or to show its own help. Its ``--help`` lists them from their short helps, importing
+    nothing; sub-groups added with ``add_typer`` follow them, as typer orders a group."""
+
+    lazy: ClassVar[dict[str, LazyCommand]] = {}
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self._listing = False
+        self._loaded: set[str] = set()
+        # stand-ins until a command is loaded: typer's listing and its "Did you mean" use them
+        stubs = {
+            name: TyperCommand(name=name, help=spec.short_help) for name, spec in self.lazy.items()
+        }
+        self.commands = {**stubs, **self.commands}
+
+    def get_command(self, ctx: Any, cmd_name: str) -> Any:
+        spec = self.lazy.get(cmd_name)
+        if spec is None or self._listing or cmd_name in self._loaded:
+            return self.commands.get(cmd_name)
+        import importlib
+
+        from typer.main import get_command_from_info
+        from typer.models import CommandInfo
+
+        function = getattr(importlib.import_module(spec.module), spec.function)
+        command = get_command_from_info(
+            CommandInfo(name=cmd_name, callback=function),
+            pretty_exceptions_short=True,
+            rich_markup_mode=self.rich_markup_mode,
+        )
+        self.commands[cmd_name] = command
+        self._loaded.add(cmd_name)
+        return command
+
+    def format_help(self, ctx: Any, formatter: Any) -> None:
+        self._listing = True
+        try:
+            super().format_help(ctx, formatter)
+        finally:
+            self._listing = False
+
+
+def command(name: str, function: str, short_help: str) -> LazyCommand:
+    return LazyCommand(f"ldvtool.cli.{name}", function, short_help)
