@@ -185,6 +185,36 @@ def test_console_script_runs_and_help_is_fast() -> None:
     assert res.stdout.strip() == ""
 
 
+def test_help_imports_no_command_module() -> None:
+    """The groups list their commands from the short helps they were registered with: neither
+    ``ldvtool --help`` nor ``ldvtool --version`` imports a command's module (or numpy)."""
+    for flag in ("--help", "--version"):
+        code = (
+            "import sys; from ldvtool.cli.main import main; sys.argv = ['ldvtool', %r]\n"
+            "try:\n    main()\nexcept SystemExit:\n    pass\n"
+            "print(','.join(sorted(m for m in sys.modules if m.endswith('_cmd') or m == 'numpy')),"
+            " file=sys.stderr)" % flag
+        )
+        res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+        assert res.returncode == 0, res.stderr
+        assert res.stderr.strip() == "", res.stderr
+
+
+def test_registered_short_helps_are_the_commands_own() -> None:
+    """Each lazily registered command's short help is the first paragraph of its docstring,
+    what typer would show in its group's --help."""
+    import importlib
+    import inspect
+
+    from ldvtool.cli.main import DesignGroup, LdvGroup, SimulateGroup
+
+    for group in (LdvGroup, DesignGroup, SimulateGroup):
+        for name, spec in group.lazy.items():
+            function = getattr(importlib.import_module(spec.module), spec.function)
+            first = (inspect.getdoc(function) or "").split("\n\n")[0].replace("\n", " ")
+            assert spec.short_help == first, name
+
+
 def test_file_for_a_folder_is_one_error_line(tmp_path: Path) -> None:
     path = tmp_path / "afile"
     path.write_text("x")
