@@ -190,10 +190,10 @@ def test_help_imports_no_command_module() -> None:
     ``ldvtool --help`` nor ``ldvtool --version`` imports a command's module (or numpy)."""
     for flag in ("--help", "--version"):
         code = (
-            "import sys; from ldvtool.cli.main import main; sys.argv = ['ldvtool', %r]\n"
+            f"import sys; from ldvtool.cli.main import main; sys.argv = ['ldvtool', {flag!r}]\n"
             "try:\n    main()\nexcept SystemExit:\n    pass\n"
-            "print(','.join(sorted(m for m in sys.modules if m.endswith('_cmd') or m == 'numpy')),"
-            " file=sys.stderr)" % flag
+            "loaded = [m for m in sys.modules if m.endswith('_cmd') or m == 'numpy']\n"
+            "print(','.join(sorted(loaded)), file=sys.stderr)"
         )
         res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
         assert res.returncode == 0, res.stderr
