@@ -2,6 +2,8 @@
 
 Usage: ``python benchmarks/run_all.py [--quick]``. Each benchmark prints its own figures as
 ratios against a baseline measured in the same run; ``--quick`` is passed on for smaller sizes.
+``bench_startup.py`` (the cost of ``ldvtool --help`` and ``--version`` against importing Typer's
+rich help) runs first, before the others load the machine.
 """
 
 from __future__ import annotations
@@ -15,7 +17,8 @@ def main() -> int:
     here = Path(__file__).resolve().parent
     extra = sys.argv[1:]
     status = 0
-    for script in sorted(here.glob("bench_*.py")):
+    scripts = sorted(here.glob("bench_*.py"), key=lambda p: (p.name != "bench_startup.py", p.name))
+    for script in scripts:
         print(f"== {script.name}", flush=True)
         res = subprocess.run([sys.executable, str(script), *extra], check=False)
         status = status or res.returncode
