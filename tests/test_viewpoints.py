@@ -8,9 +8,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+from test_conditions import rig_from_viewpoints
 
 from ldvtool.calibration.geometry import fit_line_tls, line_covariance
-from ldvtool.core.conditions import analyse_rig
+from ldvtool.core.conditions import analyse_rig, points_collinear
 from ldvtool.core.model import Beam, Rig
 from ldvtool.core.viewpoints import find_meetings, meeting_limit, ratio_survival
 from ldvtool.io.calibration import load_rig
@@ -289,3 +292,19 @@ def test_extrapolated_uncertainty_matches_monte_carlo(example_calibration: Rig) 
         rejected += len(m.viewpoints) != 1
     print(f"{rejected} of 2000 draws rejected")
     assert 1 <= rejected <= 14
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n_vp=st.integers(3, 5), per_vp=st.integers(2, 4))
+def test_calibrated_scanners_are_found(seed: int, n_vp: int, per_vp: int) -> None:
+    """Random rigs of n_vp scanners, their exact lines carrying a calibration's covariance and
+    spots: the viewpoints are the scanners, and no beam is ambiguous."""
+    rng = np.random.default_rng(seed)
+    vps = np.column_stack([rng.uniform(-700, 700, (n_vp, 2)), rng.uniform(-200, 200, n_vp)])
+    assume(not points_collinear(vps, 50.0))
+    rig = rig_from_viewpoints(rng, vps, per_vp)
+    rep = analyse_rig(with_covariance(rig.with_beams([b.canonical() for b in rig.beams])))
+    scanners = [tuple(range(k * per_vp + 1, (k + 1) * per_vp + 1)) for k in range(n_vp)]
+    assert groups(rep.viewpoints) == scanners
+    np.testing.assert_allclose([v.point_mm for v in rep.viewpoints], vps, atol=1e-6)
+    assert rep.ambiguous == () and rep.can_sense_6dof

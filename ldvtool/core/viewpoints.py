@@ -47,13 +47,16 @@ sees.
 
 **Grouping.** Every accepted pair that is not yet part of a group, best first, is grown into a
 largest group (adding, while the test passes, the line that fits best), and groups contained in
-others are dropped. Each beam then joins a
-rig-side group, larger groups first, then the ones that fit best; a beam that lies in two
-rig-side groups that cannot be merged is *ambiguous*: it is named in ``ambiguous`` and in a
-note, shown with the group that won. Beams in no rig-side group are viewpoints of their own,
-at their stored point. Target-side groups are the crossings. Overlapping beams (the same line)
-follow the beam they repeat. ``fewest_points`` counts the fewest common points (either side,
-or single beams) that every distinct beam passes through: that number, not the table of
+others are dropped. The viewpoints are then the fewest rig-side groups that, with single beams
+for the rest, account for every beam (a scanner explains several beams; a coincidental near
+meeting of two beams of different scanners would leave their partners alone); among as many,
+larger groups first, then the ones farther back along their lines (beams of different scanners
+cross where they converge, towards the target). A beam that lies in another rig-side group with
+which an equally short choice exists is *ambiguous*: it is named in ``ambiguous`` and in a
+note, shown with the group chosen. Beams in no rig-side group are viewpoints of their own, at
+their stored point. Target-side groups are the crossings. Overlapping beams (the same line)
+follow the beam they repeat. ``fewest_points`` counts the fewest common points (either side, or
+single beams) that every distinct beam passes through: that number, not the table of
 viewpoints, is what bounds the rank (one point: rank <= 3, two: <= 5).
 """
 
@@ -83,7 +86,7 @@ MEETING_SIGMAS = 3.0
 #: Smallest lateral 1-sigma (mm) of a calibrated line: keeps the weights finite.
 LATERAL_SIGMA_FLOOR_MM = 1e-3
 #: Exact covers of the beams by common points are searched up to this many groups.
-_MAX_COVER_GROUPS = 16
+_MAX_COVER_GROUPS = 12
 
 
 @dataclass(frozen=True)
@@ -483,27 +486,42 @@ def _sides(ctx: _Context, groups: list[frozenset[int]]) -> dict[frozenset[int], 
     return sides
 
 
-def _fewest_points(distinct: list[int], groups: list[frozenset[int]]) -> int:
-    """The fewest groups (or single beams) whose union is every distinct beam."""
-    everyone = frozenset(distinct)
-    if len(groups) <= _MAX_COVER_GROUPS:
-        best = len(everyone)
-        for n in range(1, len(groups) + 1):
-            if n >= best:
-                break
-            for combo in combinations(groups, n):
-                covered = frozenset().union(*combo)
-                best = min(best, n + len(everyone - covered))
-        return best
-    # greedy cover: many groups only in large rigs, where the bound matters less
-    left, count = set(everyone), 0
-    while left:
-        g = max(groups, key=lambda h: len(left & h))
+def _cover(everyone: frozenset[int], groups: list[frozenset[int]]) -> list[frozenset[int]]:
+    """The fewest groups that, with single beams for the rest, cover ``everyone``; among equal
+    counts the one leaving the fewest single beams, then the earliest in the order of
+    ``groups``. Exhaustive up to :data:`_MAX_COVER_GROUPS` useful groups, else greedy."""
+    useful = [g & everyone for g in groups if len(g & everyone) >= 2]
+    left, greedy = set(everyone), []
+    while useful:
+        g = max(useful, key=lambda h: len(left & h))
         if len(left & g) < 2:
-            return count + len(left)
+            break
+        greedy.append(g)
         left -= g
-        count += 1
-    return count
+    if len(useful) > _MAX_COVER_GROUPS:
+        return greedy
+    # the greedy cover bounds the search; any cover found as short replaces it
+    best_key: tuple[int, int, tuple[int, ...]] = (
+        len(greedy) + len(left),
+        len(left),
+        (len(useful),),
+    )
+    best: list[frozenset[int]] = greedy
+    order = {g: k for k, g in reversed(list(enumerate(useful)))}
+    for n in range(len(useful) + 1):
+        if n > best_key[0]:
+            break
+        for combo in combinations(useful, n):
+            uncovered = len(everyone - frozenset().union(*combo))
+            key = (n + uncovered, uncovered, tuple(order[g] for g in combo))
+            if key < best_key:
+                best_key, best = key, list(combo)
+    return best
+
+
+def _cost(everyone: frozenset[int], cover: list[frozenset[int]]) -> int:
+    """Viewpoints a cover gives: its groups and the beams it leaves alone."""
+    return len(cover) + len(everyone - frozenset().union(*cover))
 
 
 def find_meetings(
@@ -550,34 +568,52 @@ def find_meetings(
         f = _fit(ctx, members)
         return Meeting(f.point.copy(), tuple(ids[m] for m in every), f.spread, f.sigma, side)
 
+    # the fewest viewpoints that explain the beams; among as many, larger groups first, then
+    # the ones farther back along their lines (beams of different scanners cross where they
+    # converge, towards the target)
     rig_groups = sorted(
         (g for g in groups if sides[g] == "rig"),
-        key=lambda g: (-len(g), _fit(ctx, g).score, min(g)),
+        key=lambda g: (-len(g), np.mean([_along(lines[k], _fit(ctx, g).point) for k in g])),
     )
+    everyone = frozenset(distinct)
+    cover = _cover(everyone, rig_groups)
+    least = _cost(everyone, cover)
     chosen: list[frozenset[int]] = []
-    taken: set[int] = set()
-    for g in rig_groups:
-        rest = g - taken
+    source: dict[int, frozenset[int]] = {}
+    for g in cover:
+        rest = g.difference(source)
         if len(rest) >= 2:
             chosen.append(rest)
-            taken |= rest
-    chosen += [frozenset((k,)) for k in distinct if k not in taken]
+            source.update(dict.fromkeys(rest, g))
+    chosen += [frozenset((k,)) for k in distinct if k not in source]
     chosen.sort(key=min)
 
     notes: list[str] = []
     ambiguous: list[int] = []
     for k in distinct:
-        mine = [g for g in rig_groups if k in g]
-        if len(mine) < 2:
+        won = source.get(k)
+        if won is None:
+            continue
+        # a rival is real when a choice of viewpoints with it is as short as the one shown
+        rivals = [
+            g
+            for g in rig_groups
+            if k in g
+            and g != won
+            and 1 + _cost(everyone - g, _cover(everyone - g, rig_groups)) <= least
+        ]
+        if not rivals:
             continue
         ambiguous.append(ids[k])
         home = next(c for c in chosen if k in c)
-        others = "; ".join(f"beams {_names(ids, g)} at {_vec(_fit(ctx, g).point)} mm" for g in mine)
+        others = "; ".join(
+            f"beams {_names(ids, g)} at {_vec(_fit(ctx, g).point)} mm" for g in [won, *rivals]
+        )
         notes.append(
             f"beam {ids[k]} meets two groups on the rig's side of the target ({others}): its "
             f"viewpoint is ambiguous, shown with beams {_names(ids, home)}"
         )
-    fewest = _fewest_points(distinct, groups)
+    fewest = _cost(everyone, _cover(everyone, groups))
     crossings = [g for g in groups if sides[g] == "target"]
     if crossings and fewest < len(chosen):
         notes.append(
@@ -610,4 +646,4 @@ def _names(ids: list[int], members: frozenset[int]) -> str:
 
 
 def _vec(p: FloatArray) -> str:
-    return "[" + ", ".join(f"{x:.1f}" for x in p) + "]"
+    return "[" + ", ".join(f"{0.0 if abs(x) < 0.05 else x:.1f}" for x in p) + "]"
