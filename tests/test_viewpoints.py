@@ -160,7 +160,7 @@ def test_beams_through_one_target_point_calibrated() -> None:
     np.testing.assert_allclose(rep.crossings[0].point_mm, point, atol=1e-6)
     assert len(rep.viewpoints) == 6 and rep.fewest_points == 1
     assert set(rep.failed_conditions()) == {"three_viewpoints", "non_collinear"}
-    assert any("only 1 common point:" in n for n in rep.notes)
+    assert any("only 1 common point (" in n for n in rep.notes)
 
 
 def test_one_target_point_calibrated_from_noisy_spots() -> None:

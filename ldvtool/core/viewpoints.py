@@ -617,10 +617,11 @@ def find_meetings(
     crossings = [g for g in groups if sides[g] == "target"]
     if crossings and fewest < len(chosen):
         notes.append(
-            f"counting the crossings ({', '.join(f'beams {_names(ids, g)}' for g in crossings)}), "
-            f"every beam passes through one of only {fewest} common point"
-            f"{'' if fewest == 1 else 's'}: rows of A through one point span at most 3 "
-            "dimensions, whichever side of the target it lies on"
+            "counting the crossings on the target side "
+            f"({', '.join(f'beams {_names(ids, g)}' for g in crossings)}), the beams pass "
+            f"through only {fewest} common point{'' if fewest == 1 else 's'} (three are needed): "
+            "rows of A through one point span at most 3 dimensions, whichever side of the "
+            "target it lies on"
         )
     return Meetings(
         viewpoints=tuple(meeting(g, "rig") for g in chosen),
