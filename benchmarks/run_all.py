@@ -3,7 +3,7 @@
 Usage: ``python benchmarks/run_all.py [--quick]``. Each benchmark prints its own figures as
 ratios against a baseline measured in the same run; ``--quick`` is passed on for smaller sizes.
 ``bench_startup.py`` (the cost of ``ldvtool --help`` and ``--version`` against importing Typer's
-rich help) runs first, before the others load the machine.
+rich help, in fresh processes) runs first, while the file cache holds the least of the others.
 """
 
 from __future__ import annotations

@@ -68,4 +68,5 @@ class LazyGroup(TyperGroup):
 
 
 def command(name: str, function: str, short_help: str) -> LazyCommand:
+    """The command run by ``function`` of the module ``ldvtool.cli.<name>``."""
     return LazyCommand(f"ldvtool.cli.{name}", function, short_help)

@@ -101,8 +101,8 @@ def bad_value_message(exc: Any) -> str:
     """One line for a bad option or argument value (what typer/click calls a BadParameter):
     ``--samples must be >= 1, got 0``, ``calib_data: is a folder; --calibration expects a
     file``, ``--seed: input should be a valid integer, got 'x'``; a value refused by one of
-    the checks of :mod:`ldvtool.cli.common` (a :class:`~ldvtool.cli.common.BadValue`) reads
-    ``--duration must be a positive number of s, got 0.0``."""
+    the checks above (a :class:`BadValue`) reads ``--duration must be a positive number of s,
+    got 0.0``."""
     name = _param_name(exc)
     if isinstance(exc, BadValue):
         return f"{name} {exc.message}"
