@@ -398,13 +398,9 @@ class ReferenceTrack:
     ok: NDArray[np.bool_]
 
     @property
-    def n_frames(self) -> int:
-        return len(self.t_s)
-
-    @property
     def n_found(self) -> int:
         """Frames with a board pose."""
-        return self.n_frames - len(self.track.problems)
+        return len(self.t_s) - len(self.track.problems)
 
 
 def track_reference(

@@ -153,7 +153,7 @@ def track(
             workers=n_workers,
             progress=None if progress is None else lambda done: progress(done, total),
         )
-    res, t, ok, n, found = ref.track, ref.t_s, ref.ok, ref.n_frames, ref.n_found
+    res, t, ok, n, found = ref.track, ref.t_s, ref.ok, len(ref.t_s), ref.n_found
     meta = {
         "source": str(frames),
         "fps": fps,
