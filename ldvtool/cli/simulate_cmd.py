@@ -35,7 +35,7 @@ def _rate(name: str, help: str) -> Any:
     return typer.Option(name, help=help, callback=positive("Hz"))
 
 
-def _error(name: str, help: str, unit: str) -> Any:
+def _zero_up(name: str, help: str, unit: str) -> Any:
     return typer.Option(name, help=help, callback=non_negative(unit))
 
 
@@ -103,17 +103,17 @@ def recording(
         _rate("--sample-rate", "Simultaneous sample instants per second, Hz (default 250)."),
     ] = None,
     settle: Annotated[
-        float | None, _error("--settle", "Galvo settle time before each sample, s.", "s")
+        float | None, _zero_up("--settle", "Galvo settle time before each sample, s.", "s")
     ] = None,
     jitter: Annotated[
-        float, _error("--jitter", "1-sigma timing jitter of the samples, s.", "s")
+        float, _zero_up("--jitter", "1-sigma timing jitter of the samples, s.", "s")
     ] = 0.0,
     noise: Annotated[
         float, noise_option("1-sigma Gaussian noise per beam, mm/s.", non_negative("mm/s"))
     ] = 0.0,
     dropout_rate: Annotated[
         float,
-        _error("--dropout-rate", "Speckle dropout bursts per second per beam, Hz.", "Hz"),
+        _zero_up("--dropout-rate", "Speckle dropout bursts per second per beam, Hz.", "Hz"),
     ] = 0.0,
     dropout_detected: Annotated[
         float,
@@ -126,7 +126,7 @@ def recording(
     ] = 1.0,
     beam_error_deg: Annotated[
         float,
-        _error(
+        _zero_up(
             "--beam-error-deg",
             "Calibration error: 1-sigma beam direction error, deg (the recording is "
             "made with perturbed beams; the calibration file keeps the stored ones).",
@@ -134,10 +134,10 @@ def recording(
         ),
     ] = 0.0,
     beam_error_mm: Annotated[
-        float, _error("--beam-error-mm", "Calibration error: 1-sigma beam offset, mm.", "mm")
+        float, _zero_up("--beam-error-mm", "Calibration error: 1-sigma beam offset, mm.", "mm")
     ] = 0.0,
     scale: Annotated[
-        float, _error("--scale", "Amplitude factor of the hand-like motions.", "")
+        float, _zero_up("--scale", "Amplitude factor of the hand-like motions.", "")
     ] = 1.0,
     rate: Annotated[
         float,
