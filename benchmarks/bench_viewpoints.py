@@ -122,11 +122,11 @@ def main() -> None:
                 count += args.seeds
                 for k in total:
                     total[k] += right[k]
+                near = " (0.3-0.7 mm apart in truth: either way)" if rig is paper else ""
                 print(
                     f"{name}, {poses} poses per beam: right {right['covariance']}/{args.seeds} "
                     f"with the covariances, {right['fixed 2 mm']}/{args.seeds} with a fixed "
-                    f"2 mm; crossings found {found} of {len(crossings) * args.seeds} "
-                    f"(the design's; a 0.3-0.7 mm miss of the paper rig's may go either way)"
+                    f"2 mm; crossings found {found} of {len(crossings) * args.seeds}{near}"
                 )
     print(
         f"all: right {total['covariance']}/{count} with the covariances "
