@@ -31,12 +31,13 @@ import numpy as np
 from ldvtool.acquisition.base import Source
 from ldvtool.acquisition.run import Outputs, run_measurement
 from ldvtool.acquisition.sim import SimSource
+from ldvtool.core.estimators import make_estimator
 from ldvtool.core.motion import make_motion
-from ldvtool.core.pipeline import default_max_gap_s, solve_samples
+from ldvtool.core.pipeline import solve_samples
 from ldvtool.core.samples import BeamSamples
 from ldvtool.core.simulate import AcquisitionConfig, Simulator
 from ldvtool.core.solver import condition_number
-from ldvtool.core.streaming import make_estimator
+from ldvtool.core.timing import default_max_gap_s
 from ldvtool.io.calibration import load_calibration
 from ldvtool.io.examples import example_rig_path
 from ldvtool.io.recorder import open_sample_recorder, open_twist_recorder

@@ -48,7 +48,7 @@ from ldvtool.calibration.board import Board, board_pose, detect_corners
 from ldvtool.calibration.render import View, default_camera, render_view
 from ldvtool.core.conditions import analyse_rig
 from ldvtool.core.motion import make_motion
-from ldvtool.core.pipeline import InterpolationPipeline, default_max_gap_s
+from ldvtool.core.pipeline import InterpolationPipeline
 from ldvtool.core.reference import (
     estimate_beam_offset,
     estimate_time_offset,
@@ -58,6 +58,7 @@ from ldvtool.core.reference import (
 from ldvtool.core.refine import _twists, holdout_mask, refine_beams, smoothed_beam_values
 from ldvtool.core.se3 import so3_exp
 from ldvtool.core.simulate import AcquisitionConfig, perturb_rig, simulate
+from ldvtool.core.timing import default_max_gap_s
 from ldvtool.io.calibration import load_rig
 from ldvtool.io.examples import example_rig_path
 

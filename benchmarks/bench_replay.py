@@ -28,11 +28,11 @@ import numpy as np
 
 from ldvtool.core.pipeline import (
     beam_values_at,
-    default_max_gap_s,
     run_pipeline,
     solve_samples,
 )
 from ldvtool.core.samples import BeamSamples
+from ldvtool.core.timing import default_max_gap_s
 from ldvtool.io.calibration import load_calibration
 from ldvtool.io.examples import example_rig_path
 from ldvtool.io.recording import RecordingWriter

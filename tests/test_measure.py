@@ -533,7 +533,7 @@ def test_run_measurement_stop_reaches_a_silent_source(rig):
 
     from ldvtool.acquisition.run import Outputs, run_measurement
     from ldvtool.acquisition.stdin import StreamSource
-    from ldvtool.core.streaming import make_estimator
+    from ldvtool.core.estimators import make_estimator
 
     r, w = os.pipe()
     stop = threading.Event()
@@ -553,7 +553,8 @@ def test_run_measurement_stop_reaches_a_silent_source(rig):
 
 # -- warm-up -----------------------------------------------------------------------------------
 def _estimator(rig, name: str, gate: float | None = None, mode: str = "time-division"):
-    from ldvtool.cli.estimator_options import build_estimator, check_estimator_options
+    from ldvtool.cli.estimator_options import check_estimator_options
+    from ldvtool.core.estimators import build_estimator
 
     choice = check_estimator_options(name, None, 0.5, "ca", gate, False, live=True)
     rate = 1500.0 if mode == "time-division" else 250.0

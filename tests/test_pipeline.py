@@ -13,12 +13,12 @@ from ldvtool.core.pipeline import (
     SilenceTracker,
     beam_values_at,
     concatenate_series,
-    default_max_gap_s,
     solve_samples,
 )
 from ldvtool.core.samples import BeamSamples
 from ldvtool.core.simulate import AcquisitionConfig, simulate
 from ldvtool.core.solver import predicted_sigma
+from ldvtool.core.timing import default_max_gap_s
 
 
 def _run(rig, motion, mode, rate, duration, seed=0, **kw):

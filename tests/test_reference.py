@@ -152,9 +152,10 @@ def test_beam_offset_is_robust_to_a_calibration_error(seed: int) -> None:
     its correlation peak moves by several ms; the beam values' stays within a frame."""
     import math
 
-    from ldvtool.core.pipeline import InterpolationPipeline, default_max_gap_s
+    from ldvtool.core.pipeline import InterpolationPipeline
     from ldvtool.core.reference import estimate_beam_offset
     from ldvtool.core.simulate import AcquisitionConfig, perturb_rig, simulate
+    from ldvtool.core.timing import default_max_gap_s
     from ldvtool.io.calibration import load_rig
     from ldvtool.io.examples import example_rig_path
 

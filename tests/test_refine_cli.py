@@ -80,8 +80,8 @@ def test_refine_halves_the_held_out_error_and_writes_the_rig(tmp_path: Path) -> 
 def test_refine_warns_of_lines_it_pins_worse_and_of_larger_held_out_errors() -> None:
     from types import SimpleNamespace
 
-    from ldvtool.cli.refine_cmd import refine_warnings
     from ldvtool.core.model import Beam
+    from ldvtool.core.refine import refine_warnings
 
     rig = load_calibration(RIG).rig
     priors = [0.01, 0.05, None, 0.01, 0.05, 0.05]  # chessboard 1-sigma, deg (beam 3: none)

@@ -5,17 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ldvtool.core.estimators import ESTIMATORS, make_estimator
 from ldvtool.core.model import beam_velocities
 from ldvtool.core.motion import make_motion
-from ldvtool.core.pipeline import default_max_gap_s, solve_samples
+from ldvtool.core.pipeline import solve_samples
 from ldvtool.core.samples import BeamSamples, TwistSeries
 from ldvtool.core.simulate import AcquisitionConfig, Simulator
-from ldvtool.core.streaming import (
-    ESTIMATORS,
-    InterpolationEstimator,
-    StreamingEstimator,
-    make_estimator,
-)
+from ldvtool.core.streaming import InterpolationEstimator, StreamingEstimator
+from ldvtool.core.timing import default_max_gap_s
 from ldvtool.io.calibration import load_calibration
 
 

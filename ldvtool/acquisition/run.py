@@ -1,7 +1,10 @@
 """The measurement loop: source -> checks -> recorder -> estimator -> twist file, UDP, display.
 
-:func:`run_measurement` is what ``ldvtool measure`` does once the pieces are built; it returns a
-:class:`MeasureSummary`. Library code: it never prints; the display is a callback.
+:func:`measure_live` is what ``ldvtool measure`` does once the source and the estimator are built:
+it opens the publisher, the source and the files in that order, runs :func:`run_measurement`
+(the loop itself) until the source ends, the time is up or a signal stops it, and closes
+everything; it returns a :class:`MeasureSummary`. Library code: it never prints; the display
+is an object the caller passes.
 :func:`warm_up` runs a copy of the estimator on synthetic samples first, so that compiling and
 importing on first use is not counted as the processing delay of the first blocks (and does
 not stall the source).
@@ -9,14 +12,18 @@ not stall the source).
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
+import os
+import signal
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -36,6 +43,12 @@ TREND_STEP_S = 0.1
 POSE_STEP_S = 1e-3
 #: Window of the rate estimates, s (wall clock).
 RATE_WINDOW_S = 1.0
+#: The summary line's words for each ``stop_reason``.
+STOP_REASONS = {
+    "duration": "duration reached",
+    "end of input": "end of input",
+    "stopped": "Ctrl-C or SIGTERM",
+}
 
 
 class _Rate:
@@ -129,6 +142,22 @@ class MeasureSummary:
     data_s: float
     pose_final: FloatArray
     pose_integrated: bool = True
+    #: Rows written to each file (``samples``, ``twists``) by :func:`measure`.
+    rows_written: dict[str, int] = field(default_factory=dict)
+    #: Datagrams ``sent`` and ``dropped`` by the UDP publisher, when there was one.
+    udp_out: dict[str, int] | None = None
+
+    def summary_line(self) -> str:
+        """One line for people: why it stopped, the counts, the time, the latency."""
+        st = self.state
+        p50 = float(np.percentile(self.delays_ms, 50)) if len(self.delays_ms) else 0.0
+        return (
+            f"stopped ({STOP_REASONS.get(self.stop_reason, self.stop_reason)}): "
+            f"{st.samples} samples -> {st.estimates} twists "
+            f"({st.not_estimated} not estimated, {st.invalid} invalid samples, "
+            f"{st.malformed} malformed lines) in {st.wall_s:.1f} s; latency "
+            f"{st.latency_s * 1e3:.2f} ms + {p50:.2f} ms"
+        )
 
     def as_dict(self) -> dict[str, Any]:
         from ldvtool.core.se3 import pose_components
@@ -170,7 +199,7 @@ class MeasureSummary:
             "pose": pose,
             "recording": st.recording,
             "twist_file": st.twist_file,
-        }
+        } | ({} if self.udp_out is None else {"udp_out": self.udp_out})
 
 
 class _PoseIntegrator:
@@ -424,3 +453,151 @@ def run_measurement(
     return MeasureSummary(
         reason, state, np.asarray(delays), data_s, state.pose.copy(), pose is not None
     )
+
+
+class Display(Protocol):
+    """What shows the run (``ldvtool.cli.live_view.LiveView``)."""
+
+    def update(self, state: LiveState) -> None: ...
+
+
+@contextlib.contextmanager
+def stop_on_signals(stop: threading.Event) -> Iterator[None]:
+    """Ctrl-C and SIGTERM set ``stop`` (a second Ctrl-C interrupts at once); nothing off the
+    main thread, where signals cannot be handled."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous: dict[int, Any] = {}
+
+    def handler(signum: int, frame: Any) -> None:
+        if stop.is_set() and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        stop.set()
+
+    for sig in (int(signal.SIGINT), int(signal.SIGTERM)):
+        previous[sig] = signal.signal(sig, handler)
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def assumed_beam_noise(
+    given: float | None, acquisition: Mapping[str, Any], sim_noise_mm_s: float | None
+) -> float:
+    """The beam noise the estimators assume, mm/s: ``given`` (``--beam-noise``), else the
+    calibration's ``acquisition.ldv.noise_mm_s``, else the simulator's noise
+    (``sim_noise_mm_s``, for the simulated source), else 1."""
+    if given is not None:
+        return float(given)
+    ldv = acquisition.get("ldv")
+    value = ldv.get("noise_mm_s") if isinstance(ldv, dict) else None
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0:
+        return float(value)
+    if sim_noise_mm_s is not None and sim_noise_mm_s > 0:
+        return float(sim_noise_mm_s)
+    return 1.0
+
+
+PathLike = str | os.PathLike[str]
+
+
+def measure_live(
+    source: Source,
+    estimator: StreamingEstimator,
+    *,
+    rig_ids: list[int],
+    kappa: float,
+    record: PathLike | None = None,
+    output: PathLike | None = None,
+    file_metadata: Callable[[str], Mapping[str, Any]] = lambda kind: {"format": kind},
+    sigma_columns: bool = False,
+    udp_out: str | None = None,
+    display: AbstractContextManager[Display] | None = None,
+    duration_s: float | None = None,
+    integrate_pose: bool = True,
+) -> MeasureSummary:
+    """A whole measurement: open, run :func:`run_measurement`, close.
+
+    The UDP publisher and the source are opened, and the source's beams checked, before any
+    file is created, so that a run that cannot even start leaves the files as they were.
+    Ctrl-C and SIGTERM stop the run cleanly (:func:`stop_on_signals`); the files are flushed
+    and closed, and a write error found while closing is raised.
+
+    Parameters
+    ----------
+    source:
+        The source, not yet open.
+    estimator:
+        The estimator (warmed up: :func:`warm_up`).
+    rig_ids, kappa:
+        See :func:`run_measurement`.
+    record, output:
+        The raw samples' and the twists' files (``.csv`` or ``.h5``).
+    file_metadata:
+        The metadata of each file, called with its format (``ldvtool-recording``,
+        ``ldvtool-twist``) once the source is open (a source may learn its name then).
+    sigma_columns:
+        Give every twist row its 1-sigma per DOF.
+    udp_out:
+        ``HOST:PORT`` to publish every twist to as a JSON datagram.
+    display:
+        Entered once everything is open; its ``update`` is called after every block and once
+        more at the end.
+    duration_s, integrate_pose:
+        See :func:`run_measurement`.
+    """
+    from ldvtool.io.recorder import open_sample_recorder, open_twist_recorder
+
+    stop = threading.Event()
+    samples_rec = twist_rec = publisher = None
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(stop_on_signals(stop))
+        if udp_out is not None:
+            from ldvtool.io.udp_out import TwistPublisher, parse_address
+
+            publisher = stack.enter_context(TwistPublisher(*parse_address(udp_out)))
+        stack.enter_context(source)
+        check_source_matches_rig(source.beam_ids, rig_ids)
+        if record is not None:
+            samples_rec = stack.enter_context(
+                open_sample_recorder(record, file_metadata("ldvtool-recording"))
+            )
+        if output is not None:
+            twist_rec = stack.enter_context(
+                open_twist_recorder(
+                    output,
+                    file_metadata("ldvtool-twist"),
+                    sigma_columns=sigma_columns,
+                    upstream=samples_rec,
+                )
+            )
+        view = stack.enter_context(display) if display is not None else None
+        summary = run_measurement(
+            source,
+            estimator,
+            Outputs(samples_rec, twist_rec, publisher),
+            rig_ids=rig_ids,
+            kappa=kappa,
+            duration_s=duration_s,
+            stop=stop,
+            on_update=None if view is None else view.update,
+            integrate_pose=integrate_pose,
+        )
+        summary.state.recording = None if record is None else str(record)
+        summary.state.twist_file = None if output is None else str(output)
+        if view is not None:
+            view.update(summary.state)
+        for rec in (samples_rec, twist_rec):
+            if rec is not None:
+                rec.flush()
+    for name, rec in (("samples", samples_rec), ("twists", twist_rec)):
+        if rec is not None:
+            if rec.error is not None:
+                raise rec.error
+            summary.rows_written[name] = rec.rows_written
+    if publisher is not None:
+        summary.udp_out = {"sent": publisher.sent, "dropped": publisher.dropped}
+    return summary

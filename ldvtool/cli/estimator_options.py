@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from ldvtool.errors import OptionError
+
+if TYPE_CHECKING:
+    from ldvtool.core.estimators import EstimatorSpec
 
 EstimatorOption = Annotated[
     str,
@@ -64,26 +66,6 @@ CovarianceOption = Annotated[
     ),
 ]
 
-ESTIMATOR_NAMES = ("interp", "kalman", "smoother")
-
-
-@dataclass(frozen=True)
-class EstimatorChoice:
-    """The validated estimator options of a command."""
-
-    name: str
-    beam_noise_mm_s: float | None
-    bandwidth_hz: float
-    model: str
-    gate: float
-    covariance: bool
-
-    def kalman_settings(self) -> Any:
-        from ldvtool.core.kalman import KalmanSettings, process_noise_from_motion
-
-        q = process_noise_from_motion(self.model, bandwidth_hz=self.bandwidth_hz)
-        return KalmanSettings(model=self.model, process_psd=tuple(q), gate=self.gate)
-
 
 def check_estimator_options(
     name: str,
@@ -93,10 +75,12 @@ def check_estimator_options(
     gate: float | None,
     covariance: bool,
     live: bool,
-) -> EstimatorChoice:
+) -> EstimatorSpec:
     """Validate the options (``OptionError`` with the option's name on a bad value)."""
-    if name not in ESTIMATOR_NAMES:
-        raise OptionError(f"--estimator must be one of {', '.join(ESTIMATOR_NAMES)}, got {name!r}")
+    from ldvtool.core.estimators import ESTIMATORS, EstimatorSpec
+
+    if name not in ESTIMATORS:
+        raise OptionError(f"--estimator must be one of {', '.join(ESTIMATORS)}, got {name!r}")
     if live and name == "smoother":
         raise OptionError("--estimator smoother needs future samples: use it with replay")
     if beam_noise is not None and not (math.isfinite(beam_noise) and beam_noise > 0):
@@ -109,29 +93,4 @@ def check_estimator_options(
         gate = math.inf if name == "interp" else DEFAULT_GATE
     if not (gate > 0):
         raise OptionError(f"--gate must be a positive number of sigmas (or inf), got {gate}")
-    return EstimatorChoice(name, beam_noise, bandwidth, model, gate, covariance)
-
-
-def build_estimator(
-    choice: EstimatorChoice,
-    rig: Any,
-    mode: str,
-    rate_hz: float | None,
-    sigma_mm_s: Any,
-    max_gap_s: float | None = None,
-) -> Any:
-    """The streaming estimator for the options (interp gets the spike test in front)."""
-    import ldvtool.core.estimators as est
-
-    kwargs: dict[str, Any] = {"mode": mode, "slot_rate_hz": rate_hz}
-    if choice.name == "interp":
-        if max_gap_s is not None:
-            kwargs["max_gap_s"] = max_gap_s
-        inner = est.make_estimator("interp", rig, **kwargs)
-        if math.isinf(choice.gate):
-            return inner
-        return est.DespikedEstimator(inner, sigma_mm_s, choice.gate)
-    kwargs.update(
-        sigma_mm_s=sigma_mm_s, settings=choice.kalman_settings(), covariance=choice.covariance
-    )
-    return est.make_estimator(choice.name, rig, **kwargs)
+    return EstimatorSpec(name, beam_noise, bandwidth, model, gate, covariance)

@@ -2,11 +2,8 @@
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
-import signal
-import threading
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -22,13 +19,6 @@ from ldvtool.cli.estimator_options import (
     ModelOption,
 )
 
-#: The summary line's words for each ``stop_reason`` of the ``--json`` summary.
-STOP_REASONS = {
-    "duration": "duration reached",
-    "end of input": "end of input",
-    "stopped": "Ctrl-C or SIGTERM",
-}
-
 
 def _check_positive(name: str, value: float | None, allow_none: bool = True) -> None:
     from ldvtool.errors import OptionError
@@ -37,42 +27,6 @@ def _check_positive(name: str, value: float | None, allow_none: bool = True) -> 
         return
     if value is None or not (math.isfinite(value) and value > 0):
         raise OptionError(f"{name} must be a positive number, got {value}")
-
-
-@contextlib.contextmanager
-def _stop_on_signals(stop: threading.Event) -> Any:
-    """Ctrl-C and SIGTERM set ``stop`` (a second Ctrl-C interrupts at once)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous: dict[int, Any] = {}
-
-    def handler(signum: int, frame: Any) -> None:
-        if stop.is_set() and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        stop.set()
-
-    for sig in (int(signal.SIGINT), int(signal.SIGTERM)):
-        previous[sig] = signal.signal(sig, handler)
-    try:
-        yield
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
-
-
-def _assumed_beam_noise(given: float | None, cal: Any, source_spec: str, sim_noise: float) -> float:
-    """The beam noise the estimators assume, mm/s: --beam-noise, else the calibration's
-    ``acquisition.ldv.noise_mm_s``, else the simulator's noise (sim source), else 1."""
-    if given is not None:
-        return float(given)
-    ldv = cal.acquisition.get("ldv")
-    value = ldv.get("noise_mm_s") if isinstance(ldv, dict) else None
-    if isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0:
-        return float(value)
-    if source_spec.split(":", 1)[0].strip().lower() == "sim" and sim_noise > 0:
-        return float(sim_noise)
-    return 1.0
 
 
 def _file_metadata(kind: str, cal: Any, source: Any, estimator: Any) -> dict[str, Any]:
@@ -206,15 +160,16 @@ def measure(
     100 ms are missing.
     """
     from ldvtool.acquisition.factory import SimOptions, open_source
-    from ldvtool.acquisition.run import Outputs, run_measurement, warm_up
-    from ldvtool.cli.estimator_options import build_estimator, check_estimator_options
+    from ldvtool.acquisition.run import assumed_beam_noise, measure_live, warm_up
+    from ldvtool.cli.estimator_options import check_estimator_options
     from ldvtool.cli.live_view import LiveView
+    from ldvtool.core.estimators import build_estimator
     from ldvtool.core.solver import condition_number
-    from ldvtool.errors import OptionError
+    from ldvtool.errors import OptionError, RigError
     from ldvtool.io.calibration import load_calibration
     from ldvtool.io.examples import example_rig_path
 
-    choice = check_estimator_options(
+    spec = check_estimator_options(
         estimator_name, beam_noise, bandwidth, model, gate, covariance, live=True
     )
     _check_positive("--duration", duration)
@@ -231,8 +186,6 @@ def measure(
     cal = load_calibration(Path(calibration) if calibration is not None else example_rig_path())
     kappa = condition_number(cal.rig.matrix())
     if not math.isfinite(kappa):
-        from ldvtool.errors import RigError
-
         raise RigError(
             f"{cal.path}: this rig cannot sense 6 DOF (rank of A < 6); see ldvtool inspect"
         )
@@ -246,7 +199,8 @@ def measure(
         block_s=block_ms / 1e3,
         true_calibration=true_cal,
     )
-    own_clock = source_spec.split(":", 1)[0].strip().lower() in ("sim", "nidaqmx")
+    kind = source_spec.split(":", 1)[0].strip().lower()
+    own_clock = kind in ("sim", "nidaqmx")
     source = open_source(
         source_spec,
         cal,
@@ -260,84 +214,36 @@ def measure(
             "the sample rate is unknown: set acquisition.slot_rate_hz (or sample_rate_hz) in "
             "the calibration, or give --max-gap"
         )
-    sigma = _assumed_beam_noise(choice.beam_noise_mm_s, cal, source_spec, noise)
+    sigma = assumed_beam_noise(
+        spec.beam_noise_mm_s, cal.acquisition, noise if kind == "sim" else None
+    )
     try:
-        # the live view shows 1-sigma bands whenever the estimator has a covariance
-        live_choice = dataclasses.replace(choice, covariance=True)
-        estimator = build_estimator(live_choice, cal.rig, source.mode, rate, sigma, max_gap)
+        # the live view shows kalman's 1-sigma bands even without --covariance (interp's
+        # covariance is left to replay)
+        live = dataclasses.replace(spec, covariance=spec.name != "interp")
+        estimator = build_estimator(live, cal.rig, source.mode, rate, sigma, max_gap)
     except (ValueError, TypeError) as exc:
         raise OptionError(f"--estimator: {exc}") from None
     out = Output(json_mode=json_out, quiet=quiet)
     # compile and warm the estimator before the source starts (see run.warm_up)
     warm_up(estimator)
-    stop = threading.Event()
-    summary = None
-    samples_rec = twist_rec = publisher = None
-    with contextlib.ExitStack() as stack:
-        from ldvtool.acquisition.base import check_source_matches_rig
-        from ldvtool.io.recorder import open_sample_recorder, open_twist_recorder
-
-        stack.enter_context(_stop_on_signals(stop))
-        # the publisher and the source are opened (and the source's beams checked) before any
-        # file is created, so that a run that cannot even start leaves the files as they were
-        if udp_out is not None:
-            from ldvtool.io.udp_out import TwistPublisher, parse_address
-
-            publisher = stack.enter_context(TwistPublisher(*parse_address(udp_out)))
-        stack.enter_context(source)
-        check_source_matches_rig(source.beam_ids, list(cal.rig.ids))
-        if record is not None:
-            samples_rec = stack.enter_context(
-                open_sample_recorder(
-                    record, _file_metadata("ldvtool-recording", cal, source, estimator)
-                )
-            )
-        if output is not None:
-            twist_rec = stack.enter_context(
-                open_twist_recorder(
-                    output,
-                    _file_metadata("ldvtool-twist", cal, source, estimator),
-                    sigma_columns=covariance,
-                    upstream=samples_rec,
-                )
-            )
-        view = stack.enter_context(LiveView(enabled=not quiet))
-        outputs = Outputs(samples_rec, twist_rec, publisher)
-        summary = run_measurement(
-            source,
-            estimator,
-            outputs,
-            rig_ids=list(cal.rig.ids),
-            kappa=kappa,
-            duration_s=None if own_clock else duration,
-            stop=stop,
-            on_update=view.update,
-            integrate_pose=not quiet,
-        )
-        summary.state.recording = str(record) if record else None
-        summary.state.twist_file = str(output) if output else None
-        view.update(summary.state)
-        for rec in (samples_rec, twist_rec):
-            if rec is not None:
-                rec.flush()
-    # files are closed here; a write error found while closing is still an error
-    for rec in (samples_rec, twist_rec):
-        if rec is not None and rec.error is not None:
-            raise rec.error
-    assert summary is not None
-    result = summary.as_dict()
-    if publisher is not None:
-        result["udp_out"] = {"sent": publisher.sent, "dropped": publisher.dropped}
-    st = summary.state
+    summary = measure_live(
+        source,
+        estimator,
+        rig_ids=list(cal.rig.ids),
+        kappa=kappa,
+        record=record,
+        output=output,
+        file_metadata=lambda kind: _file_metadata(kind, cal, source, estimator),
+        sigma_columns=covariance,
+        udp_out=udp_out,
+        display=LiveView(enabled=not quiet),
+        duration_s=None if own_clock else duration,
+        integrate_pose=not quiet,
+    )
     if not json_out:
-        out.print(
-            f"stopped ({STOP_REASONS.get(summary.stop_reason, summary.stop_reason)}): "
-            f"{st.samples} samples -> {st.estimates} twists "
-            f"({st.not_estimated} not estimated, {st.invalid} invalid samples, "
-            f"{st.malformed} malformed lines) in {st.wall_s:.1f} s; latency "
-            f"{st.latency_s * 1e3:.2f} ms + {result['latency']['processing_p50_ms'] or 0:.2f} ms"
-        )
-        for label, path, rec in (("samples", record, samples_rec), ("twists", output, twist_rec)):
-            if path is not None and rec is not None:
-                out.print(f"{label}: {path} ({rec.rows_written} rows)")
-    out.emit_json(result)
+        out.print(summary.summary_line())
+        for label, path in (("samples", record), ("twists", output)):
+            if path is not None and label in summary.rows_written:
+                out.print(f"{label}: {path} ({summary.rows_written[label]} rows)")
+    out.emit_json(summary.as_dict())

@@ -1,4 +1,8 @@
-"""``ldvtool refine``: refine every beam's line against a reference motion."""
+"""``ldvtool refine``: refine every beam's line against a reference motion.
+
+The work is :func:`ldvtool.core.refine.refine_against_reference`; this module reads the
+files, prints the result and writes the refined calibration.
+"""
 
 from __future__ import annotations
 
@@ -18,43 +22,6 @@ from ldvtool.cli.common import (
     reference_smoothing,
     require_estimates,
 )
-
-
-def align_reference(
-    rig: Any,
-    samples: Any,
-    reference: Any,
-    max_offset_s: float | None,
-    mode: str,
-    rate: float,
-    gap: float,
-    reference_path: Any = "reference",
-) -> tuple[Any, Any]:
-    """The reference shifted onto the recording's clock, and the offset found.
-
-    The recording is solved with the paper's pipeline, and the beam values it implies
-    cross-correlated with those the reference implies
-    (:func:`ldvtool.core.reference.estimate_beam_offset`).
-    """
-    import numpy as np
-
-    from ldvtool.core.pipeline import InterpolationPipeline
-    from ldvtool.core.reference import estimate_beam_offset
-    from ldvtool.core.samples import TwistSeries
-    from ldvtool.errors import InputFileError
-
-    pipe = InterpolationPipeline(rig, gap)
-    parts = [pipe.push(samples), pipe.finish()]
-    t = np.concatenate([p.t_s for p in parts])
-    X = np.concatenate([p.twist for p in parts])
-    try:
-        off = estimate_beam_offset(rig.matrix(), t, X, reference.t_s, reference.twist, max_offset_s)
-    except ValueError as exc:
-        raise InputFileError(reference_path, str(exc)) from None
-    shifted = TwistSeries(
-        reference.t_s + off.offset_s, reference.twist, reference.origin_mm, reference.ok
-    )
-    return shifted, off
 
 
 @handle_errors
@@ -138,13 +105,17 @@ def refine(
     Writes into the calibration file (or -o) unless --dry-run, or unless the held-out error
     grew over the six DOFs (then nothing is written, exit 1).
     """
-    import numpy as np
-
-    from ldvtool.core.model import shift_twist
-    from ldvtool.core.pipeline import beam_values_at, default_max_gap_s
-    from ldvtool.core.refine import RefineError, refine_beams, smoothed_beam_values
-    from ldvtool.core.samples import TwistSeries
-    from ldvtool.errors import InputFileError, OptionError, RigError
+    from ldvtool.core.reference import AlignmentError
+    from ldvtool.core.refine import (
+        RefineError,
+        UncoveredWindowError,
+        refine_against_reference,
+        refine_warnings,
+        with_refinement_stats,
+        worse_ratio,
+    )
+    from ldvtool.core.timing import TimingError, acquisition_timing
+    from ldvtool.errors import InputFileError, OptionError, RecordingError, RigError
     from ldvtool.io.calibration import (
         check_calibration_output,
         load_calibration,
@@ -177,70 +148,31 @@ def refine(
             f"{reference} does not state its fitting window (window_s): the beams are not "
             "smoothed like it; give --window"
         )
-    if not np.allclose(ref.origin_mm, rig.origin_mm):
-        ref = TwistSeries(
-            ref.t_s, shift_twist(ref.twist, ref.origin_mm, rig.origin_mm), rig.origin_mm, ref.ok
-        )
-    from ldvtool.cli.replay_cmd import acquisition_timing
-
-    mode, rate = acquisition_timing(meta, cal.acquisition)
-    if mode is None or rate is None:
-        from ldvtool.core.pipeline import estimate_beam_period_s
-
-        period = estimate_beam_period_s(samples)
-        mode = "time-division" if len(np.unique(samples.t_s)) == len(samples) else "simultaneous"
-        rate = rig.n_beams / period if mode == "time-division" else 1.0 / period
-    gap = default_max_gap_s(rig.n_beams, mode, rate)
-    if ref.t_s[-1] < samples.t_s[0] or ref.t_s[0] > samples.t_s[-1]:
-        raise InputFileError(reference, "does not overlap the recording in time")
-    index = np.array([rig.index_of(int(b)) for b in np.unique(samples.beam)])
-    cols = index[np.searchsorted(np.unique(samples.beam), samples.beam)]
-    # the cross-correlation gives the offset to a frame or so; the fit refines it together
-    # with the lines, so that a timing error is not absorbed into them
-    shifted, off = align_reference(rig, samples, ref, max_offset, mode, rate, gap, reference)
-    inside = (shifted.t_s > samples.t_s[0]) & (shifted.t_s < samples.t_s[-1]) & shifted.ok
-    t_ref = shifted.t_s[inside]
-    if window_s > 0:
-        values, available = smoothed_beam_values(
-            t_ref, samples.t_s, cols, samples.velocity_mm_s, samples.valid, rig.n_beams,
-            window_s, order, gap,
-        )  # fmt: skip
-    else:
-        values, available = beam_values_at(
-            t_ref, samples.t_s, cols, samples.velocity_mm_s, samples.valid, rig.n_beams, gap
-        )
-    full = available.all(axis=1)
-    if not full.any() and window_s > 0:
-        period = float(np.median(np.diff(np.unique(samples.t_s)))) * (
-            rig.n_beams if mode == "time-division" else 1
-        )
-        overlap = min(samples.t_s[-1], t_ref[-1]) - max(samples.t_s[0], t_ref[0])
-        raise OptionError(
-            f"--window {window_s:g} s: no reference time has every beam smoothed over a whole "
-            f"window (a fit of degree {order} needs {order + 2} samples of each beam in it; "
-            f"each is sampled every {period * 1e3:.3g} ms, and the streams overlap "
-            f"{overlap:.3g} s)"
-        )
     try:
-        res = refine_beams(
+        mode, rate = acquisition_timing(meta, cal.acquisition, samples, rig.n_beams)
+    except TimingError as exc:
+        raise RecordingError(recording, str(exc)) from None
+    try:
+        fit = refine_against_reference(
             rig,
-            t_ref[full],
-            values[full],
-            shifted.twist[inside][full],
-            holdout_block,
-            reference=(shifted.t_s[shifted.ok], shifted.twist[shifted.ok]),
+            samples,
+            ref,
+            mode=mode,
+            rate_hz=rate,
+            max_offset_s=max_offset,
+            holdout_block_s=holdout_block,
+            window_s=window_s,
+            polyorder=order,
         )
+    except AlignmentError as exc:
+        raise InputFileError(reference, str(exc)) from None
+    except UncoveredWindowError as exc:
+        raise OptionError(f"--window {window_s:g} s: {exc}") from None
     except RefineError as exc:
         why = f" (with --window {window_s:g} s)" if window is not None else ""
         raise RigError(f"{reference}{why}: {exc}") from None
-    # the offset to add to the reference's times: the correlation's, less the fitted residual
-    # (the shifted reference is read at t + tau)
-    from ldvtool.core.reference import TimeOffset
-
-    off = TimeOffset(
-        off.offset_s - res.time_offset_s, res.time_offset_sigma_s, off.correlation, off.segments
-    )
-    _print(out, res, off, window_s, order)
+    res = fit.result
+    _print(out, fit)
     smoothing = None
     if window is not None and stated_s > 0 and not math.isclose(window_s, stated_s):
         smoothing = (
@@ -252,14 +184,13 @@ def refine(
         out.warn(message)
     target = output if output is not None else Path(calibration)
     written = None
-    worse = _overall_ratio(res)
-    if not dry_run and worse > 1.0:
-        raise RigError(
-            f"{target}: not written: the refined lines fit the held-out data worse than "
-            f"the calibration (error {worse:.3g} times as large, over the six DOFs); see the "
-            "figures above"
-        )
     if not dry_run:
+        if (worse := worse_ratio(res)) > 1.0:
+            raise RigError(
+                f"{target}: not written: the refined lines fit the held-out data worse than "
+                f"the calibration (error {worse:.3g} times as large, over the six DOFs); see "
+                "the figures above"
+            )
         save_calibration(
             target,
             with_refinement_stats(res, str(reference)),
@@ -267,7 +198,7 @@ def refine(
             details={
                 "refined_against": str(reference),
                 "recording": str(recording),
-                "time_offset_s": off.offset_s,
+                "time_offset_s": fit.offset.offset_s,
                 "window_s": window_s,
                 "polyorder": order,
                 "holdout_rms_before": res.rms_before,
@@ -276,124 +207,15 @@ def refine(
         )
         written = str(target)
         out.print(f"wrote {target}")
-    out.emit_json(
-        {
-            "time_offset_s": off.offset_s,
-            "time_offset_sigma_s": off.sigma_s,
-            "correlation": off.correlation,
-            "window_s": window_s,
-            "polyorder": order,
-            "samples_fit": res.n_fit,
-            "samples_held_out": res.n_holdout,
-            "holdout_rms_before": _rms_dict(res.rms_before),
-            "holdout_rms_after": _rms_dict(res.rms_after),
-            "beams": [
-                {
-                    "id": b.id,
-                    "direction_change_deg": float(res.direction_change_deg[k]),
-                    "position_change_mm": float(res.position_change_mm[k]),
-                    "theta": res.theta[k].tolist(),
-                    "theta_sigma": res.theta_sigma[k].tolist(),
-                }
-                for k, b in enumerate(res.rig.beams)
-            ],
-            "warnings": warnings,
-            "written": written,
-        }
-    )
+    out.emit_json(fit.to_dict(warnings, written))
 
 
-def _sigmas(res: Any, k: int) -> tuple[float, float]:
-    """Beam ``k``'s refined 1-sigma: direction (deg) and perpendicular shift (mm)."""
-    import numpy as np
-
-    sig = res.theta_sigma[k]
-    return float(np.degrees(np.hypot(sig[0], sig[1]))), float(np.hypot(sig[2], sig[3]))
-
-
-def _overall_ratio(res: Any) -> float:
-    """The held-out error after refinement against before, over the six DOFs: the RMS of each
-    DOF's ratio."""
-    import numpy as np
-
-    ratio = np.asarray(res.rms_after) / np.asarray(res.rms_before)
-    return float(np.sqrt(np.mean(ratio**2)))
-
-
-def refine_warnings(rig: Any, res: Any, smoothing: str | None = None) -> list[str]:
-    """What the user should know before trusting the refined lines: DOFs whose held-out error
-    grew, and beams whose direction the motion determined less well than their chessboard fit
-    (its ``fit.direction_sigma_deg`` in the calibration file). ``smoothing`` says how the
-    beams' smoothing differs from the reference's, if it does (the likely cause then)."""
-    import numpy as np
-
-    messages = []
-    names = ("wx", "wy", "wz", "vx", "vy", "vz")
-    units = ("deg/s",) * 3 + ("mm/s",) * 3
-    scale = np.array([*(np.degrees(1.0),) * 3, 1.0, 1.0, 1.0])
-    before, after = res.rms_before * scale, res.rms_after * scale
-    worse = [
-        f"{names[j]} {before[j]:.3g} -> {after[j]:.3g} {units[j]}"
-        for j in range(6)
-        if after[j] > before[j]
-    ]
-    if worse:
-        messages.append(
-            "the refined lines give larger held-out errors than the calibration in "
-            + ", ".join(worse)
-            + (
-                f": {smoothing}"
-                if smoothing
-                else ": check that the reference and the recording are of the same motion"
-            )
-        )
-    loose = []
-    for k, beam in enumerate(rig.beams):
-        fit = beam.extra.get("fit")
-        prior = fit.get("direction_sigma_deg") if isinstance(fit, dict) else None
-        if not isinstance(prior, (int, float)) or not prior > 0:
-            continue
-        sd, _ = _sigmas(res, k)
-        if sd > prior:
-            loose.append(f"beam {beam.id} +/- {sd:.3g} deg against {prior:.3g} deg")
-    if loose:
-        messages.append(
-            "the motion determines these directions less well than the chessboard did: "
-            + "; ".join(loose)
-            + " (a longer recording, or more rotation about every axis, pins them better)"
-        )
-    return messages
-
-
-def with_refinement_stats(res: Any, reference: str) -> Any:
-    """The refined rig with, per beam, a ``refined`` entry: its change and 1-sigma (``fit``
-    and ``covariance``, when present, stay those of the chessboard fit before refinement)."""
-    from ldvtool.core.model import Beam
-
-    beams = []
-    for k, b in enumerate(res.rig.beams):
-        sd, sp = _sigmas(res, k)
-        stats = {
-            "against": reference,
-            "direction_change_deg": float(res.direction_change_deg[k]),
-            "position_change_mm": float(res.position_change_mm[k]),
-            "direction_sigma_deg": sd,
-            "position_sigma_mm": sp,
-        }
-        beams.append(Beam(b.id, b.point_mm, b.direction, {**b.extra, "refined": stats}))
-    return res.rig.with_beams(beams)
-
-
-def _rms_dict(rms: Any) -> dict[str, float]:
-    import numpy as np
-
-    names = ("wx_deg_s", "wy_deg_s", "wz_deg_s", "vx_mm_s", "vy_mm_s", "vz_mm_s")
-    vals = [*np.degrees(rms[:3]), *rms[3:]]
-    return {n: float(v) for n, v in zip(names, vals, strict=True)}
-
-
-def _print(out: Output, res: Any, off: Any, window_s: float, order: int) -> None:
+def _print(out: Output, fit: Any) -> None:
     from rich.table import Table
+
+    from ldvtool.core.refine import line_sigmas, rms_by_dof
+
+    res, off = fit.result, fit.offset
 
     out.print(
         f"time offset of the reference: {off.offset_s * 1e3:.3f} ms "
@@ -403,7 +225,7 @@ def _print(out: Output, res: Any, off: Any, window_s: float, order: int) -> None
     for col in ("beam", "direction change (deg)", "+/- (deg)", "shift (mm)", "+/- (mm)"):
         tab.add_column(col, justify="right")
     for k, b in enumerate(res.rig.beams):
-        sd, sp = _sigmas(res, k)
+        sd, sp = line_sigmas(res, k)
         tab.add_row(
             str(b.id),
             f"{res.direction_change_deg[k]:.4f}",
@@ -412,11 +234,11 @@ def _print(out: Output, res: Any, off: Any, window_s: float, order: int) -> None
             f"{sp:.3f}",
         )
     out.print(tab)
-    before = _rms_dict(res.rms_before)
-    after = _rms_dict(res.rms_after)
+    before = rms_by_dof(res.rms_before)
+    after = rms_by_dof(res.rms_after)
     how = (
-        f"beams smoothed like it ({window_s * 1e3:.3g} ms window, degree {order})"
-        if window_s > 0
+        f"beams smoothed like it ({fit.window_s * 1e3:.3g} ms window, degree {fit.polyorder})"
+        if fit.window_s > 0
         else "beams interpolated, unsmoothed"
     )
     out.print(

@@ -1,17 +1,23 @@
-"""Estimators beyond the paper, behind the streaming-estimator interface.
+"""The twist estimators by name, behind the streaming-estimator interface.
 
+- ``interp``: :class:`~ldvtool.core.streaming.InterpolationEstimator`, the paper's pipeline
+  (Sec. 3.5, Fig. 6), optionally behind the speckle-spike test (:class:`DespikedEstimator`).
 - ``kalman``: :class:`KalmanEstimator`, the causal twist filter of :mod:`ldvtool.core.kalman`:
   one estimate per sample (per instant for simultaneous acquisition) with no added latency,
   and its covariance.
 - ``smoother``: :class:`SmootherEstimator`, the filter plus the backward (RTS) pass, for
   offline use (``replay``): its estimates come out a block plus ``lookahead_s`` late.
 
-Importing this module registers both in :data:`ldvtool.core.streaming.ESTIMATORS`, next to the
-paper's ``interp``; :func:`make_estimator` builds any of them by name.
+:data:`ESTIMATORS` lists them; :func:`make_estimator` builds one by name, and
+:func:`build_estimator` builds one from the command line's settings (:class:`EstimatorSpec`),
+the one dispatch of ``measure`` and ``replay``. A new estimator implements
+:class:`~ldvtool.core.streaming.StreamingEstimator` and is added to :data:`ESTIMATORS`.
 """
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -20,15 +26,10 @@ from numpy.typing import ArrayLike, NDArray
 from ldvtool.core.kalman import FilterResult, FixedIntervalSmoother, KalmanSettings, TwistKalman
 from ldvtool.core.model import Rig
 from ldvtool.core.samples import BeamSamples, TwistSeries
-from ldvtool.core.streaming import StreamingEstimator, register_estimator
-from ldvtool.core.streaming import make_estimator as _make
+from ldvtool.core.streaming import InterpolationEstimator, StreamingEstimator
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-
-#: Names of the estimators that can run live (``measure``); ``smoother`` needs the future.
-CAUSAL_ESTIMATORS = ("interp", "kalman")
-ALL_ESTIMATORS = ("interp", "kalman", "smoother")
 
 
 def _empty_series(origin_mm: FloatArray) -> TwistSeries:
@@ -162,7 +163,6 @@ def _select(series: TwistSeries, mask: NDArray[np.bool_]) -> TwistSeries:
     return TwistSeries(series.t_s[mask], series.twist[mask], series.origin_mm, series.ok[mask], cov)
 
 
-@register_estimator("kalman")
 class KalmanEstimator(_KalmanBase):
     """Causal Kalman filter over the twist (no added latency; see :mod:`ldvtool.core.kalman`).
 
@@ -181,6 +181,8 @@ class KalmanEstimator(_KalmanBase):
         Attach each estimate's (6, 6) covariance to the output series.
     """
 
+    name = "kalman"
+
     def __init__(self, rig: Rig, **kwargs: Any) -> None:
         super().__init__(rig, **kwargs)
         self.filter = TwistKalman(rig.matrix(), self.sigma_mm_s, self.settings)
@@ -197,13 +199,14 @@ class KalmanEstimator(_KalmanBase):
         return self._flush()
 
 
-@register_estimator("smoother")
 class SmootherEstimator(_KalmanBase):
     """Forward filter plus backward (Rauch-Tung-Striebel) pass, for offline use.
 
     Same parameters as :class:`KalmanEstimator`. Estimates are released a block plus
     ``settings.lookahead_s`` after their time, so this is for ``replay``, not for live use.
     """
+
+    name = "smoother"
 
     def __init__(self, rig: Rig, **kwargs: Any) -> None:
         super().__init__(rig, **kwargs)
@@ -235,9 +238,119 @@ class SmootherEstimator(_KalmanBase):
         return _join([last, self._flush()], self.origin_mm, self.covariance)
 
 
+#: The estimators by name (``--estimator NAME``).
+ESTIMATORS: dict[str, type[StreamingEstimator]] = {
+    "interp": InterpolationEstimator,
+    "kalman": KalmanEstimator,
+    "smoother": SmootherEstimator,
+}
+
+
 def make_estimator(name: str, rig: Rig, **kwargs: Any) -> StreamingEstimator:
-    """Build an estimator by name: ``interp``, ``kalman`` or ``smoother``."""
-    return _make(name, rig, **kwargs)
+    """Build the estimator ``name`` of :data:`ESTIMATORS` with its keyword arguments
+    (``ValueError`` for an unknown name)."""
+    try:
+        cls = ESTIMATORS[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown estimator {name!r}; expected one of {', '.join(sorted(ESTIMATORS))}"
+        ) from None
+    return cls(rig, **kwargs)
+
+
+@dataclass(frozen=True)
+class EstimatorSpec:
+    """An estimator and its settings, as ``--estimator`` and its options give them.
+
+    Attributes
+    ----------
+    name:
+        A key of :data:`ESTIMATORS`.
+    beam_noise_mm_s:
+        1-sigma noise of each beam the estimator assumes, mm/s (None: the caller measures or
+        assumes one, and passes it to :func:`build_estimator`).
+    bandwidth_hz:
+        kalman/smoother: how fast the motion changes, Hz (sets the process noise).
+    model:
+        kalman/smoother process model: ``ca`` (constant acceleration) or ``cv``.
+    gate:
+        Outlier test threshold, sigmas (inf: off): kalman's and smoother's innovation test,
+        the speckle-spike test in front of interp.
+    covariance:
+        Attach each estimate's covariance (the twist table's 1-sigma columns).
+    """
+
+    name: str
+    beam_noise_mm_s: float | None
+    bandwidth_hz: float
+    model: str
+    gate: float
+    covariance: bool
+
+    def kalman_settings(self) -> KalmanSettings:
+        """kalman's and smoother's settings: process model and noise, gate."""
+        from ldvtool.core.kalman import process_noise_from_motion
+
+        q = process_noise_from_motion(self.model, bandwidth_hz=self.bandwidth_hz)
+        return KalmanSettings(model=self.model, process_psd=tuple(q), gate=self.gate)
+
+    @property
+    def method(self) -> str:
+        """The method in words (a twist table's ``method``)."""
+        if self.name == "interp":
+            return "interpolation pipeline (Sec. 3.5, Fig. 6), least squares (Eq. 6)"
+        what = (
+            "Kalman filter over the twist"
+            if self.name == "kalman"
+            else "Kalman filter and Rauch-Tung-Striebel smoother"
+        )
+        return f"{what} ({self.model} model, {self.bandwidth_hz:g} Hz bandwidth)"
+
+
+def build_estimator(
+    spec: EstimatorSpec,
+    rig: Rig,
+    mode: str,
+    rate_hz: float | None,
+    sigma_mm_s: ArrayLike,
+    max_gap_s: float | None = None,
+    *,
+    batch: bool = False,
+) -> StreamingEstimator:
+    """The estimator of ``spec`` for a source (interp gets the spike test in front).
+
+    Parameters
+    ----------
+    spec:
+        The estimator and its settings.
+    rig, mode, rate_hz:
+        See :class:`~ldvtool.core.streaming.StreamingEstimator`.
+    sigma_mm_s:
+        Beam noise 1-sigma, scalar or (N,) in the rig's beam order, mm/s.
+    max_gap_s:
+        interp: longest gap interpolated across, s (default 2.5 beam periods).
+    batch:
+        interp: release the estimates in blocks, for throughput (``replay``; see
+        :class:`~ldvtool.core.streaming.InterpolationEstimator`).
+    """
+    kwargs: dict[str, Any] = {"mode": mode, "slot_rate_hz": rate_hz}
+    if spec.name == "interp":
+        inner = make_estimator(
+            "interp",
+            rig,
+            **kwargs,
+            max_gap_s=max_gap_s,
+            batch=batch,
+            covariance=spec.covariance,
+            sigma_mm_s=sigma_mm_s,
+        )
+        if math.isinf(spec.gate):
+            return inner
+        return DespikedEstimator(inner, sigma_mm_s, spec.gate)
+    kwargs.update(
+        sigma_mm_s=sigma_mm_s, settings=spec.kalman_settings(), covariance=spec.covariance
+    )
+    return make_estimator(spec.name, rig, **kwargs)
 
 
 class DespikedEstimator(StreamingEstimator):

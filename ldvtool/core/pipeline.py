@@ -67,38 +67,12 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
-#: Default ``max_gap_s`` in beam periods: one lost sample is bridged, two are not.
-DEFAULT_GAP_PERIODS = 2.5
 #: Output rows per call of the compiled pass (larger releases are split).
 RELEASE_BLOCK = 1 << 16
 #: Fewest output rows per thread in :class:`InterpolationPipeline`.
 THREAD_MIN_ROWS = 1 << 13
 #: Rank threshold for a beam subset, relative to the largest singular value.
 RANK_RTOL = 1e-10
-
-
-def beam_period_s(n_beams: int, mode: str, rate_hz: float) -> float:
-    """Time between two samples of one beam, s: ``N / slot_rate`` or ``1 / sample_rate``."""
-    return n_beams / rate_hz if mode == "time-division" else 1.0 / rate_hz
-
-
-def default_max_gap_s(n_beams: int, mode: str, rate_hz: float) -> float:
-    """``DEFAULT_GAP_PERIODS`` beam periods (see :func:`beam_period_s`), s."""
-    return DEFAULT_GAP_PERIODS * beam_period_s(n_beams, mode, rate_hz)
-
-
-def estimate_beam_period_s(samples: BeamSamples) -> float:
-    """Median time between consecutive samples of the same beam, s (NaN if none)."""
-    periods = []
-    for b in np.unique(samples.beam):
-        t = samples.t_s[samples.beam == b]
-        if len(t) > 1:
-            periods.append(np.diff(t))
-    if not periods:
-        return float("nan")
-    d = np.concatenate(periods)
-    d = d[d > 0]
-    return float(np.median(d)) if len(d) else float("nan")
 
 
 def interpolate_linear(
@@ -671,7 +645,7 @@ def concatenate_series(parts: list[TwistSeries], origin_mm: ArrayLike) -> TwistS
         np.concatenate([p.ok for p in parts]),
     )
     out.n_used = np.concatenate(  # type: ignore[attr-defined]
-        [getattr(p, "n_used", np.zeros(len(p), np.int64)) for p in parts]
+        [p.n_used if p.n_used is not None else np.zeros(len(p), np.int64) for p in parts]
     )
     return out
 

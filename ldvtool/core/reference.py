@@ -25,7 +25,8 @@ the rig, on the beam values ``A X`` both imply (:func:`estimate_beam_offset`, fa
 by a calibration error): both are resampled on a common grid and cross-correlated (the
 components together, normalised over the overlap at each lag); the lag of the peak (refined by
 a parabola through its three highest points) is the offset, and the spread of the lags found on
-separate segments of the overlap gives its uncertainty.
+separate segments of the overlap gives its uncertainty. :func:`align_reference` puts a
+reference twist table on the recording's clock this way (``replay --reference`` and ``refine``).
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ldvtool.core.model import shift_twist
+from ldvtool.core.samples import TwistSeries
 from ldvtool.core.se3 import invert, se3_exp, so3_left_jacobian, so3_log
 
 FloatArray = NDArray[np.float64]
@@ -331,6 +333,80 @@ def estimate_beam_offset(
     return estimate_signal_offset(
         t_est_s, ye, t_ref_s, yr, max_offset_s, dt_s, segments, name="the beams' velocity"
     )
+
+
+class AlignmentError(ValueError):
+    """A reference cannot be put on the recording's clock.
+
+    :attr:`overlap` is False when the two do not overlap in time at all; otherwise their
+    overlap is too short for the offsets searched, or shows no motion to correlate.
+    """
+
+    def __init__(self, message: str, overlap: bool = True) -> None:
+        super().__init__(message)
+        self.overlap = overlap
+
+
+def at_origin(series: TwistSeries, origin_mm: ArrayLike) -> TwistSeries:
+    """The twists of ``series`` expressed at ``origin_mm`` (mm), by
+    :func:`~ldvtool.core.model.shift_twist`; ``series`` itself when it is already there."""
+    if np.allclose(series.origin_mm, origin_mm):
+        return series
+    return TwistSeries(
+        series.t_s,
+        shift_twist(series.twist, series.origin_mm, origin_mm),
+        np.asarray(origin_mm, dtype=np.float64),
+        series.ok,
+    )
+
+
+def align_reference(
+    A: ArrayLike,
+    estimate: TwistSeries,
+    reference: TwistSeries,
+    max_offset_s: float | None = None,
+) -> tuple[TwistSeries, TimeOffset]:
+    """The reference on the recording's clock, and the offset found.
+
+    The offset is that of :func:`estimate_beam_offset`: the cross-correlation of the beam
+    values ``A X`` that the recording's twists and the reference's imply, which a calibration
+    error hardly shifts.
+
+    Parameters
+    ----------
+    A:
+        (N, 6) the rig's matrix at the estimate's origin.
+    estimate:
+        The twists solved from the recording (K rows; rows not ok are left out).
+    reference:
+        The reference twists (L rows), at any origin.
+    max_offset_s:
+        Largest offset searched, s (see :func:`estimate_signal_offset`).
+
+    Returns
+    -------
+    shifted, offset:
+        ``reference`` with :attr:`TimeOffset.offset_s` added to its times (twists, origin and
+        ``ok`` as they are), and the offset.
+
+    Raises
+    ------
+    AlignmentError
+        When the two do not overlap in time, or the offset cannot be estimated.
+    """
+    if reference.t_s[-1] < estimate.t_s[0] or reference.t_s[0] > estimate.t_s[-1]:
+        raise AlignmentError("does not overlap the recording in time", overlap=False)
+    ref_twist = shift_twist(reference.twist, reference.origin_mm, estimate.origin_mm)
+    try:
+        off = estimate_beam_offset(
+            A, estimate.t_s, estimate.twist, reference.t_s, ref_twist, max_offset_s
+        )
+    except ValueError as exc:
+        raise AlignmentError(str(exc)) from None
+    shifted = TwistSeries(
+        reference.t_s + off.offset_s, reference.twist, reference.origin_mm, reference.ok
+    )
+    return shifted, off
 
 
 def estimate_signal_offset(

@@ -59,11 +59,16 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ldvtool.core.model import Beam, Rig
+
+if TYPE_CHECKING:
+    from ldvtool.core.reference import TimeOffset
+    from ldvtool.core.samples import BeamSamples, TwistSeries
 
 FloatArray = NDArray[np.float64]
 
@@ -514,3 +519,247 @@ def refine_beams(
         time_offset_s=tau,
         time_offset_sigma_s=tau_sigma,
     )
+
+
+# -- against a reference twist table (``ldvtool refine``) ------------------------------------
+class UncoveredWindowError(RefineError):
+    """No reference time has every beam's samples over a whole smoothing window.
+
+    Attributes
+    ----------
+    window_s, polyorder:
+        The window (s) and the degree of the fit.
+    beam_period_s:
+        Time between two samples of one beam, s.
+    overlap_s:
+        How long the recording and the reference overlap, s.
+    """
+
+    def __init__(self, window_s: float, polyorder: int, beam_period_s: float, overlap_s: float):
+        self.window_s = window_s
+        self.polyorder = polyorder
+        self.beam_period_s = beam_period_s
+        self.overlap_s = overlap_s
+        super().__init__(
+            f"no reference time has every beam smoothed over a whole window (a fit of degree "
+            f"{polyorder} needs {polyorder + 2} samples of each beam in it; each is sampled "
+            f"every {beam_period_s * 1e3:.3g} ms, and the streams overlap {overlap_s:.3g} s)"
+        )
+
+
+@dataclass
+class ReferenceRefinement:
+    """The outcome of :func:`refine_against_reference`.
+
+    Attributes
+    ----------
+    result:
+        The fit (:class:`RefineResult`).
+    offset:
+        The offset to add to the reference's times: the cross-correlation's, less the residual
+        fitted with the lines, with the fit's 1-sigma.
+    window_s, polyorder:
+        The filter the beams were smoothed with (``window_s`` 0: interpolated, unsmoothed).
+    """
+
+    result: RefineResult
+    offset: TimeOffset
+    window_s: float
+    polyorder: int
+
+    def to_dict(self, warnings: list[str], written: str | None) -> dict[str, Any]:
+        """The ``--json`` object of ``ldvtool refine``."""
+        res, off = self.result, self.offset
+        return {
+            "time_offset_s": off.offset_s,
+            "time_offset_sigma_s": off.sigma_s,
+            "correlation": off.correlation,
+            "window_s": self.window_s,
+            "polyorder": self.polyorder,
+            "samples_fit": res.n_fit,
+            "samples_held_out": res.n_holdout,
+            "holdout_rms_before": rms_by_dof(res.rms_before),
+            "holdout_rms_after": rms_by_dof(res.rms_after),
+            "beams": [
+                {
+                    "id": b.id,
+                    "direction_change_deg": float(res.direction_change_deg[k]),
+                    "position_change_mm": float(res.position_change_mm[k]),
+                    "theta": res.theta[k].tolist(),
+                    "theta_sigma": res.theta_sigma[k].tolist(),
+                }
+                for k, b in enumerate(res.rig.beams)
+            ],
+            "warnings": warnings,
+            "written": written,
+        }
+
+
+def refine_against_reference(
+    rig: Rig,
+    samples: BeamSamples,
+    reference: TwistSeries,
+    *,
+    mode: str,
+    rate_hz: float,
+    max_offset_s: float | None = None,
+    holdout_block_s: float = 1.0,
+    window_s: float = 0.0,
+    polyorder: int = 2,
+) -> ReferenceRefinement:
+    """Refine the beams' lines so that a recording matches a reference twist table.
+
+    The reference is put on the recording's clock first
+    (:func:`ldvtool.core.reference.align_reference`, on the twists of the paper's pipeline);
+    each beam's value at the reference's times inside the recording is then its samples through
+    the reference's filter (:func:`smoothed_beam_values`, ``window_s`` > 0) or interpolated
+    (:func:`ldvtool.core.pipeline.beam_values_at`), and :func:`refine_beams` fits the lines,
+    with the clock offset's residual.
+
+    Parameters
+    ----------
+    rig:
+        The calibration (start of the fit).
+    samples:
+        The recording (:class:`~ldvtool.core.samples.BeamSamples`, in time order).
+    reference:
+        The reference (:class:`~ldvtool.core.samples.TwistSeries`), at any origin.
+    mode, rate_hz:
+        The recording's timing (:func:`ldvtool.core.timing.acquisition_timing`); the gap
+        interpolated across is the default 2.5 beam periods.
+    max_offset_s:
+        Largest clock offset searched, s.
+    holdout_block_s:
+        Every third block of this length (s) is held out of the fit.
+    window_s, polyorder:
+        The reference's filter: a local polynomial fit of this degree over this window (s).
+
+    Raises
+    ------
+    ldvtool.core.reference.AlignmentError
+        The reference does not overlap the recording, or its offset cannot be estimated.
+    UncoveredWindowError
+        With ``window_s`` > 0: no reference time has every beam over a whole window.
+    RefineError
+        The fit cannot be done (see :func:`refine_beams`).
+    """
+    from ldvtool.core.pipeline import beam_values_at, solve_samples
+    from ldvtool.core.reference import TimeOffset, align_reference, at_origin
+    from ldvtool.core.timing import default_max_gap_s
+
+    gap = default_max_gap_s(rig.n_beams, mode, rate_hz)
+    ref = at_origin(reference, rig.origin_mm)
+    # the cross-correlation gives the offset to a frame or so; the fit refines it together
+    # with the lines, so that a timing error is not absorbed into them
+    shifted, off = align_reference(
+        rig.matrix(), solve_samples(samples, rig, gap), ref, max_offset_s
+    )
+    inside = (shifted.t_s > samples.t_s[0]) & (shifted.t_s < samples.t_s[-1]) & shifted.ok
+    t_ref = shifted.t_s[inside]
+    cols = rig.rows_of(samples.beam)
+    args = (t_ref, samples.t_s, cols, samples.velocity_mm_s, samples.valid, rig.n_beams)
+    if window_s > 0:
+        values, available = smoothed_beam_values(*args, window_s, polyorder, gap)
+    else:
+        values, available = beam_values_at(*args, gap)
+    full = available.all(axis=1)
+    if not full.any() and window_s > 0:
+        period = float(np.median(np.diff(np.unique(samples.t_s)))) * (
+            rig.n_beams if mode == "time-division" else 1
+        )
+        overlap = min(samples.t_s[-1], t_ref[-1]) - max(samples.t_s[0], t_ref[0])
+        raise UncoveredWindowError(window_s, polyorder, period, float(overlap))
+    res = refine_beams(
+        rig,
+        t_ref[full],
+        values[full],
+        shifted.twist[inside][full],
+        holdout_block_s,
+        reference=(shifted.t_s[shifted.ok], shifted.twist[shifted.ok]),
+    )
+    # the shifted reference is read at t + tau: the offset to add is the correlation's less tau
+    offset = TimeOffset(
+        off.offset_s - res.time_offset_s, res.time_offset_sigma_s, off.correlation, off.segments
+    )
+    return ReferenceRefinement(res, offset, window_s, polyorder)
+
+
+def line_sigmas(res: Any, k: int) -> tuple[float, float]:
+    """Beam ``k``'s refined 1-sigma: direction (deg) and perpendicular shift (mm)."""
+    sig = res.theta_sigma[k]
+    return float(np.degrees(np.hypot(sig[0], sig[1]))), float(np.hypot(sig[2], sig[3]))
+
+
+def worse_ratio(res: Any) -> float:
+    """The held-out error after refinement against before, over the six DOFs: the RMS of each
+    DOF's ratio (above 1: the refined lines fit the held-out data worse)."""
+    ratio = np.asarray(res.rms_after) / np.asarray(res.rms_before)
+    return float(np.sqrt(np.mean(ratio**2)))
+
+
+def rms_by_dof(rms: ArrayLike) -> dict[str, float]:
+    """(6,) RMS errors (rad/s, mm/s) by DOF name, the rotations in deg/s."""
+    r = np.asarray(rms, dtype=np.float64)
+    names = ("wx_deg_s", "wy_deg_s", "wz_deg_s", "vx_mm_s", "vy_mm_s", "vz_mm_s")
+    vals = [*np.degrees(r[:3]), *r[3:]]
+    return {n: float(v) for n, v in zip(names, vals, strict=True)}
+
+
+def refine_warnings(rig: Rig, res: Any, smoothing: str | None = None) -> list[str]:
+    """What the user should know before trusting the refined lines: DOFs whose held-out error
+    grew, and beams whose direction the motion determined less well than their chessboard fit
+    (its ``fit.direction_sigma_deg`` in the calibration file). ``smoothing`` says how the
+    beams' smoothing differs from the reference's, if it does (the likely cause then)."""
+    messages = []
+    names = ("wx", "wy", "wz", "vx", "vy", "vz")
+    units = ("deg/s",) * 3 + ("mm/s",) * 3
+    scale = np.array([*(np.degrees(1.0),) * 3, 1.0, 1.0, 1.0])
+    before, after = res.rms_before * scale, res.rms_after * scale
+    worse = [
+        f"{names[j]} {before[j]:.3g} -> {after[j]:.3g} {units[j]}"
+        for j in range(6)
+        if after[j] > before[j]
+    ]
+    if worse:
+        messages.append(
+            "the refined lines give larger held-out errors than the calibration in "
+            + ", ".join(worse)
+            + (
+                f": {smoothing}"
+                if smoothing
+                else ": check that the reference and the recording are of the same motion"
+            )
+        )
+    loose = []
+    for k, beam in enumerate(rig.beams):
+        fit = beam.extra.get("fit")
+        prior = fit.get("direction_sigma_deg") if isinstance(fit, dict) else None
+        if not isinstance(prior, (int, float)) or not prior > 0:
+            continue
+        sd, _ = line_sigmas(res, k)
+        if sd > prior:
+            loose.append(f"beam {beam.id} +/- {sd:.3g} deg against {prior:.3g} deg")
+    if loose:
+        messages.append(
+            "the motion determines these directions less well than the chessboard did: "
+            + "; ".join(loose)
+            + " (a longer recording, or more rotation about every axis, pins them better)"
+        )
+    return messages
+
+
+def with_refinement_stats(res: RefineResult, reference: str) -> Rig:
+    """The refined rig with, per beam, a ``refined`` entry: its change and 1-sigma (``fit``
+    and ``covariance``, when present, stay those of the chessboard fit before refinement)."""
+    beams = []
+    for k, b in enumerate(res.rig.beams):
+        sd, sp = line_sigmas(res, k)
+        stats = {
+            "against": reference,
+            "direction_change_deg": float(res.direction_change_deg[k]),
+            "position_change_mm": float(res.position_change_mm[k]),
+            "direction_sigma_deg": sd,
+            "position_sigma_mm": sp,
+        }
+        beams.append(Beam(b.id, b.point_mm, b.direction, {**b.extra, "refined": stats}))
+    return res.rig.with_beams(beams)

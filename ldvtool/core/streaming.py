@@ -9,26 +9,25 @@ final with each block (:class:`StreamingEstimator`)::
     twists = est.finish()                # the estimates still waiting for samples
 
 Every estimator states its algorithmic latency (:attr:`StreamingEstimator.latency_s`): how long
-after its time an estimate can be made, because of the samples it waits for. Estimators are
-registered by name in :data:`ESTIMATORS` (:func:`register_estimator`), so others (a Kalman
-filter that implements ``update`` with one estimate per sample and its covariance) plug into
-``ldvtool measure --estimator NAME`` without changing the command.
+after its time an estimate can be made, because of the samples it waits for. The estimators
+are listed by name in :data:`ldvtool.core.estimators.ESTIMATORS` (``--estimator NAME`` of
+``measure`` and ``replay``), which :func:`ldvtool.core.estimators.make_estimator` builds.
 
 The ``interp`` estimator is the paper's pipeline (Sec. 3.5, Fig. 6), computed exactly as the
 batch pipeline of :mod:`ldvtool.core.pipeline` (``replay``) computes it, so that on the same
-samples both give the same twists; see :class:`InterpolationEstimator`.
+samples both give the same twists; see :class:`InterpolationEstimator`. With ``batch=True`` it
+releases its estimates in blocks computed by that batch pipeline, for throughput (``replay``).
 """
 
 from __future__ import annotations
 
 import abc
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from ldvtool.core.model import Rig
 from ldvtool.core.samples import BeamSamples, TwistSeries
@@ -128,34 +127,7 @@ class StreamingEstimator(abc.ABC):
 #: The interpolation estimator trims its memory after at least this many released rows.
 TRIM_MIN_ROWS = 64
 
-EstimatorFactory = Callable[..., StreamingEstimator]
-#: Estimators by name; ``make_estimator`` builds one. Add more with :func:`register_estimator`.
-ESTIMATORS: dict[str, EstimatorFactory] = {}
 
-
-def register_estimator(name: str) -> Callable[[type[StreamingEstimator]], type[StreamingEstimator]]:
-    """Class decorator: make an estimator available as ``--estimator name``."""
-
-    def deco(cls: type[StreamingEstimator]) -> type[StreamingEstimator]:
-        cls.name = name
-        ESTIMATORS[name] = cls
-        return cls
-
-    return deco
-
-
-def make_estimator(name: str, rig: Rig, **kwargs: Any) -> StreamingEstimator:
-    """Build the estimator registered as ``name`` (``ValueError`` for an unknown name)."""
-    try:
-        factory = ESTIMATORS[name]
-    except KeyError:
-        raise ValueError(
-            f"unknown estimator {name!r}; expected one of {', '.join(sorted(ESTIMATORS))}"
-        ) from None
-    return factory(rig, **kwargs)
-
-
-@register_estimator("interp")
 class InterpolationEstimator(StreamingEstimator):
     """The paper's interpolation pipeline (Sec. 3.5, Fig. 6), incremental, minimum latency.
 
@@ -180,15 +152,32 @@ class InterpolationEstimator(StreamingEstimator):
     and at least :data:`TRIM_MIN_ROWS`): bounded by about twice ``max_gap_s`` of data plus one
     block, however long the stream.
 
+    With ``batch=True`` the estimates are released in blocks instead, once they are
+    ``max_gap_s`` older than the newest sample, each block computed by the batch pipeline's
+    single compiled pass (:class:`~ldvtool.core.pipeline.InterpolationPipeline`): the same
+    twists bit for bit, several times faster, each a little later (the stated latency is the
+    algorithm's, the same either way). That is how ``replay`` runs it; ``measure`` releases
+    every estimate as soon as it is final.
+
     Parameters
     ----------
     rig, mode, slot_rate_hz:
         See :class:`StreamingEstimator`.
     max_gap_s:
         Longest span between two valid samples of a beam that is interpolated across, s.
-        Default: :func:`ldvtool.core.pipeline.default_max_gap_s` (2.5 beam periods), which
+        Default: :func:`ldvtool.core.timing.default_max_gap_s` (2.5 beam periods), which
         needs ``slot_rate_hz``.
+    batch:
+        Release the estimates in blocks (see above).
+    covariance:
+        Attach each estimate's (6, 6) covariance, that of the least squares with every beam
+        (:func:`ldvtool.core.solver.covariance` with ``sigma_mm_s``), NaN for the rows solved
+        with fewer beams.
+    sigma_mm_s:
+        Beam noise 1-sigma for ``covariance``, scalar or (N,) in the rig's beam order, mm/s.
     """
+
+    name = "interp"
 
     def __init__(
         self,
@@ -196,8 +185,12 @@ class InterpolationEstimator(StreamingEstimator):
         mode: str = "time-division",
         slot_rate_hz: float | None = None,
         max_gap_s: float | None = None,
+        batch: bool = False,
+        covariance: bool = False,
+        sigma_mm_s: ArrayLike = 1.0,
     ) -> None:
-        from ldvtool.core.pipeline import SubsetSolver, default_max_gap_s
+        from ldvtool.core.pipeline import InterpolationPipeline, SubsetSolver
+        from ldvtool.core.timing import default_max_gap_s
 
         super().__init__(rig, mode, slot_rate_hz)
         n = rig.n_beams
@@ -209,6 +202,13 @@ class InterpolationEstimator(StreamingEstimator):
             raise ValueError(f"max_gap_s must be a positive number, got {max_gap_s}")
         self.max_gap_s = float(max_gap_s)
         self.solver = SubsetSolver(rig.matrix())
+        self._pipe = InterpolationPipeline(rig, self.max_gap_s) if batch else None
+        self._cov: FloatArray | None = None
+        if covariance:
+            from ldvtool.core.solver import covariance as full_covariance
+
+            sigma = np.broadcast_to(np.asarray(sigma_mm_s, dtype=np.float64), (n,))
+            self._cov = full_covariance(rig.matrix(), sigma)
         ids = np.asarray(rig.ids, dtype=np.int64)
         self._ids_sorted = np.sort(ids)
         self._col_of_sorted = np.argsort(ids).astype(np.int64)
@@ -246,6 +246,9 @@ class InterpolationEstimator(StreamingEstimator):
         return np.asarray(self._col_of_sorted[pos], dtype=np.int64)
 
     def update(self, block: BeamSamples) -> TwistSeries:
+        if self._pipe is not None:
+            self.stats.samples += len(block)
+            return self._counted(self._pipe.push(block))
         if len(block):
             self.stats.samples += len(block)
             cols = self._columns(block.beam)
@@ -255,10 +258,29 @@ class InterpolationEstimator(StreamingEstimator):
             self._valid = np.concatenate([self._valid, block.valid])
             good = block.valid
             np.maximum.at(self._last_valid_t, cols[good], block.t_s[good])
-        return self._release(final=False)
+        return self._with_covariance(self._release(final=False))
 
     def finish(self) -> TwistSeries:
-        return self._release(final=True)
+        if self._pipe is not None:
+            return self._counted(self._pipe.finish())
+        return self._with_covariance(self._release(final=True))
+
+    def _counted(self, series: TwistSeries) -> TwistSeries:
+        """A block of the batch pipeline, counted in :attr:`stats`."""
+        self.stats.estimates += len(series)
+        self.stats.not_estimated += int(np.count_nonzero(~series.ok))
+        return self._with_covariance(series)
+
+    def _with_covariance(self, series: TwistSeries) -> TwistSeries:
+        if self._cov is None or len(series) == 0:
+            return series
+        cov = np.full((len(series), 6, 6), np.nan)
+        full = series.ok
+        if series.n_used is not None:
+            full = full & (series.n_used == self.n)
+        cov[full] = self._cov
+        series.covariance = cov
+        return series
 
     def _ready_count(self, t_rows: FloatArray, t_latest: float) -> int:
         """How many pending rows no later sample can change.
