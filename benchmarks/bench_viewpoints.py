@@ -29,13 +29,25 @@ from ldvtool.calibration.board import Board
 from ldvtool.calibration.pipeline import calibrate_dataset
 from ldvtool.calibration.render import DatasetSpec, default_camera, write_dataset
 from ldvtool.core.model import Beam, Rig
-from ldvtool.core.viewpoints import Meetings, find_meetings
+from ldvtool.core.viewpoints import (
+    DEFAULT_PARALLEL_TOL_DEG,
+    DEFAULT_VIEWPOINT_TOL_MM,
+    Meetings,
+    find_meetings,
+)
 from ldvtool.io.calibration import load_rig
 from ldvtool.io.examples import example_rig_path
 
 #: the paper-like rig's three scanners (equivalent viewpoints of calib_data/paper_rig.yaml), mm
 SCANNERS = np.array([[120.0, 60.0, 0.0], [-532.4, 25.7, -206.0], [55.0, -557.7, -195.1]])
 FOURTH = np.array([[-480.0, -520.0, -150.0]])
+
+
+def meet(rig: Rig) -> Meetings:
+    """:func:`find_meetings` with the tolerances ``inspect`` uses by default."""
+    return find_meetings(
+        rig, tol_mm=DEFAULT_VIEWPOINT_TOL_MM, parallel_tol_deg=DEFAULT_PARALLEL_TOL_DEG
+    )
 
 
 def _lines(sources: np.ndarray, spots: np.ndarray) -> Rig:
@@ -109,9 +121,9 @@ def main() -> None:
                     run.raise_for_errors()
                     cal = run.rig()
                     bare = cal.with_beams([Beam(b.id, b.point_mm, b.direction) for b in cal.beams])
-                    with_cov = find_meetings(cal)
+                    with_cov = meet(cal)
                     right["covariance"] += _right(with_cov, n_scanners, crossings)
-                    right["fixed 2 mm"] += _right(find_meetings(bare), n_scanners, crossings)
+                    right["fixed 2 mm"] += _right(meet(bare), n_scanners, crossings)
                     found += len(with_cov.crossings)
                     if not _right(with_cov, n_scanners, crossings):
                         print(

@@ -15,7 +15,14 @@ from test_conditions import rig_from_viewpoints
 from ldvtool.calibration.geometry import fit_line_tls, line_covariance
 from ldvtool.core.conditions import analyse_rig, points_collinear
 from ldvtool.core.model import Beam, Rig
-from ldvtool.core.viewpoints import find_meetings, meeting_limit, ratio_survival
+from ldvtool.core.viewpoints import (
+    DEFAULT_PARALLEL_TOL_DEG,
+    DEFAULT_VIEWPOINT_TOL_MM,
+    Meetings,
+    find_meetings,
+    meeting_limit,
+    ratio_survival,
+)
 from ldvtool.io.calibration import load_rig
 from ldvtool.io.examples import example_rig_path
 
@@ -23,6 +30,13 @@ EXAMPLE = Path(__file__).parent.parent / "calib_data" / "example_dataset"
 SPOT_Z_MM = (1250.0, 1500.0, 1750.0)
 #: scanners of the paper-like layout (x, y on z = 0), mm
 SCANNERS = np.array([[0.0, 0.0, 0.0], [650.0, 0.0, 0.0], [0.0, 650.0, 0.0]])
+
+
+def meet(rig: Rig) -> Meetings:
+    """:func:`find_meetings` with the tolerances ``inspect`` uses by default."""
+    return find_meetings(
+        rig, tol_mm=DEFAULT_VIEWPOINT_TOL_MM, parallel_tol_deg=DEFAULT_PARALLEL_TOL_DEG
+    )
 
 
 def lines_to(sources: np.ndarray, spots: np.ndarray, origin: Sequence[float] = (0, 0, 0)) -> Rig:
@@ -194,7 +208,7 @@ def test_bad_covariance_entries_fall_back_to_the_fixed_tolerance() -> None:
     rig = load_rig(example_rig_path())
     for bad in ([[1.0, 2.0]], "x", [[math.nan] * 6] * 6, (-np.eye(6)).tolist()):
         beams = [Beam(b.id, b.point_mm, b.direction, {"covariance": bad}) for b in rig.beams]
-        m = find_meetings(rig.with_beams(beams))
+        m = meet(rig.with_beams(beams))
         assert not m.statistical
         assert groups(m.viewpoints) == [(1, 2), (3, 4), (5, 6)]
 
@@ -287,7 +301,7 @@ def test_extrapolated_uncertainty_matches_monte_carlo(example_calibration: Rig) 
     rng = np.random.default_rng(7)
     rejected = 0
     for _ in range(2000):
-        m = find_meetings(perturbed(pair, cal, rng))
+        m = meet(perturbed(pair, cal, rng))
         assert m.statistical
         rejected += len(m.viewpoints) != 1
     print(f"{rejected} of 2000 draws rejected")

@@ -9,7 +9,7 @@ from typing import Annotated, Any
 
 import typer
 
-from ldvtool.cli.common import JsonOption, Output, QuietOption, handle_errors
+from ldvtool.cli.common import JsonOption, Output, QuietOption
 from ldvtool.cli.estimator_options import (
     BandwidthOption,
     BeamNoiseOption,
@@ -52,7 +52,6 @@ def _file_metadata(kind: str, cal: Any, source: Any, estimator: Any) -> dict[str
     return dict(json_safe(md))
 
 
-@handle_errors
 def measure(
     calibration: Annotated[
         Path | None,

@@ -18,13 +18,11 @@ from ldvtool.cli.common import (
     Output,
     QuietOption,
     fmt_vec,
-    handle_errors,
     reference_smoothing,
     require_estimates,
 )
 
 
-@handle_errors
 def refine(
     calibration: CalibrationOption,
     recording: Annotated[

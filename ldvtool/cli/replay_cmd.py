@@ -17,7 +17,6 @@ from ldvtool.cli.common import (
     JsonOption,
     Output,
     QuietOption,
-    handle_errors,
     progress_callback,
     reference_smoothing,
     require_estimates,
@@ -34,7 +33,6 @@ from ldvtool.cli.estimator_options import (
 from ldvtool.cli.replay_outputs import figure, pose_writer, print_report, twist_writer
 
 
-@handle_errors
 def replay(
     recording: Annotated[
         Path,

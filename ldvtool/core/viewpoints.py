@@ -85,8 +85,6 @@ DEFAULT_PARALLEL_TOL_DEG = 0.05
 MEETING_SIGMAS = 3.0
 #: Smallest lateral 1-sigma (mm) of a calibrated line: keeps the weights finite.
 LATERAL_SIGMA_FLOOR_MM = 1e-3
-#: Exact covers of the beams by common points are searched up to this many groups.
-_MAX_COVER_GROUPS = 12
 
 
 @dataclass(frozen=True)
@@ -486,6 +484,10 @@ def _sides(ctx: _Context, groups: list[frozenset[int]]) -> dict[frozenset[int], 
     return sides
 
 
+#: Exact covers of the beams by common points are searched up to this many groups.
+_MAX_COVER_GROUPS = 12
+
+
 def _cover(everyone: frozenset[int], groups: list[frozenset[int]]) -> list[frozenset[int]]:
     """The fewest groups that, with single beams for the rest, cover ``everyone``; among equal
     counts the one leaving the fewest single beams, then the earliest in the order of
@@ -524,12 +526,7 @@ def _cost(everyone: frozenset[int], cover: list[frozenset[int]]) -> int:
     return len(cover) + len(everyone - frozenset().union(*cover))
 
 
-def find_meetings(
-    rig: Rig,
-    *,
-    tol_mm: float = DEFAULT_VIEWPOINT_TOL_MM,
-    parallel_tol_deg: float = DEFAULT_PARALLEL_TOL_DEG,
-) -> Meetings:
+def find_meetings(rig: Rig, *, tol_mm: float, parallel_tol_deg: float) -> Meetings:
     """Group the beams into equivalent viewpoints and crossings (see the module docstring).
 
     Parameters
@@ -540,8 +537,10 @@ def find_meetings(
     tol_mm:
         For exact lines: how close (mm) to a common point lines must pass to meet it. In a rig
         with covariances, the 3-sigma radius assumed for a line that has none.
+        :data:`DEFAULT_VIEWPOINT_TOL_MM` is what ``inspect`` uses unless told otherwise.
     parallel_tol_deg:
-        Beams closer than this in direction are parallel: they do not define a common point.
+        Beams closer than this in direction (:data:`DEFAULT_PARALLEL_TOL_DEG`) are parallel:
+        they do not define a common point.
     """
     lines, scale_dof = _lines(rig)
     ctx = _Context(lines, tol_mm, any(ln.cov is not None for ln in lines), scale_dof)
