@@ -5,20 +5,16 @@ calibration/--json/--quiet options (the other shared options are in :mod:`ldvtoo
 from __future__ import annotations
 
 import contextlib
-import functools
 import json
 import math
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Annotated, Any, TypeVar
+from typing import Annotated, Any
 
 import typer
 
 from ldvtool.errors import LdvError
-
-F = TypeVar("F", bound=Callable[..., Any])
-
 
 CalibrationOption = Annotated[
     Path,
@@ -60,23 +56,6 @@ def user_error_line(exc: LdvError | MemoryError) -> str:
             "frames or images)"
         )
     return str(exc)
-
-
-def handle_errors(func: F) -> F:
-    """Turn :class:`LdvError` (and running out of memory) raised by a command into one
-    ``error:`` line and exit 1.
-
-    To go: the root group (:class:`ldvtool.cli.main.LdvGroup`) does this for every command;
-    remove it from the commands that still use it, then remove it."""
-
-    @functools.wraps(func)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        try:
-            return func(*args, **kwargs)
-        except (LdvError, MemoryError) as exc:
-            raise fail(user_error_line(exc)) from None
-
-    return wrapper  # type: ignore[return-value]
 
 
 def json_safe(value: Any) -> Any:
