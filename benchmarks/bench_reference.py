@@ -48,7 +48,7 @@ from ldvtool.calibration.board import Board, board_pose, detect_corners
 from ldvtool.calibration.render import View, default_camera, render_view
 from ldvtool.core.conditions import analyse_rig
 from ldvtool.core.motion import make_motion
-from ldvtool.core.pipeline import InterpolationPipeline
+from ldvtool.core.pipeline import solve_samples
 from ldvtool.core.reference import (
     estimate_beam_offset,
     estimate_time_offset,
@@ -136,17 +136,15 @@ def run_seed(seed: int, args: argparse.Namespace, duration: float) -> dict[str, 
     sim = simulate(rig, motion, duration, cfg, seed=11 + seed, true_rig=true_rig)
     s = sim.samples
     gap = default_max_gap_s(rig.n_beams, "time-division", SLOT_RATE_HZ)
-    pipe = InterpolationPipeline(rig, gap)
-    parts = [pipe.push(s), pipe.finish()]
-    t_ldv = np.concatenate([p.t_s for p in parts])
-    X_ldv = np.concatenate([p.twist for p in parts])
+    est = solve_samples(s, rig, gap)
+    t_ldv, X_ldv = est.t_s, est.twist
     # the cross-correlations: of the angular velocities, and of the beam values (as refine)
     off_w = estimate_time_offset(t_ldv, X_ldv, t_cam[ok], ref[ok], max_offset_s=0.5)
     off = estimate_beam_offset(rig.matrix(), t_ldv, X_ldv, t_cam[ok], ref[ok], max_offset_s=0.5)
     # the reference on the LDV clock; the beams smoothed like it at its times
     t_ref = t_cam[ok] + off.offset_s
     inside = (t_ref > s.t_s[0]) & (t_ref < s.t_s[-1])
-    cols = np.array([rig.index_of(int(b)) for b in s.beam])
+    cols = rig.rows_of(s.beam)
     vals, avail = smoothed_beam_values(
         t_ref[inside], s.t_s, cols, s.velocity_mm_s, s.valid, rig.n_beams, args.window,
         POLYORDER, gap,

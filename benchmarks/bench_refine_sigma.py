@@ -109,7 +109,7 @@ def one_run(
     motion = make_motion("random", seed=seed, origin_mm=c, scale=0.5)
     cfg = AcquisitionConfig(mode="time-division", slot_rate_hz=1500.0, noise_mm_s=beam_noise)
     s = simulate(rig, motion, duration, cfg, seed=seed, true_rig=true_rig).samples
-    cols = np.array([rig.index_of(int(b)) for b in s.beam])
+    cols = rig.rows_of(s.beam)
     t_cam = np.arange(0.0, duration, 1 / FPS)
     if kind == "camera":
         ref, ok = tracked_twist(

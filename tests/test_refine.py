@@ -78,7 +78,7 @@ def _samples(rig, motion, duration: float, noise: float, seed: int, true_rig=Non
 
     cfg = AcquisitionConfig(mode="time-division", slot_rate_hz=1500.0, noise_mm_s=noise)
     s = simulate(rig, motion, duration, cfg, seed=seed, true_rig=true_rig).samples
-    cols = np.array([rig.index_of(int(b)) for b in s.beam])
+    cols = rig.rows_of(s.beam)
     return s, cols
 
 
