@@ -45,7 +45,7 @@ SLOT_HZ = 1500.0
 
 def run_estimator(name: str, rig, samples: BeamSamples, sigma: np.ndarray) -> TwistSeries:
     kwargs = {} if name == "interp" else {"sigma_mm_s": sigma, "covariance": False}
-    est = make_estimator(name, rig, mode="time-division", slot_rate_hz=SLOT_HZ, **kwargs)
+    est = make_estimator(name, rig, mode="time-division", rate_hz=SLOT_HZ, **kwargs)
     despike = Despiker(rig.ids, sigma, 5.0) if name == "interp" else None  # --gate 5
     parts = []
     block = 150_000
@@ -161,7 +161,7 @@ def speed(n: int) -> dict[str, float]:
     out["smoother offline"] = n / (time.perf_counter() - t0)
     # live: the streaming estimator fed 1 ms blocks of a 50,000 samples/s stream (covariance
     # on, as measure shows 1-sigma bands); it keeps up if a block takes less than 1 ms
-    est = make_estimator("kalman", rig, mode="time-division", slot_rate_hz=50_000.0)
+    est = make_estimator("kalman", rig, mode="time-division", rate_hz=50_000.0)
     m_live = min(n, 500_000)
     t_live = np.arange(m_live) / 50_000.0
     ids = np.asarray(rig.ids)[rows[:m_live]]

@@ -52,7 +52,7 @@ class MemorySource(Source):
     def __init__(self, blocks: list[BeamSamples], rate_hz: float, ids: list[int]) -> None:
         super().__init__()
         self._blocks = blocks
-        self.slot_rate_hz = rate_hz
+        self.rate_hz = rate_hz
         self.nominal_rate_hz = rate_hz
         self._ids = ids
         self.name = "memory"
@@ -70,7 +70,7 @@ def run_pipeline(
     source: Source, rig, rate_hz: float, folder: Path, ext: str, tag: str, clock=time.perf_counter
 ):
     """One measurement through the real loop; returns (samples/s, summary)."""
-    est = make_estimator("interp", rig, mode="time-division", slot_rate_hz=rate_hz)
+    est = make_estimator("interp", rig, mode="time-division", rate_hz=rate_hz)
     md = {"mode": "time-division", "slot_rate_hz": rate_hz}
     with (
         open_sample_recorder(folder / f"rec_{tag}.{ext}", md) as srec,

@@ -130,7 +130,7 @@ def test_sim_source_unpaced_equals_the_simulator(rig):
     np.testing.assert_array_equal(got.t_s, ref.t_s)
     np.testing.assert_array_equal(got.velocity_mm_s, ref.velocity_mm_s)
     assert src.ended_by_duration and src.beam_ids == rig.ids
-    assert src.slot_rate_hz == 1500.0
+    assert src.rate_hz == 1500.0
 
 
 def test_sim_source_paced_waits_for_the_wall_clock(rig):

@@ -13,6 +13,7 @@ from ldvtool.core.kalman import KalmanSettings, kalman_filter, smooth
 from ldvtool.core.motion import ConstantTwist, make_motion
 from ldvtool.core.samples import BeamSamples, TwistSeries
 from ldvtool.core.simulate import AcquisitionConfig, simulate
+from ldvtool.errors import UnknownBeamError
 
 
 def run(est, samples: BeamSamples, cuts: list[int]) -> TwistSeries:
@@ -43,7 +44,7 @@ def test_streaming_kalman_and_smoother_equal_the_batch_functions(seed: int) -> N
     )
     sim = simulate(rig, motion, 3.0, cfg, seed=seed)
     s = sim.samples
-    rows = np.array([rig.index_of(int(b)) for b in s.beam])
+    rows = rig.rows_of(s.beam)
     settings = KalmanSettings(block_samples=700, lookahead_s=0.2)
     cuts = [0, 3, 1000, 1001, 2500, len(s)]
     k = run(make_estimator("kalman", rig, sigma_mm_s=1.0, settings=settings), s, cuts)
@@ -70,7 +71,7 @@ def test_noise_free_constant_twist_is_recovered_exactly(name: str, mode: str) ->
     sim = simulate(rig, motion, 4.0, cfg, seed=1)
     kwargs = {} if name == "interp" else {"sigma_mm_s": 0.01}
     rate = 1500.0 if mode == "time-division" else 250.0
-    est = make_estimator(name, rig, mode=mode, slot_rate_hz=rate, **kwargs)
+    est = make_estimator(name, rig, mode=mode, rate_hz=rate, **kwargs)
     out = run(est, sim.samples, [0, 777, len(sim.samples)])
     if mode == "simultaneous":
         assert len(out) == len(np.unique(sim.samples.t_s))  # one estimate per instant
@@ -82,11 +83,11 @@ def test_noise_free_constant_twist_is_recovered_exactly(name: str, mode: str) ->
 def test_kalman_has_no_latency_and_unknown_beams_are_refused() -> None:
     rng = np.random.default_rng(5)
     rig = well_conditioned_rig(rng)
-    est = make_estimator("kalman", rig, slot_rate_hz=1500.0)
+    est = make_estimator("kalman", rig, rate_hz=1500.0)
     assert est.latency_slots == 0 and est.latency_s == 0.0
-    assert make_estimator("interp", rig, slot_rate_hz=1500.0).latency_slots == rig.n_beams - 1
+    assert make_estimator("interp", rig, rate_hz=1500.0).latency_slots == rig.n_beams - 1
     block = BeamSamples(np.array([0.0]), np.array([999]), np.array([1.0]), np.array([True]))
-    with pytest.raises(ValueError, match="unknown beam id 999"):
+    with pytest.raises(UnknownBeamError, match="unknown beam id 999"):
         est.update(block)
     with pytest.raises(ValueError, match="unknown estimator"):
         make_estimator("magic", rig)

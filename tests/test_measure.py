@@ -541,7 +541,7 @@ def test_run_measurement_stop_reaches_a_silent_source(rig):
         os.write(w, _lines([(k / 1500.0, k % 6 + 1, 10.0) for k in range(30)]).encode())
         with os.fdopen(r, "rb", buffering=0) as stream:
             src = StreamSource(stream, timeout_s=600.0, block_s=0.01)
-            est = make_estimator("interp", rig, slot_rate_hz=1500.0)
+            est = make_estimator("interp", rig, rate_hz=1500.0)
             threading.Timer(0.3, stop.set).start()
             with src:
                 summary = run_measurement(src, est, Outputs(), rig_ids=IDS, kappa=1.0, stop=stop)
@@ -620,7 +620,7 @@ def _slow_first_use_estimator(rig):
             _FirstUseCost.hit()
             return super().update(block)
 
-    return Est(rig, slot_rate_hz=1500.0)
+    return Est(rig, rate_hz=1500.0)
 
 
 def test_warm_up_keeps_first_use_cost_out_of_the_processing_delay(rig):

@@ -10,12 +10,12 @@ from hypothesis import strategies as st
 from ldvtool.core.motion import make_motion
 from ldvtool.core.pipeline import (
     InterpolationPipeline,
-    SilenceTracker,
     beam_values_at,
     concatenate_series,
     solve_samples,
 )
 from ldvtool.core.samples import BeamSamples
+from ldvtool.core.silence import SilenceTracker
 from ldvtool.core.simulate import AcquisitionConfig, simulate
 from ldvtool.core.solver import predicted_sigma
 from ldvtool.core.timing import default_max_gap_s
@@ -172,7 +172,7 @@ def test_pipeline_memory_is_bounded():
     out = 0
     for k in range(20):
         out += len(pipe.push(sim.generate_rows(k * 3000, (k + 1) * 3000)))
-        sizes.append(len(pipe._t))
+        sizes.append(pipe.buffered_samples)
     out += len(pipe.finish())
     assert out == 60000
     assert max(sizes) < 3000 + 50
@@ -268,13 +268,14 @@ def test_beam_values_equal_the_numpy_definition_bit_for_bit(seed, simultaneous):
 def test_fused_pass_equals_the_general_functions_for_any_split_and_threads(
     seed, simultaneous, chunk
 ):
-    from ldvtool.core.pipeline import run_pipeline, solve_rows
+    from ldvtool.core.pipeline import run_pipeline
+    from ldvtool.core.solver import solve_rows
 
     rig, s, gap = _jittered_samples(seed, simultaneous)
     ref = solve_samples(s, rig, gap, fast=False)
     # the general functions, on all the samples at once
     pipe = InterpolationPipeline(rig, gap)
-    bi = pipe.beam_index(s.beam)
+    bi = rig.rows_of(s.beam)
     t_out = np.unique(s.t_s)
     values, avail = beam_values_at(t_out, s.t_s, bi, s.velocity_mm_s, s.valid, rig.n_beams, gap)
     twist, ok, n_used = solve_rows(values, avail, pipe.solver)
@@ -318,7 +319,7 @@ def test_threads_in_the_chunked_pipeline_give_the_same_result(monkeypatch):
 
 
 def test_apply_pinv_is_the_matrix_product():
-    from ldvtool.core.pipeline import apply_pinv
+    from ldvtool.core.solver import apply_pinv
 
     rng = np.random.default_rng(3)
     values = rng.normal(size=(1000, 7))

@@ -1,4 +1,4 @@
-"""Huber IRLS for over-determined rigs."""
+"""Huber IRLS for over-determined rigs, and the interp estimator's robust option."""
 
 from __future__ import annotations
 
@@ -6,9 +6,15 @@ import numpy as np
 import pytest
 from conftest import random_twist, well_conditioned_rig
 
+from ldvtool.core.estimators import make_estimator
 from ldvtool.core.model import beam_velocities
+from ldvtool.core.motion import make_motion
+from ldvtool.core.pipeline import concatenate_series, solve_samples
 from ldvtool.core.robust import huber_solve_rows
-from ldvtool.core.solver import solve
+from ldvtool.core.samples import BeamSamples
+from ldvtool.core.simulate import AcquisitionConfig, simulate
+from ldvtool.core.solver import predicted_sigma, solve
+from ldvtool.core.timing import default_max_gap_s
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -47,3 +53,93 @@ def test_huber_on_clean_data_matches_least_squares_and_handles_missing_beams() -
     keep = np.flatnonzero(ok)
     np.testing.assert_allclose(Xh[keep], X[keep], rtol=1e-7, atol=1e-6)
     assert n_out.sum() == 0
+
+
+def _identifiability(rig) -> np.ndarray:
+    """For each beam, the largest correlation of its least-squares residual with another
+    beam's: a bias of a beam whose value is near 1 cannot be told from a bias of that other."""
+    A = rig.matrix()
+    R = np.eye(rig.n_beams) - A @ np.linalg.pinv(A)
+    d = np.sqrt(np.diag(R))
+    C = np.abs(R) / np.outer(d, d)
+    np.fill_diagonal(C, 0.0)
+    return C.max(axis=0)
+
+
+def _simultaneous(rig, seed: int, rate_hz: float = 500.0, duration_s: float = 2.0):
+    motion = make_motion("random", seed=seed, origin_mm=rig.origin_mm)
+    cfg = AcquisitionConfig(mode="simultaneous", sample_rate_hz=rate_hz, noise_mm_s=1.0)
+    sim = simulate(rig, motion, duration_s, cfg, seed=seed)
+    return sim, default_max_gap_s(rig.n_beams, "simultaneous", rate_hz)
+
+
+def test_robust_interp_rejects_a_biased_beam_of_a_nine_beam_rig() -> None:
+    rng = np.random.default_rng(3)
+    rig = well_conditioned_rig(rng, beams_per_viewpoint=3)
+    assert rig.n_beams == 9
+    corr = _identifiability(rig)
+    k = int(np.argmin(corr))
+    assert corr[k] < 0.8  # the rig can tell this beam's bias from any other's
+    biased = rig.ids[k]
+    sim, gap = _simultaneous(rig, seed=3)
+    s = sim.samples
+    s = BeamSamples(s.t_s, s.beam, s.velocity_mm_s + 30.0 * (s.beam == biased), s.valid)
+    sigma8 = predicted_sigma(rig.subset([i for i in rig.ids if i != biased]).matrix(), 1.0)
+
+    plain = solve_samples(s, rig, gap)
+    robust = solve_samples(s, rig, gap, robust_sigma_mm_s=1.0)
+    assert plain.ok.all() and robust.ok.all()
+    np.testing.assert_array_equal(plain.n_used, 9)
+    np.testing.assert_array_equal(robust.n_used, 8)  # the biased beam is left out everywhere
+    err_plain = plain.twist - sim.truth.twist
+    err = robust.twist - sim.truth.twist
+    K = len(err)
+    assert np.any(np.abs(err_plain.mean(axis=0)) > 10 * sigma8 / np.sqrt(K))
+    # within the noise of the eight good beams: spread as predicted, no bias
+    np.testing.assert_array_less(np.sqrt(np.mean(err**2, axis=0)), 1.15 * sigma8)
+    np.testing.assert_array_less(np.abs(err.mean(axis=0)), 4 * sigma8 / np.sqrt(K))
+
+    # the streaming estimator gives the same numbers for any split of the input
+    for chunk in (1, 50, 777):
+        est = make_estimator(
+            "interp", rig, mode="simultaneous", max_gap_s=gap, robust_sigma_mm_s=1.0
+        )
+        parts = [est.update(s.slice(a, a + chunk)) for a in range(0, len(s), chunk)]
+        got = concatenate_series([*parts, est.finish()], rig.origin_mm)
+        np.testing.assert_array_equal(got.twist, robust.twist)
+        np.testing.assert_array_equal(got.n_used, robust.n_used)
+    assert est.metadata()["robust_beam_noise_mm_s"] == [1.0] * 9
+
+
+def test_robust_interp_leaves_rows_of_six_beams_and_the_default_unchanged() -> None:
+    rng = np.random.default_rng(8)
+    # a six-beam rig has no redundancy: the robust option changes nothing
+    rig6 = well_conditioned_rig(rng)
+    sim, gap = _simultaneous(rig6, seed=8, duration_s=1.0)
+    s = sim.samples
+    s = BeamSamples(s.t_s, s.beam, s.velocity_mm_s + 30.0 * (s.beam == rig6.ids[0]), s.valid)
+    plain = solve_samples(s, rig6, gap)
+    robust = solve_samples(s, rig6, gap, robust_sigma_mm_s=1.0)
+    for a, b in ((plain.twist, robust.twist), (plain.ok, robust.ok), (plain.n_used, robust.n_used)):
+        np.testing.assert_array_equal(a, b)
+
+    # nine beams, one of each viewpoint silent for a while: those rows have six beams and are
+    # solved as without the option; the others have nine
+    rig9 = well_conditioned_rig(rng, beams_per_viewpoint=3)
+    sim, gap = _simultaneous(rig9, seed=9, duration_s=1.0)
+    s = sim.samples
+    silent = (
+        np.isin(s.beam, [rig9.ids[0], rig9.ids[3], rig9.ids[6]]) & (s.t_s > 0.3) & (s.t_s < 0.4)
+    )
+    s = BeamSamples(s.t_s, s.beam, s.velocity_mm_s, s.valid & ~silent)
+    plain = solve_samples(s, rig9, gap)
+    robust = solve_samples(s, rig9, gap, robust_sigma_mm_s=1.0)
+    six = plain.n_used == 6
+    assert six.sum() > 30 and plain.ok[six].all()
+    np.testing.assert_array_equal(robust.twist[six], plain.twist[six])
+    np.testing.assert_array_equal(robust.n_used[six], 6)
+    assert np.all(robust.n_used[~six] >= 8)
+    # the default is the paper's least squares, whatever the split: the compiled pass
+    np.testing.assert_array_equal(plain.twist, solve_samples(s, rig9, gap, fast=False).twist)
+    with pytest.raises(ValueError, match="robust_sigma_mm_s"):
+        solve_samples(s, rig9, gap, robust_sigma_mm_s=0.0)

@@ -13,6 +13,7 @@ from ldvtool.core.samples import BeamSamples, TwistSeries
 from ldvtool.core.simulate import AcquisitionConfig, Simulator
 from ldvtool.core.streaming import InterpolationEstimator, StreamingEstimator
 from ldvtool.core.timing import default_max_gap_s
+from ldvtool.errors import UnknownBeamError
 from ldvtool.io.calibration import load_calibration
 
 
@@ -55,7 +56,7 @@ def test_streaming_equals_batch_pipeline_bit_for_bit(rig, mode, sizes):
     rate = config.row_rate_hz
     gap = default_max_gap_s(rig.n_beams, mode, rate)
     batch = solve_samples(samples, rig, gap)
-    est = make_estimator("interp", rig, mode=mode, slot_rate_hz=rate)
+    est = make_estimator("interp", rig, mode=mode, rate_hz=rate)
     out = _stream(est, samples, sizes)
     assert np.array_equal(out.t_s, batch.t_s)
     assert np.array_equal(out.ok, batch.ok)
@@ -125,11 +126,11 @@ def test_registry_and_errors(rig):
     assert "interp" in ESTIMATORS
     with pytest.raises(ValueError, match="unknown estimator"):
         make_estimator("nope", rig)
-    with pytest.raises(ValueError, match="max_gap_s or slot_rate_hz"):
+    with pytest.raises(ValueError, match="max_gap_s or rate_hz"):
         make_estimator("interp", rig)
-    with pytest.raises(ValueError, match="unknown beam id 99"):
-        InterpolationEstimator(rig, slot_rate_hz=1500.0).update(
+    with pytest.raises(UnknownBeamError, match="unknown beam id 99"):
+        InterpolationEstimator(rig, rate_hz=1500.0).update(
             BeamSamples(np.array([0.0]), np.array([99]), np.array([1.0]))
         )
-    est = make_estimator("interp", rig, mode="time-division", slot_rate_hz=1500.0)
+    est = make_estimator("interp", rig, mode="time-division", rate_hz=1500.0)
     assert est.metadata()["latency_slots"] == 5

@@ -67,9 +67,10 @@ class Source(abc.ABC):
         ``time-division`` (one beam per sample time) or ``simultaneous`` (all beams per instant).
     nominal_rate_hz:
         Expected beam samples per second (all beams together), or ``None`` when unknown.
-    slot_rate_hz:
-        Time-division: slots (beam samples) per second; simultaneous: sample instants per
-        second; ``None`` when unknown. Used to state the estimator's latency.
+    rate_hz:
+        Slots (beam samples) per second in time-division mode, sample instants per second in
+        simultaneous mode (the calibration's ``slot_rate_hz`` or ``sample_rate_hz``); ``None``
+        when unknown. Used to state the estimator's latency.
     stop_event:
         When set (by a signal handler, via
         :func:`~ldvtool.acquisition.run.run_measurement`'s ``stop``), :meth:`blocks` delivers
@@ -79,7 +80,7 @@ class Source(abc.ABC):
     name: str = "source"
     mode: str = "time-division"
     nominal_rate_hz: float | None = None
-    slot_rate_hz: float | None = None
+    rate_hz: float | None = None
 
     def __init__(self) -> None:
         self.stats = SourceStats()

@@ -209,7 +209,7 @@ class DaqSource(Source):
         super().__init__()
         self.config = config
         self.mode = config.mode
-        self.slot_rate_hz = config.rate_hz
+        self.rate_hz = config.rate_hz
         self.nominal_rate_hz = (
             config.rate_hz if config.mode == "time-division" else config.rate_hz * config.n_beams
         )

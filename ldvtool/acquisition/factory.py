@@ -137,8 +137,8 @@ def open_source(
 def _rates_from_calibration(src: Source, acq: dict[str, Any], n_beams: int) -> None:
     """Line-protocol sources take their nominal rates from the calibration's settings."""
     if src.mode == "time-division" and acq.get("slot_rate_hz"):
-        src.slot_rate_hz = float(acq["slot_rate_hz"])
-        src.nominal_rate_hz = src.slot_rate_hz
+        src.rate_hz = float(acq["slot_rate_hz"])
+        src.nominal_rate_hz = src.rate_hz
     elif src.mode == "simultaneous" and acq.get("sample_rate_hz"):
-        src.slot_rate_hz = float(acq["sample_rate_hz"])
-        src.nominal_rate_hz = src.slot_rate_hz * n_beams
+        src.rate_hz = float(acq["sample_rate_hz"])
+        src.nominal_rate_hz = src.rate_hz * n_beams

@@ -274,7 +274,7 @@ def warm_up(estimator: StreamingEstimator) -> bool:
         rig = est.rig
         ids = np.asarray(rig.ids, dtype=np.int64)
         n = len(ids)
-        rate = est.slot_rate_hz if est.slot_rate_hz and math.isfinite(est.slot_rate_hz) else 1e3
+        rate = est.rate_hz if est.rate_hz and math.isfinite(est.rate_hz) else 1e3
         twist = np.array([0.01, -0.02, 0.03, 1.0, -2.0, 3.0])
         v_beam = np.asarray(rig.matrix(), dtype=np.float64) @ twist
         if est.mode == "time-division":

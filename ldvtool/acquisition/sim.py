@@ -68,10 +68,10 @@ class SimSource(Source):
         self.mode = config.mode
         n = rig.n_beams
         if config.mode == "time-division":
-            self.slot_rate_hz = config.slot_rate_hz
+            self.rate_hz = config.slot_rate_hz
             self.nominal_rate_hz = config.slot_rate_hz
         else:
-            self.slot_rate_hz = config.sample_rate_hz
+            self.rate_hz = config.sample_rate_hz
             self.nominal_rate_hz = config.sample_rate_hz * n
         self._ids = list(rig.ids)
         self._clock = clock

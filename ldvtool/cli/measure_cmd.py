@@ -43,9 +43,9 @@ def _file_metadata(kind: str, cal: Any, source: Any, estimator: Any) -> dict[str
         "calibration": str(cal.path) if cal.path else None,
         "origin_mm": [float(x) for x in cal.rig.origin_mm],
     }
-    if source.slot_rate_hz:
+    if source.rate_hz:
         key = "slot_rate_hz" if source.mode == "time-division" else "sample_rate_hz"
-        md[key] = float(source.slot_rate_hz)
+        md[key] = float(source.rate_hz)
     if kind != "ldvtool-recording":
         md.update(estimator.metadata())
     md["provenance"] = provenance_entry()
@@ -207,7 +207,7 @@ def measure(
         timeout_s=timeout,
         sim=sim_opts,
     )
-    rate = source.slot_rate_hz
+    rate = source.rate_hz
     if rate is None and max_gap is None:
         raise OptionError(
             "the sample rate is unknown: set acquisition.slot_rate_hz (or sample_rate_hz) in "

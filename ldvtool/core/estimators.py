@@ -53,37 +53,27 @@ def _join(parts: list[TwistSeries], origin_mm: FloatArray, with_cov: bool) -> Tw
 
 
 class _KalmanBase(StreamingEstimator):
-    """Common parts: beam-id to row mapping, instants, the 'all beams seen' flag, counters."""
+    """Common parts: instants, the 'all beams seen' flag, counters."""
 
     def __init__(
         self,
         rig: Rig,
         mode: str = "time-division",
-        slot_rate_hz: float | None = None,
+        rate_hz: float | None = None,
         sigma_mm_s: ArrayLike = 1.0,
         settings: KalmanSettings | None = None,
         covariance: bool = True,
     ) -> None:
-        super().__init__(rig, mode, slot_rate_hz)
+        super().__init__(rig, mode, rate_hz)
         self.settings = settings or KalmanSettings()
         n = rig.n_beams
         self.sigma_mm_s = np.broadcast_to(np.asarray(sigma_mm_s, dtype=np.float64), (n,)).copy()
         self.covariance = covariance
-        ids = np.asarray(rig.ids, dtype=np.int64)
-        self._ids_sorted = np.sort(ids)
-        self._row_of_sorted = np.argsort(ids).astype(np.int64)
         self._seen = np.zeros(n, dtype=bool)  # beams that have updated the filter
         self.n_rejected = 0
         self.n_invalid = 0
         self._held: TwistSeries | None = None  # simultaneous: an instant not yet complete
         self._held_rows = 0
-
-    def _rows(self, beam: IntArray) -> IntArray:
-        pos = np.minimum(np.searchsorted(self._ids_sorted, beam), len(self._ids_sorted) - 1)
-        bad = self._ids_sorted[pos] != beam
-        if np.any(bad):
-            raise ValueError(f"unknown beam id {int(beam[np.argmax(bad)])}")
-        return np.asarray(self._row_of_sorted[pos], dtype=np.int64)
 
     def metadata(self) -> dict[str, Any]:
         md = super().metadata()
@@ -171,7 +161,7 @@ class KalmanEstimator(_KalmanBase):
 
     Parameters
     ----------
-    rig, mode, slot_rate_hz:
+    rig, mode, rate_hz:
         See :class:`~ldvtool.core.streaming.StreamingEstimator`.
     sigma_mm_s:
         Beam noise 1-sigma, scalar or (N,), mm/s.
@@ -189,7 +179,7 @@ class KalmanEstimator(_KalmanBase):
 
     def update(self, block: BeamSamples) -> TwistSeries:
         self.stats.samples += len(block)
-        rows = self._rows(block.beam)
+        rows = self.rig.rows_of(block.beam)
         res = self.filter.update(rows, block.t_s, block.velocity_mm_s, block.valid, self.covariance)
         self.n_rejected = self.filter.n_rejected
         self.n_invalid = self.filter.n_invalid
@@ -229,7 +219,7 @@ class SmootherEstimator(_KalmanBase):
 
     def update(self, block: BeamSamples) -> TwistSeries:
         self.stats.samples += len(block)
-        rows = self._rows(block.beam)
+        rows = self.rig.rows_of(block.beam)
         self._rows_pending = np.concatenate([self._rows_pending, rows])
         return self._emit(self.smoother.push(rows, block.t_s, block.velocity_mm_s, block.valid))
 
@@ -333,7 +323,7 @@ def build_estimator(
         interp: release the estimates in blocks, for throughput (``replay``; see
         :class:`~ldvtool.core.streaming.InterpolationEstimator`).
     """
-    kwargs: dict[str, Any] = {"mode": mode, "slot_rate_hz": rate_hz}
+    kwargs: dict[str, Any] = {"mode": mode, "rate_hz": rate_hz}
     if spec.name == "interp":
         inner = make_estimator(
             "interp",
@@ -372,7 +362,7 @@ class DespikedEstimator(StreamingEstimator):
     def __init__(self, inner: StreamingEstimator, sigma_mm_s: ArrayLike, threshold: float) -> None:
         from ldvtool.core.despike import Despiker
 
-        super().__init__(inner.rig, inner.mode, inner.slot_rate_hz)
+        super().__init__(inner.rig, inner.mode, inner.rate_hz)
         self.inner = inner
         self.name = inner.name
         self.stats = inner.stats

@@ -3,7 +3,7 @@
 An estimator takes blocks of beam samples as they arrive and returns the estimates that became
 final with each block (:class:`StreamingEstimator`)::
 
-    est = make_estimator("interp", rig, mode="time-division", slot_rate_hz=1500.0)
+    est = make_estimator("interp", rig, mode="time-division", rate_hz=1500.0)
     for block in blocks:                 # BeamSamples, in time order
         twists = est.update(block)       # TwistSeries: 0 or more new estimates
     twists = est.finish()                # the estimates still waiting for samples
@@ -31,6 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ldvtool.core.model import Rig
 from ldvtool.core.samples import BeamSamples, TwistSeries
+from ldvtool.core.solver import solve_rows
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -62,8 +63,8 @@ class StreamingEstimator(abc.ABC):
     Subclasses implement :meth:`update` and :meth:`finish`; both return a
     :class:`~ldvtool.core.samples.TwistSeries` (possibly empty) of the estimates made final, in
     time order, at :attr:`origin_mm`. The input must be in time order with the rig's beam ids
-    (``ldvtool.acquisition.base.BlockChecker`` checks it); memory stays bounded however long
-    the stream.
+    (``ldvtool.acquisition.base.BlockChecker`` checks it; an id the rig does not have raises
+    :class:`~ldvtool.errors.UnknownBeamError`); memory stays bounded however long the stream.
 
     Parameters
     ----------
@@ -71,26 +72,27 @@ class StreamingEstimator(abc.ABC):
         Beams (rows of A) and the computation origin c.
     mode:
         ``time-division`` or ``simultaneous``.
-    slot_rate_hz:
-        Time-division: beam slots per second; simultaneous: sample instants per second; used to
-        state the latency (``None``: estimated from the data).
+    rate_hz:
+        The source's rate: slots (beam samples) per second in time-division mode, sample
+        instants per second in simultaneous mode (the calibration's ``slot_rate_hz`` or
+        ``sample_rate_hz``); used to state the latency (``None``: unknown).
     """
 
     #: The name of the estimator (``--estimator``).
     name: str = ""
 
-    def __init__(self, rig: Rig, mode: str = "time-division", slot_rate_hz: float | None = None):
+    def __init__(self, rig: Rig, mode: str = "time-division", rate_hz: float | None = None):
         if mode not in ("time-division", "simultaneous"):
             raise ValueError(f"mode must be time-division or simultaneous, got {mode!r}")
         self.rig = rig
         self.mode = mode
-        self.slot_rate_hz = slot_rate_hz
+        self.rate_hz = rate_hz
         self.origin_mm = np.array(rig.origin_mm, dtype=np.float64)
         self.stats = EstimatorStats()
 
     @property
     def latency_slots(self) -> int:
-        """Algorithmic latency in slots (sample periods of the source)."""
+        """Algorithmic latency in sample periods of the source (``1 / rate_hz``)."""
         return 0
 
     @property
@@ -98,8 +100,8 @@ class StreamingEstimator(abc.ABC):
         """Algorithmic latency, s: how long after its time stamp an estimate can be made."""
         if self.latency_slots == 0:
             return 0.0
-        if self.slot_rate_hz:
-            return self.latency_slots / self.slot_rate_hz
+        if self.rate_hz:
+            return self.latency_slots / self.rate_hz
         return math.nan
 
     @abc.abstractmethod
@@ -118,10 +120,12 @@ class StreamingEstimator(abc.ABC):
             "latency_s": self.latency_s,
         }
 
-    def _series(self, t: FloatArray, X: FloatArray, ok: BoolArray) -> TwistSeries:
+    def _series(
+        self, t: FloatArray, X: FloatArray, ok: BoolArray, n_used: IntArray | None = None
+    ) -> TwistSeries:
         self.stats.estimates += len(t)
         self.stats.not_estimated += int(np.count_nonzero(~ok))
-        return TwistSeries(t, X, self.origin_mm, ok)
+        return TwistSeries(t, X, self.origin_mm, ok, n_used=n_used)
 
 
 #: The interpolation estimator trims its memory after at least this many released rows.
@@ -137,8 +141,9 @@ class InterpolationEstimator(StreamingEstimator):
     last valid sample at or before and its first valid sample after ``t_k`` when those are at
     most ``max_gap_s`` apart, or missing; then Eq. 6 with the beams present (``ok = False``
     when they do not determine the twist). The very functions of the batch pipeline
-    (:func:`~ldvtool.core.pipeline.beam_values_at`, :func:`~ldvtool.core.pipeline.solve_rows`)
-    compute them, on the samples held here, so the numbers are bit for bit the same.
+    (:func:`~ldvtool.core.pipeline.beam_values_at`, :func:`~ldvtool.core.solver.solve_rows`,
+    or :func:`~ldvtool.core.robust.solve_rows_robust` with ``robust_sigma_mm_s``) compute
+    them, on the samples held here, so the numbers are bit for bit the same.
 
     What differs is *when* an estimate is released: as soon as no later sample can change it,
     i.e. when, for every beam, the sample after ``t_k`` has arrived, or the beam has no valid
@@ -161,12 +166,14 @@ class InterpolationEstimator(StreamingEstimator):
 
     Parameters
     ----------
-    rig, mode, slot_rate_hz:
+    rig, mode, rate_hz:
         See :class:`StreamingEstimator`.
     max_gap_s:
         Longest span between two valid samples of a beam that is interpolated across, s.
         Default: :func:`ldvtool.core.timing.default_max_gap_s` (2.5 beam periods), which
-        needs ``slot_rate_hz``.
+        needs ``rate_hz``.
+    robust_sigma_mm_s:
+        See :class:`~ldvtool.core.pipeline.InterpolationPipeline` (``None``: least squares).
     batch:
         Release the estimates in blocks (see above).
     covariance:
@@ -183,35 +190,34 @@ class InterpolationEstimator(StreamingEstimator):
         self,
         rig: Rig,
         mode: str = "time-division",
-        slot_rate_hz: float | None = None,
+        rate_hz: float | None = None,
         max_gap_s: float | None = None,
+        robust_sigma_mm_s: ArrayLike | None = None,
         batch: bool = False,
         covariance: bool = False,
         sigma_mm_s: ArrayLike = 1.0,
     ) -> None:
-        from ldvtool.core.pipeline import InterpolationPipeline, SubsetSolver
+        from ldvtool.core.pipeline import InterpolationPipeline
         from ldvtool.core.timing import default_max_gap_s
 
-        super().__init__(rig, mode, slot_rate_hz)
+        super().__init__(rig, mode, rate_hz)
         n = rig.n_beams
         if max_gap_s is None:
-            if not slot_rate_hz:
-                raise ValueError("max_gap_s or slot_rate_hz is needed")
-            max_gap_s = default_max_gap_s(n, mode, slot_rate_hz)
-        if not (math.isfinite(max_gap_s) and max_gap_s > 0):
-            raise ValueError(f"max_gap_s must be a positive number, got {max_gap_s}")
-        self.max_gap_s = float(max_gap_s)
-        self.solver = SubsetSolver(rig.matrix())
-        self._pipe = InterpolationPipeline(rig, self.max_gap_s) if batch else None
+            if not rate_hz:
+                raise ValueError("max_gap_s or rate_hz is needed")
+            max_gap_s = default_max_gap_s(n, mode, rate_hz)
+        # the batch pipeline's checks and solver, so that both compute the same numbers
+        pipe = InterpolationPipeline(rig, max_gap_s, robust_sigma_mm_s=robust_sigma_mm_s)
+        self.max_gap_s = pipe.max_gap_s
+        self.solver = pipe.solver
+        self.robust_sigma_mm_s = pipe.robust_sigma_mm_s
+        self._pipe = pipe if batch else None
         self._cov: FloatArray | None = None
         if covariance:
             from ldvtool.core.solver import covariance as full_covariance
 
             sigma = np.broadcast_to(np.asarray(sigma_mm_s, dtype=np.float64), (n,))
             self._cov = full_covariance(rig.matrix(), sigma)
-        ids = np.asarray(rig.ids, dtype=np.int64)
-        self._ids_sorted = np.sort(ids)
-        self._col_of_sorted = np.argsort(ids).astype(np.int64)
         self.n = n
         # the samples still needed; rows from index ``_next`` on are not yet estimated
         self._t = np.zeros(0)
@@ -230,6 +236,8 @@ class InterpolationEstimator(StreamingEstimator):
     def metadata(self) -> dict[str, Any]:
         md = super().metadata()
         md["max_gap_s"] = self.max_gap_s
+        if self.robust_sigma_mm_s is not None:
+            md["robust_beam_noise_mm_s"] = self.robust_sigma_mm_s.tolist()
         return md
 
     @property
@@ -237,21 +245,13 @@ class InterpolationEstimator(StreamingEstimator):
         """Samples held in memory now."""
         return len(self._t)
 
-    def _columns(self, beam: IntArray) -> IntArray:
-        pos = np.searchsorted(self._ids_sorted, beam)
-        pos = np.minimum(pos, len(self._ids_sorted) - 1)
-        bad = self._ids_sorted[pos] != beam
-        if np.any(bad):
-            raise ValueError(f"unknown beam id {int(beam[np.argmax(bad)])}")
-        return np.asarray(self._col_of_sorted[pos], dtype=np.int64)
-
     def update(self, block: BeamSamples) -> TwistSeries:
         if self._pipe is not None:
             self.stats.samples += len(block)
             return self._counted(self._pipe.push(block))
         if len(block):
             self.stats.samples += len(block)
-            cols = self._columns(block.beam)
+            cols = self.rig.rows_of(block.beam)
             self._t = np.concatenate([self._t, block.t_s])
             self._col = np.concatenate([self._col, cols])
             self._v = np.concatenate([self._v, block.velocity_mm_s])
@@ -303,7 +303,7 @@ class InterpolationEstimator(StreamingEstimator):
         return n
 
     def _release(self, final: bool) -> TwistSeries:
-        from ldvtool.core.pipeline import beam_values_at, solve_rows
+        from ldvtool.core.pipeline import beam_values_at
 
         t_all = self._t
         start = self._next
@@ -322,13 +322,18 @@ class InterpolationEstimator(StreamingEstimator):
         values, available = beam_values_at(
             t_out, t_all, self._col, self._v, self._valid, self.n, self.max_gap_s
         )
-        X, ok, n_used = solve_rows(values, available, self.solver)
+        if self.robust_sigma_mm_s is None:
+            X, ok, n_used = solve_rows(values, available, self.solver)
+        else:
+            from ldvtool.core.robust import solve_rows_robust
+
+            X, ok, n_used = solve_rows_robust(
+                values, available, self.solver, self.robust_sigma_mm_s
+            )
         self._next = start + n_ready
         if self._next >= self._trim_at:
             self._trim(t_latest)
-        out = self._series(t_out, X, ok)
-        out.n_used = n_used  # type: ignore[attr-defined]
-        return out
+        return self._series(t_out, X, ok, n_used)
 
     def _trim(self, t_latest: float) -> None:
         """Drop the samples no pending or future estimate can use."""
