@@ -24,6 +24,8 @@ from ldvtool.core.samples import BeamSamples
 
 #: Default ``max_gap_s`` in beam periods: one lost sample is bridged, two are not.
 DEFAULT_GAP_PERIODS = 2.5
+#: A stated rate agrees with the samples when the beam periods differ by less than this fraction.
+RATE_TOLERANCE = 0.05
 
 
 class TimingError(ValueError):
@@ -91,6 +93,82 @@ def timing_from_samples(samples: BeamSamples, n_beams: int) -> AcquisitionTiming
         raise TimingError("cannot tell the beam sampling period")
     mode = "time-division" if len(np.unique(samples.t_s)) == len(samples) else "simultaneous"
     return AcquisitionTiming(mode, n_beams / period if mode == "time-division" else 1.0 / period)
+
+
+class TimingMismatch(NamedTuple):
+    """A stated timing that the samples contradict (:func:`timing_mismatch`).
+
+    Attributes
+    ----------
+    stated:
+        The mode and rate stated (by a recording's metadata or a calibration).
+    measured:
+        The stated mode at the rate that gives the samples' own beam period.
+    period_s:
+        The samples' beam period (:func:`estimate_beam_period_s`), s.
+    stated_by:
+        Who stated it: ``the recording`` or ``the calibration`` (:func:`checked_timing`).
+    """
+
+    stated: AcquisitionTiming
+    measured: AcquisitionTiming
+    period_s: float
+    stated_by: str = "the recording"
+
+    @property
+    def message(self) -> str:
+        """``the recording states 750 Hz (time-division) but the samples of each beam are 4 ms
+        apart: using 1500 Hz``."""
+        return (
+            f"{self.stated_by} states {self.stated.rate_hz:g} Hz ({self.stated.mode}) but the "
+            f"samples of each beam are {self.period_s * 1e3:.6g} ms apart: "
+            f"using {self.measured.rate_hz:.6g} Hz"
+        )
+
+
+def timing_mismatch(
+    stated: AcquisitionTiming,
+    samples: BeamSamples,
+    n_beams: int,
+    *,
+    tolerance: float = RATE_TOLERANCE,
+) -> TimingMismatch | None:
+    """Compare a stated timing with the samples' own: the mismatch when their beam periods
+    (:func:`beam_period_s`, :func:`estimate_beam_period_s`) differ by more than ``tolerance``
+    (a fraction of the measured period), else None (also when the samples cannot tell).
+
+    750 Hz stated for a time-division recording sampled at 1500 Hz gives a mismatch whose
+    ``measured`` timing is time-division at 1500 Hz.
+    """
+    period = estimate_beam_period_s(samples)
+    if not math.isfinite(period):
+        return None
+    expected = beam_period_s(n_beams, stated.mode, stated.rate_hz)
+    if abs(expected - period) <= tolerance * period:
+        return None
+    rate = n_beams / period if stated.mode == "time-division" else 1.0 / period
+    return TimingMismatch(stated, AcquisitionTiming(stated.mode, rate), period)
+
+
+def checked_timing(
+    metadata: Mapping[str, Any],
+    acquisition: Mapping[str, Any],
+    samples: BeamSamples,
+    n_beams: int,
+) -> tuple[AcquisitionTiming, TimingMismatch | None]:
+    """The timing to use for a recording, and the stated timing the samples contradict.
+
+    :func:`acquisition_timing`, checked with :func:`timing_mismatch`: when the rate stated by
+    the recording's metadata or the calibration disagrees with the samples' own beam period,
+    the samples' timing is returned with the mismatch (for the caller to warn of), so that
+    the same samples give the same twists whatever a file says of them.
+    """
+    timing = acquisition_timing(metadata, acquisition, samples, n_beams)
+    mismatch = timing_mismatch(timing, samples, n_beams)
+    if mismatch is None:
+        return timing, None
+    by = "the recording" if stated_timing(metadata) is not None else "the calibration"
+    return mismatch.measured, mismatch._replace(stated_by=by)
 
 
 def acquisition_timing(

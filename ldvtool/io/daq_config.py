@@ -24,6 +24,16 @@ FloatArray = NDArray[np.float64]
 
 #: AI terminal configurations.
 TERMINALS = ("DEFAULT", "RSE", "NRSE", "DIFF", "PSEUDO_DIFF")
+#: The keys of ``acquisition.daq`` (their meaning and defaults: :mod:`ldvtool.acquisition.daq`).
+DAQ_KEYS = tuple(
+    (
+        "device ai_channel ai_channels ao_channels clock_rate_hz ai_range_v ao_range_v "
+        "terminal reads_per_s buffer_s timeout_s"
+    ).split()
+)
+#: The keys of ``acquisition.ldv`` and of a beam's ``ldv``: the decoder's scale (mm/s per V)
+#: and sign, and the beam noise the estimators assume (mm/s, read by ``measure``).
+LDV_KEYS = ("scale_mm_s_per_v", "sign", "noise_mm_s")
 
 
 @dataclass(frozen=True)
