@@ -225,3 +225,273 @@ def test_a_tilted_board_is_not_flagged_ambiguous(seed: int) -> None:
             assert np.degrees(np.arccos(pose.normal_cam @ R[:, 2])) < 0.5
             assert not pose.ambiguous, (pose.rms_px, pose.alternative_rms_px)
             assert pose.alternative_rms_px > 3 * pose.rms_px
+
+
+# -- OpenCV FileStorage, read without cv2.FileStorage -----------------------------------------
+def _filestorage(path: Path, entries: dict[str, object]) -> None:
+    """Write ``entries`` with OpenCV's own writer (YAML, or XML for a .xml name)."""
+    import cv2
+
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    try:
+        for key, value in entries.items():
+            fs.write(key, value)
+    finally:
+        fs.release()
+
+
+@pytest.mark.parametrize("ext", [".yaml", ".yml", ".xml"])
+def test_filestorage_files_read_as_opencv_reads_them(tmp_path: Path, ext: str) -> None:
+    import cv2
+
+    cam = _cam()
+    variants = {
+        "column": {"distortion_coefficients": cam.distortion.reshape(-1, 1)},
+        "row": {"distortion_coefficients": cam.distortion.reshape(1, -1)},
+        "float32": {
+            "camera_matrix": cam.matrix.astype(np.float32),
+            "distortion_coefficients": cam.distortion.astype(np.float32),
+        },
+        "eight": {"distortion_coefficients": np.arange(8, dtype=float) / 100},
+        "none": {},
+        "extras": {
+            "calibration_time": "Thu Dec 17 2026",
+            "nr_of_frames": 13,
+            "avg_reprojection_error": 0.25,
+            "per_view_reprojection_errors": np.full((13, 1), 0.2, np.float32),
+            "image_points": np.zeros((2, 54), np.float32).reshape(2, 27, 2),
+        },
+    }
+    for name, extra in variants.items():
+        entries: dict[str, object] = {
+            "image_width": 640,
+            "image_height": 480,
+            "camera_matrix": cam.matrix,
+            "distortion_coefficients": cam.distortion,
+        }
+        entries.update(extra)
+        if name == "none":
+            del entries["distortion_coefficients"]
+        path = tmp_path / f"{name}{ext}"
+        _filestorage(path, entries)
+        got = load_intrinsics(path)
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)  # a file OpenCV wrote: safe
+        K, D = fs.getNode("camera_matrix").mat(), fs.getNode("distortion_coefficients").mat()
+        fs.release()
+        np.testing.assert_array_equal(got.matrix, K)
+        np.testing.assert_array_equal(got.distortion, np.zeros(5) if D is None else D.ravel())
+        assert got.image_size == (640, 480), name
+        assert got.rms_px == 0.25 if name == "extras" else np.isnan(got.rms_px)
+    # what ldvtool writes reads back exactly
+    path = tmp_path / f"ours{ext}"
+    write_opencv_intrinsics(path, cam)
+    got = load_intrinsics(path)
+    np.testing.assert_array_equal(got.matrix, cam.matrix)
+    np.testing.assert_array_equal(got.distortion, cam.distortion)
+
+
+def test_opencvs_own_sample_files_are_read() -> None:
+    import cv2
+
+    path = OPENCV_SAMPLES / "left_intrinsics.yml"
+    if not path.is_file():
+        pytest.skip(f"{path} is absent (apt-get install opencv-doc)")
+    got = load_intrinsics(path)
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    np.testing.assert_array_equal(got.matrix, fs.getNode("camera_matrix").mat())
+    np.testing.assert_array_equal(
+        got.distortion, fs.getNode("distortion_coefficients").mat().ravel()
+    )
+    assert (
+        got.image_size == (640, 480) and got.rms_px == fs.getNode("avg_reprojection_error").real()
+    )
+    fs.release()
+
+
+GOOD_FS = (
+    "%YAML:1.0\n---\nimage_width: 640\nimage_height: 480\n"
+    "camera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n"
+    "   data: [ 800., 0., 320., 0., 801., 240., 0., 0., 1. ]\n"
+    "distortion_coefficients: !!opencv-matrix\n   rows: 5\n   cols: 1\n   dt: d\n"
+    "   data: [ -0.1, 0.02, 0.001, -0.001, 0. ]\n"
+)
+GOOD_XML = (
+    '<?xml version="1.0"?>\n<opencv_storage>\n<image_width>640</image_width>\n'
+    "<image_height>480</image_height>\n"
+    '<camera_matrix type_id="opencv-matrix">\n  <rows>3</rows>\n  <cols>3</cols>\n'
+    "  <dt>d</dt>\n  <data>\n    800. 0. 320. 0. 801. 240. 0. 0. 1.</data></camera_matrix>\n"
+    "</opencv_storage>\n"
+)
+
+
+@pytest.mark.parametrize(
+    ("form", "old", "new", "message"),
+    [
+        # OpenCV 5.1's parser aborts the process (malloc(): invalid size) on these two
+        (
+            "yaml",
+            "   cols: 3\n   dt: d\n   data: [ 800.",
+            "   cls: 3\n   dt: d\n   data: [ 800.",
+            r"camera_matrix\.cols: missing$",
+        ),
+        (
+            "yaml",
+            "   cols: 3\n   dt: d\n   data: [ 800.",
+            "   dt: d\n   cols: 3\n   daa: [ 800.",
+            r"camera_matrix\.data: missing$",
+        ),
+        (
+            "yaml",
+            "rows: 3",
+            "rows: three",
+            r"camera_matrix\.rows: expected a positive whole number, got 'three'$",
+        ),
+        (
+            "yaml",
+            "dt: d\n   data: [ 800.",
+            "dt: [d]\n   data: [ 800.",
+            r"camera_matrix\.dt: expected an OpenCV element type",
+        ),
+        ("yaml", "801.", "x801", r"camera_matrix\.data\[4\]: expected a number, got 'x801'$"),
+        (
+            "yaml",
+            "0., 1. ]",
+            "1. ]",
+            r"camera_matrix\.data: 8 numbers, but the matrix is 3 x 3 \(9\)$",
+        ),
+        (
+            "yaml",
+            "rows: 5",
+            "rows: 4",
+            r"distortion_coefficients\.data: 5 numbers, but the matrix is 4 x 1",
+        ),
+        (
+            "yaml",
+            "camera_matrix: !!opencv-matrix\n",
+            "camera_matrix: 5\nx: !!opencv-matrix\n",
+            r"camera_matrix: expected an OpenCV matrix",
+        ),
+        ("yaml", "image_height: 480\n", "", r"image_width, image_height: missing$"),
+        (
+            "yaml",
+            "image_width: 640",
+            "image_width: 1e999",
+            r"image_width/image_height: expected the image",
+        ),
+        (
+            "yaml",
+            "image_width: 640",
+            "image_width: [640",
+            r"line 4, column 13: not valid YAML: expected ',' or ']'",
+        ),
+        (
+            "yaml",
+            "image_width: 640",
+            "image_width: 6\x0140",
+            r"line 3, column 15: not valid YAML: control character #x0001",
+        ),
+        (
+            "yaml",
+            "image_width: 640",
+            "image_width: 6\udcff40",
+            r"line 3: not UTF-8 text \(byte 0xff at column 15\)$",
+        ),
+        ("xml", "<cols>3</cols>\n", "", r"camera_matrix\.cols: missing$"),
+        ("xml", "0. 0. 1.</data>", "0. 1.</data>", r"camera_matrix\.data: 8 numbers"),
+        (
+            "xml",
+            "</camera_matrix>",
+            "</camera_matrx>",
+            r"line 10, column 48: not valid XML: mismatched tag$",
+        ),
+        (
+            "xml",
+            "opencv_storage>\n<image_width>",
+            "storage>\n<image_width>",
+            r"the root is <storage>, not",
+        ),
+        (
+            "xml",
+            '<?xml version="1.0"?>\n',
+            '<?xml version="1.0"?>\n<!DOCTYPE x [<!ENTITY a "aaaa">]>\n',
+            "DOCTYPE",
+        ),
+        (
+            "xml",
+            "<image_width>640</image_width>",
+            "<image_width>640</image_width><image_width>1</image_width>",
+            r"image_width: given twice$",
+        ),
+        (
+            "xml",
+            "<image_width>640",
+            "<image_width>wide",
+            r"image_width/image_height: expected the image width",
+        ),
+    ],
+)
+def test_damaged_filestorage_gives_one_line_naming_the_key(
+    tmp_path: Path, form: str, old: str, new: str, message: str
+) -> None:
+    good = GOOD_FS if form == "yaml" else GOOD_XML
+    assert old in good
+    text = good.replace(old, new, 1)
+    if "<storage>" in text:
+        text = text.replace("</opencv_storage>", "</storage>")
+    p = tmp_path / f"camera.{form}"
+    p.write_bytes(text.encode("utf-8", "surrogateescape"))
+    with pytest.raises(InputFileError, match=message) as info:
+        load_intrinsics(p)
+    assert str(info.value).startswith(f"{p}: ") and "\n" not in str(info.value)
+
+
+def test_camera_yaml_with_a_byte_order_mark_and_bad_rms_field(tmp_path: Path) -> None:
+    import yaml
+
+    cam = _cam()
+    p = tmp_path / "camera.yaml"
+    p.write_bytes(b"\xef\xbb\xbf" + yaml.safe_dump(cam.section()).encode())
+    np.testing.assert_array_equal(load_intrinsics(p).matrix, cam.matrix)
+    p.write_bytes(b"\xef\xbb\xbf" + GOOD_FS.encode())
+    assert load_intrinsics(p).image_size == (640, 480)
+    p.write_text(yaml.safe_dump({**cam.section(), "rms_reprojection_px": "low"}))
+    with pytest.raises(InputFileError, match=r"rms_reprojection_px: expected a number of pixels"):
+        load_intrinsics(p)
+
+
+@pytest.mark.skipif(
+    not (OPENCV_SAMPLES / "left01.jpg").is_file(), reason="OpenCV's sample images are absent"
+)
+def test_the_docs_print_what_the_command_prints_on_opencvs_samples(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """docs/calibrate.md shows ``calibrate left --camera-only`` on OpenCV's 13 sample views."""
+    import re
+    import shutil
+
+    from typer.testing import CliRunner
+
+    from ldvtool.cli.main import app
+
+    page = (Path(__file__).parents[1] / "docs" / "calibrate.md").read_text(encoding="utf-8")
+    block = page.split("## OpenCV's sample images", 1)[1].split("```console\n", 1)[1]
+    block = block.split("```", 1)[0]
+    lines = block.splitlines()
+    command = next(ln for ln in lines if ln.startswith("$ ldvtool"))
+    shown = [ln for ln in lines if not ln.startswith("$ ")]
+    files = sorted(OPENCV_SAMPLES.glob("left[0-9][0-9].jpg"))
+    assert len(files) == 13 and not (OPENCV_SAMPLES / "left10.jpg").exists()
+    (tmp_path / "left").mkdir()
+    for f in files:
+        shutil.copy(f, tmp_path / "left" / f.name)
+    monkeypatch.chdir(tmp_path)
+    res = CliRunner().invoke(app, command.split()[2:])
+    assert res.exit_code == 0, res.output
+    printed = [
+        ln
+        for ln in res.output.splitlines()
+        if re.match(r"(camera|intrinsics|warning): |wrote ", ln)
+    ]
+    assert printed == shown
+    published = load_intrinsics(OPENCV_SAMPLES / "left_intrinsics.yml")
+    assert f"fx {published.matrix[0, 0]:.1f}, cx {published.matrix[0, 2]:.1f}" in page

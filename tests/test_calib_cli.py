@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -144,6 +145,7 @@ def test_intrinsics_from_the_images_and_from_a_file(
         "--json",
         "--workers",
         "1",
+        "--partial",
     )
     assert r.exit_code == 0, r.output
     res = json.loads(r.stdout)
@@ -165,6 +167,8 @@ def test_intrinsics_from_the_images_and_from_a_file(
         cam_file,
         "--workers",
         "1",
+        "--partial",
+        "--force",
     )
     assert r.exit_code == 0, r.output
     r = _run(
@@ -195,7 +199,10 @@ def test_existing_file_keeps_its_other_sections(small: Path, dataset: Path, tmp_
         "distortion": [0, 0, 0, 0],
     }
     out.write_text(yaml.safe_dump(doc, sort_keys=False))
-    r = _run("calibrate", small, "--board", "9x6", "--square", "30", "-o", out, "--workers", "1")
+    r = _run(
+        "calibrate", small, "--board", "9x6", "--square", "30", "-o", out, "--workers", "1",
+        "--partial", "--force",
+    )  # fmt: skip
     assert r.exit_code == 0, r.output
     cal = load_calibration(out, min_beams=1)
     assert cal.document["acquisition"] == doc["acquisition"]
@@ -242,6 +249,7 @@ def test_bad_input_is_one_error_and_nothing_written(
         dataset = small / "beam_1"
     elif case == "broken existing output":
         out.write_text("format: [unclosed\n")
+        args.append("--force")
     before = out.read_bytes() if out.exists() else None
     r = _run("calibrate", dataset, *args)
     assert r.exit_code == 1, r.output
@@ -268,6 +276,7 @@ def test_bad_images_are_listed_and_skipped(small: Path, tmp_path: Path) -> None:
         "--json",
         "--workers",
         "1",
+        "--partial",
     )
     assert r.exit_code == 0, r.output
     res = json.loads(r.stdout)
@@ -278,7 +287,7 @@ def test_bad_images_are_listed_and_skipped(small: Path, tmp_path: Path) -> None:
         3,
         4,
     ]
-    assert "rank(A)" in r.output  # two beams cannot sense 6 DOF: warned, still written
+    assert "rank(A)" in r.output  # two beams cannot sense 6 DOF: with --partial, warned, written
     assert out.exists()
 
 
@@ -404,12 +413,13 @@ def test_outputs_are_checked_before_the_work(
 @pytest.mark.parametrize("image", ["beam_1/img_000.png", "beam_6/img_000.png"])
 def test_board_size_hint_only_when_it_is_sure(image: str) -> None:
     from ldvtool.calibration.board import parse_board, probe_board_size
-    from ldvtool.calibration.dataset import _not_found, read_image
+    from ldvtool.calibration.dataset import analyse_intrinsics_image, read_image
 
     path = Path(__file__).parent.parent / "calib_data" / "example_dataset" / image
     _, g8, _ = read_image(path)
     board = parse_board("8x5", 30)
-    message = _not_found(g8, board)
+    message = analyse_intrinsics_image(str(path), board).problem
+    assert message is not None
     assert message.startswith("chessboard with 8x5 inner corners not found")
     hint = re.findall(r"shows a (\d+x\d+) board", message)
     assert hint in ([], ["9x6"])  # a 9x6 board: a hint, when given, is right
@@ -418,3 +428,203 @@ def test_board_size_hint_only_when_it_is_sure(image: str) -> None:
     else:  # the quick probe stops at a 4x3 part of this board: no hint rather than a wrong one
         assert probe_board_size(g8, board) != (9, 6)
         assert hint == []
+
+
+def _calibrate(dataset: Path, *args: object):
+    return _run("calibrate", dataset, "--board", "9x6", "--square", "30", "--workers", "1", *args)
+
+
+def test_a_square_in_metres_is_refused(small: Path, tmp_path: Path) -> None:
+    out = tmp_path / "rig.yaml"
+    r = _run("calibrate", small, "--board", "9x6", "--square", "0.03", "-o", out, "--workers", "1")
+    assert r.exit_code == 1, r.output
+    (err,) = _errors(r)
+    m = re.fullmatch(
+        r"error: --square 0\.03 mm puts the board ([0-9.]+) mm from the camera \(median of "
+        r"(\d+) images\), nearer than 10 focal lengths \(([0-9.]+) mm: fx ([0-9.]+) px times "
+        r"a pixel pitch of at least 1 µm\), where no camera lens but a macro one focuses: did "
+        r"you give metres\? --square is in mm",
+        err,
+    )
+    assert m, err
+    # the true distance is about 1.5 m: 1000 times less for a square 1000 times too small
+    assert 1.2 < float(m.group(1)) < 1.8 and int(m.group(2)) >= 5
+    assert float(m.group(3)) == pytest.approx(10 * float(m.group(4)) * 1e-3, rel=0.01)
+    assert not out.exists()
+    # a square in cm puts the board 150 mm away: close, but a camera can take it
+    r = _run("calibrate", small, "--board", "9x6", "--square", "3", "-o", out, "--partial")
+    assert r.exit_code == 0, r.output
+
+
+def test_a_rig_that_cannot_sense_6dof_is_written_only_with_partial(
+    small: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "rig.yaml"
+    r = _calibrate(small, "-o", out)
+    assert r.exit_code == 1, r.output
+    (err,) = _errors(r)
+    assert err.startswith(f"error: {small}: the calibrated beams cannot sense 6 DOF (rank(A) = ")
+    assert "six_beams fails: 2 distinct beams (1, 2), at least 6 needed" in err
+    assert "three_viewpoints fails" in err
+    assert err.endswith(f"nothing written to {out} (--partial writes it with a warning)")
+    assert not out.exists()
+    r = _calibrate(small, "-o", out, "--partial")
+    assert r.exit_code == 0, r.output
+    assert "warning: the calibrated beams cannot sense 6 DOF" in r.output
+    assert load_calibration(out, min_beams=1).rig.ids == [1, 2]
+
+
+def test_partial_writes_the_beams_that_could_be_fitted(dataset: Path, tmp_path: Path) -> None:
+    d = tmp_path / "ds"
+    shutil.copytree(dataset, d, ignore=shutil.ignore_patterns("truth"))
+    for p in sorted((d / "beam_3").glob("*.png"))[1:]:
+        _corrupt(p)
+    out = tmp_path / "rig.yaml"
+    r = _calibrate(d, "-o", out)
+    assert r.exit_code == 1 and "beam 3: 1 usable image(s) of 4" in _errors(r)[0]
+    assert not out.exists()
+    r = _calibrate(d, "-o", out, "--partial")
+    assert r.exit_code == 0, r.output
+    assert "warning: beam 3 is left out" in r.output
+    assert load_calibration(out, min_beams=1).rig.ids == [1, 2, 4, 5, 6]
+
+
+def _check_camera_file(path: Path) -> None:
+    """ldvtool and OpenCV's FileStorage read the same intrinsics back."""
+    import cv2
+
+    from ldvtool.calibration.camera import load_intrinsics
+
+    cam = load_intrinsics(path)
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    assert fs.isOpened()
+    K, D = fs.getNode("camera_matrix").mat(), fs.getNode("distortion_coefficients").mat()
+    assert np.array_equal(K, cam.matrix) and np.array_equal(D.ravel(), cam.distortion)
+    assert (fs.getNode("image_width").real(), fs.getNode("image_height").real()) == (640, 512)
+    fs.release()
+    assert "ldvtool" in path.read_text()  # provenance, as a comment
+
+
+def test_camera_only_from_intrinsics_beam_images_or_a_plain_folder(
+    dataset: Path, tmp_path: Path
+) -> None:
+    truth = load_calibration(dataset / "truth" / "rig.yaml").camera
+    assert truth is not None
+    fx_true = truth["matrix"][0][0]
+    plain = tmp_path / "plain"
+    shutil.copytree(dataset / "intrinsics", plain)
+    (plain / "notes.txt").write_text("taken on Monday\n")  # not an image: ignored here
+    beams_only = tmp_path / "beams"
+    shutil.copytree(dataset, beams_only, ignore=shutil.ignore_patterns("intrinsics", "truth"))
+    for source, folder, views in [
+        (dataset, f"views in {dataset}/intrinsics/)", 8),
+        (beams_only, f"views in the beam images of {beams_only} (no intrinsics/ folder)", 24),
+        (plain, f"views in {plain}/)", 8),
+    ]:
+        cam = tmp_path / f"cam_{views}_{source.name}.yaml"
+        r = _calibrate(source, "--camera-only", "-o", cam, "--json")
+        assert r.exit_code == 0, r.output
+        res = json.loads(r.stdout)
+        assert res["intrinsics"]["views_used"] >= views - 2
+        assert len(res["intrinsics"]["views"]) == views
+        assert abs(res["camera"]["matrix"][0][0] / fx_true - 1) < 0.01
+        assert f"wrote {cam}: camera 640x512" in r.stderr
+        assert folder in r.stderr
+        _check_camera_file(cam)
+    # the file serves calibrate --intrinsics ...
+    small = tmp_path / "small"
+    small.mkdir()
+    for b in ("beam_1", "beam_2"):
+        shutil.copytree(dataset / b, small / b)
+    r = _calibrate(small, "--intrinsics", cam, "-o", tmp_path / "rig.yaml", "--partial")
+    assert r.exit_code == 0, r.output
+    # ... and track --intrinsics
+    frames = tmp_path / "frames"
+    r = _run("simulate", "frames", "-c", dataset / "truth" / "rig.yaml", "-o", frames, "-p", "wz",
+             "--duration", "0.08", "--fps", "100", "--size", "640x512", "-q")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    r = _run("track", frames, "--intrinsics", cam, "-c", dataset / "truth" / "rig.yaml", "--fps",
+             "100", "--window", "0.04", "--polyorder", "1", "-o", tmp_path / "ref.csv",
+             "--workers", "1", "-q")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    # an existing camera file is not replaced without --force
+    r = _calibrate(plain, "--camera-only", "-o", cam)
+    assert r.exit_code == 1 and "exists" in _errors(r)[0]
+    r = _calibrate(plain, "--camera-only", "-o", cam, "--force")
+    assert r.exit_code == 0, r.output
+    (tmp_path / "empty").mkdir()
+    r = _calibrate(tmp_path / "empty", "--camera-only", "-o", tmp_path / "c.yaml")
+    assert r.exit_code == 1
+    assert _errors(r) == [f"error: {tmp_path / 'empty'}: no image files: expected chessboard "
+                          "images, or a dataset"]  # fmt: skip
+
+
+def test_camera_out_keeps_the_intrinsics_when_the_beams_fail(dataset: Path, tmp_path: Path) -> None:
+    d = tmp_path / "ds"
+    shutil.copytree(dataset / "intrinsics", d / "intrinsics")
+    shutil.copytree(dataset / "beam_1", d / "beam_1")
+    for p in sorted((d / "beam_1").glob("*.png"))[1:]:
+        _corrupt(p)
+    cam, out = tmp_path / "camera.yaml", tmp_path / "rig.yaml"
+    r = _calibrate(d, "-o", out, "--camera-out", cam)
+    assert r.exit_code == 1 and "beam 1: 1 usable image(s)" in _errors(r)[0]
+    assert not out.exists()
+    assert f"wrote {cam}: camera 640x512" in r.output
+    _check_camera_file(cam)
+    # --camera-out may not be one of the inputs or the other output
+    r = _calibrate(d, "-o", out, "--camera-out", cam, "--intrinsics", cam)
+    assert r.exit_code == 1 and "is also --intrinsics" in _errors(r)[0]
+    r = _calibrate(d, "-o", out, "--camera-out", out)
+    assert r.exit_code == 1 and "is also --output" in _errors(r)[0]
+
+
+def interrupt_after_start(args: list[str], started: Callable[[], bool]) -> tuple[float, str, int]:
+    """Run ``ldvtool ARGS`` in its own process group, wait until ``started()``, send SIGINT to
+    the group as a terminal's Ctrl-C does; return (seconds to exit, stderr, exit status)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ldvtool", *args],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while not started() and time.monotonic() < deadline:
+            assert proc.poll() is None, proc.communicate()
+            time.sleep(0.05)
+        assert started(), "the work never started"
+        time.sleep(0.3)
+        t0 = time.monotonic()
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+        return time.monotonic() - t0, err, proc.returncode
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+
+
+def test_ctrl_c_stops_calibrate_at_once(dataset: Path, tmp_path: Path) -> None:
+    d = tmp_path / "ds"
+    shutil.copytree(dataset, d)
+    for k in range(3):  # enough images that the work is far from done when Ctrl-C comes
+        for b in d.glob("beam_*"):
+            for p in list(b.glob("img_00?.png")):
+                shutil.copy(p, b / f"copy{k}_{p.name}")
+    out, cam = tmp_path / "rig.yaml", tmp_path / "camera.yaml"
+    seconds, err, status = interrupt_after_start(
+        ["calibrate", str(d), "--board", "9x6", "--square", "30", "-o", str(out),
+         "--camera-out", str(cam), "--intrinsics", str(d / "camera.yaml"), "--workers", "2",
+         "-q"],
+        started=lambda: cam.exists(),
+    )  # fmt: skip
+    assert status == 130, err
+    assert err.strip().splitlines() == ["error: interrupted"]
+    assert seconds < 1.5
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["camera.yaml", "ds"]

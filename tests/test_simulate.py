@@ -259,3 +259,36 @@ def test_sigterm_leaves_no_temporary_file_and_too_much_memory_is_one_line(tmp_pa
     assert res.exit_code == 1
     assert _one_error(res).startswith("error: not enough memory: Unable to allocate")
     assert not (tmp_path / "f").exists()
+
+
+def test_dataset_folders_follow_the_umask(tmp_path: Path) -> None:
+    import os
+
+    old = os.umask(0o022)
+    try:
+        for cmd in (["calibration", "--poses", "2", "--intrinsic-views", "0", "--workers", "1"],
+                    ["frames", "--duration", "0.02", "--fps", "100"]):  # fmt: skip
+            out = tmp_path / cmd[0]
+            res = runner.invoke(app, ["simulate", *cmd, "-o", str(out), "--size", "320x256", "-q"])
+            assert res.exit_code == 0, res.output
+            assert out.stat().st_mode & 0o777 == 0o755
+    finally:
+        os.umask(old)
+
+
+def test_ctrl_c_stops_simulate_calibration_at_once(tmp_path: Path) -> None:
+    from test_calib_cli import interrupt_after_start
+
+    out = tmp_path / "ds"
+
+    def started() -> bool:  # the first image is written in the staging folder
+        return any(tmp_path.glob(".ds.*/beam_*/*.png")) or any(tmp_path.glob(".ds.*/*/*.png"))
+
+    seconds, err, status = interrupt_after_start(
+        ["simulate", "calibration", "-o", str(out), "--poses", "20", "--workers", "2", "-q"],
+        started,
+    )
+    assert status == 130, err
+    assert err.strip().splitlines() == ["error: interrupted"]
+    assert seconds < 1.5
+    assert list(tmp_path.iterdir()) == []

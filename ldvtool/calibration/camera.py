@@ -16,8 +16,10 @@ Intrinsics files read by :func:`load_intrinsics`:
 
 from __future__ import annotations
 
+import codecs
 import math
-from collections.abc import Mapping, Sequence
+import re
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,7 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ldvtool.errors import InputFileError
-from ldvtool.io.files import read_input_bytes
+from ldvtool.io.files import decode_text, read_input_bytes
 
 FloatArray = NDArray[np.float64]
 
@@ -38,6 +40,28 @@ OUTLIER_VIEW_FLOOR_PX = 0.5
 MIN_INTRINSIC_VIEWS = 3
 
 _N_DIST = (4, 5, 8, 12, 14)
+
+#: The keys of ldvtool's intrinsics: the ``camera`` section of a calibration file, or a
+#: ``camera.yaml`` holding them at the top level.
+CAMERA_KEYS = ("image_size", "matrix", "distortion", "source", "rms_reprojection_px")
+#: The keys of an OpenCV FileStorage intrinsics file: those read, then the rest of what
+#: OpenCV's calibration samples write.
+FILESTORAGE_KEYS = tuple(
+    (
+        "camera_matrix distortion_coefficients image_width image_height "
+        "avg_reprojection_error calibration_time calibration_Time nr_of_frames nframes "
+        "board_width board_height square_size marker_size aspectRatio fix_aspect_ratio "
+        "flags flagValue fisheye_model per_view_reprojection_errors extrinsic_parameters "
+        "image_points grid_points"
+    ).split()
+)
+#: The keys of a ROS ``camera_info`` YAML file, and of its matrices (``camera_matrix: {rows,
+#: cols, data}``).
+ROS_KEYS = tuple(
+    """image_width image_height camera_name camera_matrix distortion_model distortion_coefficients
+    rectification_matrix projection_matrix""".split()
+)
+ROS_MATRIX_KEYS = ("rows", "cols", "data")
 
 
 @dataclass(frozen=True)
@@ -291,13 +315,12 @@ def load_intrinsics(path: str | Path) -> CameraModel:
     """
     p = Path(path)
     raw = read_input_bytes(p, "an intrinsics file")
-    head = raw[:200].lstrip()
-    if head.startswith(b"%YAML") or head.startswith(b"<?xml") or head.startswith(b"<opencv"):
-        return _read_filestorage(p)
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError:
-        raise InputFileError(p, "not a text file: " + _KINDS) from None
+    head = raw[:200].removeprefix(codecs.BOM_UTF8).lstrip()
+    if head.startswith(b"<?xml") or head.startswith(b"<opencv"):
+        return _read_filestorage(p, _filestorage_xml(p, raw))
+    text = decode_text(p, raw)
+    if head.startswith(b"%YAML"):
+        return _read_filestorage(p, _filestorage_yaml(p, text))
     from ldvtool.io.calibration import load_yaml_text
 
     doc = load_yaml_text(text, p)  # a syntax error or a duplicate key: its line and column
@@ -355,30 +378,70 @@ def _distortion(value: Any, p: Path, place: str) -> FloatArray:
 def _size(w: Any, h: Any, p: Path, place: str) -> tuple[int, int]:
     try:
         wi, hi = int(w), int(h)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise InputFileError(p, f"{place}: expected the image width and height in pixels") from None
     if wi <= 0 or hi <= 0:
         raise InputFileError(p, f"{place}: expected a positive image width and height")
     return wi, hi
 
 
+def check_intrinsics_keys(
+    p: Path,
+    keys: Iterable[Any],
+    known: Sequence[str],
+    prefix: str = "",
+    *,
+    typos_only: bool = False,
+) -> None:
+    """Refuse the keys of an intrinsics mapping that are not in ``known``, all at once, each with
+    its place and the nearest known key (``camera.matrx: unknown key (did you mean
+    `matrix`?)``); ``typos_only`` refuses only the keys close to a known one (OpenCV
+    FileStorage files carry whatever their writer adds).
+
+    Raises
+    ------
+    InputFileError
+        Naming every key refused.
+    """
+    from ldvtool.io.keys import is_typo, key_name, unknown_key_message, unknown_keys
+
+    bad = [k for k in unknown_keys(keys, known) if not typos_only or is_typo(k, known)]
+    if not bad:
+        return
+    parts = [f"{prefix}{key_name(k)}: {unknown_key_message(k, known)}" for k in bad]
+    raise InputFileError(
+        p, parts[0] if len(parts) == 1 else f"{len(parts)} problems: " + "; ".join(parts)
+    )
+
+
 def _read_ldvtool(p: Path, cam: Mapping[str, Any], prefix: str) -> CameraModel:
+    check_intrinsics_keys(p, cam, CAMERA_KEYS, prefix)
     for key in ("image_size", "matrix"):
         if key not in cam:
             raise InputFileError(p, f"{prefix}{key}: missing")
     size = cam["image_size"]
     if not isinstance(size, (list, tuple)) or len(size) != 2:
         raise InputFileError(p, f"{prefix}image_size: expected [width, height] in pixels")
+    rms = cam.get("rms_reprojection_px")
+    rms_px = math.nan if rms is None else _number(rms)
+    if rms_px is None or rms_px < 0:
+        raise InputFileError(
+            p, f"{prefix}rms_reprojection_px: expected a number of pixels, got {rms!r}"
+        )
     return CameraModel(
         _matrix(cam["matrix"], p, f"{prefix}matrix"),
         _distortion(cam.get("distortion"), p, f"{prefix}distortion"),
         _size(size[0], size[1], p, f"{prefix}image_size"),
         source=str(p),
-        rms_px=float(cam.get("rms_reprojection_px", math.nan) or math.nan),
+        rms_px=rms_px or math.nan,
     )
 
 
 def _read_ros(p: Path, doc: Mapping[str, Any]) -> CameraModel:
+    check_intrinsics_keys(p, doc, ROS_KEYS)
+    for key in ("camera_matrix", "distortion_coefficients", "rectification_matrix"):
+        if isinstance(doc.get(key), Mapping):
+            check_intrinsics_keys(p, doc[key], ROS_MATRIX_KEYS, f"{key}.")
     model = str(doc.get("distortion_model", "plumb_bob"))
     if model not in ("plumb_bob", "rational_polynomial"):
         raise InputFileError(
@@ -396,44 +459,226 @@ def _read_ros(p: Path, doc: Mapping[str, Any]) -> CameraModel:
     )
 
 
-def _read_filestorage(p: Path) -> CameraModel:
-    import cv2
+# OpenCV FileStorage is parsed here, not by cv2.FileStorage: OpenCV's parser can abort the
+# process (a double free) on some damaged files, and a reader must refuse those with a message.
 
+
+@dataclass(frozen=True)
+class _CvMatrix:
+    """A matrix of an OpenCV FileStorage file as stored: its kind (``matrix`` for
+    ``!!opencv-matrix`` / ``type_id="opencv-matrix"``, ``nd-matrix``, ...) and its fields
+    (``rows``, ``cols``, ``dt``, ``data``; ``sizes`` instead of rows and cols for an
+    ``nd-matrix``)."""
+
+    kind: str
+    fields: Any
+
+
+def _cv_tag(loader: Any, suffix: str, node: Any) -> _CvMatrix:
+    """PyYAML constructor of OpenCV's ``!!opencv-...`` tags."""
+    import yaml
+
+    if isinstance(node, yaml.MappingNode):
+        value: Any = loader.construct_mapping(node, deep=True)
+    elif isinstance(node, yaml.SequenceNode):
+        value = loader.construct_sequence(node, deep=True)
+    else:
+        value = loader.construct_scalar(node)
+    return _CvMatrix(suffix, value)
+
+
+def _filestorage_yaml(p: Path, text: str) -> Any:
+    """The top-level mapping of OpenCV FileStorage YAML text (``%YAML:1.0``, not valid YAML,
+    is left out; line numbers stay those of the file)."""
+    from ldvtool.io.calibration import load_yaml_text
+
+    text = re.sub(r"\A(\s*)%YAML[^\n]*", r"\1", text, count=1)
+    return load_yaml_text(text, p, tags={"tag:yaml.org,2002:opencv-": _cv_tag})
+
+
+def _filestorage_xml(p: Path, raw: bytes) -> dict[str, Any]:
+    """The top-level entries of OpenCV FileStorage XML (``<opencv_storage>``): matrices
+    (``type_id="opencv-..."``) as :class:`_CvMatrix`, other elements as their text (nested
+    ones as the names of their children, which the intrinsics do not need)."""
+    import xml.etree.ElementTree as ET
+    from xml.parsers import expat
+
+    if b"<!DOCTYPE" in raw or b"<!ENTITY" in raw:
+        raise InputFileError(p, "not an OpenCV FileStorage file (XML with a DOCTYPE)")
     try:
-        fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
-    except cv2.error:
-        raise InputFileError(p, "not a readable OpenCV FileStorage file (corrupt?)") from None
-    try:
-        if not fs.isOpened():
-            raise InputFileError(p, "not a readable OpenCV FileStorage file")
-        K = fs.getNode("camera_matrix").mat()
-        if K is None:
-            raise InputFileError(p, "camera_matrix: missing (an OpenCV FileStorage file needs it)")
-        D = fs.getNode("distortion_coefficients").mat()
-        w = fs.getNode("image_width").real()
-        h = fs.getNode("image_height").real()
-        if not w or not h:
-            raise InputFileError(p, "image_width, image_height: missing")
-        return CameraModel(
-            _matrix(K, p, "camera_matrix"),
-            _distortion(D, p, "distortion_coefficients"),
-            _size(w, h, p, "image_width/image_height"),
-            source=str(p),
-            rms_px=float(fs.getNode("avg_reprojection_error").real() or math.nan),
+        root = ET.fromstring(raw)
+    except ET.ParseError as exc:
+        line, column = exc.position
+        what = expat.ErrorString(exc.code) or "not well-formed"
+        raise InputFileError(
+            p, f"line {line}, column {column + 1}: not valid XML: {what}"
+        ) from None
+    except (ValueError, LookupError) as exc:  # an encoding expat does not know
+        raise InputFileError(p, f"not valid XML: {exc}") from None
+    if root.tag != "opencv_storage":
+        raise InputFileError(
+            p, f"not an OpenCV FileStorage file: the root is <{root.tag}>, not <opencv_storage>"
         )
-    finally:
-        fs.release()
+    out: dict[str, Any] = {}
+    for node in root:
+        if not isinstance(node.tag, str):  # a comment or a processing instruction
+            continue
+        if node.tag in out:
+            raise InputFileError(p, f"{node.tag}: given twice")
+        type_id = node.get("type_id", "")
+        children = {c.tag: (c.text or "").strip() for c in node if isinstance(c.tag, str)}
+        if type_id.startswith("opencv-"):
+            fields: dict[str, Any] = dict(children)
+            if "data" in fields:
+                fields["data"] = fields["data"].split()
+            if "sizes" in fields:
+                fields["sizes"] = fields["sizes"].split()
+            out[node.tag] = _CvMatrix(type_id.removeprefix("opencv-"), fields)
+        elif children:
+            out[node.tag] = children
+        else:
+            out[node.tag] = (node.text or "").strip()
+    return out
 
 
-def write_opencv_intrinsics(path: str | Path, camera: CameraModel) -> None:
-    """Write intrinsics as OpenCV FileStorage YAML (what OpenCV's calibration sample writes)."""
+def _number(value: Any) -> float | None:
+    """A number of an intrinsics file, or its text (OpenCV writes ``.Nan`` and ``.Inf``);
+    None for anything else."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, (int, float)):
+        try:
+            return float(value)
+        except OverflowError:  # an integer beyond floats
+            return None
+    if isinstance(value, str):
+        text = value.strip().lower().replace(".inf", "inf").replace(".nan", "nan")
+        try:
+            return float(text)
+        except ValueError:
+            return None
+    return None
+
+
+def _cv_count(value: Any, p: Path, place: str) -> int:
+    n = _number(value)
+    if n is None or not n.is_integer() or not 0 < n <= 1 << 24:
+        raise InputFileError(p, f"{place}: expected a positive whole number, got {value!r}")
+    return int(n)
+
+
+#: ``dt`` of a matrix: an optional channel count and one element type (``d``, ``3f``).
+_CV_DT = re.compile(r"([1-9][0-9]{0,2})?([a-zA-Z])")
+#: OpenCV's element types by their ``dt`` letter.
+_CV_TYPES = {"u": "u1", "c": "i1", "w": "u2", "s": "i2", "i": "i4", "f": "f4", "d": "f8", "h": "f2"}
+
+
+def _cv_matrix(value: Any, p: Path, key: str) -> FloatArray:
+    """The numbers of a FileStorage matrix, (rows, cols x channels); :class:`InputFileError`
+    naming ``key`` and the field when it is not a well-formed OpenCV matrix."""
+    fields = value.fields if isinstance(value, _CvMatrix) else value
+    kind = value.kind if isinstance(value, _CvMatrix) else "matrix"
+    if not isinstance(fields, Mapping) or kind not in ("matrix", "nd-matrix"):
+        raise InputFileError(
+            p, f"{key}: expected an OpenCV matrix (!!opencv-matrix with rows, cols, dt, data)"
+        )
+    if kind == "nd-matrix":
+        sizes = fields.get("sizes")
+        if not isinstance(sizes, list) or not sizes:
+            raise InputFileError(p, f"{key}.sizes: expected a list of positive whole numbers")
+        shape = [_cv_count(n, p, f"{key}.sizes[{k}]") for k, n in enumerate(sizes)]
+    else:
+        for name in ("rows", "cols", "data"):
+            if name not in fields:
+                raise InputFileError(p, f"{key}.{name}: missing")
+        shape = [
+            _cv_count(fields["rows"], p, f"{key}.rows"),
+            _cv_count(fields["cols"], p, f"{key}.cols"),
+        ]
+    dt = fields.get("dt", "d")
+    found = _CV_DT.fullmatch(dt) if isinstance(dt, str) else None
+    if found is None or found.group(2) not in _CV_TYPES:
+        raise InputFileError(
+            p, f"{key}.dt: expected an OpenCV element type ({', '.join(_CV_TYPES)}), got {dt!r}"
+        )
+    channels = int(found.group(1) or 1)
+    data = fields.get("data")
+    items = data if isinstance(data, list) else [data]
+    numbers = [_number(x) for x in items]
+    for k, x in enumerate(numbers):
+        if x is None:
+            raise InputFileError(p, f"{key}.data[{k}]: expected a number, got {items[k]!r}")
+    want = math.prod(shape) * channels
+    if len(numbers) != want:
+        dims = " x ".join(map(str, shape + ([channels] if channels > 1 else [])))
+        raise InputFileError(
+            p, f"{key}.data: {len(numbers)} numbers, but the matrix is {dims} ({want})"
+        )
+    values = np.array(numbers, dtype=np.float64)
+    stored = np.dtype(_CV_TYPES[found.group(2)])
+    if stored.kind in "iu":  # as OpenCV stores them: rounded, saturated
+        info = np.iinfo(stored)
+        values = np.clip(np.round(values), info.min, info.max)
+    elif stored != np.float64:
+        with np.errstate(over="ignore"):
+            values = values.astype(stored).astype(np.float64)
+    return values.reshape(shape[0], -1)
+
+
+def _read_filestorage(p: Path, doc: Any) -> CameraModel:
+    """Intrinsics from an OpenCV FileStorage file's top-level mapping ``doc``."""
+    if not isinstance(doc, Mapping):
+        raise InputFileError(p, "not an OpenCV FileStorage file: expected keys at the top level")
+    check_intrinsics_keys(p, doc.keys(), FILESTORAGE_KEYS, typos_only=True)
+    if "camera_matrix" not in doc:
+        raise InputFileError(p, "camera_matrix: missing (an OpenCV FileStorage file needs it)")
+    K = _cv_matrix(doc["camera_matrix"], p, "camera_matrix")
+    D = doc.get("distortion_coefficients")
+    if D is not None:
+        D = _cv_matrix(D, p, "distortion_coefficients")
+    if "image_width" not in doc or "image_height" not in doc:
+        raise InputFileError(p, "image_width, image_height: missing")
+    w, h = (_number(doc[k]) for k in ("image_width", "image_height"))
+    rms = _number(doc.get("avg_reprojection_error"))
+    return CameraModel(
+        _matrix(K, p, "camera_matrix"),
+        _distortion(D, p, "distortion_coefficients"),
+        _size(w, h, p, "image_width/image_height"),
+        source=str(p),
+        rms_px=math.nan if rms is None or rms <= 0 else rms,
+    )
+
+
+def write_opencv_intrinsics(
+    path: str | Path, camera: CameraModel, intrinsics: IntrinsicsResult | None = None
+) -> None:
+    """Write intrinsics as OpenCV FileStorage (what OpenCV's calibration sample writes), YAML or,
+    for a ``.xml`` name, XML, atomically, with the provenance as a comment.
+
+    :func:`load_intrinsics`, and so ``--intrinsics`` everywhere, reads it back, as does
+    ``cv2.FileStorage``; with ``intrinsics`` the views' count and errors are written too.
+    """
     import cv2
 
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
-    try:
-        fs.write("image_width", int(camera.image_size[0]))
-        fs.write("image_height", int(camera.image_size[1]))
-        fs.write("camera_matrix", camera.matrix)
-        fs.write("distortion_coefficients", camera.distortion.reshape(-1, 1))
-    finally:
-        fs.release()
+    from ldvtool.io.atomic import write_text_atomic
+    from ldvtool.io.provenance import provenance_entry
+
+    xml = Path(path).suffix.lower() == ".xml"
+    mode = cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY
+    mode |= cv2.FILE_STORAGE_FORMAT_XML if xml else cv2.FILE_STORAGE_FORMAT_YAML
+    fs = cv2.FileStorage("", mode)
+    prov = provenance_entry()
+    for key in ("tool", "version", "written_utc", "command"):
+        fs.writeComment(f"{key}: {prov[key]}")
+    fs.write("calibration_time", prov["written_utc"])
+    if intrinsics is not None:
+        fs.write("nr_of_frames", int(intrinsics.used.sum()))
+    fs.write("image_width", int(camera.image_size[0]))
+    fs.write("image_height", int(camera.image_size[1]))
+    fs.write("camera_matrix", camera.matrix)
+    fs.write("distortion_coefficients", camera.distortion.reshape(-1, 1))
+    if math.isfinite(camera.rms_px):
+        fs.write("avg_reprojection_error", float(camera.rms_px))
+    if intrinsics is not None:
+        fs.write("per_view_reprojection_errors", intrinsics.view_rms_px[intrinsics.used])
+    write_text_atomic(path, fs.releaseAndGetString())

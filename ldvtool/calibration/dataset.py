@@ -21,7 +21,7 @@ import re
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,6 +41,7 @@ from ldvtool.calibration.geometry import intersect_rays_with_board
 from ldvtool.errors import InputFileError
 
 FloatArray = NDArray[np.float64]
+R = TypeVar("R")
 
 IMAGE_EXTENSIONS = (
     ".png",
@@ -79,7 +80,8 @@ class Layout:
     beams: dict[int, list[Path]]
 
 
-def _files(folder: Path) -> list[Path]:
+def folder_files(folder: Path) -> list[Path]:
+    """The files of ``folder`` that are not hidden, sorted by name."""
     return sorted(p for p in folder.iterdir() if p.is_file() and not p.name.startswith("."))
 
 
@@ -98,7 +100,7 @@ def scan_dataset(root: str | Path) -> Layout:
             camera_file = r / name
             break
     intr = r / "intrinsics"
-    intrinsics = _files(intr) if intr.is_dir() else []
+    intrinsics = folder_files(intr) if intr.is_dir() else []
     beams: dict[int, list[Path]] = {}
     bad_names = []
     for d in sorted(r.iterdir()):
@@ -108,7 +110,7 @@ def scan_dataset(root: str | Path) -> Layout:
         if not m:
             bad_names.append(d.name)
             continue
-        files = _files(d)
+        files = folder_files(d)
         if not files:
             raise InputFileError(
                 d, "empty beam folder: no images of the board with this beam's spot"
@@ -355,9 +357,35 @@ def _worker_init() -> None:
     cv2.setNumThreads(1)
 
 
-def _call(job: tuple[Callable[..., ImageResult], tuple[Any, ...]]) -> ImageResult:
-    fn, args = job
-    return fn(*args)
+def _pool_worker_init() -> None:
+    """A worker of :func:`run_jobs`: one OpenCV thread, and Ctrl-C left to the parent, which
+    ends the pool (a worker interrupted on its own would print its traceback)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _worker_init()
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored while the workers start: a started process inherits that, so Python in it
+    never turns a Ctrl-C into a traceback, even before its initializer has run."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def _call(job: tuple[int, tuple[Callable[..., R], tuple[Any, ...]]]) -> tuple[int, R]:
+    k, (fn, args) = job
+    return k, fn(*args)
 
 
 _SHOWN = re.compile(r"the image shows a (\d+x\d+) board")
@@ -410,13 +438,14 @@ class BoardMisses:
 
 
 def run_jobs(
-    jobs: Sequence[tuple[Callable[..., ImageResult], tuple[Any, ...]]],
+    jobs: Sequence[tuple[Callable[..., R], tuple[Any, ...]]],
     *,
     workers: int | None = None,
     progress: Callable[[int, int], None] | None = None,
-    watch: Callable[[ImageResult], None] | None = None,
-) -> list[ImageResult]:
-    """Run per-image jobs, in a process pool when there are several workers; keeps the order.
+    watch: Callable[[R], None] | None = None,
+) -> list[R]:
+    """Run jobs (per image: detection, rendering), in a process pool when there are several
+    workers; keeps the order.
 
     Parameters
     ----------
@@ -425,60 +454,75 @@ def run_jobs(
     workers:
         Processes (default: the number of CPUs); 1 runs everything in this process.
     progress:
-        Called with (done, total) after each image.
+        Called with (done, total) after each job.
     watch:
-        Called with each result as it is done; an exception it raises stops the work (the
-        jobs not started are cancelled) and propagates (see :class:`BoardMisses`).
+        Called with each result as it is done; an exception it raises stops the work and
+        propagates (see :class:`BoardMisses`).
+
+    Any exception here (one of a job, of ``watch``, Ctrl-C, SIGTERM) ends the pool at once:
+    its workers are terminated, queued jobs are dropped, and no worker is left writing when
+    the exception reaches the caller (which may then remove what they wrote).
     """
     n = len(jobs)
     if n == 0:
         return []
     nw = min(workers or os.cpu_count() or 1, n)
-    out: list[ImageResult | None] = [None] * n
+    out: list[Any] = [None] * n
     if nw <= 1:
-        for k, job in enumerate(jobs):
-            out[k] = res = _call(job)
+        for k, (fn, args) in enumerate(jobs):
+            out[k] = res = fn(*args)
             if watch:
                 watch(res)
             if progress:
                 progress(k + 1, n)
-        return [r for r in out if r is not None]
+        return out
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 
     # spawn: forking a process that already runs OpenCV's threads can deadlock the children
     ctx = multiprocessing.get_context("spawn")
-
-    with (
-        single_threaded_children(),
-        ProcessPoolExecutor(max_workers=nw, initializer=_worker_init, mp_context=ctx) as pool,
-    ):
-        # a few jobs ahead of the workers, not all of them: when ``watch`` stops the work,
-        # only those are left to finish
+    pool = ProcessPoolExecutor(max_workers=nw, initializer=_pool_worker_init, mp_context=ctx)
+    try:
+        with single_threaded_children(), _sigint_ignored():
+            for _ in range(nw):  # a worker starts with each submit until there are nw
+                pool.submit(int)
+        # a few jobs ahead of the workers, not all of them: little to drop when work stops
         queue = iter(enumerate(jobs))
-        running: dict[Future[ImageResult], int] = {}
+        running: dict[Future[tuple[int, R]], int] = {}
         done = 0
-        try:
-            while True:
-                for k, job in queue:
-                    running[pool.submit(_call, job)] = k
-                    if len(running) >= 2 * nw:
-                        break
-                if not running:
+        while True:
+            for job in queue:
+                running[pool.submit(_call, job)] = job[0]
+                if len(running) >= 2 * nw:
                     break
-                finished, _ = wait(running, return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    out[running.pop(fut)] = res = fut.result()
-                    done += 1
-                    if watch:
-                        watch(res)
-                    if progress:
-                        progress(done, n)
-        except BaseException:
-            for fut in running:
-                fut.cancel()
-            raise
-    return [r for r in out if r is not None]
+            if not running:
+                break
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                del running[fut]
+                k, res = fut.result()
+                out[k] = res
+                done += 1
+                if watch:
+                    watch(res)
+                if progress:
+                    progress(done, n)
+    except BaseException:
+        _end_pool(pool)
+        raise
+    pool.shutdown()
+    return out
+
+
+def _end_pool(pool: Any) -> None:
+    """Stop a process pool now: queued jobs dropped, workers terminated and joined, so that none
+    is still writing when the caller removes what they wrote."""
+    processes = list(pool._processes.values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        proc.terminate()
+    for proc in processes:
+        proc.join(5)
 
 
 def default_workers() -> int:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +31,7 @@ from ldvtool.calibration.dataset import (
     Layout,
     analyse_beam_image,
     analyse_intrinsics_image,
+    folder_files,
     run_jobs,
     scan_dataset,
 )
@@ -303,6 +304,125 @@ def _beam_error(folder: Path, beam: int, message: str) -> DatasetError:
 LINE_KEYS = ("fit", "covariance", "refined")
 
 
+#: The smallest pixel pitch of a camera sensor, mm: a focal length of fx px is at least fx times
+#: this in mm ...
+MIN_PIXEL_PITCH_MM = 1e-3
+#: ... and a lens that is not a macro lens focuses no nearer than about this many focal lengths
+#: (1:9 magnification; a macro lens reaches 1:1 at two focal lengths).
+MIN_FOCUS_FOCAL_LENGTHS = 10.0
+#: Board poses after which their distance is checked (again at the end, over all of them).
+DISTANCE_CHECK_AFTER = 5
+
+
+class BoardDistance:
+    """Watches the beam images' board poses and refuses (:class:`OptionError`) a square size
+    that puts the board implausibly near the camera: a median distance of the board's centre
+    under :data:`MIN_FOCUS_FOCAL_LENGTHS` focal lengths, the focal length taken as short as a
+    camera with this fx can have (fx times :data:`MIN_PIXEL_PITCH_MM`). Distances scale with
+    ``--square``, so a square given in metres instead of mm puts the board 1000 times too near:
+    a board meant at 1.5 m lands at 1.5 mm, where no lens but a macro one focuses."""
+
+    def __init__(self, board: Board, camera: CameraModel) -> None:
+        self.board = board
+        self.centre_mm = board.object_points().mean(axis=0)
+        self.limit_mm = MIN_FOCUS_FOCAL_LENGTHS * float(camera.matrix[0, 0]) * MIN_PIXEL_PITCH_MM
+        self.fx_px = float(camera.matrix[0, 0])
+        self.distances_mm: list[float] = []
+
+    def __call__(self, res: ImageResult) -> None:
+        if res.pose is None:
+            return
+        c = res.pose.R_cam_board @ self.centre_mm + res.pose.t_cam_board_mm
+        self.distances_mm.append(float(np.linalg.norm(c)))
+        if len(self.distances_mm) == DISTANCE_CHECK_AFTER:
+            self.check()
+
+    def check(self) -> None:
+        """Raise when the median distance so far is under the limit."""
+        if not self.distances_mm:
+            return
+        d = float(np.median(self.distances_mm))
+        if d >= self.limit_mm:
+            return
+        raise OptionError(
+            f"--square {self.board.square_mm:g} mm puts the board {d:.1f} mm from the camera "
+            f"(median of {len(self.distances_mm)} images), nearer than "
+            f"{MIN_FOCUS_FOCAL_LENGTHS:g} focal lengths ({self.limit_mm:.1f} mm: fx "
+            f"{self.fx_px:.1f} px times a pixel pitch of at least {MIN_PIXEL_PITCH_MM * 1e3:g} "
+            "µm), where no camera lens but a macro one focuses: did you give metres? --square "
+            "is in mm"
+        )
+
+
+def sensing_problems(rig: Rig, report: Any) -> str:
+    """What keeps ``rig`` (with its :class:`~ldvtool.core.conditions.RigReport`) from sensing
+    6 DOF: each failed condition of Sec. 2.2.1 with the beams concerned."""
+    parts = []
+    if not report.six_beams:
+        ids = ", ".join(map(str, rig.ids))
+        same = "".join(f"; beams {a} and {b} lie on one line" for a, b in report.overlapping)
+        parts.append(
+            f"six_beams fails: {report.n_distinct_beams} distinct beams ({ids}), at least 6 "
+            f"needed{same}"
+        )
+    if not report.three_viewpoints:
+        groups = "; ".join(
+            f"beams {', '.join(map(str, m.beam_ids))}"
+            for m in (*report.viewpoints, *report.crossings)
+            if len(m.beam_ids) > 1
+        )
+        parts.append(
+            f"three_viewpoints fails: the beams pass through {report.fewest_points} common "
+            f"point(s), at least 3 needed" + (f" ({groups} meet)" if groups else "")
+        )
+    elif not report.non_collinear:
+        parts.append(
+            "non_collinear fails: the viewpoints of beams "
+            + "; ".join(", ".join(map(str, v.beam_ids)) for v in report.viewpoints)
+            + " lie on one line"
+        )
+    return "; ".join(parts) or "the beams are degenerate"
+
+
+def rig_to_write(
+    run: CalibrationRun, base: Rig | None, output: str | Path, *, partial: bool = False
+) -> tuple[Rig, Any, list[str]]:
+    """The rig a calibration writes to ``output``, its sensing report and the warnings.
+
+    Without ``partial`` a beam that could not be fitted, or a rig that cannot sense 6 DOF
+    (:func:`sensing_problems` says why), raises and nothing is to be written; with it, the
+    fitted beams are written and each problem is a warning instead.
+
+    Raises
+    ------
+    DatasetError
+        As above (also with ``partial``, when no beam could be fitted).
+    """
+    from ldvtool.core.conditions import analyse_rig
+
+    warnings = []
+    if run.errors and (not partial or not run.beams):
+        run.raise_for_errors()
+    for err in run.errors:
+        bid = getattr(err, "beam", None)
+        detail = str(getattr(err, "detail", err))
+        warnings.append(detail.replace(f"beam {bid}: ", f"beam {bid} is left out: ", 1))
+    rig = run.rig(base)
+    report = analyse_rig(rig)
+    if not report.can_sense_6dof:
+        why = (
+            f"the calibrated beams cannot sense 6 DOF (rank(A) = {report.rank}): "
+            + sensing_problems(rig, report)
+        )
+        if not partial:
+            raise DatasetError(
+                run.layout.root,
+                f"{why}; nothing written to {output} (--partial writes it with a warning)",
+            )
+        warnings.append(why)
+    return rig, report, warnings
+
+
 def resolve_camera(
     layout: Layout,
     board: Board,
@@ -322,11 +442,31 @@ def resolve_camera(
             "no camera intrinsics: give --intrinsics FILE, or put camera.yaml or an intrinsics/ "
             "folder of chessboard images in the dataset",
         )
-    jobs = [(analyse_intrinsics_image, (str(p), board)) for p in layout.intrinsics_images]
-    watch = BoardMisses(layout.root, board)
+    return calibrate_camera(
+        layout.intrinsics_images,
+        layout.root,
+        layout.root / "intrinsics",
+        board,
+        workers=workers,
+        progress=progress,
+    )
+
+
+def calibrate_camera(
+    images: list[Path],
+    root: Path,
+    folder: Path,
+    board: Board,
+    *,
+    workers: int | None,
+    progress: Callable[[int, int], None] | None,
+) -> tuple[CameraModel, IntrinsicsResult, list[ImageResult]]:
+    """The intrinsics from chessboard ``images`` (of ``folder``, in dataset ``root``): the
+    model, the calibration and every image's result."""
+    jobs = [(analyse_intrinsics_image, (str(p), board)) for p in images]
+    watch = BoardMisses(root, board)
     results = run_jobs(jobs, workers=workers, progress=progress, watch=watch)
     good = [r for r in results if r.ok and r.corners_px is not None]
-    folder = layout.root / "intrinsics"
     if not good:
         found = [r.problem for r in results if r.problem]
         raise InputFileError(
@@ -357,6 +497,52 @@ def resolve_camera(
     return intr.camera, intr, results
 
 
+def camera_images(root: str | Path) -> tuple[list[Path], str]:
+    """The images to calibrate a camera alone from, and what they are: ``intrinsics/`` of a
+    dataset, else every beam image of it, else the image files of a plain folder."""
+    r = Path(root)
+    if not r.is_dir():
+        raise InputFileError(
+            r, "no such folder" if not r.exists() else "is a file; expected a folder"
+        )
+    if (r / "intrinsics").is_dir():
+        return folder_files(r / "intrinsics"), f"{r / 'intrinsics'}/"
+    beams = sorted(d for d in r.glob("beam_*") if d.is_dir())
+    if beams:
+        layout = scan_dataset(r)
+        files = [p for fs in layout.beams.values() for p in fs]
+        return files, f"the beam images of {r} (no intrinsics/ folder)"
+    files = [p for p in folder_files(r) if p.suffix.lower() in IMAGE_EXTENSIONS]
+    if not files:
+        raise InputFileError(r, "no image files: expected chessboard images, or a dataset")
+    return files, f"{r}/"
+
+
+def calibrate_camera_only(
+    root: str | Path,
+    board: Board,
+    *,
+    workers: int | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> CalibrationRun:
+    """Calibrate the camera alone (``ldvtool calibrate --camera-only``), from the images
+    :func:`camera_images` picks; a run without beams."""
+    files, what = camera_images(root)
+    r = Path(root)
+    camera, intr, results = calibrate_camera(
+        files,
+        r,
+        files[0].parent,
+        board,
+        workers=workers,
+        progress=None
+        if progress is None
+        else lambda done, total: progress("intrinsics", done, total),
+    )
+    camera = replace(camera, source=f"{camera.source} in {what}")
+    return CalibrationRun(Layout(r, None, files, {}), board, camera, intr, results, [])
+
+
 def calibrate_dataset(
     root: str | Path,
     board: Board,
@@ -366,6 +552,7 @@ def calibrate_dataset(
     workers: int | None = None,
     progress: Callable[[str, int, int], None] | None = None,
     spot_override: Callable[[ImageResult], None] | None = None,
+    on_camera: Callable[[CameraModel, IntrinsicsResult | None], None] | None = None,
 ) -> CalibrationRun:
     """Calibrate the camera (if needed) and every beam of a dataset.
 
@@ -386,12 +573,18 @@ def calibrate_dataset(
     spot_override:
         Called on every beam image result before the fits (tests and benchmarks use it to
         corrupt detections on purpose).
+    on_camera:
+        Called with the intrinsics (and their calibration, if done here) as soon as they are
+        known, before the beams' images are looked at (to save them whatever happens next).
 
     Raises
     ------
     InputFileError
         The dataset or the intrinsics cannot be read. Problems of single images and beams that
         cannot be fitted are in the returned run's ``errors`` instead.
+    OptionError
+        The board's distance from the camera shows a ``board.square_mm`` in the wrong unit
+        (:class:`BoardDistance`).
     """
     if fit not in FITS:
         raise OptionError(f"--fit must be one of {', '.join(FITS)}, got {fit!r}")
@@ -410,9 +603,19 @@ def calibrate_dataset(
         for bid, files in layout.beams.items()
         for p in files
     ]
-    # a wrong --board stops the work once images of two beams have shown no such board
-    watch = BoardMisses(layout.root, board, min_folders=min(2, len(layout.beams)))
+    if on_camera is not None:
+        on_camera(camera, intr)
+    # a wrong --board stops the work once images of two beams have shown no such board, a
+    # wrong --square once a few poses have been found
+    misses = BoardMisses(layout.root, board, min_folders=min(2, len(layout.beams)))
+    near = BoardDistance(board, camera)
+
+    def watch(res: ImageResult) -> None:
+        misses(res)
+        near(res)
+
     results = run_jobs(jobs, workers=workers, progress=stage("beams"), watch=watch)
+    near.check()
     if spot_override is not None:
         for r in results:
             spot_override(r)

@@ -24,7 +24,6 @@ Layout written by :func:`write_dataset` (the one ``ldvtool calibrate`` reads)::
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -450,7 +449,6 @@ class DatasetSpec:
 def _render_job(args: tuple[CameraModel, Board, View, RenderSettings, str]) -> list[dict[str, Any]]:
     import cv2
 
-    cv2.setNumThreads(1)
     camera, board, view, st, path = args
     img, spots = render_view(camera, board, view, st)
     ok, buf = cv2.imencode(".png", img)
@@ -599,26 +597,6 @@ def write_frames(
 def _run(
     args: list[Any], workers: int | None, progress: Callable[[int, int], None] | None
 ) -> list[list[dict[str, Any]]]:
-    n = len(args)
-    nw = min(workers or os.cpu_count() or 1, n)
-    results: list[list[dict[str, Any]]] = [[] for _ in range(n)]
-    if nw <= 1:
-        for k, a in enumerate(args):
-            results[k] = _render_job(a)
-            if progress:
-                progress(k + 1, n)
-        return results
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from ldvtool.calibration.dataset import run_jobs
 
-    # spawn: forking a process that already runs OpenCV's threads can deadlock the children
-    ctx = multiprocessing.get_context("spawn")
-    from ldvtool.calibration.dataset import single_threaded_children
-
-    with single_threaded_children(), ProcessPoolExecutor(max_workers=nw, mp_context=ctx) as pool:
-        futs = {pool.submit(_render_job, a): k for k, a in enumerate(args)}
-        for done, fut in enumerate(as_completed(futs), start=1):
-            results[futs[fut]] = fut.result()
-            if progress:
-                progress(done, n)
-    return results
+    return run_jobs([(_render_job, (a,)) for a in args], workers=workers, progress=progress)

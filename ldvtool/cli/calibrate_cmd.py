@@ -2,108 +2,24 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
-from ldvtool.cli.common import (
-    JsonOption,
-    Output,
-    QuietOption,
-    fmt_vec,
-    progress_bars,
-)
-from ldvtool.cli.options import file_option, output_option, workers_option
+from ldvtool.cli.calibrate_print import print_run
+from ldvtool.cli.common import JsonOption, Output, QuietOption, fmt_vec
+from ldvtool.cli.options import ForceOption, LineFit, file_option, output_option, workers_option
+from ldvtool.cli.progress import progress_bars
 from ldvtool.cli.rig_report import warn_near_degenerate
-
-
-def _angle(a: Any, b: Any) -> float:
-    from ldvtool.calibration.geometry import angle_between_deg
-
-    return angle_between_deg(a, b)
-
-
-def print_run(out: Output, run: Any) -> None:
-    """Rich tables: the camera, skipped images, and per beam the two fits' statistics."""
-    from rich.table import Table
-
-    from ldvtool.calibration.camera import FRAME_ROTATION_WARN_DEG, frame_rotation_sigma_deg
-
-    cam = run.camera
-    K = cam.matrix
-    out.print(
-        f"camera: {cam.image_size[0]}x{cam.image_size[1]} px, fx {K[0, 0]:.1f} fy {K[1, 1]:.1f} "
-        f"cx {K[0, 2]:.1f} cy {K[1, 2]:.1f} px, "
-        f"k1 {cam.distortion[0]:.4f} k2 {cam.distortion[1]:.4f}"
-        f"  ({cam.source})"
-    )
-    if run.intrinsics is not None:
-        intr = run.intrinsics
-        sd = intr.std_devs
-        out.print(
-            f"intrinsics: {int(intr.used.sum())} of {len(intr.used)} views used, RMS reprojection "
-            f"error {cam.rms_px:.3f} px; 1-sigma fx {sd.get('fx', math.nan):.2f} px, "
-            f"cx {sd.get('cx', math.nan):.2f} px, cy {sd.get('cy', math.nan):.2f} px"
-        )
-        for name, why in intr.rejected.items():
-            out.warn(f"{name}: view rejected: {why}")
-        rot = frame_rotation_sigma_deg(sd, K)
-        if math.isfinite(rot) and rot > FRAME_ROTATION_WARN_DEG:
-            out.warn(
-                f"the principal point is known to {sd.get('cx', math.nan):.2f} / "
-                f"{sd.get('cy', math.nan):.2f} px (1-sigma), so the whole camera frame, and every "
-                f"beam with it, is uncertain by {rot:.3f} deg; the beams' geometry relative to "
-                "each other is not affected. For better absolute directions take more, and more "
-                "tilted, intrinsics views, or give a calibrated camera.yaml"
-            )
-    problems = run.problems()
-    if problems:
-        t = Table(title=f"Images skipped ({len(problems)})", title_justify="left")
-        t.add_column("image")
-        t.add_column("problem")
-        for name, why in problems:
-            t.add_row(name, why)
-        out.print(t)
-    if not run.beams:
-        return
-    t = Table(title="Beams (stored fit; last column: angle to the other fit)", title_justify="left")
-    for col in (
-        "beam",
-        "spots used/all",
-        "RMS mm",
-        "max mm",
-        "span mm",
-        "z mm",
-        "sigma dir deg",
-        "sigma pos mm",
-        "other fit deg",
-    ):
-        t.add_column(col, justify="left" if col == "z mm" else "right", overflow="fold")
-    for bid, bc in run.beams.items():
-        f = bc.fit
-        z_mid = float(sum(f.z_range_mm) / 2)
-        other = bc.paper if bc.chosen == "robust" else bc.robust
-        t.add_row(
-            str(bid),
-            f"{f.n_used}/{len(bc.images)}",
-            f"{f.rms_mm:.3f}",
-            f"{f.max_mm:.3f}",
-            f"{f.span_mm:.0f}",
-            f"{f.z_range_mm[0]:.0f}-{f.z_range_mm[1]:.0f}",
-            f"{f.direction_sigma_deg:.4f}",
-            f"{f.position_sigma_mm(z_mid):.3f}",
-            "-" if other is None else f"{_angle(other.direction, f.direction):.4f}",
-        )
-    out.print(t)
 
 
 def calibrate(
     dataset: Annotated[
         Path,
         typer.Argument(
-            help="Dataset folder: beam_ID/ image folders, and camera.yaml or intrinsics/.",
+            help="Dataset folder: beam_ID/ image folders, and camera.yaml or intrinsics/ (with "
+            "--camera-only, also a plain folder of chessboard images).",
             metavar="DATASET",
             show_default=False,
         ),
@@ -112,8 +28,8 @@ def calibrate(
         str,
         typer.Option(
             "--board",
-            help="Chessboard inner corners COLSxROWS (OpenCV's pattern size), e.g. 9x6.",
-            show_default=False,
+            help="Chessboard inner corners (OpenCV's pattern size), e.g. 9x6.",
+            metavar="COLSxROWS",
         ),
     ],
     square: Annotated[
@@ -122,8 +38,9 @@ def calibrate(
     output: Annotated[
         Path,
         output_option(
-            "Calibration file to write (rig.yaml). If it exists, its beams and camera are "
-            "replaced and every other section is kept.",
+            "Calibration file to write (rig.yaml). If it exists (--force), its beams and camera "
+            "are replaced and every other section is kept. With --camera-only: the intrinsics "
+            "file.",
             show_default=False,
         ),
     ],
@@ -135,12 +52,36 @@ def calibrate(
             "default: DATASET/camera.yaml, else a calibration from DATASET/intrinsics/.",
         ),
     ] = None,
+    camera_out: Annotated[
+        Path | None,
+        file_option(
+            "--camera-out",
+            "Also write the intrinsics here (OpenCV FileStorage YAML, or XML for .xml) as soon "
+            "as they are known: kept even when the beams then fail.",
+        ),
+    ] = None,
+    camera_only: Annotated[
+        bool,
+        typer.Option(
+            "--camera-only",
+            help="Calibrate the intrinsics alone and write them to -o (OpenCV FileStorage), from "
+            "DATASET/intrinsics/, else every beam image, else DATASET's own images.",
+        ),
+    ] = False,
+    partial: Annotated[
+        bool,
+        typer.Option(
+            "--partial",
+            help="Write the rig, with a warning, even when it cannot sense 6 DOF or some beams "
+            "could not be fitted (they are left out).",
+        ),
+    ] = False,
     report: Annotated[
         Path | None,
         file_option("--report", "Write a figure (PNG or PDF): residuals, beams, board poses."),
     ] = None,
     fit: Annotated[
-        str,
+        LineFit,
         typer.Option(
             "--fit",
             help="Line fit stored in the file: robust (total least squares with outlier "
@@ -150,6 +91,7 @@ def calibrate(
     workers: Annotated[
         int | None, workers_option("Processes for image detection (default: all CPUs).")
     ] = None,
+    force: ForceOption = False,
     json_out: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:
@@ -160,29 +102,47 @@ def calibrate(
     the board's pattern under it, the spot's 3-D point from the camera ray meeting the board plane
     (Eq. 15); each beam's line is then fitted to its points by total least squares with outlier
     rejection (and, for comparison, by the paper's fit). Units: mm, camera frame. Images that
-    cannot be used are listed and skipped; nothing is written unless every beam is fitted.
+    cannot be used are listed and skipped; nothing is written unless every beam is fitted and
+    the rig can sense 6 DOF (or with --partial).
     """
     from ldvtool.calibration.board import parse_board
-    from ldvtool.core.conditions import analyse_rig
-    from ldvtool.io.calibration import check_calibration_output, load_calibration, save_calibration
+    from ldvtool.calibration.camera import write_opencv_intrinsics
+    from ldvtool.calibration.pipeline import rig_to_write
+    from ldvtool.cli.common import load_calibration_file
+    from ldvtool.io.atomic import check_outputs
+    from ldvtool.io.calibration import check_calibration_output, save_calibration
 
     b = parse_board(board, square)
     out = Output(json_out, quiet)
-
+    if camera_only:
+        _camera_only(out, dataset, b, output, force, workers, intrinsics, camera_out, report)
+        return
     # the outputs are checked before the long work: a bad name fails at once
     check_calibration_output(output, "--output")
+    _check_camera_name(camera_out, "--camera-out")
     if report is not None:
         from ldvtool.plots.figures import figure_path
 
         figure_path(report, "--report")
-    # an existing file is read first: a broken one is refused, not overwritten
-    base = load_calibration(output, min_beams=1) if output.exists() else None
-    run = _run_with_progress(out, dataset, b, intrinsics, fit, workers)
+    outputs = {"--output": output, "--report": report, "--camera-out": camera_out}
+    check_outputs(outputs, force=force, inputs={"--intrinsics": intrinsics})
+    # an existing file (--force) is read first: a broken one is refused, not overwritten
+    base = load_calibration_file(output, min_beams=1) if output.exists() else None
+
+    def save_camera(camera: Any, intr: Any) -> None:
+        write_opencv_intrinsics(camera_out, camera, intr)  # type: ignore[arg-type]
+        out.print(f"wrote {camera_out}: camera {camera.image_size[0]}x{camera.image_size[1]}")
+
+    run = _run_with_progress(
+        out, dataset, b, intrinsics, fit, workers, save_camera if camera_out else None
+    )
     print_run(out, run)
     for w in run.warnings:
         out.warn(w)
-    run.raise_for_errors()
-    rig = run.rig(base.rig if base is not None else None)
+    rig, rep, notes = rig_to_write(run, base.rig if base else None, output, partial=partial)
+    for w in notes:
+        out.warn(w)
+    run.warnings.extend(notes)
     if base is not None:
         dropped = sorted(set(base.rig.ids) - set(rig.ids))
         if dropped:
@@ -190,11 +150,7 @@ def calibrate(
                 f"{output}: beams {', '.join(map(str, dropped))} were in the old file but not in "
                 "the dataset; they are dropped"
             )
-    rep = analyse_rig(rig)
-    if not rep.can_sense_6dof:
-        failed = ", ".join(rep.failed_conditions()) or "the beams are degenerate"
-        out.warn(f"this rig cannot sense 6 DOF: rank(A) = {rep.rank} < 6 (failed: {failed})")
-    else:
+    if rep.can_sense_6dof:
         warn_near_degenerate(out, rep)
     details = {
         "calibrate": {
@@ -226,10 +182,46 @@ def calibrate(
     out.emit_json(run.to_dict(rig, rep))
 
 
+def _camera_only(
+    out: Output, dataset: Path, board: Any, output: Path, force: bool, workers: int | None,
+    *unused: Path | None,
+) -> None:  # fmt: skip
+    """``--camera-only``: the intrinsics alone, written to ``output``."""
+    from ldvtool.calibration.camera import write_opencv_intrinsics
+    from ldvtool.errors import OptionError
+    from ldvtool.io.atomic import check_outputs
+
+    for value, name in zip(unused, ("--intrinsics", "--camera-out", "--report"), strict=True):
+        if value is not None:
+            raise OptionError(f"{name} is not used with --camera-only (it writes -o alone)")
+    _check_camera_name(output, "--output")
+    check_outputs({"--output": output}, force=force)
+    run = _run_with_progress(out, dataset, board, None, "robust", workers, camera_only=True)
+    print_run(out, run)
+    write_opencv_intrinsics(output, run.camera, run.intrinsics)
+    w, h = run.camera.image_size
+    out.print(f"wrote {output}: camera {w}x{h} (OpenCV FileStorage)")
+    out.emit_json({**run.to_dict(), "output": str(output)})
+
+
+def _check_camera_name(path: Path | None, option: str) -> None:
+    if path is not None and path.suffix.lower() not in (".yaml", ".yml", ".xml"):
+        from ldvtool.errors import OptionError
+
+        raise OptionError(f"{path}: {option} is an intrinsics file, written as .yaml or .xml")
+
+
 def _run_with_progress(
-    out: Output, dataset: Path, board: Any, intrinsics: Path | None, fit: str, workers: int | None
+    out: Output,
+    dataset: Path,
+    board: Any,
+    intrinsics: Path | None,
+    fit: str,
+    workers: int | None,
+    on_camera: Any = None,
+    camera_only: bool = False,
 ) -> Any:
-    from ldvtool.calibration.pipeline import calibrate_dataset
+    from ldvtool.calibration.pipeline import calibrate_camera_only, calibrate_dataset
 
     with progress_bars(out) as bars:
         tasks: dict[str, Any] = {}
@@ -240,11 +232,15 @@ def _run_with_progress(
                 tasks[stage] = bars.add_task(label, total=total)
             bars.update(tasks[stage], completed=done)
 
+        report = None if bars is None else progress
+        if camera_only:
+            return calibrate_camera_only(dataset, board, workers=workers, progress=report)
         return calibrate_dataset(
             dataset,
             board,
             intrinsics_file=intrinsics,
             fit=fit,
             workers=workers,
-            progress=None if bars is None else progress,
+            progress=report,
+            on_camera=on_camera,
         )

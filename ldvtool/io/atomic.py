@@ -11,7 +11,7 @@ import contextlib
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 
 from ldvtool.errors import InputFileError
@@ -30,6 +30,49 @@ def check_writable(*paths: str | os.PathLike[str] | None) -> None:
             raise InputFileError(target, f"cannot write: folder {directory} does not exist")
         if target.is_dir():
             raise InputFileError(target, "cannot write: it is a folder")
+
+
+def check_outputs(
+    outputs: Mapping[str, str | os.PathLike[str] | None] | Iterable[str | os.PathLike[str] | None],
+    *,
+    force: bool = False,
+    inputs: Mapping[str, str | os.PathLike[str] | None] | None = None,
+) -> None:
+    """Before any work, refuse outputs that would lose data (``None`` entries are skipped).
+
+    ``outputs`` are paths, or a mapping of what each is (``"--output"``) to its path;
+    ``inputs`` map what each input is (``"the recording"``, ``"--truth"``) to its path. In this
+    order, each an :class:`InputFileError` naming the file: an output that is one of the inputs,
+    even with ``force`` (``rec.csv: is also the recording, ...``); the same file for two
+    outputs; an output that :func:`check_writable` refuses; an output that exists, unless
+    ``force`` (``rec.csv: exists; give --force to replace it``).
+    """
+    named = list(outputs.items()) if isinstance(outputs, Mapping) else [("", p) for p in outputs]
+    paths = [(name, Path(p)) for name, p in named if p is not None]
+    for _, path in paths:
+        for name, source in (inputs or {}).items():
+            if source is not None and _same_file(path, Path(source)):
+                raise InputFileError(
+                    path, f"is also {name}, read by this command: an output cannot replace it"
+                )
+    for k, (_, path) in enumerate(paths):
+        for name, other in paths[:k]:
+            if _same_file(path, other):
+                what = f"also {name}" if name else "given for two outputs"
+                raise InputFileError(path, f"is {what}: each output needs a file of its own")
+    check_writable(*(path for _, path in paths))
+    if not force:
+        for _, path in paths:
+            if os.path.lexists(path):
+                raise InputFileError(path, "exists; give --force to replace it")
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    # samefile also sees hard links; resolve covers names of files that do not exist yet
+    try:
+        return a.resolve() == b.resolve() or os.path.samefile(a, b)
+    except OSError:
+        return False
 
 
 @contextlib.contextmanager
@@ -73,6 +116,8 @@ def staged_folder(out: str | os.PathLike[str]) -> Iterator[Path]:
         raise InputFileError(target, f"cannot write: folder {parent} does not exist")
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=parent))
     try:
+        # mkdtemp makes the folder private (0700); give it the permissions of a new folder
+        os.chmod(tmp, 0o777 & ~_umask())
         yield tmp
         if target.exists():
             shutil.rmtree(target)
