@@ -50,7 +50,6 @@ from ldvtool.core.conditions import analyse_rig
 from ldvtool.core.motion import make_motion
 from ldvtool.core.pipeline import solve_samples
 from ldvtool.core.reference import (
-    estimate_beam_offset,
     estimate_time_offset,
     poses_from_twist_truth,
     twist_from_poses,
@@ -140,7 +139,7 @@ def run_seed(seed: int, args: argparse.Namespace, duration: float) -> dict[str, 
     t_ldv, X_ldv = est.t_s, est.twist
     # the cross-correlations: of the angular velocities, and of the beam values (as refine)
     off_w = estimate_time_offset(t_ldv, X_ldv, t_cam[ok], ref[ok], max_offset_s=0.5)
-    off = estimate_beam_offset(rig.matrix(), t_ldv, X_ldv, t_cam[ok], ref[ok], max_offset_s=0.5)
+    off = estimate_time_offset(t_ldv, X_ldv, t_cam[ok], ref[ok], max_offset_s=0.5, A=rig.matrix())
     # the reference on the LDV clock; the beams smoothed like it at its times
     t_ref = t_cam[ok] + off.offset_s
     inside = (t_ref > s.t_s[0]) & (t_ref < s.t_s[-1])

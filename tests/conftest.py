@@ -4,9 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 from ldvtool.core.model import Rig
 from ldvtool.io.examples import example_rig_path
+
+# Property tests draw their examples from a fixed seed, so that a failure repeats on every run
+# (a test's own @settings still sets its number of examples and deadline).
+settings.register_profile("ldvtool", derandomize=True)
+settings.load_profile("ldvtool")
 
 
 def make_random_rig(

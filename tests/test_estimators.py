@@ -91,3 +91,35 @@ def test_kalman_has_no_latency_and_unknown_beams_are_refused() -> None:
         est.update(block)
     with pytest.raises(ValueError, match="unknown estimator"):
         make_estimator("magic", rig)
+
+
+def test_build_estimator_passes_the_beam_noise_to_interps_robust_solve() -> None:
+    import math
+
+    from ldvtool.core.estimators import EstimatorSpec, build_estimator
+
+    rig = well_conditioned_rig(np.random.default_rng(3), beams_per_viewpoint=3)
+    sigma = np.linspace(0.5, 1.3, rig.n_beams)
+    plain = EstimatorSpec("interp", None, 0.5, "ca", math.inf, False)
+    robust = EstimatorSpec("interp", None, 0.5, "ca", math.inf, False, robust=True)
+    est = build_estimator(robust, rig, "simultaneous", 500.0, sigma)
+    np.testing.assert_array_equal(est.robust_sigma_mm_s, sigma)
+    assert build_estimator(plain, rig, "simultaneous", 500.0, sigma).robust_sigma_mm_s is None
+    assert "Huber" in robust.method and "Huber" not in plain.method
+    # behind the spike test too
+    despiked = build_estimator(
+        EstimatorSpec("interp", None, 0.5, "ca", 5.0, False, robust=True),
+        rig,
+        "simultaneous",
+        500.0,
+        sigma,
+    )
+    np.testing.assert_array_equal(despiked.inner.robust_sigma_mm_s, sigma)
+    with pytest.raises(ValueError, match="robust"):
+        build_estimator(
+            EstimatorSpec("kalman", None, 0.5, "ca", 5.0, False, robust=True),
+            rig,
+            "simultaneous",
+            500.0,
+            sigma,
+        )

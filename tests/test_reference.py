@@ -153,7 +153,6 @@ def test_beam_offset_is_robust_to_a_calibration_error(seed: int) -> None:
     import math
 
     from ldvtool.core.pipeline import InterpolationPipeline
-    from ldvtool.core.reference import estimate_beam_offset
     from ldvtool.core.simulate import AcquisitionConfig, perturb_rig, simulate
     from ldvtool.core.timing import default_max_gap_s
     from ldvtool.io.calibration import load_rig
@@ -172,7 +171,7 @@ def test_beam_offset_is_robust_to_a_calibration_error(seed: int) -> None:
     lag = 0.005
     t_ref = np.arange(0.0, 6.0, 1 / 500)
     X_ref = motion.twist(t_ref + lag)
-    beams = estimate_beam_offset(rig.matrix(), t, X, t_ref, X_ref, max_offset_s=0.5)
+    beams = estimate_time_offset(t, X, t_ref, X_ref, max_offset_s=0.5, A=rig.matrix())
     omega = estimate_time_offset(t, X, t_ref, X_ref, max_offset_s=0.5)
     assert abs(beams.offset_s - lag) < 2e-3  # one frame at 500 fps
     assert abs(beams.offset_s - lag) < abs(omega.offset_s - lag)

@@ -9,8 +9,9 @@ from conftest import well_conditioned_rig
 from ldvtool.core.model import beam_velocities
 from ldvtool.core.motion import make_motion
 from ldvtool.core.reference import tracked_twist
-from ldvtool.core.refine import RefineError, _twists, holdout_mask, perturbed_rig, refine_beams
-from ldvtool.core.solver import predicted_sigma
+from ldvtool.core.refine import RefineError, holdout_mask, perturbed_rig, refine_beams
+from ldvtool.core.se3 import perpendicular_basis
+from ldvtool.core.solver import predicted_sigma, solve
 from ldvtool.io.calibration import load_rig
 from ldvtool.io.examples import example_rig_path
 
@@ -37,7 +38,7 @@ def test_refinement_recovers_perturbed_lines(seed: int) -> None:
     # the error the calibration adds on top of the noise floor (the true lines' error), in
     # units of each DOF's predicted sigma, is cut by far more than half
     held = holdout_mask(t)
-    floor = np.sqrt(np.mean((_twists(true_rig, B[held]) - X_ref[held]) ** 2, axis=0))
+    floor = np.sqrt(np.mean((solve(true_rig.matrix(), B[held]) - X_ref[held]) ** 2, axis=0))
     w = 1.0 / predicted_sigma(true_rig.matrix(), 0.3) ** 2
     added_before = np.sum(w * (res.rms_before**2 - floor**2))
     added_after = np.sum(w * np.maximum(res.rms_after**2 - floor**2, 0.0))
@@ -52,9 +53,7 @@ def test_refinement_recovers_perturbed_lines(seed: int) -> None:
 
 def true_params(cb, tb) -> list[float]:
     """The four parameters that move calibrated beam ``cb`` onto the true line ``tb``."""
-    from ldvtool.core.refine import _basis
-
-    e1, e2 = _basis(cb.direction)
+    e1, e2 = perpendicular_basis(cb.direction)
     d = tb.direction / (tb.direction @ cb.direction)
     p = tb.point_mm + ((cb.point_mm - tb.point_mm) @ tb.direction) * tb.direction
     return [np.arctan(d @ e1), np.arctan(d @ e2), (p - cb.point_mm) @ e1, (p - cb.point_mm) @ e2]
@@ -145,7 +144,7 @@ def test_refinement_against_a_camera_like_reference(seed: int) -> None:
     sig = predicted_sigma(rig.matrix(), 1.0)
 
     def err(r) -> float:
-        e = (_twists(r, B[held]) - motion.twist(tk[held])) / sig
+        e = (solve(r.matrix(), B[held]) - motion.twist(tk[held])) / sig
         return float(np.sqrt(np.mean(e**2)))
 
     assert err(res.rig) <= 0.5 * err(rig)

@@ -143,3 +143,98 @@ def test_robust_interp_leaves_rows_of_six_beams_and_the_default_unchanged() -> N
     np.testing.assert_array_equal(plain.twist, solve_samples(s, rig9, gap, fast=False).twist)
     with pytest.raises(ValueError, match="robust_sigma_mm_s"):
         solve_samples(s, rig9, gap, robust_sigma_mm_s=0.0)
+
+
+def test_replay_robust_leaves_out_a_biased_beam_through_the_cli(tmp_path) -> None:
+    """``simulate recording`` on a 9-beam rig, one beam biased by 30 mm/s in the file, then
+    ``replay --truth``: the plain run's mean error shows the bias, the ``--robust`` run's is
+    within the noise of the eight good beams; kalman refuses the option."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from ldvtool.cli.main import app
+    from ldvtool.io.calibration import load_rig, save_calibration
+
+    runner = CliRunner()
+    cal = tmp_path / "rig9.yaml"
+    acq = {"mode": "simultaneous", "sample_rate_hz": 500.0}
+    save_calibration(
+        cal,
+        well_conditioned_rig(np.random.default_rng(3), beams_per_viewpoint=3),
+        replace={"acquisition": acq},
+    )
+    rig = load_rig(cal)
+    corr = _identifiability(rig)
+    k = int(np.argmin(corr))
+    assert rig.n_beams == 9 and corr[k] < 0.8  # this beam's bias is told from any other's
+    rec, truth = tmp_path / "rec.csv", tmp_path / "truth.csv"
+    args = ["-c", str(cal), "-o", str(rec), "--truth", str(truth), "--pattern", "random"]
+    res = runner.invoke(
+        app, ["simulate", "recording", *args, "--duration", "2", "--noise", "1", "--seed", "3"]
+    )
+    assert res.exit_code == 0, res.output
+    lines = rec.read_text().splitlines(keepends=True)
+    head = next(i for i, line in enumerate(lines) if not line.startswith("#"))
+    cols = lines[head].strip().split(",")
+    ib, iv = cols.index("beam"), cols.index("velocity_mm_s")
+    for i in range(head + 1, len(lines)):
+        f = lines[i].rstrip("\n").split(",")
+        if int(f[ib]) == rig.ids[k]:
+            f[iv] = repr(float(f[iv]) + 30.0)
+            lines[i] = ",".join(f) + "\n"
+    rec.write_text("".join(lines))
+
+    def mean_errors(*extra: str) -> np.ndarray:
+        res = runner.invoke(
+            app,
+            [
+                "replay",
+                str(rec),
+                "-c",
+                str(cal),
+                "-o",
+                str(tmp_path / f"twist{len(extra)}.csv"),
+                "--truth",
+                str(truth),
+                "--json",
+                *extra,
+            ],
+        )
+        assert res.exit_code == 0, res.output
+        errs = json.loads(res.stdout)["metrics"]["errors"]
+        return np.array(
+            [
+                errs[n]["mean_rad_s" if j < 3 else "mean_mm_s"]
+                for j, n in enumerate(("wx", "wy", "wz", "vx", "vy", "vz"))
+            ]
+        )
+
+    sigma8 = predicted_sigma(rig.subset([i for i in rig.ids if i != rig.ids[k]]).matrix(), 1.0)
+    K = 1000  # instants
+    assert np.any(np.abs(mean_errors()) > 10 * sigma8 / np.sqrt(K))
+    np.testing.assert_array_less(np.abs(mean_errors("--robust")), 4 * sigma8 / np.sqrt(K))
+
+    res = runner.invoke(
+        app,
+        [
+            "replay",
+            str(rec),
+            "-c",
+            str(cal),
+            "-o",
+            str(tmp_path / "k.csv"),
+            "--estimator",
+            "kalman",
+            "--robust",
+        ],
+    )
+    assert res.exit_code == 1
+    assert res.output.strip().splitlines() == [
+        "error: --robust applies to --estimator interp, not kalman"
+    ]
+    res = runner.invoke(app, ["measure", "--estimator", "kalman", "--robust", "--duration", "1"])
+    assert res.exit_code == 1
+    assert res.output.strip().splitlines() == [
+        "error: --robust applies to --estimator interp, not kalman"
+    ]

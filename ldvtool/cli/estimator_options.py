@@ -65,6 +65,16 @@ CovarianceOption = Annotated[
         "twist table.",
     ),
 ]
+RobustOption = Annotated[
+    bool,
+    typer.Option(
+        "--robust",
+        help="interp, rigs of more than six beams: solve each row by a Huber fit with "
+        "studentised elimination, so that a beam that does not fit the others (a spike, a "
+        "bias) is left out; rows of six beams are solved as before. Whether a biased beam "
+        "can be told apart depends on the rig's geometry (see docs/estimators.md).",
+    ),
+]
 
 
 def check_estimator_options(
@@ -75,6 +85,7 @@ def check_estimator_options(
     gate: float | None,
     covariance: bool,
     live: bool,
+    robust: bool = False,
 ) -> EstimatorSpec:
     """Validate the options (``OptionError`` with the option's name on a bad value)."""
     from ldvtool.core.estimators import ESTIMATORS, EstimatorSpec
@@ -93,4 +104,6 @@ def check_estimator_options(
         gate = math.inf if name == "interp" else DEFAULT_GATE
     if not (gate > 0):
         raise OptionError(f"--gate must be a positive number of sigmas (or inf), got {gate}")
-    return EstimatorSpec(name, beam_noise, bandwidth, model, gate, covariance)
+    if robust and name != "interp":
+        raise OptionError(f"--robust applies to --estimator interp, not {name}")
+    return EstimatorSpec(name, beam_noise, bandwidth, model, gate, covariance, robust)

@@ -17,6 +17,7 @@ from ldvtool.cli.estimator_options import (
     EstimatorOption,
     GateOption,
     ModelOption,
+    RobustOption,
 )
 
 
@@ -144,6 +145,7 @@ def measure(
     model: ModelOption = "ca",
     gate: GateOption = None,
     covariance: CovarianceOption = False,
+    robust: RobustOption = False,
     quiet: QuietOption = False,
     json_out: JsonOption = False,
 ) -> None:
@@ -169,7 +171,7 @@ def measure(
     from ldvtool.io.examples import example_rig_path
 
     spec = check_estimator_options(
-        estimator_name, beam_noise, bandwidth, model, gate, covariance, live=True
+        estimator_name, beam_noise, bandwidth, model, gate, covariance, live=True, robust=robust
     )
     _check_positive("--duration", duration)
     _check_positive("--timeout", timeout, allow_none=False)

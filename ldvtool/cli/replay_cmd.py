@@ -28,6 +28,7 @@ from ldvtool.cli.estimator_options import (
     EstimatorOption,
     GateOption,
     ModelOption,
+    RobustOption,
     check_estimator_options,
 )
 from ldvtool.cli.replay_outputs import figure, pose_writer, print_report, twist_writer
@@ -126,6 +127,7 @@ def replay(
     model: ModelOption = "ca",
     gate: GateOption = None,
     covariance: CovarianceOption = False,
+    robust: RobustOption = False,
     json_out: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:
@@ -151,7 +153,7 @@ def replay(
 
     out = Output(json_out, quiet)
     spec = check_estimator_options(
-        estimator, beam_noise, bandwidth, model, gate, covariance, live=False
+        estimator, beam_noise, bandwidth, model, gate, covariance, live=False, robust=robust
     )
     file_kind(output)
     if pose_out is not None and Path(pose_out).suffix.lower() not in (".tum", ".csv"):

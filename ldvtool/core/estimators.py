@@ -268,6 +268,11 @@ class EstimatorSpec:
         the speckle-spike test in front of interp.
     covariance:
         Attach each estimate's covariance (the twist table's 1-sigma columns).
+    robust:
+        interp: solve the rows of more than six beams robustly
+        (:func:`~ldvtool.core.robust.solve_rows_robust`, with the beam noise
+        :func:`build_estimator` is given), so that a beam that does not fit the others is
+        left out; rows of six beams are solved as without. Not for kalman and smoother.
     """
 
     name: str
@@ -276,6 +281,7 @@ class EstimatorSpec:
     model: str
     gate: float
     covariance: bool
+    robust: bool = False
 
     def kalman_settings(self) -> KalmanSettings:
         """kalman's and smoother's settings: process model and noise, gate."""
@@ -287,6 +293,11 @@ class EstimatorSpec:
     @property
     def method(self) -> str:
         """The method in words (a twist table's ``method``)."""
+        if self.name == "interp" and self.robust:
+            return (
+                "interpolation pipeline (Sec. 3.5, Fig. 6), least squares (Eq. 6); rows of more "
+                "than six beams by a Huber fit with studentised elimination"
+            )
         if self.name == "interp":
             return "interpolation pipeline (Sec. 3.5, Fig. 6), least squares (Eq. 6)"
         what = (
@@ -333,10 +344,13 @@ def build_estimator(
             batch=batch,
             covariance=spec.covariance,
             sigma_mm_s=sigma_mm_s,
+            robust_sigma_mm_s=sigma_mm_s if spec.robust else None,
         )
         if math.isinf(spec.gate):
             return inner
         return DespikedEstimator(inner, sigma_mm_s, spec.gate)
+    if spec.robust:
+        raise ValueError(f"the robust solve is interp's, not {spec.name}'s")
     kwargs.update(
         sigma_mm_s=sigma_mm_s, settings=spec.kalman_settings(), covariance=spec.covariance
     )

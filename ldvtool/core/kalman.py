@@ -52,6 +52,7 @@ backward pass of one block runs on a second thread while the filter goes on with
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -348,8 +349,11 @@ def kalman_filter(
     sigma_mm_s: ArrayLike = 1.0,
     settings: KalmanSettings | None = None,
     covariance: bool = True,
+    *,
+    smoother: bool = False,
 ) -> FilterResult:
-    """Filter a whole sample sequence at once (see :class:`TwistKalman`).
+    """Filter a whole sample sequence at once (see :class:`TwistKalman`), or with
+    ``smoother=True`` smooth it (see :class:`FixedIntervalSmoother`; :func:`smooth`).
 
     Parameters
     ----------
@@ -365,8 +369,29 @@ def kalman_filter(
         Beam noise 1-sigma, scalar or (N,), mm/s.
     covariance:
         Also return the (M, 6, 6) covariance of every estimate.
+    smoother:
+        Forward filter plus backward (Rauch-Tung-Striebel) pass: the fixed-interval smoother.
     """
-    return TwistKalman(A, sigma_mm_s, settings).update(rows, t_s, z_mm_s, valid, covariance)
+    if not smoother:
+        return TwistKalman(A, sigma_mm_s, settings).update(rows, t_s, z_mm_s, valid, covariance)
+    sm = FixedIntervalSmoother(A, sigma_mm_s, settings, covariance)
+    parts = [sm.push(rows, t_s, z_mm_s, valid), sm.finish()]
+    cov = None
+    if covariance:
+        cov = np.concatenate([p.covariance for p in parts if p.covariance is not None])
+    return FilterResult(
+        np.concatenate([p.t_s for p in parts]),
+        np.concatenate([p.twist for p in parts]),
+        cov,
+        np.concatenate([p.used for p in parts]),
+        sm.n_rejected,
+        sm.n_invalid,
+    )
+
+
+#: The fixed-interval smoother over a whole sample sequence: :func:`kalman_filter` with
+#: ``smoother=True`` (same parameters).
+smooth = functools.partial(kalman_filter, smoother=True)
 
 
 class FixedIntervalSmoother:
@@ -510,35 +535,6 @@ class FixedIntervalSmoother:
         self._buf = [arr[done:] for arr in self._buf]
         self._use = use[done:]
         return res
-
-
-def smooth(
-    A: ArrayLike,
-    rows: ArrayLike,
-    t_s: ArrayLike,
-    z_mm_s: ArrayLike,
-    valid: ArrayLike | None = None,
-    sigma_mm_s: ArrayLike = 1.0,
-    settings: KalmanSettings | None = None,
-    covariance: bool = True,
-) -> FilterResult:
-    """Forward filter plus backward (Rauch-Tung-Striebel) pass: the fixed-interval smoother.
-
-    Same parameters as :func:`kalman_filter`; see :class:`FixedIntervalSmoother`.
-    """
-    sm = FixedIntervalSmoother(A, sigma_mm_s, settings, covariance)
-    parts = [sm.push(rows, t_s, z_mm_s, valid), sm.finish()]
-    cov = None
-    if covariance:
-        cov = np.concatenate([p.covariance for p in parts if p.covariance is not None])
-    return FilterResult(
-        np.concatenate([p.t_s for p in parts]),
-        np.concatenate([p.twist for p in parts]),
-        cov,
-        np.concatenate([p.used for p in parts]),
-        sm.n_rejected,
-        sm.n_invalid,
-    )
 
 
 def estimate_beam_noise(

@@ -20,9 +20,9 @@ expressed relative to that pose.
 Time offset
 -----------
 Two streams of the same motion (LDV twists and camera twists) are compared on their angular
-velocity ``w(t)``, which does not depend on the origin (:func:`estimate_time_offset`), or, given
-the rig, on the beam values ``A X`` both imply (:func:`estimate_beam_offset`, far less affected
-by a calibration error): both are resampled on a common grid and cross-correlated (the
+velocity ``w(t)``, which does not depend on the origin, or, given the rig, on the beam values
+``A X`` both imply (far less affected by a calibration error; both by
+:func:`estimate_time_offset`): both are resampled on a common grid and cross-correlated (the
 components together, normalised over the overlap at each lag); the lag of the peak (refined by
 a parabola through its three highest points) is the offset, and the spread of the lags found on
 separate segments of the overlap gives its uncertainty. :func:`align_reference` puts a
@@ -278,15 +278,25 @@ def estimate_time_offset(
     max_offset_s: float | None = None,
     dt_s: float = 1e-3,
     segments: int = 8,
+    *,
+    A: ArrayLike | None = None,
 ) -> TimeOffset:
-    """Offset to add to the reference's times so that its ``w(t)`` matches the estimate's.
+    """Offset to add to the reference's times so that its twists match the estimate's.
+
+    Without ``A`` the streams are compared on their angular velocity ``w(t)``; with it, on the
+    beam values ``A X_est`` and ``A X_ref`` (both (K, N), mm/s): with a miscalibrated rig the
+    measured angular velocity holds some of the (much larger) translation, which shifts its
+    correlation peak by several ms, while each beam's value is off by only the small change of
+    its row of ``A``. Either way the cross-correlation is that of
+    :func:`estimate_signal_offset`.
 
     Parameters
     ----------
     t_est_s, twist_est:
         (K,) times and (K, 6) twists of the stream taken as the time base (the LDV).
     t_ref_s, twist_ref:
-        (L,) times and (L, 6) twists of the reference (the camera).
+        (L,) times and (L, 6) twists of the reference (the camera), at the estimate's origin
+        when ``A`` is given.
     max_offset_s:
         Largest offset searched, s; None: :data:`DEFAULT_MAX_OFFSET_S`, or a fifth of the
         streams' overlap when that is less.
@@ -294,45 +304,24 @@ def estimate_time_offset(
         Resampling step, s.
     segments:
         Segments of the overlap whose separate lags give the uncertainty.
+    A:
+        (N, 6) the rig's matrix at the origin of both twists (rad/s, mm/s), or None; for a rig
+        of six beams ``A X_est`` is the beam values themselves.
 
     Raises
     ------
     ValueError
-        When the streams overlap by less than ``4 max_offset_s`` or the angular speed does not
-        vary (nothing to correlate).
+        When the streams overlap by less than ``4 max_offset_s`` or the compared signal does
+        not vary (nothing to correlate).
     """
-    we = np.asarray(twist_est, dtype=np.float64).reshape(-1, 6)[:, :3]
-    wr = np.asarray(twist_ref, dtype=np.float64).reshape(-1, 6)[:, :3]
-    return estimate_signal_offset(
-        t_est_s, we, t_ref_s, wr, max_offset_s, dt_s, segments, name="the angular velocity"
-    )
-
-
-def estimate_beam_offset(
-    A: ArrayLike,
-    t_est_s: ArrayLike,
-    twist_est: ArrayLike,
-    t_ref_s: ArrayLike,
-    twist_ref: ArrayLike,
-    max_offset_s: float | None = None,
-    dt_s: float = 1e-3,
-    segments: int = 8,
-) -> TimeOffset:
-    """The reference's clock offset from the beam values both twist streams imply.
-
-    The cross-correlation of :func:`estimate_signal_offset` on ``A X_est`` and ``A X_ref``
-    (both (K, N), mm/s) instead of on the angular velocity: with a miscalibrated rig the
-    measured angular velocity holds some of the (much larger) translation, which shifts its
-    correlation peak by several ms, while each beam's value is off by only the small change of
-    its row of ``A``. ``A`` (N, 6) is the rig's matrix at the origin of both twists (rad/s,
-    mm/s); for a rig of six beams ``A X_est`` is the beam values themselves.
-    """
-    M = np.asarray(A, dtype=np.float64)
-    ye = np.asarray(twist_est, dtype=np.float64).reshape(-1, 6) @ M.T
-    yr = np.asarray(twist_ref, dtype=np.float64).reshape(-1, 6) @ M.T
-    return estimate_signal_offset(
-        t_est_s, ye, t_ref_s, yr, max_offset_s, dt_s, segments, name="the beams' velocity"
-    )
+    xe = np.asarray(twist_est, dtype=np.float64).reshape(-1, 6)
+    xr = np.asarray(twist_ref, dtype=np.float64).reshape(-1, 6)
+    if A is None:
+        ye, yr, name = xe[:, :3], xr[:, :3], "the angular velocity"
+    else:
+        M = np.asarray(A, dtype=np.float64)
+        ye, yr, name = xe @ M.T, xr @ M.T, "the beams' velocity"
+    return estimate_signal_offset(t_est_s, ye, t_ref_s, yr, max_offset_s, dt_s, segments, name=name)
 
 
 class AlignmentError(ValueError):
@@ -368,9 +357,9 @@ def align_reference(
 ) -> tuple[TwistSeries, TimeOffset]:
     """The reference on the recording's clock, and the offset found.
 
-    The offset is that of :func:`estimate_beam_offset`: the cross-correlation of the beam
-    values ``A X`` that the recording's twists and the reference's imply, which a calibration
-    error hardly shifts.
+    The offset is that of :func:`estimate_time_offset` given ``A``: the cross-correlation of
+    the beam values ``A X`` that the recording's twists and the reference's imply, which a
+    calibration error hardly shifts.
 
     Parameters
     ----------
@@ -398,8 +387,8 @@ def align_reference(
         raise AlignmentError("does not overlap the recording in time", overlap=False)
     ref_twist = shift_twist(reference.twist, reference.origin_mm, estimate.origin_mm)
     try:
-        off = estimate_beam_offset(
-            A, estimate.t_s, estimate.twist, reference.t_s, ref_twist, max_offset_s
+        off = estimate_time_offset(
+            estimate.t_s, estimate.twist, reference.t_s, ref_twist, max_offset_s, A=A
         )
     except ValueError as exc:
         raise AlignmentError(str(exc)) from None
@@ -547,7 +536,6 @@ __all__ = [
     "TimeOffset",
     "derivative_fit_kernel",
     "derivative_fit_weights",
-    "estimate_beam_offset",
     "estimate_signal_offset",
     "estimate_time_offset",
     "poses_from_twist_truth",

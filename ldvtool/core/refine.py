@@ -65,6 +65,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ldvtool.core.model import Beam, Rig
+from ldvtool.core.se3 import perpendicular_basis
 
 if TYPE_CHECKING:
     from ldvtool.core.reference import TimeOffset
@@ -84,21 +85,12 @@ MAX_PASSES = 4
 WHITE_ENOUGH = 1.2
 
 
-def _basis(d: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Two unit vectors perpendicular to ``d`` and to each other."""
-    helper = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(d, helper)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(d, e1)
-    return e1, e2
-
-
 def perturbed_rig(rig: Rig, theta: ArrayLike) -> Rig:
     """The rig with each beam's line moved by its four parameters (see the module docstring)."""
     th = np.asarray(theta, dtype=np.float64).reshape(rig.n_beams, PARAMS_PER_BEAM)
     beams = []
     for b, (a1, a2, s1, s2) in zip(rig.beams, th, strict=True):
-        e1, e2 = _basis(b.direction)
+        e1, e2 = perpendicular_basis(b.direction)
         d = b.direction + math.tan(a1) * e1 + math.tan(a2) * e2
         beams.append(Beam(b.id, b.point_mm + s1 * e1 + s2 * e2, d, dict(b.extra)))
     return rig.with_beams(beams)
