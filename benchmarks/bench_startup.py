@@ -1,8 +1,9 @@
 """Start-up time of the command line against the framework's own import.
 
 ``ldvtool --help`` and ``ldvtool --version`` should cost at most 1.2 times a Python process that
-only imports Typer and its rich help (``import typer, typer.rich_utils``): the command modules,
-numpy and the rest are imported only when a command runs. Each figure is the median wall-clock
+only imports Typer (``import typer``; the help is Click's plain layout, so typer's rich help is
+not imported, and neither is rich): the command modules, numpy and the rest are imported only
+when a command runs. Each figure is the median wall-clock
 time of ``--runs`` fresh processes, the three kinds interleaved so that a change in the load of
 the machine touches all of them alike; the ratios are the result.
 
@@ -20,7 +21,7 @@ import time
 TARGET_RATIO = 1.2
 
 CASES = {
-    "import typer, typer.rich_utils": ["-c", "import typer, typer.rich_utils"],
+    "import typer": ["-c", "import typer"],
     "ldvtool --help": ["-m", "ldvtool", "--help"],
     "ldvtool --version": ["-m", "ldvtool", "--version"],
 }

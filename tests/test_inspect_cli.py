@@ -187,12 +187,13 @@ def test_console_script_runs_and_help_is_fast() -> None:
 
 def test_help_imports_no_command_module() -> None:
     """The groups list their commands from the short helps they were registered with: neither
-    ``ldvtool --help`` nor ``ldvtool --version`` imports a command's module (or numpy)."""
-    for flag in ("--help", "--version"):
+    ``ldvtool --help`` nor ``ldvtool --version`` imports a command's module, numpy or rich
+    (the help is Click's plain layout)."""
+    for flag in ("--help", "-h", "--version"):
         code = (
             f"import sys; from ldvtool.cli.main import main; sys.argv = ['ldvtool', {flag!r}]\n"
             "try:\n    main()\nexcept SystemExit:\n    pass\n"
-            "loaded = [m for m in sys.modules if m.endswith('_cmd') or m == 'numpy']\n"
+            "loaded = [m for m in sys.modules if m.endswith('_cmd') or m in ('numpy', 'rich')]\n"
             "print(','.join(sorted(loaded)), file=sys.stderr)"
         )
         res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

@@ -67,6 +67,7 @@ def test_track_recovers_a_rotation_about_the_optical_axis(
     rms = np.sqrt(np.mean(err**2, axis=0))
     assert np.degrees(rms[2]) < 0.6 and np.degrees(np.abs(err[:, 2])).max() < 2.0  # of 90 deg/s
     assert np.all(rms[3:5] < 1.5)  # vx, vy mm/s
+    assert out["pose_jumps"] == [] and "jumps" not in res.stderr  # one smooth motion
 
 
 def test_missing_and_unreadable_frames_keep_the_others_in_time(
@@ -94,8 +95,12 @@ def test_missing_and_unreadable_frames_keep_the_others_in_time(
     assert out["frames"] == 40 and out["frames_with_board"] == 34
     assert out["frames_missing"] == [10, 11, 12, 13, 14] and out["frames_unreadable"] == [25]
     assert out["frames_without_board"] == []
-    assert "5 frame(s) missing from the folder (no file with their number): 10-14" in res.stderr
-    assert "1 frame(s) that cannot be read: 25" in res.stderr
+    # named by file: the numbers no file has after the file before them
+    assert (
+        "5 frame(s) missing from the folder (no file with their number): 10-14 (after "
+        "frame_09.png)" in res.stderr
+    )
+    assert "1 frame(s) that cannot be read: frame_25.png" in res.stderr
     est, _ = read_twist_table(ref)
     np.testing.assert_allclose(est.t_s, np.arange(40) / 250)
     assert not est.ok[10:15].any()  # five frames lost: more than --max-gap-frames
@@ -154,7 +159,7 @@ def test_track_bad_inputs(tmp_path: Path, rig_with_camera: Path) -> None:
         (["--t0", "nan"], "--t0 must be a finite number"),
         (["--workers", "0"], "--workers must be at least 1"),
         (["--pose-out", str(tmp_path / "nodir" / "p.tum")], "folder"),
-        (["--pose-out", str(ref)], "--pose-out must differ from -o"),
+        (["--pose-out", str(ref)], f"{ref}: is also --output"),
     ):
         res = runner.invoke(
             app, ["track", str(blank), "-c", str(rig_with_camera), "-o", str(ref), *bad]
@@ -271,7 +276,9 @@ def test_wrong_board_size_and_wrong_intrinsics_stop_tracking(
     )
     res = runner.invoke(app, [*base, "-c", str(other)])
     assert res.exit_code == 1
-    assert "frame 0 is 640x480 px, the intrinsics are for 800x600 px" in res.stderr
+    assert res.stderr.startswith(  # the frame named by its file
+        f"error: {frames / 'frame_00.png'}: is 640x480 px, the intrinsics are for 800x600 px"
+    )
     assert not ref.exists()
     res = runner.invoke(app, [*base, "-c", str(rig_with_camera), "--t0", "1e17"])
     assert res.exit_code == 1 and "--t0 1e+17 s is too large" in res.stderr
@@ -300,3 +307,116 @@ def test_a_video_with_fewer_frames_than_its_header_is_reported(
     n = json.loads(res.stdout)["frames"]
     assert 0 < n < 40
     assert f"the video's header announces 40 frames, {n} could be decoded" in res.stderr
+
+
+def _unrelated_board_images(folder: Path, n: int, seed: int) -> None:
+    """``n`` rendered views of the board at independent random poses (as a folder of
+    unrelated calibration images would be), numbered like frames."""
+    import cv2
+
+    from ldvtool.calibration.board import Board
+    from ldvtool.calibration.render import write_frames
+
+    rng = np.random.default_rng(seed)
+    poses = np.tile(np.eye(4), (n, 1, 1))
+    centre = np.array([4 * 30.0, 2.5 * 30.0, 0.0])
+    for G in poses:
+        G[:3, :3] = cv2.Rodrigues(rng.uniform(-0.35, 0.35, 3))[0]
+        G[:3, 3] = rng.uniform([-120, -80, 900], [120, 80, 1300]) - G[:3, :3] @ centre
+    write_frames(folder, default_camera((640, 480)), Board(9, 6, 30.0), poses, seed)
+
+
+def test_unrelated_images_are_reported_as_pose_jumps(tmp_path: Path, rig_with_camera: Path) -> None:
+    """A folder of unrelated board images is no motion: track warns, in one line naming the
+    frames and the speed, that the pose jumps faster than a hand moves a board."""
+    frames = tmp_path / "frames"
+    _unrelated_board_images(frames, 16, seed=4)
+    res = runner.invoke(
+        app,
+        ["track", str(frames), "-c", str(rig_with_camera), "--fps", "100", "--window", "0.1",
+         "--polyorder", "2", "-o", str(tmp_path / "ref.csv"), "--workers", "1", "--json"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert out["frames_with_board"] == 16 and len(out["pose_jumps"]) >= 10
+    (line,) = [ln for ln in res.stderr.splitlines() if "jumps" in ln]
+    assert line.startswith("warning: the board's pose jumps between ")
+    assert "faster than a hand moves a board (over 3000 mm/s or 20 rad/s)" in line
+    assert "frame_00.png -> frame_01.png" in line and "mm/s and" in line
+
+
+def test_pose_jumps_rule() -> None:
+    """Speed of the board's centre and rotation rate between consecutive frames with a pose,
+    against the bounds; frames without a pose are skipped over."""
+    from ldvtool.calibration.track import pose_jumps
+
+    t = np.arange(5) / 100.0
+    G = np.tile(np.eye(4), (5, 1, 1))
+    G[:, 0, 3] = [0.0, 10.0, 20.0, 80.0, 81.0]  # mm: 1000 mm/s, then 6000 mm/s
+    G[2] = np.nan  # no pose: frames 1 and 3 are consecutive, 60 mm in 0.02 s
+    jumps = pose_jumps(t, G, (0.0, 0.0, 0.0))
+    assert [(j.before, j.after) for j in jumps] == [(1, 3)]
+    assert jumps[0].speed_mm_s == pytest.approx(3500.0) and jumps[0].rate_rad_s == 0.0
+    c, s_ = np.cos(0.3), np.sin(0.3)  # 0.3 rad in 0.01 s about the board's centre: 30 rad/s
+    H = np.tile(np.eye(4), (2, 1, 1))
+    H[1, :3, :3] = [[c, -s_, 0], [s_, c, 0], [0, 0, 1]]
+    H[1, :3, 3] = [100.0, 0.0, 0.0] - H[1, :3, :3] @ [100.0, 0.0, 0.0]
+    (jump,) = pose_jumps(t[:2], H, (100.0, 0.0, 0.0))
+    assert jump.rate_rad_s == pytest.approx(30.0) and jump.speed_mm_s == pytest.approx(
+        0.0, abs=1e-9
+    )
+    assert pose_jumps(t[:2], H, (100.0, 0.0, 0.0), max_rate_rad_s=31.0) == []
+
+
+def test_simulate_frames_json_and_progress_lines(
+    tmp_path: Path, rig_with_camera: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """simulate frames --json: the summary on stdout; off a terminal, plain progress lines on
+    stderr (here one per frame: the interval is 0), none with --quiet."""
+    from ldvtool.cli import progress
+
+    monkeypatch.setattr(progress, "PROGRESS_INTERVAL_S", 0.0)
+    folder, truth = tmp_path / "frames", tmp_path / "truth.csv"
+    args = ["simulate", "frames", "-c", str(rig_with_camera), "--duration", "0.02", "--fps",
+            "250", "--json"]  # fmt: skip
+    res = runner.invoke(app, [*args, "-o", str(folder), "--truth", str(truth)])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert out == {
+        "frames": 5,
+        "folder": str(folder),
+        "fps": 250.0,
+        "duration_s": 0.02,
+        "size_px": [640, 480],
+        "camera_file": str(folder / "camera.yaml"),
+        "truth": str(truth),
+        "pattern": "wx",
+        "seed": 0,
+    }
+    lines = [ln for ln in res.stderr.splitlines() if ln.startswith("simulate frames: ")]
+    assert lines and lines[-1].startswith("simulate frames: rendering 5/5 frames, ")
+    assert lines[-1].endswith(" s")
+    res = runner.invoke(app, [*args, "-o", str(tmp_path / "quiet"), "-q"])
+    assert res.exit_code == 0 and "rendering" not in res.stderr
+
+
+def test_progress_lines_every_interval_with_a_fake_clock(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from ldvtool.cli.progress import ProgressLines
+
+    now = [0.0]
+    lines = ProgressLines("calibrate", interval_s=5.0, clock=lambda: now[0])
+    task = lines.add_task("beam images", total=100)
+    for k in range(1, 101):
+        now[0] = 0.3 * k  # 30 s in all
+        lines.update(task, completed=k)
+    lines.close()
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 6  # every 5 s (at 17, 34, 51, 68, 85 images), and the end
+    assert err[0] == "calibrate: beam images 17/100, 5 s, about 25 s left"
+    assert err[-1] == "calibrate: beam images 100/100, 30 s"
+    quick = ProgressLines("track", interval_s=5.0, clock=lambda: 1.0)
+    quick.update(quick.add_task("tracking", unit="frames"), completed=3)
+    quick.close()
+    assert capsys.readouterr().err == ""  # short work prints nothing

@@ -2,7 +2,13 @@
 
 The same detector and planar PnP as ``calibrate`` (:mod:`ldvtool.calibration.board`), in the
 calibration camera's frame, so the poses are in the frame the beams are stored in. Frames come
-from a folder of numbered images (sorted by the number in the name) or a video file.
+from a folder of numbered images (sorted by the number in the name) or a video file; messages
+name a folder's frames by their files.
+
+A pose that jumps between consecutive frames faster than a hand moves a board
+(:data:`MAX_BOARD_SPEED_MM_S` at the board's centre, or :data:`MAX_BOARD_RATE_RAD_S`) is
+reported by :func:`pose_jumps`: frames of unrelated images, out of order or of two boards
+would otherwise give a twist all the same.
 """
 
 from __future__ import annotations
@@ -189,12 +195,46 @@ class TrackResult:
         ``(frame index, reason)`` for frames without a pose.
     ambiguous:
         Frames whose planar pose was ambiguous (the better of the two solutions is used).
+    files:
+        A folder's frame files by frame index (frame numbers no file has are left out);
+        empty for a video.
+    first_number:
+        The frame number (in the file names) of frame index 0.
     """
 
     poses: FloatArray
     rms_px: FloatArray
     problems: list[tuple[int, str]] = field(default_factory=list)
     ambiguous: list[int] = field(default_factory=list)
+    files: dict[int, str] = field(default_factory=dict)
+    first_number: int = 0
+
+    def name(self, k: int) -> str:
+        """Frame ``k`` in a message: its file, or ``frame 12`` (a video's frame index, or a
+        folder's frame number that no file has)."""
+        return self.files.get(k) or f"frame {k + self.first_number}"
+
+    def describe(self, frames: list[int], shown: int = 10) -> str:
+        """``a_03.png, a_07.png to a_12.png ...``: frames by file, runs of consecutive frames
+        collapsed, the first ``shown`` runs; frame numbers no file has by number, after the
+        file before them (``10-14 (after a_09.png)``); a video's frames by index."""
+        runs: list[list[int]] = []
+        for k in frames:
+            if runs and k == runs[-1][1] + 1 and (k in self.files) == (runs[-1][0] in self.files):
+                runs[-1][1] = k
+            else:
+                runs.append([k, k])
+        parts = []
+        for a, b in runs[:shown]:
+            if a in self.files:
+                parts.append(self.files[a] if a == b else f"{self.files[a]} to {self.files[b]}")
+                continue
+            na, nb = a + self.first_number, b + self.first_number
+            text = f"{na}" if a == b else f"{na}-{nb}"
+            if a - 1 in self.files:
+                text += f" (after {self.files[a - 1]})"
+            parts.append(text)
+        return ", ".join(parts) + (" ..." if len(runs) > shown else "")
 
     def frames_where(self, kind: str) -> list[int]:
         """The frames without a pose for one kind of reason: ``"missing"`` (no file with that
@@ -214,19 +254,33 @@ NO_BOARD = "no chessboard found"
 GIVE_UP_FRAMES = 50
 
 
+def frame_files(source: str | Path) -> tuple[dict[int, str], int]:
+    """A folder's frame files by frame index (their names), and the first file's frame
+    number; ``({}, 0)`` for a video."""
+    p = Path(source)
+    if not p.is_dir():
+        return {}, 0
+    paths, index = numbered_frames(p)
+    first = _number_key(paths[0])[0] if paths else 0
+    return {k: path.name for k, path in zip(index, paths, strict=True)}, first
+
+
 def _sized(
     frames: Iterator[tuple[int, NDArray[np.uint8] | None, str]],
     source: str | Path,
     camera: CameraModel,
+    files: dict[int, str],
 ) -> Iterator[tuple[int, NDArray[np.uint8] | None, str]]:
-    """``frames``, each image checked against the intrinsics' image size."""
+    """``frames``, each image checked against the intrinsics' image size (a folder's frame
+    named by its file)."""
     for k, img, why in frames:
         if img is not None and (img.shape[1], img.shape[0]) != tuple(camera.image_size):
             w, h = camera.image_size
+            where, which = (Path(source) / files[k], "") if k in files else (source, f"frame {k} ")
             raise InputFileError(
-                source,
-                f"frame {k} is {img.shape[1]}x{img.shape[0]} px, the intrinsics are for "
-                f"{w}x{h} px: give the intrinsics of the camera that took the frames",
+                where,
+                f"{which}is {img.shape[1]}x{img.shape[0]} px, the intrinsics are for {w}x{h} "
+                "px: give the intrinsics of the camera that took the frames",
             )
         yield k, img, why
 
@@ -307,7 +361,8 @@ def track_board(
         is found in none of the first :data:`GIVE_UP_FRAMES` frames with an image (a wrong
         board size, most likely), which stops the work there.
     """
-    frames = _sized(iter_frames(source), source, camera)
+    files, first_number = frame_files(source) if Path(source).exists() else ({}, 0)
+    frames = _sized(iter_frames(source), source, camera, files)
     poses: list[FloatArray] = []
     rms: list[float] = []
     problems: list[tuple[int, str]] = []
@@ -373,7 +428,67 @@ def track_board(
             flush()
     if not poses:
         raise InputFileError(source, "no frames")
-    return TrackResult(np.array(poses), np.array(rms), problems, ambiguous)
+    return TrackResult(np.array(poses), np.array(rms), problems, ambiguous, files, first_number)
+
+
+#: Faster than this, mm/s at the board's centre, no hand moves a board: a pose jump.
+MAX_BOARD_SPEED_MM_S = 3000.0
+#: Faster than this, rad/s (about 1150 deg/s), no hand turns a board: a pose jump.
+MAX_BOARD_RATE_RAD_S = 20.0
+
+
+@dataclass(frozen=True)
+class PoseJump:
+    """Two consecutive frames with a pose between which the board moved implausibly fast.
+
+    Attributes
+    ----------
+    before, after:
+        The two frames' indices (frames between them, if any, have no pose).
+    speed_mm_s:
+        Mean speed of the board's centre between them, mm/s.
+    rate_rad_s:
+        Mean rotation rate between them (the relative rotation's angle over the time), rad/s.
+    """
+
+    before: int
+    after: int
+    speed_mm_s: float
+    rate_rad_s: float
+
+
+def pose_jumps(
+    t_s: Any,
+    poses: Any,
+    centre_board_mm: Any,
+    max_speed_mm_s: float = MAX_BOARD_SPEED_MM_S,
+    max_rate_rad_s: float = MAX_BOARD_RATE_RAD_S,
+) -> list[PoseJump]:
+    """The pairs of consecutive frames with a pose (``t_s`` (K,) s, ``poses`` (K, 4, 4)
+    board-to-camera, mm, NaN without a pose) between which the board's centre
+    (``centre_board_mm`` (3,), in the board's frame) moved faster than ``max_speed_mm_s`` or
+    the board turned faster than ``max_rate_rad_s``.
+
+    A hand moves a board at a few hundred mm/s and turns it at a few rad/s; consecutive frames
+    of one motion at any usable frame rate stay far below the bounds, while unrelated images,
+    frames out of order or a flipped planar pose exceed them many times over.
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    G = np.asarray(poses, dtype=np.float64)
+    have = np.flatnonzero(np.all(np.isfinite(G.reshape(len(G), -1)), axis=1))
+    if len(have) < 2:
+        return []
+    a, b = have[:-1], have[1:]
+    dt = t[b] - t[a]
+    c = np.append(np.asarray(centre_board_mm, dtype=np.float64), 1.0)
+    centres = G[have] @ c
+    speed = np.linalg.norm(centres[1:, :3] - centres[:-1, :3], axis=1) / dt
+    R = G[have, :3, :3]
+    rel = np.einsum("kij,kjl->kil", R[1:], np.transpose(R[:-1], (0, 2, 1)))
+    cos = np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    rate = np.arccos(cos) / dt
+    bad = np.flatnonzero((speed > max_speed_mm_s) | (rate > max_rate_rad_s))
+    return [PoseJump(int(a[k]), int(b[k]), float(speed[k]), float(rate[k])) for k in bad]
 
 
 @dataclass(frozen=True)
@@ -390,12 +505,15 @@ class ReferenceTrack:
         (K, 6) spatial twist at the origin given, (rad/s, mm/s); NaN where ``ok`` is false.
     ok:
         (K,) frames that have a twist.
+    jumps:
+        Consecutive frames between which the pose jumps implausibly (:func:`pose_jumps`).
     """
 
     track: TrackResult
     t_s: FloatArray
     twist: FloatArray
     ok: NDArray[np.bool_]
+    jumps: list[PoseJump] = field(default_factory=list)
 
     @property
     def n_found(self) -> int:
@@ -449,4 +567,5 @@ def track_reference(
             f"frames; a --window of {window_s:g} s needs {polyorder + 2} or more around a "
             f"frame, with gaps of at most {max_gap_frames} frames: check --board and --window)",
         )
-    return ReferenceTrack(res, t, twist, ok)
+    centre = ((board.cols - 1) * board.square_mm / 2, (board.rows - 1) * board.square_mm / 2, 0)
+    return ReferenceTrack(res, t, twist, ok, pose_jumps(t, res.poses, centre))

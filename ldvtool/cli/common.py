@@ -1,14 +1,13 @@
-"""What every command shares: the error line, output streams, JSON, progress bars, the
+"""What every command shares: the error line, output streams, JSON, the
 calibration/--json/--quiet options (the other shared options are in :mod:`ldvtool.cli.options`).
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -35,7 +34,9 @@ JsonOption = Annotated[
 ]
 QuietOption = Annotated[
     bool,
-    typer.Option("--quiet", "-q", help="No progress bars or tables; warnings and errors only."),
+    typer.Option(
+        "--quiet", "-q", help="No progress (bars or lines) or tables; warnings and errors only."
+    ),
 ]
 
 
@@ -56,6 +57,22 @@ def user_error_line(exc: LdvError | MemoryError) -> str:
             "frames or images)"
         )
     return str(exc)
+
+
+def print_warnings(lines: Iterable[str]) -> None:
+    """Print each line as ``warning: ...`` on stderr (what a loader found and kept)."""
+    for line in lines:
+        print(f"warning: {line}", file=sys.stderr, flush=True)
+
+
+def load_calibration_file(path: str | Path, *, min_beams: int = 6) -> Any:
+    """:func:`ldvtool.io.calibration.load_calibration`, printing its warnings (sections and
+    keys kept but not read) as ``warning:`` lines: what every command reading ``-c`` does."""
+    from ldvtool.io.calibration import load_calibration
+
+    cal = load_calibration(path, min_beams=min_beams)
+    print_warnings(cal.warnings)
+    return cal
 
 
 def json_safe(value: Any) -> Any:
@@ -122,74 +139,12 @@ class Output:
             sys.stdout.write(json.dumps(json_safe(obj), indent=2, allow_nan=False) + "\n")
             sys.stdout.flush()
 
-    @property
-    def progress_enabled(self) -> bool:
-        return not self.quiet and sys.stderr.isatty()
-
 
 def fmt_vec(values: Any, digits: int = 2) -> str:
     """``[x, y, z]`` with ``digits`` decimals (no ``-0.00``)."""
     half = 0.5 * 10.0**-digits
     shown = [0.0 if abs(float(x)) < half else float(x) for x in values]
     return "[" + ", ".join(f"{v:.{digits}f}" for v in shown) + "]"
-
-
-@contextlib.contextmanager
-def progress_bars(out: Output) -> Iterator[Any]:
-    """Rich progress bars on stderr (description, bar, done/total, time left), or None when
-    progress is not shown (``--quiet``, or stderr is not a terminal)."""
-    if not out.progress_enabled:
-        yield None
-        return
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeRemainingColumn,
-    )
-
-    with Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-        console=out.err,
-        transient=True,
-    ) as bar:
-        yield bar
-
-
-@contextlib.contextmanager
-def progress_steps(out: Output, total: int, label: str) -> Iterator[Callable[[int], None] | None]:
-    """A bar of ``total`` steps (rich's default columns): yields ``advance(n)``, or None when
-    progress is not shown."""
-    if not out.progress_enabled:
-        yield None
-        return
-    from rich.progress import Progress
-
-    with Progress(transient=True) as bar:
-        task = bar.add_task(label, total=total)
-        yield lambda n: bar.advance(task, n)
-
-
-@contextlib.contextmanager
-def progress_callback(
-    out: Output, label: str
-) -> Iterator[Callable[[int, int | None], None] | None]:
-    """One bar of :func:`progress_bars` for work done in steps: yields ``progress(done,
-    total)`` (total None when not known), or None when progress is not shown."""
-    with progress_bars(out) as bars:
-        if bars is None:
-            yield None
-            return
-        task = bars.add_task(label, total=None)
-
-        def progress(done: int, total: int | None) -> None:
-            bars.update(task, completed=done, total=total)
-
-        yield progress
 
 
 def reference_smoothing(meta: dict[str, Any], path: Path) -> tuple[float, int]:

@@ -10,16 +10,19 @@ from typing import Annotated
 
 import typer
 
-from ldvtool.cli.common import JsonOption, Output, QuietOption, progress_steps
+from ldvtool.cli.common import JsonOption, Output, QuietOption
 from ldvtool.cli.options import (
     DistanceOption,
+    ForceOption,
     SigmaNoiseOption,
     StudyPlotOption,
     positive,
     radius_option,
     seed_option,
+    values_option,
 )
 from ldvtool.cli.parsing import parse_values
+from ldvtool.cli.progress import progress_steps
 from ldvtool.cli.rig_report import sigma_cells, sigma_json, sigma_table
 from ldvtool.errors import OptionError
 
@@ -30,9 +33,8 @@ def patterns(
     ] = 10_000,
     points: Annotated[
         str,
-        typer.Option(
-            "--points",
-            help="Points per pattern (each >= 6): a list like 6,9,12 or a range like 6:12:3.",
+        values_option(
+            "--points", "Points per pattern (each >= 6): a list like 6,9,12 or a range like 6:12:3."
         ),
     ] = "6,9,12",
     separation_mm: Annotated[
@@ -49,7 +51,7 @@ def patterns(
         float, radius_option("Points are uniform in a disc of this radius, mm.")
     ] = 100.0,
     thresholds: Annotated[
-        str, typer.Option("--thresholds", help="kappa thresholds for the fractions.")
+        str, values_option("--thresholds", "kappa thresholds for the fractions.")
     ] = "500,1000",
     refine_steps: Annotated[
         int,
@@ -63,6 +65,7 @@ def patterns(
     seed: Annotated[int, seed_option("Seed of the patterns.")] = 0,
     noise: SigmaNoiseOption = 1.0,
     plot: StudyPlotOption = None,
+    force: ForceOption = False,
     json_out: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:
@@ -78,6 +81,7 @@ def patterns(
     from rich.table import Table
 
     from ldvtool.core.design import pattern_study
+    from ldvtool.io.atomic import check_outputs
     from ldvtool.plots.figures import figure_path
 
     counts = [
@@ -93,8 +97,9 @@ def patterns(
         raise OptionError(f"--thresholds must be positive, got {thresholds!r}")
     if plot is not None:
         figure_path(plot)
+        check_outputs([plot], force=force)
     out = Output(json_out, quiet)
-    with progress_steps(out, len(counts), "pattern study") as advance:
+    with progress_steps(out, len(counts), "pattern study", "point counts") as advance:
         study = pattern_study(
             n_patterns=n_patterns,
             n_points=counts,

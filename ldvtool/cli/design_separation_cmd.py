@@ -11,15 +11,19 @@ from typing import Annotated
 
 import typer
 
-from ldvtool.cli.common import JsonOption, Output, QuietOption, fmt_vec, progress_steps
+from ldvtool.cli.common import JsonOption, Output, QuietOption, fmt_vec
 from ldvtool.cli.options import (
+    DesignPattern,
     DistanceOption,
+    ForceOption,
     SigmaNoiseOption,
     StudyPlotOption,
     radius_option,
     seed_option,
+    values_option,
 )
 from ldvtool.cli.parsing import parse_values
+from ldvtool.cli.progress import progress_steps
 from ldvtool.cli.rig_report import sigma_cells, sigma_json, sigma_table
 from ldvtool.errors import OptionError
 
@@ -27,10 +31,10 @@ from ldvtool.errors import OptionError
 def separation(
     separations: Annotated[
         str,
-        typer.Option(
+        values_option(
             "--separations",
+            "Viewpoint separations d, mm: a list (300,650) or start:stop:step.",
             "-d",
-            help="Viewpoint separations d, mm: a list (300,650) or start:stop:step.",
         ),
     ] = "100:1200:100",
     viewpoints: Annotated[
@@ -41,17 +45,18 @@ def separation(
     ] = 2,
     distance: DistanceOption = 1500.0,
     pattern: Annotated[
-        str,
+        DesignPattern,
         typer.Option(
             "--pattern",
-            help="Target points: 'interleaved' (a ring, point p from viewpoint p mod V), "
-            "'grouped' (a ring, consecutive points from one viewpoint) or 'random' (in the disc).",
+            help="Target points: interleaved (a ring, point p from viewpoint p mod V), "
+            "grouped (a ring, consecutive points from one viewpoint) or random (in the disc).",
         ),
     ] = "interleaved",
     radius: Annotated[float, radius_option("Radius of the target pattern, mm.")] = 100.0,
     seed: Annotated[int, seed_option("Seed (random pattern, origin search).")] = 0,
     noise: SigmaNoiseOption = 1.0,
     plot: StudyPlotOption = None,
+    force: ForceOption = False,
     json_out: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:
@@ -66,16 +71,16 @@ def separation(
     """
     from rich.table import Table
 
-    from ldvtool.core.design import PATTERNS, Layout, separation_study
+    from ldvtool.core.design import Layout, separation_study
+    from ldvtool.io.atomic import check_outputs
     from ldvtool.plots.figures import figure_path
 
     d_values = parse_values(separations, "--separations", examples=("300,650", "100:1200:100"))
     if any(d < 0 for d in d_values):
         raise OptionError(f"--separations must be >= 0 mm, got {separations!r}")
-    if pattern not in PATTERNS:
-        raise OptionError(f"--pattern must be one of {', '.join(PATTERNS)}, got {pattern!r}")
     if plot is not None:
         figure_path(plot)
+        check_outputs([plot], force=force)
     layout = Layout(
         n_viewpoints=viewpoints,
         beams_per_viewpoint=beams_per_viewpoint,
@@ -85,7 +90,7 @@ def separation(
         seed=seed,
     )
     out = Output(json_out, quiet)
-    with progress_steps(out, len(d_values), "separation study") as advance:
+    with progress_steps(out, len(d_values), "separation study", "separations") as advance:
         study = separation_study(d_values, layout, noise_mm_s=noise, seed=seed, progress=advance)
 
     table = Table(

@@ -2,7 +2,8 @@
 
 A :class:`LazyGroup` knows each command by name, the module and function that run it and its
 short help (the first paragraph of the function's docstring): its ``--help`` lists them
-without importing anything, and ``ldvtool <cmd>`` imports ``<cmd>``'s module only.
+without importing anything, and ``ldvtool <cmd>`` imports ``<cmd>``'s module only. The commands
+are :class:`LdvCommand` objects, whose usage line names an argument as its help does (``DATASET``).
 """
 
 from __future__ import annotations
@@ -11,6 +12,15 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 from typer.core import TyperCommand, TyperGroup
+
+
+class LdvCommand(TyperCommand):
+    """A command whose usage line reads ``ldvtool calibrate [OPTIONS] DATASET``: typer would
+    write a required argument ``{DATASET}``, a notation its help uses nowhere else."""
+
+    def collect_usage_pieces(self, ctx: Any) -> list[str]:
+        pieces = super().collect_usage_pieces(ctx)
+        return [p[1:-1] if p.startswith("{") and p.endswith("}") else p for p in pieces]
 
 
 @dataclass(frozen=True)
@@ -51,13 +61,25 @@ class LazyGroup(TyperGroup):
 
         function = getattr(importlib.import_module(spec.module), spec.function)
         command = get_command_from_info(
-            CommandInfo(name=cmd_name, callback=function),
+            CommandInfo(name=cmd_name, callback=function, cls=LdvCommand),
             pretty_exceptions_short=True,
             rich_markup_mode=self.rich_markup_mode,
         )
         self.commands[cmd_name] = command
         self._loaded.add(cmd_name)
         return command
+
+    def format_commands(self, ctx: Any, formatter: Any) -> None:
+        """The commands with their whole short help, wrapped (typer cuts it to one line)."""
+        rows = []
+        for name in self.list_commands(ctx):
+            cmd = self.get_command(ctx, name)
+            if cmd is not None and not cmd.hidden:
+                text = cmd.short_help or (cmd.help or "").split("\n\n")[0]
+                rows.append((name, " ".join(text.split())))
+        if rows:
+            with formatter.section("Commands"):
+                formatter.write_dl(rows)
 
     def format_help(self, ctx: Any, formatter: Any) -> None:
         self._listing = True

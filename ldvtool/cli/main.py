@@ -83,6 +83,10 @@ class LdvGroup(LazyGroup):
             raise fail(bad_value_message(exc)) from None
         except (LdvError, MemoryError) as exc:
             raise fail(user_error_line(exc)) from None
+        except KeyboardInterrupt:
+            # typer would end a Ctrl-C with status 130 and not a word
+            print("error: interrupted", file=sys.stderr, flush=True)
+            raise typer.Exit(130) from None
 
 
 class DesignGroup(LazyGroup):
@@ -125,13 +129,19 @@ class SimulateGroup(LazyGroup):
     }
 
 
+#: ``-h`` as well as ``--help``, for every command (sub-contexts inherit it).
+CONTEXT = {"help_option_names": ["-h", "--help"]}
+
+# Help in Click's plain layout (rich_markup_mode None): at 80 columns it keeps every option
+# name whole and shows no type for a flag, which typer's rich panels do not.
 app = typer.Typer(
     name="ldvtool",
     cls=LdvGroup,
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,
+    context_settings=CONTEXT,
     pretty_exceptions_enable=False,
-    rich_markup_mode="markdown",
+    rich_markup_mode=None,
     help=(
         "Non-contact 6-DOF motion sensing with multi-view laser Doppler velocimeters.\n\n"
         "Units everywhere: mm, s, mm/s, rad/s (degrees only in human output). "
@@ -155,25 +165,23 @@ def _root(
     """ldvtool: calibrate, inspect, measure and replay multi-view LDV rigs."""
 
 
-app.add_typer(
-    typer.Typer(
-        cls=DesignGroup,
-        no_args_is_help=True,
-        help="Plan a rig: kappa and the predicted per-DOF noise against the layout (paper Fig. 2).",
-    ),
-    name="design",
+def _add_group(name: str, cls: type[LazyGroup], help: str) -> None:
+    """A sub-group of ``ldvtool``, with the root's help layout."""
+    sub = typer.Typer(cls=cls, no_args_is_help=True, rich_markup_mode=None, help=help)
+    app.add_typer(sub, name=name)
+
+
+_add_group(
+    "design",
+    DesignGroup,
+    "Plan a rig: kappa and the predicted per-DOF noise against the layout (paper Fig. 2).",
 )
-app.add_typer(
-    typer.Typer(
-        cls=SimulateGroup,
-        no_args_is_help=True,
-        help=(
-            "Synthetic data with ground truth, from the same physics as the solver: recordings "
-            "(time-division or simultaneous), calibration image sets, and chessboard frames for "
-            "ldvtool track."
-        ),
-    ),
-    name="simulate",
+_add_group(
+    "simulate",
+    SimulateGroup,
+    "Synthetic data with ground truth, from the same physics as the solver: recordings "
+    "(time-division or simultaneous), calibration image sets, and chessboard frames for "
+    "ldvtool track.",
 )
 
 

@@ -9,25 +9,31 @@ from typing import Annotated, Any
 import typer
 
 from ldvtool.cli.common import CalibrationOption, JsonOption, Output, QuietOption, fmt_vec
-from ldvtool.cli.options import SigmaNoiseOption, checked, file_option, one_of, seed_option
+from ldvtool.cli.options import (
+    ForceOption,
+    Objective,
+    OriginMethod,
+    SigmaNoiseOption,
+    checked,
+    file_option,
+    seed_option,
+)
 from ldvtool.cli.parsing import parse_triple
 from ldvtool.cli.rig_report import DOF_NAMES, sigma_json
-from ldvtool.core.origin import METHODS, OBJECTIVES
 
 
 def optimize_origin(
     calibration: CalibrationOption,
     objective: Annotated[
-        str,
+        Objective,
         typer.Option(
             "--objective",
             help="What to minimise: 'condition' = kappa(A(c)) (the paper, Eq. 14); 'variance' = "
             "the trace of the predicted covariance of the linear velocity (closed form).",
-            callback=one_of(OBJECTIVES),
         ),
     ] = "condition",
     method: Annotated[
-        str,
+        OriginMethod,
         typer.Option(
             "--method",
             help="How to minimise kappa: 'global' = box sampling, then batched quasi-Newton "
@@ -35,7 +41,6 @@ def optimize_origin(
             "variance optimum and the stored origin), each distinct end point polished by "
             "Nelder-Mead, with the starts' agreement reported; 'paper' = Sec. 3.4 exactly (box "
             "sampling, then steepest descent until kappa changes by less than --kappa-tol).",
-            callback=one_of(METHODS),
         ),
     ] = "global",
     box_size: Annotated[
@@ -43,6 +48,7 @@ def optimize_origin(
         typer.Option(
             "--box-size",
             help="Edges of the box in which origins are sampled, mm (x,y,z; the paper's Fig. 5).",
+            metavar="X,Y,Z",
         ),
     ] = "1000,1000,3000",
     box_centre: Annotated[
@@ -51,6 +57,7 @@ def optimize_origin(
             "--box-centre",
             help="Centre of the sampling box, mm, calibration frame (default: on the camera "
             "axis, spanning z = 0 to 3000 mm).",
+            metavar="X,Y,Z",
         ),
     ] = "0,0,1500",
     samples: Annotated[
@@ -95,6 +102,7 @@ def optimize_origin(
             ".png or .pdf.",
         ),
     ] = None,
+    force: ForceOption = False,
     json_out: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:
@@ -104,17 +112,18 @@ def optimize_origin(
     the closed-form variance optimum, each with kappa (mm, rad/s), the trace of
     the linear-velocity covariance and the predicted 1-sigma error per DOF
     (deg/s, mm/s) for --noise mm/s per beam. Then writes the optimum of
-    --objective as `origin` into the calibration file (atomically, recording
+    --objective as origin into the calibration file (atomically, recording
     objective, method and kappa before and after in its provenance), or into
     --out. --dry-run writes nothing.
     """
     import numpy as np
 
+    from ldvtool.cli.common import load_calibration_file
     from ldvtool.core.conditions import analyse_rig
     from ldvtool.core.origin import Box, choose_origin
     from ldvtool.errors import OptionError, RigError
-    from ldvtool.io.atomic import check_writable
-    from ldvtool.io.calibration import check_calibration_output, load_calibration, save_calibration
+    from ldvtool.io.atomic import check_outputs, check_writable
+    from ldvtool.io.calibration import check_calibration_output, save_calibration
 
     size = parse_triple(box_size, "--box-size")
     centre = parse_triple(box_centre, "--box-centre", "0,0,1500")
@@ -129,8 +138,10 @@ def optimize_origin(
         from ldvtool.plots.figures import figure_path
 
         figure_path(plot)
+    outputs = {"--out": None if dry_run else out_path, "--plot": plot}
+    check_outputs(outputs, force=force, inputs={"the calibration": calibration})
 
-    cal = load_calibration(Path(calibration))
+    cal = load_calibration_file(Path(calibration))
     rig = cal.rig
     report = analyse_rig(rig)
     if not report.can_sense_6dof:

@@ -5,7 +5,9 @@ option factories that take the command's own help text, used as the metadata of 
 ``Annotated`` parameter (``seed: Annotated[int, seed_option("Seed of the patterns.")] = 0``).
 Value checks that typer's ``min=`` cannot express (strictly positive, finite, a unit in the
 message) are option callbacks that raise :class:`BadValue`, which keeps ``--help`` as it is
-(``min=`` would add a range to the type column). The entry point
+(``min=`` would add a range to the help). Options with a fixed set of values are ``Literal``
+types (:data:`Motion`, :data:`AcquisitionMode`, ...): typer lists the values in the help,
+checks them and completes them in a shell. The entry point
 (:class:`ldvtool.cli.main.LdvGroup`) turns every bad value into one line,
 :func:`bad_value_message`, and exit status 1.
 """
@@ -16,7 +18,7 @@ import math
 import re
 from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import typer
 
@@ -65,18 +67,6 @@ def at_least(n: int, why: str = "") -> Check:
     return checked(lambda k: k >= n, f"at least {n}{why}")
 
 
-def one_of(choices: tuple[str, ...]) -> Check:
-    """``must be one of a, b, got 'x'``: a value among ``choices`` (the help keeps its type
-    column, where a ``click.Choice`` would list them)."""
-
-    def check(value: Any) -> Any:
-        if value is not None and value not in choices:
-            raise BadValue(f"must be one of {', '.join(choices)}, got {value!r}")
-        return value
-
-    return check
-
-
 _BOUNDS = {
     "greater_than_equal": (">=", "ge"),
     "greater_than": (">", "gt"),
@@ -100,14 +90,18 @@ def _param_name(exc: Any) -> str:
 def bad_value_message(exc: Any) -> str:
     """One line for a bad option or argument value (what typer/click calls a BadParameter):
     ``--samples must be >= 1, got 0``, ``calib_data: is a folder; --calibration expects a
-    file``, ``--seed: input should be a valid integer, got 'x'``; a value refused by one of
-    the checks above (a :class:`BadValue`) reads ``--duration must be a positive number of s,
-    got 0.0``."""
+    file``, ``--seed: input should be a valid integer, got 'x'``, ``--mode must be one of
+    time-division, simultaneous, got 'foo'``; a value refused by one of the checks above (a
+    :class:`BadValue`) reads ``--duration must be a positive number of s, got 0.0``."""
     name = _param_name(exc)
     if isinstance(exc, BadValue):
         return f"{name} {exc.message}"
     cause = exc.__cause__
     errors = cause.errors() if hasattr(cause, "errors") else []
+    desc = getattr(getattr(exc, "param", None), "type_descriptor", None)
+    if errors and desc is not None and desc.is_choice:
+        choices = ", ".join(map(str, desc.choices or ()))
+        return f"{name} must be one of {choices}, got {errors[0].get('input')!r}"
     if errors:
         first = errors[0]
         bound = _BOUNDS.get(first.get("type", ""))
@@ -126,7 +120,9 @@ def bad_value_message(exc: Any) -> str:
     return f"{name}: {message[:1].lower()}{message[1:]}"
 
 
-BoardOption = Annotated[str, typer.Option("--board", help="Chessboard inner corners COLSxROWS.")]
+BoardOption = Annotated[
+    str, typer.Option("--board", help="Chessboard inner corners.", metavar="COLSxROWS")
+]
 
 SquareOption = Annotated[float, typer.Option("--square", help="Square side, mm.")]
 
@@ -148,9 +144,29 @@ def output_option(help: str, *, folder: bool = False, **kwargs: Any) -> Any:
     return typer.Option("--output", "-o", help=help, dir_okay=False, **kwargs)
 
 
+#: ``--force``: replace output files that exist (:func:`ldvtool.io.atomic.check_outputs`).
+ForceOption = Annotated[
+    bool,
+    typer.Option(
+        "--force", help="Replace output files that exist (never one of the command's inputs)."
+    ),
+]
+
+
 def file_option(name: str, help: str, **kwargs: Any) -> Any:
     """An option naming a file (not a folder): ``--truth``, ``--plot``, ``--intrinsics`` ..."""
     return typer.Option(name, help=help, dir_okay=False, **kwargs)
+
+
+def values_option(name: str, help: str, *short: str) -> Any:
+    """An option of numbers for :func:`ldvtool.cli.parsing.parse_values`: a list ``a,b,c`` or
+    a range ``start:stop:step``."""
+    return typer.Option(name, *short, help=help, metavar="LIST|RANGE")
+
+
+def size_option(help: str) -> Any:
+    """``--size WIDTHxHEIGHT`` of images, px (:func:`ldvtool.cli.parsing.parse_image_size`)."""
+    return typer.Option("--size", help=help, metavar="WIDTHxHEIGHT")
 
 
 def seed_option(help: str) -> Any:
@@ -163,9 +179,32 @@ def duration_option(help: str, unit: str = "s") -> Any:
     return typer.Option("--duration", "-d", help=help, callback=positive(unit))
 
 
+#: The motions of :func:`ldvtool.core.motion.make_motion`: its ``MOTION_NAMES``, and the
+#: paper's patterns by number.
+Motion = Literal[
+    "wx", "vx", "wy", "vy", "wz", "vz", "1", "2", "3", "4", "5", "6",
+    "rotate-z", "translate-z", "static", "random",
+]  # fmt: skip
+#: The acquisition modes of :data:`ldvtool.core.simulate.MODES`.
+AcquisitionMode = Literal["time-division", "simultaneous"]
+#: The objectives and methods of :func:`ldvtool.core.origin.choose_origin`.
+Objective = Literal["condition", "variance"]
+OriginMethod = Literal["global", "paper"]
+#: The target patterns of :data:`ldvtool.core.design.PATTERNS`.
+DesignPattern = Literal["interleaved", "grouped", "random"]
+#: The line fits ``calibrate`` can store.
+LineFit = Literal["robust", "paper"]
+
+
 def pattern_option(help: str) -> Any:
-    """``-p/--pattern``, a motion of :func:`ldvtool.core.motion.make_motion`."""
-    return typer.Option("--pattern", "-p", help=help)
+    """``-p/--pattern``, a :data:`Motion` (the numbers 1-6 are accepted and not listed)."""
+    return typer.Option(
+        "--pattern",
+        "-p",
+        help=help,
+        metavar="<wx|vx|wy|vy|wz|vz|rotate-z|translate-z|static|random>",
+        case_sensitive=False,
+    )
 
 
 def noise_option(help: str, check: Check | None = None) -> Any:

@@ -13,8 +13,11 @@ from typing import Annotated, Any
 
 import typer
 
-from ldvtool.cli.common import JsonOption, Output, QuietOption, progress_callback
+from ldvtool.cli.common import JsonOption, Output, QuietOption
 from ldvtool.cli.options import (
+    AcquisitionMode,
+    ForceOption,
+    Motion,
     calibration_option,
     checked,
     duration_option,
@@ -22,13 +25,12 @@ from ldvtool.cli.options import (
     finite,
     noise_option,
     non_negative,
-    one_of,
     output_option,
     pattern_option,
     positive,
     seed_option,
 )
-from ldvtool.core.simulate import MODES
+from ldvtool.cli.progress import progress_callback
 
 
 def _rate(name: str, help: str) -> Any:
@@ -70,7 +72,7 @@ def recording(
         calibration_option("Calibration file (rig.yaml); default: the bundled example rig."),
     ] = None,
     pattern: Annotated[
-        str,
+        Motion,
         pattern_option(
             "Motion: wx, vx, wy, vy, wz, vz (the paper's patterns 1-6, also given as 1-6), "
             "rotate-z, translate-z (constant, Sec. 4.3), static, random."
@@ -82,12 +84,11 @@ def recording(
         file_option("--truth", "Also write the true twist at every sample time (.csv or .h5)."),
     ] = None,
     mode: Annotated[
-        str | None,
+        AcquisitionMode | None,
         typer.Option(
             "--mode",
-            help="time-division or simultaneous (default: the calibration's acquisition.mode, "
-            "else time-division).",
-            callback=one_of(MODES),
+            help="Acquisition mode (default: the calibration's acquisition.mode, else "
+            "time-division).",
         ),
     ] = None,
     slot_rate: Annotated[
@@ -147,6 +148,7 @@ def recording(
         float, typer.Option("--speed", help="translate-z: speed, mm/s.", callback=finite("mm/s"))
     ] = 100.0,
     seed: Annotated[int, seed_option("Seed of the motion and the noise.")] = 0,
+    force: ForceOption = False,
     json_out: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:
@@ -154,9 +156,10 @@ def recording(
 
     The beams are sampled as the calibration's acquisition section says (time-division in the
     scan order of the beams, or simultaneous), with optional noise, timing jitter, speckle
-    dropouts and calibration error. The truth file has the twist columns of the design
-    contract (rad/s, mm/s) at the calibration's origin, one row per sample time.
+    dropouts and calibration error. The truth file is a twist table (t_s, w in rad/s, v in
+    mm/s) at the calibration's origin, one row per sample time, as replay --truth reads it.
     """
+    from ldvtool.cli.common import load_calibration_file
     from ldvtool.core.simulate import (
         MAX_RATE_RAD_S,
         MAX_SPEED_MM_S,
@@ -164,14 +167,13 @@ def recording(
         recording_simulator,
     )
     from ldvtool.errors import OptionError
-    from ldvtool.io.calibration import load_calibration
     from ldvtool.io.examples import example_rig_path
-    from ldvtool.io.simulated import check_outputs, write_simulation
+    from ldvtool.io.simulated import check_simulation_outputs, write_simulation
 
     out = Output(json_out, quiet)
-    check_outputs(output, truth)
+    check_simulation_outputs(output, truth, force=force, calibration=calibration)
     cal_path = Path(calibration) if calibration is not None else example_rig_path()
-    cal = load_calibration(cal_path)
+    cal = load_calibration_file(cal_path)
     rig = cal.rig
     _check_mode_options(mode, cal.acquisition, slot_rate, sample_rate, settle)
     try:
@@ -207,7 +209,7 @@ def recording(
             f"{MAX_SPEED_MM_S:g} mm/s can be simulated"
         )
     errors = (beam_error_deg, beam_error_mm) if beam_error_deg > 0 or beam_error_mm > 0 else None
-    with progress_callback(out, "simulating") as progress:
+    with progress_callback(out, "simulating", "samples") as progress:
         written = write_simulation(
             sim,
             duration,

@@ -12,10 +12,12 @@ from typing import Annotated
 
 import typer
 
-from ldvtool.cli.common import Output, QuietOption, progress_callback
+from ldvtool.cli.common import JsonOption, Output, QuietOption
 from ldvtool.cli.options import (
     BoardOption,
+    ForceOption,
     FpsOption,
+    Motion,
     SquareOption,
     calibration_option,
     duration_option,
@@ -24,8 +26,10 @@ from ldvtool.cli.options import (
     pattern_option,
     positive,
     seed_option,
+    size_option,
 )
 from ldvtool.cli.parsing import parse_image_size
+from ldvtool.cli.progress import progress_callback
 
 
 def frames(
@@ -38,14 +42,12 @@ def frames(
             "Calibration file (its origin and camera section); default: the bundled example rig."
         ),
     ] = None,
-    pattern: Annotated[str, pattern_option("Motion, as for simulate recording.")] = "wx",
+    pattern: Annotated[Motion, pattern_option("Motion, as for simulate recording.")] = "wx",
     duration: Annotated[float, duration_option("Length, s.", unit="")] = 1.0,
     fps: FpsOption = 500.0,
     board: BoardOption = "9x6",
     square: SquareOption = 30.0,
-    size: Annotated[
-        str, typer.Option("--size", help="Image size WIDTHxHEIGHT when the rig has no camera.")
-    ] = "640x480",
+    size: Annotated[str, size_option("Image size, px, when the rig has no camera.")] = "640x480",
     truth: Annotated[
         Path | None, file_option("--truth", "Also write the true twist at every frame.")
     ] = None,
@@ -53,6 +55,8 @@ def frames(
         float, typer.Option("--scale", help="Motion amplitude factor.", callback=positive())
     ] = 1.0,
     seed: Annotated[int, seed_option("Seed of motion and image noise.")] = 0,
+    force: ForceOption = False,
+    json_out: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:
     """Render the calibration camera's view of a chessboard moving with a simulated motion.
@@ -68,24 +72,24 @@ def frames(
     from ldvtool.calibration.board import parse_board
     from ldvtool.calibration.camera import load_intrinsics
     from ldvtool.calibration.render import default_camera, write_frames
+    from ldvtool.cli.common import load_calibration_file
     from ldvtool.core.motion import make_motion
     from ldvtool.core.samples import TwistSeries
     from ldvtool.core.simulate import board_poses
     from ldvtool.errors import OptionError
-    from ldvtool.io.atomic import check_writable
-    from ldvtool.io.calibration import load_calibration
+    from ldvtool.io.atomic import check_outputs
     from ldvtool.io.examples import example_rig_path
     from ldvtool.io.results import write_twist_table
     from ldvtool.io.tables import file_kind
 
-    out = Output(False, quiet)
+    out = Output(json_out, quiet)
     b = parse_board(board, square)
     if truth is not None:
         file_kind(truth)
         if not truth.resolve().is_relative_to(output.resolve()):  # else written after the frames
-            check_writable(truth)
+            check_outputs([truth], force=force, inputs={"the calibration": calibration})
     cal_path = calibration if calibration is not None else example_rig_path()
-    cal = load_calibration(cal_path)
+    cal = load_calibration_file(cal_path)
     if cal.camera is not None:
         camera = load_intrinsics(cal_path)
     else:
@@ -98,12 +102,25 @@ def frames(
     t = np.arange(0.0, duration, 1.0 / fps)
     grid_mm = ((b.cols - 1) * b.square_mm, (b.rows - 1) * b.square_mm)
     poses = board_poses(motion, t, c, grid_mm)
-    with progress_callback(out, "rendering") as progress:
+    with progress_callback(out, "rendering", "frames") as progress:
         write_frames(output, camera, b, poses, seed, progress=progress)
     if truth is not None:
         write_twist_table(truth, TwistSeries(t, motion.twist(t), c), {"fps": fps}, extras=False)
     w, h = camera.image_size
+    camera_file = output / "camera.yaml"
     out.print(
-        f"wrote {len(t)} frames of {w}x{h} to {output}, the camera's intrinsics to "
-        f"{output / 'camera.yaml'}"
+        f"wrote {len(t)} frames of {w}x{h} to {output}, the camera's intrinsics to {camera_file}"
+    )
+    out.emit_json(
+        {
+            "frames": len(t),
+            "folder": str(output),
+            "fps": fps,
+            "duration_s": duration,
+            "size_px": [w, h],
+            "camera_file": str(camera_file),
+            "truth": None if truth is None else str(truth),
+            "pattern": pattern,
+            "seed": seed,
+        }
     )

@@ -9,13 +9,14 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
-from ldvtool.cli.common import CalibrationOption, JsonOption, Output, QuietOption, progress_callback
+from ldvtool.cli.common import CalibrationOption, JsonOption, Output, QuietOption
 from ldvtool.cli.options import (
     BoardOption,
+    ForceOption,
     FpsOption,
     SquareOption,
     at_least,
@@ -26,6 +27,7 @@ from ldvtool.cli.options import (
     positive,
     workers_option,
 )
+from ldvtool.cli.progress import progress_callback
 
 
 def track(
@@ -83,6 +85,7 @@ def track(
         int | None,
         workers_option("Detection processes (default: one per core).", show_default=False),
     ] = None,
+    force: ForceOption = False,
     json_out: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:
@@ -92,20 +95,21 @@ def track(
     calibration camera's frame); then the twist at the calibration's origin by a local
     polynomial fit (Savitzky-Golay) of the pose's SE(3) logarithm over --window seconds. In a
     folder, frame times follow the numbers in the file names. Frames where the board is lost,
-    frame numbers missing and unreadable images are reported; gaps of up to --max-gap-frames
-    are bridged by the fit (their frames get a twist too), longer ones leave rows with ok = 0.
-    The window and degree go into the table's metadata (window_s, polyorder), so that ldvtool
-    refine smooths the beams alike.
+    frame numbers missing and unreadable images are reported, by file; the fit bridges gaps
+    of up to --max-gap-frames lost frames (which get a twist too), longer ones leave rows with
+    ok = 0. A pose that jumps between frames faster than a hand moves a board (3000 mm/s,
+    20 rad/s) is warned of. The window and degree go into the table's metadata (window_s,
+    polyorder), so that ldvtool refine smooths the beams alike.
     """
     import numpy as np
 
     from ldvtool.calibration.board import parse_board
     from ldvtool.calibration.camera import load_intrinsics
     from ldvtool.calibration.track import count_frames, track_reference
+    from ldvtool.cli.common import load_calibration_file
     from ldvtool.core.samples import TwistSeries
     from ldvtool.errors import InputFileError, OptionError
-    from ldvtool.io.atomic import check_writable
-    from ldvtool.io.calibration import load_calibration
+    from ldvtool.io.atomic import check_outputs
     from ldvtool.io.provenance import provenance_entry
     from ldvtool.io.results import write_pose, write_twist_table
     from ldvtool.io.tables import file_kind
@@ -125,10 +129,9 @@ def track(
     file_kind(output)
     if pose_out is not None and pose_out.suffix.lower() not in (".tum", ".csv"):
         raise OptionError(f"--pose-out must end in .tum or .csv, got {pose_out}")
-    if pose_out is not None and pose_out.resolve() == output.resolve():
-        raise OptionError("--pose-out must differ from -o")
-    check_writable(output, pose_out)
-    cal = load_calibration(calibration)
+    inputs = {"the calibration": calibration, "--intrinsics": intrinsics}
+    check_outputs({"--output": output, "--pose-out": pose_out}, force=force, inputs=inputs)
+    cal = load_calibration_file(calibration)
     if intrinsics is not None:
         camera = load_intrinsics(intrinsics)
     elif cal.camera is not None:
@@ -139,7 +142,7 @@ def track(
         )
     n_workers = workers if workers is not None else max(1, os.cpu_count() or 1)
     total = count_frames(frames) or None
-    with progress_callback(out, "tracking") as progress:
+    with progress_callback(out, "tracking", "frames") as progress:
         ref = track_reference(
             frames,
             b,
@@ -191,9 +194,14 @@ def track(
     ):
         where = res.frames_where(kind)
         if where:
-            out.warn(f"{len(where)} frame(s) {what}: {_frame_list(where)}")
+            out.warn(f"{len(where)} frame(s) {what}: {res.describe(where)}")
     if res.ambiguous:
-        out.warn(f"{len(res.ambiguous)} frame(s) with an ambiguous planar pose")
+        out.warn(
+            f"{len(res.ambiguous)} frame(s) with an ambiguous planar pose: "
+            f"{res.describe(res.ambiguous, shown=3)}"
+        )
+    if ref.jumps:
+        _warn_jumps(out, ref.jumps, res, found)
     rms = float(np.nanmedian(res.rms_px)) if found else math.nan
     out.emit_json(
         {
@@ -203,6 +211,7 @@ def track(
             "frames_missing": res.frames_where("missing"),
             "frames_unreadable": res.frames_where("unreadable"),
             "twists": int(ok.sum()),
+            "pose_jumps": [[j.before, j.after] for j in ref.jumps],
             "median_reprojection_px": rms,
             "output": str(output),
             "pose_out": None if pose_out is None else str(pose_out),
@@ -210,13 +219,19 @@ def track(
     )
 
 
-def _frame_list(frames: list[int], shown: int = 10) -> str:
-    """``3, 7-12, 40 ...``: frame indices, runs collapsed, the first ``shown`` runs."""
-    runs: list[list[int]] = []
-    for k in frames:
-        if runs and k == runs[-1][1] + 1:
-            runs[-1][1] = k
-        else:
-            runs.append([k, k])
-    text = ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs[:shown])
-    return text + (" ..." if len(runs) > shown else "")
+def _warn_jumps(out: Output, jumps: list[Any], res: Any, found: int) -> None:
+    """One line: where the pose jumps faster than a hand moves a board, and how fast."""
+    from ldvtool.calibration.track import MAX_BOARD_RATE_RAD_S, MAX_BOARD_SPEED_MM_S
+
+    worst = max(
+        jumps,
+        key=lambda j: max(j.speed_mm_s / MAX_BOARD_SPEED_MM_S, j.rate_rad_s / MAX_BOARD_RATE_RAD_S),
+    )
+    pairs = ", ".join(f"{res.name(j.before)} -> {res.name(j.after)}" for j in jumps[:3])
+    out.warn(
+        f"the board's pose jumps between {len(jumps)} of {found - 1} pairs of consecutive "
+        f"frames faster than a hand moves a board (over {MAX_BOARD_SPEED_MM_S:g} mm/s or "
+        f"{MAX_BOARD_RATE_RAD_S:g} rad/s), up to {worst.speed_mm_s:.0f} mm/s and "
+        f"{worst.rate_rad_s:.1f} rad/s: {pairs}{' ...' if len(jumps) > 3 else ''}; are the "
+        "frames one sequence, in order, at this --fps? Twists across a jump are not the motion"
+    )
