@@ -84,3 +84,15 @@ def rng() -> np.random.Generator:
 @pytest.fixture
 def example_rig_file():
     return example_rig_path()
+
+
+@pytest.fixture(autouse=True)
+def _no_progress_lines(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Off a terminal the commands print a progress line every few seconds; on a loaded
+    machine a test's command may take that long, so the tests that check stderr line by line
+    would see them. Tests of the lines set the interval themselves."""
+    import math
+
+    from ldvtool.cli import progress
+
+    monkeypatch.setattr(progress, "PROGRESS_INTERVAL_S", math.inf)

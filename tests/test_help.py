@@ -123,6 +123,10 @@ def test_choice_types_are_the_librarys_values() -> None:
     assert set(get_args(options.Objective)) == set(OBJECTIVES)
     assert set(get_args(options.OriginMethod)) == set(METHODS)
     assert get_args(options.DesignPattern) == PATTERNS
+    from ldvtool.cli.estimator_options import Estimator
+    from ldvtool.core.estimators import ESTIMATORS
+
+    assert get_args(Estimator) == tuple(ESTIMATORS)
     meta = options.pattern_option("x").metavar
     assert meta == "<" + "|".join(MOTION_NAMES) + ">"  # the names, without the numbers
 

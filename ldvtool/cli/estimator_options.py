@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Literal
 
 import typer
 
@@ -12,8 +12,11 @@ from ldvtool.errors import OptionError
 if TYPE_CHECKING:
     from ldvtool.core.estimators import EstimatorSpec
 
+#: The estimators of :data:`ldvtool.core.estimators.ESTIMATORS`.
+Estimator = Literal["interp", "kalman", "smoother"]
+
 EstimatorOption = Annotated[
-    str,
+    Estimator,
     typer.Option(
         "--estimator",
         help="interp: the paper's pipeline (interpolation, N - 1 slots of latency); "
@@ -39,7 +42,7 @@ BandwidthOption = Annotated[
     ),
 ]
 ModelOption = Annotated[
-    str,
+    Literal["ca", "cv"],
     typer.Option(
         "--model",
         help="kalman/smoother process model: ca (constant acceleration) or cv (constant velocity).",
