@@ -7,7 +7,7 @@ from typing import Annotated, Any
 
 import typer
 
-from ldvtool.cli.common import JsonOption, Output, QuietOption, progress_callback
+from ldvtool.cli.common import JsonOption, Output, QuietOption
 from ldvtool.cli.options import (
     BoardOption,
     SquareOption,
@@ -19,9 +19,11 @@ from ldvtool.cli.options import (
     output_option,
     positive,
     seed_option,
+    size_option,
     workers_option,
 )
 from ldvtool.cli.parsing import parse_image_size
+from ldvtool.cli.progress import progress_callback
 
 
 def calibration(
@@ -36,7 +38,7 @@ def calibration(
     ] = None,
     board: BoardOption = "9x6",
     square: SquareOption = 30.0,
-    size: Annotated[str, typer.Option("--size", help="Image size WIDTHxHEIGHT, px.")] = "1280x1024",
+    size: Annotated[str, size_option("Image size, px.")] = "1280x1024",
     poses: Annotated[
         int,
         typer.Option(
@@ -92,7 +94,7 @@ def calibration(
     --poses images put the board across the beam at depths spread over --depth +- --depth-range/2
     mm, with the laser spot where the beam meets it (Gaussian profile, saturating core, speckle),
     then blur, sensor noise and 8-bit quantisation. truth/rig.yaml holds the true beams and camera,
-    truth/images.yaml every board pose and spot. `ldvtool calibrate` reads the result.
+    truth/images.yaml every board pose and spot. ldvtool calibrate reads the result.
     """
     from ldvtool.calibration.board import parse_board
     from ldvtool.calibration.render import (
@@ -100,8 +102,8 @@ def calibration(
         RenderSettings,
         default_camera,
     )
+    from ldvtool.cli.common import load_calibration_file
     from ldvtool.errors import OptionError
-    from ldvtool.io.calibration import load_calibration
     from ldvtool.io.examples import example_rig_path
 
     b = parse_board(board, square)
@@ -113,7 +115,7 @@ def calibration(
     if intrinsic_views == 0 and not camera_file:
         camera_file = True  # a dataset needs intrinsics from somewhere
     rig_path = calibration_file or example_rig_path()
-    rig = load_calibration(rig_path, min_beams=1).rig
+    rig = load_calibration_file(rig_path, min_beams=1).rig
     settings = RenderSettings(read_noise_dn=noise, shot_noise_dn_per_dn=0.05 * (noise / 1.5) ** 2)
     spec = DatasetSpec(
         rig=rig,
@@ -141,5 +143,5 @@ def _render(
 ) -> dict[str, Any]:
     from ldvtool.calibration.render import write_dataset
 
-    with progress_callback(out, "rendering") as progress:
+    with progress_callback(out, "rendering", "images") as progress:
         return write_dataset(output, spec, workers=workers, overwrite=force, progress=progress)
