@@ -226,11 +226,12 @@ yaml_values = st.recursive(
 
 
 #: Where a problem of a calibration file can be: a key of the format, down to an element
-#: (``beams[2].direction``, ``origin[1]``, ``camera.matrix[0]``); an acquisition key is any text.
+#: (``beams[2].direction``, ``origin[1]``, ``camera.matrix[0]``); an acquisition key, and an
+#: unknown key of a beam or of the camera, is any text.
 PLACE = (
     r"(format|version|units(\.length)?|origin(\[\d+\])?|provenance"
-    r"|beams(\[\d+\](\.(id|origin|direction|scan)(\[\d+\])?)?)?"
-    r"|camera(\.(image_size|matrix(\[\d+\](\[\d+\])?)?|distortion(\[\d+\])?))?"
+    r"|beams(\[\d+\](\.(id|origin|direction|scan)(\[\d+\])?|\..*)?)?"
+    r"|camera(\.(image_size|matrix(\[\d+\](\[\d+\])?)?|distortion(\[\d+\])?)|\..*)?"
     r"|acquisition(\..*)?)"
 )
 #: The problems of the document as a whole, which have no place inside it.
@@ -249,16 +250,15 @@ def check_error_with_place_or_valid_rig(text: str, path: str) -> None:
         msg = str(exc)
         assert isinstance(exc, InputFileError), repr(exc)
         assert exc.path == path and msg.startswith(f"{path}: "), msg
-        if not isinstance(exc, CalibrationError):  # not YAML: its line and column, or the
-            # position of a character YAML does not allow (PyYAML's two-line message)
-            assert re.match(r"line \d+, column \d+: \S", exc.detail) or re.fullmatch(
-                r"not valid YAML: unacceptable character .*, position \d+", exc.detail, re.DOTALL
-            ), msg
+        if not isinstance(exc, CalibrationError):  # not YAML: its line and column, one line
+            assert re.match(r"line \d+, column \d+: \S", exc.detail) and "\n" not in msg, msg
             return
         assert exc.problems and "\n" not in msg, msg
         for place, problem in exc.problems:
             assert problem, msg
-            if place:
+            if problem.startswith("unknown section"):  # a misspelt section: its own name
+                assert f"{place}: {problem}" in msg
+            elif place:
                 assert re.fullmatch(PLACE, place, flags=re.DOTALL), (place, msg)
                 assert f"{place}: {problem}" in msg
             else:
@@ -376,3 +376,131 @@ def test_calibration_outputs_must_be_yaml(tmp_path: Path, name: str) -> None:
     assert check_calibration_output(tmp_path / "rig.YML") == tmp_path / "rig.YML"
     with pytest.raises(InputFileError, match=r"folder .* does not exist"):
         check_calibration_output(tmp_path / "missing" / "rig.yaml")
+
+
+@pytest.mark.parametrize(
+    ("insert", "message"),
+    [
+        (b"\x1c", r"line 3, column 5: not valid YAML: control character #x001c is not allowed"),
+        (b"\x00", r"line 3, column 5: not valid YAML: control character #x0000 is not allowed"),
+        (b"\xff", r"line 3: not UTF-8 text \(byte 0xff at column 5\)"),
+    ],
+)
+def test_characters_yaml_refuses_give_one_line_with_their_place(
+    tmp_path: Path, insert: bytes, message: str
+) -> None:
+    lines = example_rig_path().read_bytes().split(b"\n")
+    lines[2] = lines[2][:4] + insert + lines[2][4:]
+    p = tmp_path / "rig.yaml"
+    p.write_bytes(b"\n".join(lines))
+    with pytest.raises(InputFileError, match=message) as info:
+        load_calibration(p)
+    assert str(info.value).startswith(f"{p}: ") and "\n" not in str(info.value)
+
+
+def test_a_byte_order_mark_and_crlf_line_ends_are_accepted(tmp_path: Path) -> None:
+    raw = example_rig_path().read_bytes()
+    p = tmp_path / "rig.yaml"
+    p.write_bytes(b"\xef\xbb\xbf" + raw.replace(b"\n", b"\r\n"))
+    got, want = load_calibration(p).rig, load_calibration(example_rig_path()).rig
+    np.testing.assert_array_equal(got.origin_mm, want.origin_mm)
+    assert got.ids == want.ids
+
+
+@pytest.mark.parametrize(
+    ("mutate", "place", "text"),
+    [
+        (
+            lambda d: d.update(acquisiton={"mode": "simultaneous"}),
+            "acquisiton",
+            "unknown section (did you mean `acquisition`?)",
+        ),
+        (lambda d: d.update(camra={}), "camra", "did you mean `camera`?"),
+        (
+            lambda d: d["acquisition"].update(slot_rate=3000.0),
+            "acquisition.slot_rate",
+            "unknown key (did you mean `slot_rate_hz`?)",
+        ),
+        (
+            lambda d: d["acquisition"].update(setle_s=0.0002),
+            "acquisition.setle_s",
+            "did you mean `settle_s`?",
+        ),
+        (
+            lambda d: d["acquisition"].update(daq={"device": "Dev1", "clock_rate": 3e4}),
+            "acquisition.daq.clock_rate",
+            "did you mean `clock_rate_hz`?",
+        ),
+        (
+            lambda d: d["acquisition"].update(ldv={"scale_mm_s_per_volt": 100.0}),
+            "acquisition.ldv.scale_mm_s_per_volt",
+            "did you mean `scale_mm_s_per_v`?",
+        ),
+        (
+            lambda d: d["acquisition"].update(slot_rate_hz=0),
+            "acquisition.slot_rate_hz",
+            "expected a positive number of Hz, got int 0",
+        ),
+        (
+            lambda d: d["acquisition"].update(settle_s=-1e-4),
+            "acquisition.settle_s",
+            "expected a non-negative number of s",
+        ),
+        (
+            lambda d: d["acquisition"].update(trigger="external"),
+            "acquisition.trigger",
+            "unknown key; expected one of mode, slot_rate_hz",
+        ),
+        (
+            lambda d: d["beams"][2].update(scna=[1.0, 2.0]),
+            "beams[2].scna",
+            "did you mean `scan`?",
+        ),
+        (
+            lambda d: d["beams"][1].update(ldv={"sing": -1}),
+            "beams[1].ldv.sing",
+            "did you mean `sign`?",
+        ),
+        (
+            lambda d: d.update(camera={"image_size": [640, 480], "matrx": [[1, 0, 0]]}),
+            "camera.matrx",
+            "did you mean `matrix`?",
+        ),
+    ],
+)
+def test_unknown_keys_of_sections_read_are_errors_with_the_nearest_key(
+    mutate, place: str, text: str
+) -> None:
+    doc = yaml.safe_load(example_rig_path().read_text(encoding="utf-8"))
+    mutate(doc)
+    problems = problems_of(doc)
+    assert any(p == place and text in m for p, m in problems), problems
+
+
+def test_sections_and_beam_keys_not_read_are_kept_with_a_warning(tmp_path: Path) -> None:
+    doc = yaml.safe_load(example_rig_path().read_text(encoding="utf-8"))
+    doc["lab_notes"] = {"operator": "A. B."}
+    doc["beams"][0]["label"] = "scanner A, mirror 1"
+    path = tmp_path / "rig.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+    cal = load_calibration(path)
+    assert cal.unknown_sections == ["lab_notes"]
+    assert cal.warnings == [
+        f"{path}: lab_notes: unknown section, kept as it is (ldvtool does not read it)",
+        f"{path}: beams[0].label: unknown key, kept as it is (ldvtool does not read it)",
+    ]
+    # a clean file has none, and what is kept is written back
+    assert load_calibration(example_rig_path()).warnings == []
+    save_calibration(path, cal.rig, cal.document)
+    again = load_calibration(path)
+    assert again.document["lab_notes"] == {"operator": "A. B."}
+    assert again.rig.beams[0].extra["label"] == "scanner A, mirror 1"
+
+
+def test_odd_unknown_keys_keep_the_error_on_one_line() -> None:
+    doc = good_doc()
+    doc["camera"] = {"image_size": [640, 480], "matrix\nx": 1, "": 2}
+    with pytest.raises(CalibrationError) as info:
+        parse_calibration(yaml.safe_dump(doc), "rig.yaml")
+    msg = str(info.value)
+    assert "\n" not in msg and "camera.'matrix\\nx'" in msg and "camera.''" in msg

@@ -25,7 +25,7 @@ from __future__ import annotations
 import copy
 import math
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypedDict
@@ -36,7 +36,8 @@ import yaml
 from ldvtool.core.model import Beam, Rig
 from ldvtool.errors import CalibrationError, InputFileError, OptionError
 from ldvtool.io.atomic import check_writable, write_text_atomic
-from ldvtool.io.files import read_input_bytes
+from ldvtool.io.files import decode_text, one_line, read_input_bytes
+from ldvtool.io.keys import is_typo, key_name, unknown_key_message, unknown_keys
 from ldvtool.io.provenance import provenance_entry
 
 if TYPE_CHECKING:
@@ -51,6 +52,15 @@ UNIT_TOLERANCE = 1e-3
 HISTORY_LENGTH = 50
 
 ACQUISITION_MODES = ("time-division", "simultaneous")
+#: The top-level sections of the file (the design contract); other sections are kept as they
+#: are, and named in :attr:`Calibration.warnings`.
+TOP_LEVEL_KEYS = tuple("format version units origin beams camera acquisition provenance".split())
+#: A beam's keys: its line, the nidaqmx source's (``scan``, ``channel``, ``ldv``), and what
+#: ``calibrate`` and ``refine`` write (``fit``, ``covariance``, ``refined``).
+BEAM_KEYS = ("id", "origin", "direction", "scan", "channel", "ldv", "fit", "covariance", "refined")
+#: The keys of the ``acquisition`` section (its ``ldv`` and ``daq`` subsections': see
+#: :mod:`ldvtool.io.daq_config`).
+ACQUISITION_KEYS = ("mode", "slot_rate_hz", "sample_rate_hz", "settle_s", "ldv", "daq")
 #: Names a calibration file may be written under.
 CALIBRATION_SUFFIXES = (".yaml", ".yml")
 
@@ -72,11 +82,20 @@ class Calibration:
         :func:`save_calibration` writes them back unchanged.
     path:
         Where it was read from, if anywhere.
+    warnings:
+        What loading found and kept but ldvtool does not read, one line each with the file
+        and the place (``rig.yaml: lab_notes: unknown section, kept as it is ...``).
     """
 
     rig: Rig
     document: dict[str, Any] = field(default_factory=dict)
     path: Path | None = None
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def unknown_sections(self) -> list[str]:
+        """The top-level sections ldvtool does not own (kept as they are when it writes)."""
+        return unknown_keys(self.document, TOP_LEVEL_KEYS)
 
     @property
     def camera(self) -> dict[str, Any] | None:
@@ -92,9 +111,29 @@ class Calibration:
 class _Problems:
     def __init__(self) -> None:
         self.items: list[tuple[str, str]] = []
+        self.warnings: list[tuple[str, str]] = []
 
     def add(self, place: str, message: str) -> None:
         self.items.append((place, message))
+
+    def unknown_keys(self, section: Mapping[Any, Any], known: Sequence[str], place: str) -> None:
+        """Every key of a section ldvtool reads must be known: each other is a problem."""
+        for key in unknown_keys(section, known):
+            self.add(f"{place}.{key_name(key)}", unknown_key_message(key, known))
+
+    def kept_keys(
+        self, section: Mapping[Any, Any], known: Sequence[str], place: str, what: str
+    ) -> None:
+        """Keys of a section ldvtool partly owns: a misspelt known key is a problem, any other
+        unknown key is kept and named in a warning."""
+        for key in unknown_keys(section, known):
+            where = f"{place}.{key_name(key)}" if place else key_name(key)
+            if is_typo(key, known):
+                self.add(where, unknown_key_message(key, known, what))
+            else:
+                self.warnings.append(
+                    (where, f"unknown {what}, kept as it is (ldvtool does not read it)")
+                )
 
 
 def _is_number(x: Any) -> bool:
@@ -137,9 +176,12 @@ def _kind(value: Any) -> str:
 
 
 def _check_camera(cam: Any, problems: _Problems) -> None:
+    from ldvtool.calibration.camera import CAMERA_KEYS
+
     if not isinstance(cam, Mapping):
         problems.add("camera", f"expected a mapping, got {_kind(cam)}")
         return
+    problems.unknown_keys(cam, CAMERA_KEYS, "camera")
     if "image_size" in cam:
         size = cam["image_size"]
         if (
@@ -165,21 +207,42 @@ def _check_camera(cam: Any, problems: _Problems) -> None:
             _vector(dist, "camera.distortion", problems, len(dist))
 
 
+def _check_ldv(ldv: Any, place: str, problems: _Problems) -> None:
+    from ldvtool.io.daq_config import LDV_KEYS
+
+    if not isinstance(ldv, Mapping):
+        problems.add(place, f"expected a mapping ({', '.join(LDV_KEYS)}), got {_kind(ldv)}")
+        return
+    problems.unknown_keys(ldv, LDV_KEYS, place)
+
+
 def _check_acquisition(acq: Any, problems: _Problems) -> None:
+    from ldvtool.io.daq_config import DAQ_KEYS
+
     if not isinstance(acq, Mapping):
         problems.add("acquisition", f"expected a mapping, got {_kind(acq)}")
         return
+    problems.unknown_keys(acq, ACQUISITION_KEYS, "acquisition")
+    if acq.get("ldv") is not None:
+        _check_ldv(acq["ldv"], "acquisition.ldv", problems)
+    daq = acq.get("daq")
+    if isinstance(daq, Mapping):
+        problems.unknown_keys(daq, DAQ_KEYS, "acquisition.daq")
+    elif daq is not None:
+        problems.add("acquisition.daq", f"expected a mapping, got {_kind(daq)}")
     mode = acq.get("mode")
     if mode is not None and mode not in ACQUISITION_MODES:
         problems.add(
             "acquisition.mode", f"expected one of {', '.join(ACQUISITION_MODES)}, got {_kind(mode)}"
         )
-    for key, value in acq.items():
-        if str(key).endswith(("_hz", "_s")) and value is not None:
-            if not _is_number(value) or not math.isfinite(value) or value < 0:
-                problems.add(
-                    f"acquisition.{key}", f"expected a non-negative number, got {_kind(value)}"
-                )
+    for key in ("slot_rate_hz", "sample_rate_hz", "settle_s"):
+        value = acq.get(key)
+        if value is None:
+            continue
+        rate = key.endswith("_hz")  # a rate of 0 would silently mean "not stated"
+        if not _is_number(value) or not math.isfinite(value) or value < 0 or (rate and value == 0):
+            what = "a positive number of Hz" if rate else "a non-negative number of s"
+            problems.add(f"acquisition.{key}", f"expected {what}, got {_kind(value)}")
 
 
 def _check_beam(entry: Any, k: int, problems: _Problems) -> Beam | None:
@@ -187,6 +250,9 @@ def _check_beam(entry: Any, k: int, problems: _Problems) -> Beam | None:
     if not isinstance(entry, Mapping):
         problems.add(place, f"expected a mapping with id, origin, direction, got {_kind(entry)}")
         return None
+    problems.kept_keys(entry, BEAM_KEYS, place, "key")
+    if entry.get("ldv") is not None:
+        _check_ldv(entry["ldv"], f"{place}.ldv", problems)
     ok = True
     for key in ("id", "origin", "direction"):
         if key not in entry:
@@ -222,8 +288,11 @@ def _check_beam(entry: Any, k: int, problems: _Problems) -> Beam | None:
     return Beam(int(beam_id), origin, direction, extra)  # type: ignore[arg-type]
 
 
-def validate_document(doc: Any, *, min_beams: int = 6) -> tuple[Rig | None, list[tuple[str, str]]]:
-    """Check a parsed calibration document; return the rig (None if invalid) and the problems.
+def validate_document(
+    doc: Any, *, min_beams: int = 6
+) -> tuple[Rig | None, list[tuple[str, str]], list[tuple[str, str]]]:
+    """Check a parsed calibration document; return the rig (None if invalid), the problems and
+    the warnings (keys kept but not read), each as ``(place, message)``.
 
     Parameters
     ----------
@@ -235,7 +304,8 @@ def validate_document(doc: Any, *, min_beams: int = 6) -> tuple[Rig | None, list
     problems = _Problems()
     if not isinstance(doc, Mapping):
         problems.add("", f"expected a mapping at the top level, got {_kind(doc)}")
-        return None, problems.items
+        return None, problems.items, problems.warnings
+    problems.kept_keys(doc, TOP_LEVEL_KEYS, "", "section")
     fmt = doc.get("format")
     if fmt != FORMAT_NAME:
         where = "format"
@@ -286,8 +356,8 @@ def validate_document(doc: Any, *, min_beams: int = 6) -> tuple[Rig | None, list
     if "provenance" in doc and not isinstance(doc["provenance"], (Mapping, type(None))):
         problems.add("provenance", f"expected a mapping, got {_kind(doc['provenance'])}")
     if problems.items or c is None:
-        return None, problems.items
-    return Rig(tuple(beams), c), problems.items
+        return None, problems.items, problems.warnings
+    return Rig(tuple(beams), c), problems.items, problems.warnings
 
 
 def _migrate(doc: dict[str, Any], path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -339,27 +409,54 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
-def load_yaml_text(text: str, path: str | os.PathLike[str]) -> Any:
+def load_yaml_text(
+    text: str,
+    path: str | os.PathLike[str],
+    *,
+    tags: Mapping[str, Callable[[Any, str, Any], Any]] | None = None,
+) -> Any:
     """Parse YAML text safely, refusing duplicate keys at any level.
+
+    Parameters
+    ----------
+    tags:
+        Constructors of extra tags, by tag prefix (``tag:yaml.org,2002:opencv-``): each is
+        called with the loader, the rest of the tag and the node, as PyYAML's
+        multi-constructors are.
 
     Raises
     ------
     InputFileError
-        Not valid YAML, or a key given twice: ``line L, column C: not valid YAML: ...``.
+        Not valid YAML, or a key given twice, in one line with the place:
+        ``line L, column C: not valid YAML: ...``.
     """
+    loader: type[_UniqueKeyLoader] = _UniqueKeyLoader
+    if tags:
+        loader = type("_TaggedLoader", (_UniqueKeyLoader,), {})
+        for prefix, construct in tags.items():
+            loader.add_multi_constructor(prefix, construct)
     try:
-        return yaml.load(text, Loader=_UniqueKeyLoader)
+        return yaml.load(text, Loader=loader)
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "?"
-        what = exc.problem or exc.context or "invalid YAML"
+        what = one_line(exc.problem or exc.context or "invalid YAML")
         if what.startswith("duplicate key"):
             raise InputFileError(path, f"{where}: {what}") from None
         raise InputFileError(path, f"{where}: not valid YAML: {what}") from None
+    except yaml.reader.ReaderError as exc:  # a character YAML does not allow: no mark, a position
+        pos = min(max(int(exc.position), 0), len(text))
+        line = text.count("\n", 0, pos) + 1
+        column = pos - (text.rfind("\n", 0, pos) + 1) + 1
+        char = exc.character
+        code = char if isinstance(char, int) else ord(str(char)[:1] or " ")
+        what = f"{'control ' if code < 0x20 else ''}character #x{code:04x} is not allowed in YAML"
+        where = f"line {line}, column {column}"
+        raise InputFileError(path, f"{where}: not valid YAML: {what}") from None
     except yaml.YAMLError as exc:
-        raise InputFileError(path, f"not valid YAML: {exc}") from None
+        raise InputFileError(path, f"not valid YAML: {one_line(exc)}") from None
     except (ValueError, OverflowError, RecursionError) as exc:  # odd scalars in safe_load
-        raise InputFileError(path, f"not valid YAML: {exc}") from None
+        raise InputFileError(path, f"not valid YAML: {one_line(exc)}") from None
 
 
 def check_calibration_output(path: str | os.PathLike[str], option: str = "--output") -> Path:
@@ -389,13 +486,18 @@ def parse_calibration(
         )
     if doc.get("format") != FORMAT_NAME:
         # say this first: a wrong file is more likely than a broken one
-        rig, problems = validate_document(doc, min_beams=min_beams)
+        rig, problems, _ = validate_document(doc, min_beams=min_beams)
         raise CalibrationError(path, problems or [("format", f"expected '{FORMAT_NAME}'")])
     doc = _migrate(doc, path)
-    rig, problems = validate_document(doc, min_beams=min_beams)
+    rig, problems, warnings = validate_document(doc, min_beams=min_beams)
     if rig is None:
         raise CalibrationError(path, problems)
-    return Calibration(rig=rig, document=doc, path=Path(path))
+    return Calibration(
+        rig=rig,
+        document=doc,
+        path=Path(path),
+        warnings=[f"{path}: {place}: {message}" for place, message in warnings],
+    )
 
 
 def load_calibration(path: str | os.PathLike[str], *, min_beams: int = 6) -> Calibration:
@@ -409,13 +511,7 @@ def load_calibration(path: str | os.PathLike[str], *, min_beams: int = 6) -> Cal
         The content is invalid; every problem is listed with its place.
     """
     p = Path(path)
-    raw = read_input_bytes(p, "a calibration file")
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise InputFileError(
-            p, f"byte {exc.start}: not UTF-8 text (is this a calibration file?)"
-        ) from None
+    text = decode_text(p, read_input_bytes(p, "a calibration file"))
     return parse_calibration(text, p, min_beams=min_beams)
 
 
