@@ -78,15 +78,15 @@ def test_stream_source_reads_a_pipe_until_end_of_input():
     assert src.stats.malformed == 1 and src.stats.samples == 3
 
 
-def test_stream_source_times_out_when_the_sender_goes_silent():
+def test_stream_source_ends_when_the_sender_goes_silent():
     r, w = os.pipe()
     try:
         os.write(w, b"0.0,1,1.0\n")
         with os.fdopen(r, "rb", buffering=0) as stream:
             src = StreamSource(stream, timeout_s=0.2, block_s=0.01)
-            with src, pytest.raises(SourceError, match=r"no data for 0\.2 s"):
-                for _ in src.blocks():
-                    pass
+            with src:
+                blocks = list(src.blocks())  # a quiet sender ends the source, normally
+            assert src.ended_quiet_s == 0.2 and sum(len(b) for b in blocks) == 1
     finally:
         os.close(w)
 
@@ -103,10 +103,10 @@ def test_udp_source_on_loopback():
             sender.sendto(b"garbage\n0.002,3,3.5,0", (host, port))
 
         threading.Timer(0.05, send).start()
-        with pytest.raises(SourceError, match="timeout"):
-            for block in src.blocks():
-                received.append(block)
+        for block in src.blocks():
+            received.append(block)
         sender.close()
+    assert src.ended_quiet_s == 0.3
     got = BeamSamples.concatenate(received)
     assert got.beam.tolist() == [1, 2, 3]
     assert got.valid.tolist() == [True, True, False]

@@ -82,7 +82,7 @@ def test_smoother_replay_writes_sigma_columns_and_refuses_live(tmp_path: Path) -
         (["--estimator", "magic"], "--estimator must be one of"),
         (["--beam-noise", "-1"], "--beam-noise"),
         (["--bandwidth", "0"], "--bandwidth"),
-        (["--model", "xx"], "--model must be ca or cv"),
+        (["--model", "xx"], "--model must be one of ca, cv"),
         (["--gate", "0"], "--gate"),
     ],
 )

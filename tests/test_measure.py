@@ -190,7 +190,7 @@ def test_a_run_that_cannot_start_leaves_existing_files_as_they_were(tmp_path, ud
         (["--record", "rec.txt"], "use .csv or .h5"),
         (["--udp-out", "localhost"], "--udp-out must be HOST:PORT"),
         (["--estimator", "magic"], "--estimator must be one of interp, kalman, smoother"),
-        (["--pattern", "zigzag"], "unknown motion 'zigzag'"),
+        (["--pattern", "zigzag"], "--pattern must be one of"),
         (["--source", "udp:nowhere"], "HOST:PORT"),
     ],
 )
@@ -297,7 +297,7 @@ def test_sigterm_flushes_and_closes_cleanly(tmp_path):
     assert len(live) == len(samples)  # the pending estimates were written too
 
 
-def test_silent_source_times_out(tmp_path):
+def test_a_source_gone_quiet_ends_the_run_normally(tmp_path):
     rec = tmp_path / "rec.csv"
     proc = subprocess.Popen(
         [
@@ -307,7 +307,7 @@ def test_silent_source_times_out(tmp_path):
             "stdin",
             "--timeout",
             "0.5",
-            "-q",
+            "--json",
             "--record",
             str(rec),
         ],
@@ -325,10 +325,12 @@ def test_silent_source_times_out(tmp_path):
         if proc.poll() is None:
             proc.kill()
         proc.stdin.close()
-    assert proc.stderr is not None
-    err = proc.stderr.read()
-    assert proc.returncode == 1
-    assert err.strip().splitlines()[-1] == "error: stdin: no data for 0.5 s (timeout)"
+    assert proc.stderr is not None and proc.stdout is not None
+    err, summary = proc.stderr.read(), json.loads(proc.stdout.read())
+    assert proc.returncode == 0, err
+    assert "error" not in err
+    assert summary["stop_reason"] == "no data" and summary["quiet_s"] == 0.5
+    assert summary["samples"] == 40 and summary["recording"] == str(rec)
     assert len(read_recording(rec, IDS)[0]) == 40
 
 
@@ -402,10 +404,11 @@ def test_udp_source_end_to_end_on_loopback(tmp_path):
     sender = threading.Thread(target=send)
     sender.start()
     tw = tmp_path / "tw.csv"
-    res = _run("--source", f"udp:127.0.0.1:{port}", "--timeout", "1", "-q", "-o", str(tw))
+    res = _run("--source", f"udp:127.0.0.1:{port}", "--timeout", "1", "-o", str(tw))
     sender.join()
-    assert res.exit_code == 1  # the sender went silent: a timeout ends the run
-    assert "no data for 1 s (timeout)" in _error_line(res)
+    assert res.exit_code == 0, res.output  # the sender went silent: the run ends normally
+    assert "stopped (no data for 1 s): 300 samples -> 300 twists" in res.stdout
+    assert f"twists: {tw} (300 rows)" in res.stdout
     live, _ = read_twist_table(tw)
     assert len(live) == 300 and live.ok[5:-5].all()
 
@@ -678,3 +681,34 @@ def test_input_rate_of_a_steady_stream_is_exact():
     for k in range(1, 301):  # 15 samples every 10 ms: 1500 samples/s
         rate.add(k * 0.01, 15)
     assert rate.rate(3.0) == pytest.approx(1500.0)
+
+
+@pytest.mark.parametrize("source", ["stdin", "udp"])
+def test_input_with_nothing_valid_is_one_error_and_keeps_the_files(tmp_path, source):
+    rec = tmp_path / "rec.csv"
+    text = "garbage\n1,2\n0.1,1,nan\n"
+    if source == "stdin":
+        res = _run("--source", "stdin", "--record", str(rec), input=text)
+        why = "3 line(s), all malformed"
+    else:
+        res = _run("--source", "udp:127.0.0.1:0", "--timeout", "0.3", "--record", str(rec))
+        why = "no data for 0.3 s"
+    assert res.exit_code == 1, res.output
+    assert _error_line(res).startswith(f"error: {source}")
+    assert _error_line(res).endswith(f": nothing valid arrived ({why}); no twist was estimated")
+    assert "stopped (" in res.stdout  # the summary is printed first
+    assert rec.read_text().splitlines()[-1] == "t_s,beam,velocity_mm_s,valid"  # kept, empty
+
+
+def test_timeout_zero_or_inf_waits_forever_and_bad_values_are_refused():
+    text = "".join(f"{k / 1500.0!r},{k % 6 + 1},1.0\n" for k in range(60))
+    for value in ("0", "inf"):
+        res = _run("--source", "stdin", "--timeout", value, "-q", "--json", input=text)
+        assert res.exit_code == 0, res.output
+        assert json.loads(res.stdout)["stop_reason"] == "end of input"
+    for value in ("-1", "nan"):
+        res = _run("--source", "stdin", "--timeout", value, input=text)
+        assert res.exit_code == 1
+        assert _error_line(res).startswith("error: --timeout must be a number of s >= 0")
+    res = runner.invoke(app, ["measure", "--help"], terminal_width=200)
+    assert "0 or inf: wait for data forever" in " ".join(res.stdout.split())

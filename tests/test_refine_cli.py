@@ -168,6 +168,7 @@ def test_replay_against_a_reference_finds_its_clock_offset(tmp_path: Path) -> No
     assert res.exit_code == 0, res.output
     data = json.loads(res.stdout)
     assert abs(data["reference"]["offset_s"] + 0.012) < 0.002  # within one 500 fps frame
+    assert data["agreement"]["agrees"] and "does not match" not in res.stderr
     assert data["metrics"]["errors"]["wx"]["rms_deg_s"] < 1.0
     res = runner.invoke(
         app,
@@ -186,8 +187,8 @@ def test_replay_against_a_reference_finds_its_clock_offset(tmp_path: Path) -> No
     assert not out2.exists()
     before = ref.read_bytes()
     for args, message in (
-        (["-o", str(ref), "--reference", str(ref)], "-o must differ from --reference"),
-        (["-o", str(truth), "--truth", str(truth)], "-o must differ from --truth"),
+        (["-o", str(ref), "--reference", str(ref)], f"{ref}: is also --reference"),
+        (["-o", str(truth), "--truth", str(truth), "--force"], f"{truth}: is also --truth"),
         (["-o", str(out2), "--max-offset", "1"], "--max-offset needs --reference"),
     ):
         res = runner.invoke(app, ["replay", str(rec), "-c", RIG, *args])
@@ -216,6 +217,7 @@ def test_refine_smooths_the_beams_like_the_reference(tmp_path: Path) -> None:
     assert res.exit_code == 0, res.output
     data = json.loads(res.stdout)
     assert data["window_s"] == window and data["polyorder"] == 3 and data["written"] is None
+    assert "dry run: nothing written" in res.stderr  # human lines go to stderr with --json
     assert abs(data["time_offset_s"] - lag) < 0.002  # within one frame at 500 fps
     assert data["time_offset_sigma_s"] > 0
     before = np.array(list(data["holdout_rms_before"].values()))
@@ -244,7 +246,7 @@ def test_replay_compares_like_with_like_through_the_references_filter(tmp_path: 
         res = runner.invoke(
             app,
             ["replay", str(rec), "-c", RIG, "-o", str(tmp_path / "tw.csv"), "--reference",
-             str(ref), "--json", *flag],
+             str(ref), "--json", "--force", *flag],
         )  # fmt: skip
         assert res.exit_code == 0, res.output
         data = json.loads(res.stdout)

@@ -153,3 +153,69 @@ def test_a_reference_far_in_time_is_one_error(recording, rig):
             open_output=_opener(_Table()),
             truth=far,
         )
+
+
+def _rigs():
+    from conftest import well_conditioned_rig
+
+    rng = np.random.default_rng(17)
+    return {
+        "paper": load_calibration(example_rig_path()).rig,
+        "random6": well_conditioned_rig(rng),
+        "random9": well_conditioned_rig(rng, beams_per_viewpoint=3),
+    }
+
+
+RIGS = _rigs()
+
+
+def _replay_against(rig, samples, truth, mode="time-division"):
+    rate = {"slot_rate_hz": 1500.0} if mode == "time-division" else {"sample_rate_hz": 500.0}
+    return replay_recording(
+        _Reader(samples, {"mode": mode, **rate}, rows=4000), rig, _spec(), truth=truth
+    )
+
+
+def _config(mode: str, noise: float, dropouts: float = 0.0) -> AcquisitionConfig:
+    rate = {"slot_rate_hz": 1500.0} if mode == "time-division" else {"sample_rate_hz": 500.0}
+    return AcquisitionConfig(mode=mode, noise_mm_s=noise, dropout_rate_hz=dropouts, **rate)
+
+
+@pytest.mark.parametrize("rig_name", sorted(RIGS))
+@pytest.mark.parametrize("noise", [0.0, 0.5, 5.0])
+@pytest.mark.parametrize("pattern", ["wx", "vy", "wz", "random", "static", "rotate-z"])
+def test_the_right_truth_agrees(rig_name, noise, pattern):
+    rig = RIGS[rig_name]
+    mode = "simultaneous" if pattern == "wz" else "time-division"
+    sim = simulate(rig, make_motion(pattern, seed=5), 2.0, _config(mode, noise, 2.0), seed=9)
+    res = _replay_against(rig, sim.samples, sim.truth, mode)
+    assert res.agreement is not None and res.agreement.problems() == []
+    assert res.agreement.rows > 0.9 * res.solved
+    assert res.to_dict("r.csv", None, None, None)["agreement"]["agrees"] is True
+
+
+@pytest.mark.parametrize("rig_name", sorted(RIGS))
+@pytest.mark.parametrize("noise", [0.05, 0.5, 5.0])
+@pytest.mark.parametrize(
+    ("pattern", "other", "seed"),
+    [("wx", "vx", 5), ("vy", "wy", 5), ("random", "random", 6), ("static", "wz", 5),
+     ("rotate-z", "translate-z", 5), ("wz", "static", 5), ("wx", "wx", 8)],
+)  # fmt: skip
+def test_a_truth_of_another_recording_disagrees(rig_name, noise, pattern, other, seed):
+    rig = RIGS[rig_name]
+    sim = simulate(rig, make_motion(pattern, seed=5), 2.0, _config("time-division", noise), seed=9)
+    wrong = simulate(rig, make_motion(other, seed=seed), 2.0, _config("time-division", noise))
+    res = _replay_against(rig, sim.samples, wrong.truth)
+    assert res.agreement is not None and res.agreement.disagreeing, res.agreement
+    assert "disagree" in " ".join(res.agreement.problems())
+
+
+def test_a_truth_that_covers_part_of_the_recording_is_named(rig):
+    sim = simulate(rig, make_motion("wx", seed=5), 2.0, _config("time-division", 0.5), seed=9)
+    t = sim.truth
+    k = len(t) // 2
+    half = TwistSeries(t.t_s[:k], t.twist[:k], t.origin_mm)
+    res = _replay_against(rig, sim.samples, half)
+    assert res.agreement is not None and not res.agreement.covers
+    assert res.agreement.disagreeing == []
+    assert "it covers 50% of the recording" in res.agreement.problems()[0]

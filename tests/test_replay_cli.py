@@ -153,7 +153,7 @@ def test_bad_row_deep_in_a_long_recording_leaves_no_partial_output(tmp_path):
 def test_simulate_options_are_checked(tmp_path):
     for args, problem in (
         (["--duration", "-1"], "--duration"),
-        (["--pattern", "spin"], "unknown motion"),
+        (["--pattern", "spin"], "--pattern must be one of"),
         (["--noise", "nan"], "--noise"),
     ):
         res = runner.invoke(
@@ -252,3 +252,47 @@ def test_timing_is_estimated_when_neither_file_states_it(tmp_path):
     out = json.loads(res.stdout)
     assert out["mode"] == "time-division" and abs(out["rate_hz"] - 3000.0) < 1e-6
     assert out["flagged"] == 10
+
+
+def test_a_truth_of_another_recording_is_named(tmp_path):
+    """The README's sequence run twice: the second simulate's truth replaces the first's (with
+    --force, or written over by hand), and the comparison says that it does not match."""
+    rec, truth = _simulate(tmp_path, "--pattern", "wx", "--duration", "3", "--noise", "0.5")
+    res = runner.invoke(app, ["replay", str(rec), "-c", RIG, "--truth", str(truth), "--json"])
+    assert res.exit_code == 0, res.output
+    assert "does not match" not in res.stderr
+    assert json.loads(res.stdout)["agreement"]["agrees"] is True
+    again = ["simulate", "recording", "-c", RIG, "--pattern", "vx", "--duration", "3",
+             "-o", str(tmp_path / "rec2.csv"), "--truth", str(truth)]  # fmt: skip
+    res = runner.invoke(app, again)
+    assert res.exit_code == 1 and f"{truth}: exists; give --force" in res.stderr
+    assert runner.invoke(app, [*again, "--force"]).exit_code == 0
+    res = runner.invoke(app, ["replay", str(rec), "-c", RIG, "--truth", str(truth), "--json"])
+    assert res.exit_code == 0, res.output
+    warning = " ".join(res.stderr.split())
+    assert f"warning: {truth} does not match {rec}: beam(s) 1, 2, 3, 4, 5, 6 of 6 disagree" in (
+        warning
+    )
+    data = json.loads(res.stdout)
+    assert data["agreement"]["agrees"] is False and data["output"] is None
+    # a truth of a shorter recording covers part of it
+    short = ["simulate", "recording", "-c", RIG, "--pattern", "wx", "--duration", "1",
+             "-o", str(tmp_path / "rec3.csv"), "--truth", str(truth), "--force"]  # fmt: skip
+    assert runner.invoke(app, short).exit_code == 0
+    res = runner.invoke(app, ["replay", str(rec), "-c", RIG, "--truth", str(truth)])
+    assert res.exit_code == 0 and "it covers 33% of the recording" in " ".join(res.stderr.split())
+
+
+def test_replay_without_output_prints_the_metrics_and_needs_something_to_do(tmp_path):
+    rec, truth = _simulate(tmp_path, "--pattern", "wy", "--duration", "2")
+    res = runner.invoke(app, ["replay", str(rec), "-c", RIG, "--truth", str(truth)])
+    assert res.exit_code == 0, res.output
+    assert "Errors against the truth" in res.stdout and "wrote" not in res.stdout
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rec.csv", "truth.csv"]
+    res = runner.invoke(app, ["replay", str(rec), "-c", RIG])
+    assert res.exit_code == 1
+    assert res.stderr == (
+        "error: nothing to do: give -o, --pose-out, --truth, --reference, --plot or --json\n"
+    )
+    res = runner.invoke(app, ["replay", str(rec), "-c", RIG, "--json"])
+    assert res.exit_code == 0 and json.loads(res.stdout)["samples"] == 3000

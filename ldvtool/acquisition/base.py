@@ -8,9 +8,10 @@ seconds from the start of acquisition. It is a context manager (the device is op
         for block in source.blocks():      # BeamSamples, each non-empty
             ...
 
-A source that stops delivering raises :class:`~ldvtool.errors.SourceError` after its timeout;
-a device error does the same. A source that ends by itself (end of input on stdin, the end of
-a finite simulation) simply stops iterating. So does a source whose :attr:`Source.stop_event`
+A line source (stdin, udp) that stops delivering ends after its timeout, setting
+:attr:`Source.ended_quiet_s`; a device error (a DAQ read timeout included) raises
+:class:`~ldvtool.errors.SourceError`. A source that ends by itself (end of input on stdin, the
+end of a finite simulation) simply stops iterating. So does a source whose :attr:`Source.stop_event`
 is set (Ctrl-C, SIGTERM): sources never wait for data longer than :data:`STOP_POLL_S` without
 looking at it, so a silent source stops at once instead of waiting for its timeout.
 """
@@ -86,6 +87,8 @@ class Source(abc.ABC):
         self.stats = SourceStats()
         #: Set when the source stopped because it reached its own ``duration_s``.
         self.ended_by_duration = False
+        #: Set (to the timeout, s) when the source ended because no data came for that long.
+        self.ended_quiet_s: float | None = None
         self.stop_event = threading.Event()
 
     @property

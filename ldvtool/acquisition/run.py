@@ -14,13 +14,14 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import itertools
 import math
 import os
 import signal
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -31,6 +32,7 @@ from numpy.typing import NDArray
 from ldvtool.acquisition.base import BlockChecker, Source, check_source_matches_rig
 from ldvtool.core.samples import BeamSamples, TwistSeries
 from ldvtool.core.streaming import StreamingEstimator
+from ldvtool.core.timing import AcquisitionTiming
 from ldvtool.errors import SourceError
 
 FloatArray = NDArray[np.float64]
@@ -48,6 +50,7 @@ STOP_REASONS = {
     "duration": "duration reached",
     "end of input": "end of input",
     "stopped": "Ctrl-C or SIGTERM",
+    "no data": "no data",
 }
 
 
@@ -146,13 +149,32 @@ class MeasureSummary:
     rows_written: dict[str, int] = field(default_factory=dict)
     #: Datagrams ``sent`` and ``dropped`` by the UDP publisher, when there was one.
     udp_out: dict[str, int] | None = None
+    #: With ``stop_reason`` ``no data``: how long the source had been quiet, s.
+    quiet_s: float | None = None
+
+    def nothing_valid(self) -> str | None:
+        """The error for a run in which no valid sample arrived (None when one did, or when
+        the run was stopped by Ctrl-C / SIGTERM): ``stdin: nothing valid arrived (...)``."""
+        st = self.state
+        if st.samples > 0 or self.stop_reason == "stopped":
+            return None
+        if st.malformed:
+            why = f"{st.malformed} line(s), all malformed"
+        elif self.stop_reason == "no data":
+            why = f"no data for {self.quiet_s:g} s"
+        else:
+            why = "the input was empty"
+        return f"{st.source}: nothing valid arrived ({why}); no twist was estimated"
 
     def summary_line(self) -> str:
         """One line for people: why it stopped, the counts, the time, the latency."""
         st = self.state
         p50 = float(np.percentile(self.delays_ms, 50)) if len(self.delays_ms) else 0.0
+        why = STOP_REASONS.get(self.stop_reason, self.stop_reason)
+        if self.quiet_s is not None:
+            why = f"{why} for {self.quiet_s:g} s"
         return (
-            f"stopped ({STOP_REASONS.get(self.stop_reason, self.stop_reason)}): "
+            f"stopped ({why}): "
             f"{st.samples} samples -> {st.estimates} twists "
             f"({st.not_estimated} not estimated, {st.invalid} invalid samples, "
             f"{st.malformed} malformed lines) in {st.wall_s:.1f} s; latency "
@@ -172,6 +194,7 @@ class MeasureSummary:
         )
         return {
             "stop_reason": self.stop_reason,
+            "quiet_s": self.quiet_s,
             "source": st.source,
             "estimator": st.estimator,
             "samples": st.samples,
@@ -332,6 +355,7 @@ def run_measurement(
     on_update: Callable[[LiveState], None] | None = None,
     integrate_pose: bool = True,
     clock: Callable[[], float] = time.perf_counter,
+    blocks: Iterable[BeamSamples] | None = None,
 ) -> MeasureSummary:
     """Run the loop until the source ends, ``duration_s`` of wall time, or ``stop`` is set.
 
@@ -356,6 +380,9 @@ def run_measurement(
         Called with the :class:`LiveState` after every block (the display).
     integrate_pose:
         Integrate the twists into a pose (shown live and in the summary).
+    blocks:
+        The source's blocks when some were read already (:func:`read_until_timing`);
+        default: ``source.blocks()``.
     """
     check_source_matches_rig(source.beam_ids, rig_ids)
     if stop is not None:
@@ -395,7 +422,7 @@ def run_measurement(
                     next_trend_t = float(series.t_s[k]) + TREND_STEP_S
 
     try:
-        for block in source.blocks():
+        for block in source.blocks() if blocks is None else blocks:
             received = clock()
             try:
                 checker.check(block)
@@ -439,6 +466,8 @@ def run_measurement(
                 reason = "stopped"
             elif source.ended_by_duration:
                 reason = "duration"
+            elif source.ended_quiet_s is not None:
+                reason = "no data"
     except SourceError:
         # the source failed: the estimates the samples so far allow are still written, so the
         # twist file matches the recording
@@ -450,9 +479,11 @@ def run_measurement(
     if pose is not None:
         state.pose = pose.G
     data_s = t_last - t_first if not math.isnan(t_first) else 0.0
-    return MeasureSummary(
+    summary = MeasureSummary(
         reason, state, np.asarray(delays), data_s, state.pose.copy(), pose is not None
     )
+    summary.quiet_s = source.ended_quiet_s if reason == "no data" else None
+    return summary
 
 
 class Display(Protocol):
@@ -503,11 +534,56 @@ def assumed_beam_noise(
 
 PathLike = str | os.PathLike[str]
 
+#: A source whose rate nobody states starts its estimator once this many samples per beam
+#: (on average) tell the beam period.
+TIMING_SAMPLES_PER_BEAM = 32
+
+
+def read_until_timing(
+    blocks: Iterator[BeamSamples], n_beams: int, stop: threading.Event | None = None
+) -> tuple[list[BeamSamples], AcquisitionTiming]:
+    """The first blocks of a source whose rate nobody states, and the timing they show.
+
+    Blocks are read until they hold :data:`TIMING_SAMPLES_PER_BEAM` samples per beam and
+    tell the mode and the beam period (:func:`ldvtool.core.timing.timing_from_samples`, as
+    ``replay`` finds them in a file that states none), or until the source ends or ``stop``
+    is set; the caller feeds the blocks read to the estimator before the rest.
+
+    Raises
+    ------
+    SourceError
+        The samples received do not tell the beam period.
+    """
+    from ldvtool.core.timing import TimingError, timing_from_samples
+
+    first: list[BeamSamples] = []
+    rows = 0
+    timing = None
+    for block in blocks:
+        first.append(block)
+        rows += len(block)
+        if rows >= TIMING_SAMPLES_PER_BEAM * n_beams or (stop is not None and stop.is_set()):
+            with contextlib.suppress(TimingError):
+                timing = timing_from_samples(BeamSamples.concatenate(first), n_beams)
+            if timing is not None or (stop is not None and stop.is_set()):
+                break
+    if timing is None and first:
+        with contextlib.suppress(TimingError):
+            timing = timing_from_samples(BeamSamples.concatenate(first), n_beams)
+    if timing is None:
+        what = f"the {rows} samples received do not tell it" if rows else "no sample arrived"
+        raise SourceError(
+            f"the sample rate is unknown and {what}: set acquisition.slot_rate_hz (or "
+            "sample_rate_hz) in the calibration, or give --max-gap"
+        )
+    return first, timing
+
 
 def measure_live(
     source: Source,
-    estimator: StreamingEstimator,
+    estimator: StreamingEstimator | None,
     *,
+    make_estimator: Callable[[AcquisitionTiming], StreamingEstimator] | None = None,
     rig_ids: list[int],
     kappa: float,
     record: PathLike | None = None,
@@ -531,7 +607,11 @@ def measure_live(
     source:
         The source, not yet open.
     estimator:
-        The estimator (warmed up: :func:`warm_up`).
+        The estimator (warmed up: :func:`warm_up`), or None when the source's rate is not
+        known: then the first samples tell it (:func:`read_until_timing`), the source's
+        ``mode`` and ``rate_hz`` are set to what they show, and ``make_estimator`` builds the
+        estimator for that timing, so that the same samples give the same twists live and
+        replayed from a file.
     rig_ids, kappa:
         See :func:`run_measurement`.
     record, output:
@@ -561,6 +641,17 @@ def measure_live(
             publisher = stack.enter_context(TwistPublisher(*parse_address(udp_out)))
         stack.enter_context(source)
         check_source_matches_rig(source.beam_ids, rig_ids)
+        blocks = None
+        if estimator is None:
+            if make_estimator is None:
+                raise ValueError("give an estimator or make_estimator")
+            source.stop_event = stop
+            stream = source.blocks()
+            first, timing = read_until_timing(stream, len(rig_ids), stop)
+            source.mode, source.rate_hz = timing
+            estimator = make_estimator(timing)
+            warm_up(estimator)
+            blocks = itertools.chain(first, stream)
         if record is not None:
             samples_rec = stack.enter_context(
                 open_sample_recorder(record, file_metadata("ldvtool-recording"))
@@ -585,6 +676,7 @@ def measure_live(
             stop=stop,
             on_update=None if view is None else view.update,
             integrate_pose=integrate_pose,
+            blocks=blocks,
         )
         summary.state.recording = None if record is None else str(record)
         summary.state.twist_file = None if output is None else str(output)

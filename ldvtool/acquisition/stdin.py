@@ -13,7 +13,6 @@ from typing import BinaryIO
 from ldvtool.acquisition.base import STOP_POLL_S, Source
 from ldvtool.acquisition.lines import LineParser
 from ldvtool.core.samples import BeamSamples
-from ldvtool.errors import SourceError
 
 
 class StreamSource(Source):
@@ -24,9 +23,9 @@ class StreamSource(Source):
     stream:
         A binary stream with a file descriptor (default: ``sys.stdin.buffer``).
     timeout_s:
-        Raise :class:`SourceError` when no byte arrives for this long; the end of the input
-        ends the source normally, and so does :attr:`stop_event` (at once, even while the
-        input is silent).
+        End the source (normally, setting :attr:`ended_quiet_s`) when no byte arrives for this
+        long (``math.inf``: wait forever); the end of the input ends it too, and so does
+        :attr:`stop_event` (at once, even while the input is silent).
     block_s:
         Deliver what has arrived at least this often (s).
     mode:
@@ -111,4 +110,5 @@ class StreamSource(Source):
             if eof or self.stop_requested:
                 return
             if time.monotonic() - last_data > self.timeout_s:
-                raise SourceError(f"{self.name}: no data for {self.timeout_s:g} s (timeout)")
+                self.ended_quiet_s = self.timeout_s  # a quiet sender ends the run normally
+                return

@@ -34,8 +34,8 @@ class UdpSource(Source):
     host, port:
         Where to listen (port 0 picks a free port; see :attr:`address` after ``open``).
     timeout_s:
-        Raise :class:`SourceError` when no datagram arrives for this long (unless
-        :attr:`stop_event` is set first: then the source ends at once).
+        End the source (normally, setting :attr:`ended_quiet_s`) when no datagram arrives for
+        this long (``math.inf``: wait forever); :attr:`stop_event` ends it at once.
     block_s:
         Deliver what has arrived at least this often (s).
     """
@@ -107,4 +107,5 @@ class UdpSource(Source):
             if self.stop_requested:
                 return
             if time.monotonic() - last_data > self.timeout_s:
-                raise SourceError(f"{self.name}: no data for {self.timeout_s:g} s (timeout)")
+                self.ended_quiet_s = self.timeout_s  # a quiet sender ends the run normally
+                return

@@ -19,38 +19,15 @@ from ldvtool.cli.estimator_options import (
     ModelOption,
     RobustOption,
 )
-
-
-def _check_positive(name: str, value: float | None, allow_none: bool = True) -> None:
-    from ldvtool.errors import OptionError
-
-    if value is None and allow_none:
-        return
-    if value is None or not (math.isfinite(value) and value > 0):
-        raise OptionError(f"{name} must be a positive number, got {value}")
-
-
-def _file_metadata(kind: str, cal: Any, source: Any, estimator: Any) -> dict[str, Any]:
-    from ldvtool.cli.common import json_safe
-    from ldvtool.io.provenance import provenance_entry
-
-    md: dict[str, Any] = {
-        "format": kind,
-        "version": 1,
-        "units": "s, mm/s" if kind == "ldvtool-recording" else "s, rad/s, mm/s",
-        "source": source.name,
-        "mode": source.mode,
-        "beam_ids": list(cal.rig.ids),
-        "calibration": str(cal.path) if cal.path else None,
-        "origin_mm": [float(x) for x in cal.rig.origin_mm],
-    }
-    if source.rate_hz:
-        key = "slot_rate_hz" if source.mode == "time-division" else "sample_rate_hz"
-        md[key] = float(source.rate_hz)
-    if kind != "ldvtool-recording":
-        md.update(estimator.metadata())
-    md["provenance"] = provenance_entry()
-    return dict(json_safe(md))
+from ldvtool.cli.options import (
+    ForceOption,
+    Motion,
+    checked,
+    noise_option,
+    non_negative,
+    pattern_option,
+    positive,
+)
 
 
 def measure(
@@ -71,11 +48,16 @@ def measure(
             help="Where samples come from: sim (simulator), stdin or udp:HOST:PORT (lines "
             "'t_s,beam,velocity_mm_s[,valid]'), nidaqmx (NI DAQ, per the calibration's "
             "acquisition.daq section).",
+            metavar="<sim|stdin|udp:HOST:PORT|nidaqmx>",
         ),
     ] = "sim",
     duration: Annotated[
         float | None,
-        typer.Option("--duration", help="Stop after this many seconds (default: until Ctrl-C)."),
+        typer.Option(
+            "--duration",
+            help="Stop after this many seconds (default: until Ctrl-C).",
+            callback=positive(),
+        ),
     ] = None,
     record: Annotated[
         Path | None,
@@ -93,7 +75,9 @@ def measure(
     ] = None,
     udp_out: Annotated[
         str | None,
-        typer.Option("--udp-out", help="Publish every twist as a JSON datagram to HOST:PORT."),
+        typer.Option(
+            "--udp-out", help="Publish every twist as a JSON datagram.", metavar="HOST:PORT"
+        ),
     ] = None,
     estimator_name: EstimatorOption = "interp",
     max_gap: Annotated[
@@ -102,6 +86,7 @@ def measure(
             "--max-gap",
             help="Longest gap between valid samples of a beam that is interpolated across, s "
             "(default 2.5 beam periods).",
+            callback=positive(),
         ),
     ] = None,
     fast: Annotated[
@@ -109,19 +94,22 @@ def measure(
         typer.Option("--fast", help="sim: run unpaced, as fast as possible (tests, benchmarks)."),
     ] = False,
     pattern: Annotated[
-        str,
-        typer.Option(
-            "--pattern",
-            help="sim: motion (wx, vx, wy, vy, wz, vz: the paper's patterns; rotate-z, "
-            "translate-z, static, random).",
+        Motion,
+        pattern_option(
+            "sim: motion (wx, vx, wy, vy, wz, vz: the paper's patterns; rotate-z, translate-z, "
+            "static, random)."
         ),
     ] = "random",
     noise: Annotated[
-        float, typer.Option("--noise", help="sim: 1-sigma noise per beam, mm/s.")
+        float, noise_option("sim: 1-sigma noise per beam, mm/s.", non_negative("mm/s"))
     ] = 0.5,
     dropout_rate: Annotated[
         float,
-        typer.Option("--dropout-rate", help="sim: speckle dropout bursts per second per beam."),
+        typer.Option(
+            "--dropout-rate",
+            help="sim: speckle dropout bursts per second per beam.",
+            callback=non_negative(),
+        ),
     ] = 0.0,
     seed: Annotated[int, typer.Option("--seed", help="sim: seed of motion and noise.", min=0)] = 0,
     sim_calibration: Annotated[
@@ -133,11 +121,16 @@ def measure(
             dir_okay=False,
         ),
     ] = None,
-    block_ms: Annotated[float, typer.Option("--block-ms", help="sim: block length, ms.")] = 10.0,
+    block_ms: Annotated[
+        float, typer.Option("--block-ms", help="sim: block length, ms.", callback=positive())
+    ] = 10.0,
     timeout: Annotated[
         float,
         typer.Option(
-            "--timeout", help="stdin/udp: stop with an error after this long without data, s."
+            "--timeout",
+            help="stdin/udp: end the run (exit 0) after this long without data, s; 0 or inf: "
+            "wait for data forever.",
+            callback=checked(lambda x: x >= 0, "a number of s >= 0 (0 or inf: no timeout)"),
         ),
     ] = 5.0,
     beam_noise: BeamNoiseOption = None,
@@ -146,6 +139,7 @@ def measure(
     gate: GateOption = None,
     covariance: CovarianceOption = False,
     robust: RobustOption = False,
+    force: ForceOption = False,
     quiet: QuietOption = False,
     json_out: JsonOption = False,
 ) -> None:
@@ -164,27 +158,21 @@ def measure(
     from ldvtool.acquisition.run import assumed_beam_noise, measure_live, warm_up
     from ldvtool.cli.estimator_options import check_estimator_options
     from ldvtool.cli.live_view import LiveView
+    from ldvtool.cli.measure_outputs import file_metadata, print_end
     from ldvtool.core.estimators import build_estimator
     from ldvtool.core.solver import condition_number
     from ldvtool.errors import OptionError, RigError
+    from ldvtool.io.atomic import check_outputs
     from ldvtool.io.calibration import load_calibration
     from ldvtool.io.examples import example_rig_path
 
     spec = check_estimator_options(
         estimator_name, beam_noise, bandwidth, model, gate, covariance, live=True, robust=robust
     )
-    _check_positive("--duration", duration)
-    _check_positive("--timeout", timeout, allow_none=False)
-    _check_positive("--block-ms", block_ms, allow_none=False)
-    _check_positive("--max-gap", max_gap)
-    if not (math.isfinite(noise) and noise >= 0):
-        raise OptionError(f"--noise must be a non-negative number of mm/s, got {noise}")
-    if not (math.isfinite(dropout_rate) and dropout_rate >= 0):
-        raise OptionError(f"--dropout-rate must be a non-negative number, got {dropout_rate}")
-    if record is not None and output is not None and record.resolve() == output.resolve():
-        raise OptionError("--record and --output must be different files")
-
-    cal = load_calibration(Path(calibration) if calibration is not None else example_rig_path())
+    cal_path = Path(calibration) if calibration is not None else example_rig_path()
+    inputs = {"the calibration": cal_path, "--sim-calibration": sim_calibration}
+    check_outputs({"--record": record, "--output": output}, force=force, inputs=inputs)
+    cal = load_calibration(cal_path)
     kappa = condition_number(cal.rig.matrix())
     if not math.isfinite(kappa):
         raise RigError(
@@ -206,45 +194,45 @@ def measure(
         source_spec,
         cal,
         duration_s=duration if own_clock else None,
-        timeout_s=timeout,
+        timeout_s=timeout or math.inf,
         sim=sim_opts,
     )
-    rate = source.rate_hz
-    if rate is None and max_gap is None:
-        raise OptionError(
-            "the sample rate is unknown: set acquisition.slot_rate_hz (or sample_rate_hz) in "
-            "the calibration, or give --max-gap"
-        )
     sigma = assumed_beam_noise(
         spec.beam_noise_mm_s, cal.acquisition, noise if kind == "sim" else None
     )
-    try:
-        # the live view shows kalman's 1-sigma bands even without --covariance (interp's
-        # covariance is left to replay)
-        live = dataclasses.replace(spec, covariance=spec.name != "interp")
-        estimator = build_estimator(live, cal.rig, source.mode, rate, sigma, max_gap)
-    except (ValueError, TypeError) as exc:
-        raise OptionError(f"--estimator: {exc}") from None
+    built: list[Any] = []
+
+    def make_estimator(mode: str, rate: float | None) -> Any:
+        try:
+            # the live view shows kalman's 1-sigma bands even without --covariance (interp's
+            # covariance is left to replay)
+            live = dataclasses.replace(spec, covariance=spec.name != "interp")
+            built.append(build_estimator(live, cal.rig, mode, rate, sigma, max_gap))
+        except (ValueError, TypeError) as exc:
+            raise OptionError(f"--estimator: {exc}") from None
+        return built[-1]
+
+    estimator = None
+    # without a stated rate (or --max-gap) the first samples tell it, as replay finds it in a
+    # file that states none: measure_live builds the estimator then
+    if source.rate_hz is not None or max_gap is not None:
+        estimator = make_estimator(source.mode, source.rate_hz)
+        # compile and warm the estimator before the source starts (see run.warm_up)
+        warm_up(estimator)
     out = Output(json_mode=json_out, quiet=quiet)
-    # compile and warm the estimator before the source starts (see run.warm_up)
-    warm_up(estimator)
     summary = measure_live(
         source,
         estimator,
+        make_estimator=lambda timing: make_estimator(*timing),
         rig_ids=list(cal.rig.ids),
         kappa=kappa,
         record=record,
         output=output,
-        file_metadata=lambda kind: _file_metadata(kind, cal, source, estimator),
+        file_metadata=lambda kind: file_metadata(kind, cal, source, built[-1]),
         sigma_columns=covariance,
         udp_out=udp_out,
         display=LiveView(enabled=not quiet),
         duration_s=None if own_clock else duration,
         integrate_pose=not quiet,
     )
-    if not json_out:
-        out.print(summary.summary_line())
-        for label, path in (("samples", record), ("twists", output)):
-            if path is not None and label in summary.rows_written:
-                out.print(f"{label}: {path} ({summary.rows_written[label]} rows)")
-    out.emit_json(summary.as_dict())
+    print_end(out, summary, record, output)

@@ -21,6 +21,7 @@ from ldvtool.cli.common import (
     reference_smoothing,
     require_estimates,
 )
+from ldvtool.cli.options import ForceOption, at_least, checked, positive
 
 
 def refine(
@@ -54,12 +55,15 @@ def refine(
             help="Largest clock offset between the two streams, s (default: 1 s, or a fifth "
             "of the streams' overlap when that is less).",
             show_default=False,
+            callback=positive("s"),
         ),
     ] = None,
     holdout_block: Annotated[
         float,
         typer.Option(
-            "--holdout-block", help="Every third block of this length (s) is held out of the fit."
+            "--holdout-block",
+            help="Every third block of this length (s) is held out of the fit.",
+            callback=positive("s"),
         ),
     ] = 1.0,
     window: Annotated[
@@ -70,6 +74,7 @@ def refine(
             "solving (0: interpolate them, unsmoothed); default: the reference file's window_s "
             "(written by ldvtool track), else 0.",
             show_default=False,
+            callback=checked(lambda x: math.isfinite(x) and x >= 0, "a number of s >= 0"),
         ),
     ] = None,
     polyorder: Annotated[
@@ -79,8 +84,10 @@ def refine(
             help="Degree of the reference's fit that --window matches; default: the "
             "reference file's polyorder, else 2.",
             show_default=False,
+            callback=at_least(1),
         ),
     ] = None,
+    force: ForceOption = False,
     json_out: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:
@@ -103,6 +110,7 @@ def refine(
     Writes into the calibration file (or -o) unless --dry-run, or unless the held-out error
     grew over the six DOFs (then nothing is written, exit 1).
     """
+    from ldvtool.cli.common import load_calibration_file, print_warnings
     from ldvtool.core.reference import AlignmentError
     from ldvtool.core.refine import (
         RefineError,
@@ -112,30 +120,23 @@ def refine(
         with_refinement_stats,
         worse_ratio,
     )
-    from ldvtool.core.timing import TimingError, acquisition_timing
+    from ldvtool.core.timing import TimingError, checked_timing
     from ldvtool.errors import InputFileError, OptionError, RecordingError, RigError
-    from ldvtool.io.calibration import (
-        check_calibration_output,
-        load_calibration,
-        save_calibration,
-    )
-    from ldvtool.io.recording import read_recording
+    from ldvtool.io.atomic import check_outputs
+    from ldvtool.io.calibration import check_calibration_output, save_calibration
+    from ldvtool.io.recording import RecordingReader
     from ldvtool.io.results import read_twist_table
 
     out = Output(json_out, quiet)
-    if max_offset is not None and not (math.isfinite(max_offset) and max_offset > 0):
-        raise OptionError(f"--max-offset must be a positive number of s, got {max_offset}")
-    if not (math.isfinite(holdout_block) and holdout_block > 0):
-        raise OptionError(f"--holdout-block must be a positive number of s, got {holdout_block}")
-    if window is not None and not (math.isfinite(window) and window >= 0):
-        raise OptionError(f"--window must be a number of s >= 0, got {window}")
-    if polyorder is not None and polyorder < 1:
-        raise OptionError(f"--polyorder must be at least 1, got {polyorder}")
-    if not dry_run:
+    if not dry_run:  # -c itself is updated in place, atomically
         check_calibration_output(output if output is not None else calibration)
-    cal = load_calibration(calibration)
+        inputs = {"the calibration": calibration, "the recording": recording}
+        check_outputs([output], force=force, inputs={**inputs, "--reference": reference})
+    cal = load_calibration_file(calibration)
     rig = cal.rig
-    samples, meta = read_recording(recording, known_ids=rig.ids)
+    reader = RecordingReader(recording, known_ids=rig.ids)
+    print_warnings(reader.warnings)
+    samples, meta = reader.read_all(), reader.metadata
     ref, ref_meta = read_twist_table(reference)
     require_estimates(ref, reference)
     stated_s, stated_order = reference_smoothing(ref_meta, reference)
@@ -147,9 +148,11 @@ def refine(
             "smoothed like it; give --window"
         )
     try:
-        mode, rate = acquisition_timing(meta, cal.acquisition, samples, rig.n_beams)
+        (mode, rate), mismatch = checked_timing(meta, cal.acquisition, samples, rig.n_beams)
     except TimingError as exc:
         raise RecordingError(recording, str(exc)) from None
+    if mismatch is not None:
+        out.warn(f"{recording}: {mismatch.message}")
     try:
         fit = refine_against_reference(
             rig,
@@ -205,6 +208,8 @@ def refine(
         )
         written = str(target)
         out.print(f"wrote {target}")
+    else:
+        out.print("dry run: nothing written")
     out.emit_json(fit.to_dict(warnings, written))
 
 

@@ -17,7 +17,6 @@ from ldvtool.cli.common import (
     JsonOption,
     Output,
     QuietOption,
-    progress_callback,
     reference_smoothing,
     require_estimates,
 )
@@ -31,7 +30,15 @@ from ldvtool.cli.estimator_options import (
     RobustOption,
     check_estimator_options,
 )
-from ldvtool.cli.replay_outputs import figure, pose_writer, print_report, twist_writer
+from ldvtool.cli.options import ForceOption
+from ldvtool.cli.progress import progress_callback
+from ldvtool.cli.replay_outputs import (
+    check_replay_outputs,
+    figure,
+    pose_writer,
+    print_report,
+    twist_writer,
+)
 
 
 def replay(
@@ -46,7 +53,7 @@ def replay(
     ],
     calibration: CalibrationOption,
     output: Annotated[
-        Path,
+        Path | None,
         typer.Option(
             "--output",
             "-o",
@@ -54,7 +61,7 @@ def replay(
             "v (mm/s) at the calibration's origin, plus ok and beams_used.",
             dir_okay=False,
         ),
-    ],
+    ] = None,
     pose_out: Annotated[
         Path | None,
         typer.Option(
@@ -128,6 +135,7 @@ def replay(
     gate: GateOption = None,
     covariance: CovarianceOption = False,
     robust: RobustOption = False,
+    force: ForceOption = False,
     json_out: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:
@@ -142,54 +150,44 @@ def replay(
     invented. The recording is processed in chunks, so its length is not limited by memory
     when only -o is given (--pose-out, --truth and --plot keep the twists in memory).
     """
+    from ldvtool.cli.common import load_calibration_file, print_warnings
     from ldvtool.core.reference import AlignmentError
     from ldvtool.core.replay import ReplayError, replay_recording
     from ldvtool.core.timing import TimingError
     from ldvtool.errors import OptionError, RecordingError
-    from ldvtool.io.atomic import check_writable
-    from ldvtool.io.calibration import load_calibration
     from ldvtool.io.recording import RecordingReader
-    from ldvtool.io.tables import file_kind
 
     out = Output(json_out, quiet)
     spec = check_estimator_options(
         estimator, beam_noise, bandwidth, model, gate, covariance, live=False, robust=robust
     )
-    file_kind(output)
-    if pose_out is not None and Path(pose_out).suffix.lower() not in (".tum", ".csv"):
-        raise OptionError(f"--pose-out must end in .tum or .csv, got {pose_out}")
-    if plot is not None and Path(plot).suffix.lower() not in (".png", ".pdf"):
-        raise OptionError(f"--plot must end in .png or .pdf, got {plot}")
     if max_gap is not None and not (math.isfinite(max_gap) and max_gap > 0):
         raise OptionError(f"--max-gap must be a positive number of s, got {max_gap}")
     if chunk_rows < 1:
         raise OptionError(f"--chunk-rows must be positive, got {chunk_rows}")
     if not (math.isfinite(drift_after) and drift_after > 0):
         raise OptionError(f"--drift-after must be a positive number of s, got {drift_after}")
-    for p in (pose_out, plot):
-        if p is not None and Path(p).resolve() in (
-            Path(output).resolve(),
-            Path(recording).resolve(),
-        ):
-            raise OptionError(f"{p}: output files must differ from each other and the recording")
-    if Path(output).resolve() == Path(recording).resolve():
-        raise OptionError("-o must not be the recording itself")
-    for name, p in (("--truth", truth), ("--reference", reference)):
-        if p is not None and Path(p).resolve() == Path(output).resolve():
-            raise OptionError(f"-o must differ from {name}: it would overwrite it")
     if max_offset is not None and reference is None:
         raise OptionError("--max-offset needs --reference")
-    check_writable(output, pose_out, plot)
-    cal = load_calibration(Path(calibration))
     if truth is not None and reference is not None:
         raise OptionError("give --truth or --reference, not both")
     if max_offset is not None and not (math.isfinite(max_offset) and max_offset > 0):
         raise OptionError(f"--max-offset must be a positive number of s, got {max_offset}")
     if like_reference and reference is None:
         raise OptionError("--like-reference needs --reference")
+    check_replay_outputs(
+        recording,
+        calibration,
+        {"--output": output, "--pose-out": pose_out, "--plot": plot},
+        {"--truth": truth, "--reference": reference},
+        force=force,
+        json_out=json_out,
+    )
+    cal = load_calibration_file(Path(calibration))
     table, ref_filter = _comparison_table(truth if truth is not None else reference, like_reference)
     reader = RecordingReader(recording, known_ids=cal.rig.ids, chunk_rows=chunk_rows)
-    with progress_callback(out, "replaying") as progress:
+    print_warnings(reader.warnings)
+    with progress_callback(out, "replaying", "samples") as progress:
         try:
             res = replay_recording(
                 reader,
@@ -215,7 +213,10 @@ def replay(
             ) from None
         except ReplayError as exc:
             raise RecordingError(recording, str(exc)) from None
-    print_report(out, res, spec, recording, output, pose_out, plot, max_gap is None)
+    print_warnings(f"{recording}: {w}" for w in res.warnings)
+    print_report(
+        out, res, spec, recording, output, pose_out, plot, max_gap is None, truth or reference
+    )
     out.emit_json(res.to_dict(recording, output, pose_out, plot))
 
 

@@ -18,8 +18,43 @@ if TYPE_CHECKING:
 SHOWN_STRETCHES = 5
 
 
-def twist_writer(output: Path, recording: Path, calibration: Path, rig: Any, sigmas: bool) -> Any:
-    """``open_output`` of :func:`~ldvtool.core.replay.replay_recording`: the twist table."""
+def check_replay_outputs(
+    recording: Path,
+    calibration: Path,
+    outputs: dict[str, Path | None],
+    comparisons: dict[str, Path | None],
+    *,
+    force: bool,
+    json_out: bool,
+) -> None:
+    """Before any work: something is asked for (an output, a comparison or ``--json``), the
+    outputs have the suffixes they need, and :func:`ldvtool.io.atomic.check_outputs` accepts
+    them (``outputs`` and ``comparisons``: option name to path)."""
+    from ldvtool.errors import OptionError
+    from ldvtool.io.atomic import check_outputs
+    from ldvtool.io.tables import file_kind
+
+    if not json_out and all(p is None for p in (*outputs.values(), *comparisons.values())):
+        raise OptionError(
+            "nothing to do: give -o, --pose-out, --truth, --reference, --plot or --json"
+        )
+    for name, suffixes in (("--pose-out", (".tum", ".csv")), ("--plot", (".png", ".pdf"))):
+        p = outputs[name]
+        if p is not None and p.suffix.lower() not in suffixes:
+            raise OptionError(f"{name} must end in {' or '.join(suffixes)}, got {p}")
+    if outputs["--output"] is not None:
+        file_kind(outputs["--output"])
+    inputs = {"the recording": recording, "the calibration": calibration, **comparisons}
+    check_outputs(outputs, force=force, inputs=inputs)
+
+
+def twist_writer(
+    output: Path | None, recording: Path, calibration: Path, rig: Any, sigmas: bool
+) -> Any:
+    """``open_output`` of :func:`~ldvtool.core.replay.replay_recording`: the twist table (None
+    without ``output``)."""
+    if output is None:
+        return None
     from ldvtool.io.provenance import provenance_entry
     from ldvtool.io.results import TwistTableWriter
 
@@ -101,15 +136,19 @@ def print_report(
     res: ReplayResult,
     spec: EstimatorSpec,
     recording: Path,
-    output: Path,
+    output: Path | None,
     pose_out: Path | None,
     plot: Path | None,
     default_gap: bool,
+    compared: Path | None = None,
 ) -> None:
-    """The human output of a replay: the reference's offset, the metrics, the summary line, the
-    files written, the silent stretches (``default_gap``: the gap was not set by --max-gap)."""
+    """The human output of a replay: the reference's offset, whether the truth or reference
+    (the file ``compared``) belongs to the recording, the metrics, the summary line, the files
+    written, the silent stretches (``default_gap``: the gap was not set by --max-gap)."""
     if res.offset is not None:
         _print_offset(out, res.offset)
+    if res.agreement is not None and (problems := res.agreement.problems()):
+        out.warn(f"{compared} does not match {recording}: {'; '.join(problems)}")
     if res.reference_filter is not None:
         window_s, order = res.reference_filter
         out.print(
@@ -124,7 +163,7 @@ def print_report(
         f"({res.solved} solved, {res.flagged} flagged), {res.mode} at {res.rate_hz:g} Hz, "
         f"estimator {spec.name}, latency "
         + (f"{res.latency_slots} slots ({res.latency_s * 1e3:.3g} ms)" if finite else "offline")
-        + f"; wrote {output}"
+        + ("" if output is None else f"; wrote {output}")
     )
     if res.estimator.get("rejected"):
         out.print(

@@ -2,7 +2,7 @@
 
 :func:`replay_recording` is what ``ldvtool replay`` does once the files are open:
 
-1. the timing (:func:`ldvtool.core.timing.acquisition_timing`) and, unless given, each beam's
+1. the timing (:func:`ldvtool.core.timing.checked_timing`) and, unless given, each beam's
    noise (:func:`ldvtool.core.kalman.estimate_beam_noise`) from the first chunk;
 2. the estimator (:func:`ldvtool.core.estimators.build_estimator`, ``interp`` releasing its
    rows in blocks, the throughput path) over every chunk, with the silent stretches of each
@@ -24,13 +24,14 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Callable, Iterator, Mapping
-from contextlib import AbstractContextManager
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
+from ldvtool.core.agreement import Agreement, check_agreement
 from ldvtool.core.estimators import EstimatorSpec, StreamingEstimator, build_estimator
 from ldvtool.core.metrics import Metrics, compare, fill_missing, truth_at
 from ldvtool.core.model import Rig
@@ -38,7 +39,7 @@ from ldvtool.core.reference import TimeOffset, align_reference, at_origin
 from ldvtool.core.samples import BeamSamples, TwistSeries
 from ldvtool.core.se3 import integrate_twists, pose_components
 from ldvtool.core.silence import SilentStretch
-from ldvtool.core.timing import acquisition_timing, beam_period_s, default_max_gap_s
+from ldvtool.core.timing import beam_period_s, checked_timing, default_max_gap_s
 
 FloatArray = NDArray[np.float64]
 PathLike = str | os.PathLike[str]
@@ -127,6 +128,12 @@ class ReplayResult:
         The reference's window (s) and degree the twists were seen through, if they were.
     compared_rows:
         With ``reference_filter``: the reference times the twists were compared at.
+    warnings:
+        What the command should tell: a stated rate the samples contradict (their own
+        timing is used, :func:`ldvtool.core.timing.timing_mismatch`).
+    agreement:
+        Whether the truth or reference belongs to the recording (None without one;
+        :func:`ldvtool.core.agreement.check_agreement`).
     """
 
     samples: int
@@ -147,6 +154,8 @@ class ReplayResult:
     offset: TimeOffset | None = None
     reference_filter: tuple[float, int] | None = None
     compared_rows: int = 0
+    warnings: list[str] = field(default_factory=list)
+    agreement: Agreement | None = None
 
     @property
     def flagged(self) -> int:
@@ -156,14 +165,14 @@ class ReplayResult:
     def to_dict(
         self,
         recording: PathLike,
-        output: PathLike,
+        output: PathLike | None,
         pose_out: PathLike | None,
         plot: PathLike | None,
     ) -> dict[str, Any]:
         """The ``--json`` object of ``ldvtool replay``, with the names of its files."""
         d: dict[str, Any] = {
             "recording": str(recording),
-            "output": str(output),
+            "output": None if output is None else str(output),
             "samples": self.samples,
             "twists": self.twists,
             "solved": self.solved,
@@ -185,6 +194,8 @@ class ReplayResult:
         }
         if self.metrics is not None:
             d["metrics"] = self.metrics.to_dict()
+        if self.agreement is not None:
+            d["agreement"] = self.agreement.to_dict()
         if self.offset is not None:
             f = self.reference_filter
             d["reference"] = {
@@ -201,7 +212,7 @@ def replay_recording(
     rig: Rig,
     estimator: EstimatorSpec,
     *,
-    open_output: Callable[[dict[str, Any]], AbstractContextManager[TwistWriter]],
+    open_output: Callable[[dict[str, Any]], AbstractContextManager[TwistWriter]] | None = None,
     acquisition: Mapping[str, Any] | None = None,
     max_gap_s: float | None = None,
     truth: TwistSeries | None = None,
@@ -226,7 +237,8 @@ def replay_recording(
     open_output:
         Called with the twist table's metadata (timing, gap, latency, method, estimator, beam
         noise), returns the writer as a context manager; everything below happens inside it,
-        so that a writer that discards its file on an error leaves nothing behind.
+        so that a writer that discards its file on an error leaves nothing behind. None: the
+        twists are not written (only counted, and kept for what follows).
     acquisition:
         The calibration's ``acquisition`` section (timing when the recording states none).
     max_gap_s:
@@ -251,7 +263,9 @@ def replay_recording(
     Raises
     ------
     ldvtool.core.timing.TimingError
-        The recording and the calibration state no timing, and the samples cannot tell it.
+        The recording and the calibration state no timing, and the samples cannot tell it
+        (a stated timing the samples contradict gives way to theirs, with a warning in
+        :attr:`ReplayResult.warnings`).
     ldvtool.core.reference.AlignmentError
         The reference does not overlap the recording, or its offset cannot be estimated.
     ReplayError
@@ -270,7 +284,8 @@ def replay_recording(
         target = at_origin(target, rig.origin_mm)
     chunks = reader.chunks()
     first = next(chunks)
-    mode, rate = acquisition_timing(reader.metadata, acquisition or {}, first, rig.n_beams)
+    (mode, rate), mismatch = checked_timing(reader.metadata, acquisition or {}, first, rig.n_beams)
+    warnings = [] if mismatch is None else [mismatch.message]
     gap = max_gap_s if max_gap_s is not None else default_max_gap_s(rig.n_beams, mode, rate)
     sigma = beam_noise(estimator.beam_noise_mm_s, first, rig)
     est = build_estimator(estimator, rig, mode, rate, sigma, gap, batch=True)
@@ -301,7 +316,8 @@ def replay_recording(
         if keep:
             kept.append(block)
 
-    with open_output(header) as writer, ThreadPoolExecutor(1) as worker:
+    opened = open_output(header) if open_output is not None else nullcontext(_Discard())
+    with opened as writer, ThreadPoolExecutor(1) as worker:
         done = 0
         pending: Future[TwistSeries] | None = None
         for chunk in _chain(first, chunks):
@@ -330,12 +346,15 @@ def replay_recording(
             origin_mm=np.asarray(rig.origin_mm, dtype=np.float64),
             silent_stretches=tracker.finish(),
             label="reference" if reference is not None else "truth",
+            warnings=warnings,
         )
         if keep:
             result.series = concatenate_series(kept, rig.origin_mm)
+            # the noise the samples show, whatever the estimator was told, for the agreement
+            measured = beam_noise(None, first, rig)
             _analyse(
                 result, rig, target, reference is not None, max_offset_s, reference_filter,
-                drift_after_s, write_pose, draw,
+                drift_after_s, write_pose, draw, measured,
             )  # fmt: skip
     return result
 
@@ -391,6 +410,13 @@ def _report(est: StreamingEstimator, spec: EstimatorSpec, sigma: FloatArray) -> 
     return md
 
 
+class _Discard:
+    """The writer when no twist table is asked for."""
+
+    def write(self, series: TwistSeries) -> None:
+        pass
+
+
 def _chain(first: BeamSamples, rest: Iterator[BeamSamples]) -> Iterator[BeamSamples]:
     yield first
     yield from rest
@@ -416,8 +442,10 @@ def _analyse(
     drift_after_s: float,
     write_pose: Callable[[FloatArray, FloatArray], None] | None,
     draw: Callable[[ReplayFigure], None] | None,
+    noise_mm_s: FloatArray,
 ) -> None:
-    """The reference's offset, the pose, the metrics and the figure from the kept twists.
+    """The reference's offset, the truth's agreement with the recording (beam noise
+    ``noise_mm_s`` (N,), mm/s), the pose, the metrics and the figure from the kept twists.
 
     With ``reference_filter`` the twists through the reference's filter stand for the twists
     in the metrics and the figure; the pose is always integrated from the twists themselves.
@@ -431,6 +459,8 @@ def _analyse(
             compared = through_filter(series, target, *reference_filter, result.max_gap_s)
             result.reference_filter = reference_filter
             result.compared_rows = len(compared)
+    if target is not None:
+        result.agreement = check_agreement(rig.matrix(), list(rig.ids), series, target, noise_mm_s)
     # the pose starts at the first solved row
     lo, t_p, poses = _integrated(series)
     if write_pose is not None:

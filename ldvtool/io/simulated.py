@@ -11,7 +11,6 @@ from __future__ import annotations
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -39,21 +38,24 @@ class WrittenSimulation:
     invalid: int
 
 
-def check_outputs(
-    output: str | os.PathLike[str], truth: str | os.PathLike[str] | None = None
+def check_simulation_outputs(
+    output: str | os.PathLike[str],
+    truth: str | os.PathLike[str] | None = None,
+    *,
+    force: bool = False,
+    calibration: str | os.PathLike[str] | None = None,
 ) -> None:
     """Before any work: the recording ``output`` and the ``truth`` table are .csv or .h5
-    names, different, in folders that exist (:class:`~ldvtool.errors.LdvError` otherwise)."""
-    from ldvtool.errors import OptionError
-    from ldvtool.io.atomic import check_writable
+    names, and :func:`ldvtool.io.atomic.check_outputs` accepts them (different files, not the
+    ``calibration``, in folders that exist, new unless ``force``)."""
+    from ldvtool.io.atomic import check_outputs
     from ldvtool.io.tables import file_kind
 
     file_kind(output)
     if truth is not None:
         file_kind(truth)
-        if Path(truth).resolve() == Path(output).resolve():
-            raise OptionError("--truth and --output must be different files")
-    check_writable(output, truth)
+    outputs = {"--output": output, "--truth": truth}
+    check_outputs(outputs, force=force, inputs={"the calibration": calibration})
 
 
 def write_simulation(

@@ -1,0 +1,52 @@
+"""What ``ldvtool measure`` writes into its files' metadata and prints at the end of a run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from ldvtool.cli.common import Output
+
+if TYPE_CHECKING:
+    from ldvtool.acquisition.run import MeasureSummary
+
+
+def file_metadata(kind: str, cal: Any, source: Any, estimator: Any) -> dict[str, Any]:
+    """The metadata of the recording (``kind`` ``ldvtool-recording``) or of the twist file."""
+    from ldvtool.cli.common import json_safe
+    from ldvtool.io.provenance import provenance_entry
+
+    md: dict[str, Any] = {
+        "format": kind,
+        "version": 1,
+        "units": "s, mm/s" if kind == "ldvtool-recording" else "s, rad/s, mm/s",
+        "source": source.name,
+        "mode": source.mode,
+        "beam_ids": list(cal.rig.ids),
+        "calibration": str(cal.path) if cal.path else None,
+        "origin_mm": [float(x) for x in cal.rig.origin_mm],
+    }
+    if source.rate_hz:
+        key = "slot_rate_hz" if source.mode == "time-division" else "sample_rate_hz"
+        md[key] = float(source.rate_hz)
+    if kind != "ldvtool-recording":
+        md.update(estimator.metadata())
+    md["provenance"] = provenance_entry()
+    return dict(json_safe(md))
+
+
+def print_end(
+    out: Output, summary: MeasureSummary, record: Path | None, output: Path | None
+) -> None:
+    """Why the run stopped and what it wrote (or the ``--json`` summary); then, when no valid
+    sample arrived, the error that ends the command with status 1 (the files are kept)."""
+    from ldvtool.errors import SourceError
+
+    if not out.json_mode:
+        out.print(summary.summary_line())
+        for label, path in (("samples", record), ("twists", output)):
+            if path is not None and label in summary.rows_written:
+                out.print(f"{label}: {path} ({summary.rows_written[label]} rows)")
+    out.emit_json(summary.as_dict())
+    if (nothing := summary.nothing_valid()) is not None:
+        raise SourceError(nothing)
