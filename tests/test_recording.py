@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from conftest import make_random_rig
 
+from ldvtool.core.model import DOF_COLUMNS as DOF
 from ldvtool.core.motion import make_motion
 from ldvtool.core.samples import TwistSeries
 from ldvtool.core.simulate import AcquisitionConfig, simulate
@@ -218,3 +219,257 @@ def test_twist_rows_marked_not_ok_read_back_as_not_estimated(tmp_path, ext) -> N
             path.write_text("\n".join([*lines[:-1], ",".join(edited)]) + "\n")
             with pytest.raises(RecordingError, match=r"row 6 \(line \d+\): " + message):
                 read_twist_table(path)
+
+
+# -- bytes that are not UTF-8 text, spreadsheets' CSV, HDF5 datasets of the wrong kind ------
+def _read_recording_csv(path):
+    return read_recording(path, IDS)
+
+
+def _read_twist_csv(path):
+    return read_twist_table(path)
+
+
+def _good_csv(tmp_path, which):
+    """A valid recording or twist table in CSV; returns its path."""
+    path = tmp_path / f"{which}.csv"
+    sim = _samples(1, duration=0.05)
+    if which == "recording":
+        write_recording(path, sim.samples, {"mode": "time-division", "slot_rate_hz": 3000.0})
+    else:
+        write_twist_table(path, sim.truth, {"source": "test"})
+    return path
+
+
+PNG = b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\x00\x00\x00\x10\x00\x00\x00\x10\x08\x02\x00\x00\x00"
+
+
+@pytest.mark.parametrize("which", ["recording", "twist"])
+def test_csv_bytes_that_are_not_utf8_give_their_line_and_column(tmp_path, which):
+    read = _read_recording_csv if which == "recording" else _read_twist_csv
+    good = _good_csv(tmp_path, which)
+    lines = good.read_bytes().split(b"\n")
+    header = next(k for k, line in enumerate(lines) if line.startswith(b"t_s,"))
+    path = tmp_path / "bad.csv"
+    cases = []
+    # one 0xff byte in a value, in the fifth row: line header + 6, after "0.00" (column 5)
+    broken = list(lines)
+    row = header + 5
+    broken[row] = broken[row][:4] + b"\xff" + broken[row][4:]
+    cases.append(
+        (b"\n".join(broken), rf": line {row + 1}: not UTF-8 text \(byte 0xff at column 5\)$")
+    )
+    # a Latin-1 degree sign in a comment line
+    cases.append(
+        (b"# note: 20 \xb0C\n" + good.read_bytes(), r": line 1: not UTF-8 text \(byte 0xb0")
+    )
+    cases.append((PNG, r": line 1: not a text file \(byte 0x89 at column 1 is not UTF-8\)$"))
+    text = good.read_text(encoding="utf-8")
+    cases.append(
+        (text.encode("utf-16"), r": line 1: UTF-16 text, not UTF-8: save the file as UTF-8$")
+    )
+    for content, message in cases:
+        path.write_bytes(content)
+        with pytest.raises(RecordingError, match=message) as info:
+            read(path)
+        assert str(info.value).startswith(f"{path}: ") and "\n" not in str(info.value)
+
+
+def test_a_bad_byte_far_into_a_recording_gives_its_line(tmp_path):
+    good = _good_csv(tmp_path, "recording")
+    lines = good.read_bytes().split(b"\n")
+    lines[150] = lines[150] + b"\xc3("
+    path = tmp_path / "bad.csv"
+    path.write_bytes(b"\n".join(lines))
+    with pytest.raises(RecordingError, match=r": line 151: not UTF-8 text \(byte 0xc3 at column"):
+        list(RecordingReader(path, IDS, chunk_rows=40).chunks())
+
+
+@pytest.mark.parametrize("which", ["recording", "twist"])
+def test_spreadsheet_csv_utf8_with_a_byte_order_mark_and_crlf_is_read(tmp_path, which):
+    read = _read_recording_csv if which == "recording" else _read_twist_csv
+    good = _good_csv(tmp_path, which)
+    want, want_md = read(good)
+    for name, content in (
+        ("bom.csv", b"\xef\xbb\xbf" + good.read_bytes()),
+        ("crlf.csv", good.read_bytes().replace(b"\n", b"\r\n")),
+        ("both.csv", b"\xef\xbb\xbf" + good.read_bytes().replace(b"\n", b"\r\n")),
+    ):
+        path = tmp_path / name
+        path.write_bytes(content)
+        got, md = read(path)
+        assert md == want_md, name
+        for field in ("t_s", "beam", "velocity_mm_s", "valid", "twist", "ok"):
+            if hasattr(want, field):
+                np.testing.assert_array_equal(getattr(got, field), getattr(want, field))
+
+
+def _h5(path, data):
+    import h5py
+
+    with h5py.File(path, "w") as f:
+        for name, value in data.items():
+            if isinstance(value, str) and value == "group":
+                f.create_group(name)
+            else:
+                f.create_dataset(name, data=value)
+
+
+def test_h5_recording_datasets_of_the_wrong_kind_are_named(tmp_path):
+    import h5py
+
+    t, v = np.array([0.1, 0.2]), np.array([1.0, 2.0])
+    words = np.array([b"one", b"two"])
+    cases = {
+        "strings": ({"t_s": t, "beam": words, "velocity_mm_s": v}, "beam: expected numbers"),
+        "numeric strings": (
+            {"t_s": t, "beam": np.array([b"1", b"2"]), "velocity_mm_s": v},
+            "beam: expected numbers",
+        ),
+        "group": ({"t_s": t, "beam": "group", "velocity_mm_s": v}, "beam: expected a dataset"),
+        "2-D": ({"t_s": t, "beam": [[1, 2]], "velocity_mm_s": v}, "beam: expected a 1-D dataset"),
+        "valid": (
+            {"t_s": t, "beam": [1, 2], "velocity_mm_s": v, "valid": words},
+            "valid: expected",
+        ),
+        "complex": ({"t_s": t + 1j, "beam": [1, 2], "velocity_mm_s": v}, "t_s: expected numbers"),
+    }
+    for name, (data, problem) in cases.items():
+        path = tmp_path / f"{name}.h5"
+        _h5(path, data)
+        with pytest.raises(RecordingError, match=problem) as info:
+            read_recording(path, IDS)
+        assert str(info.value).startswith(f"{path}: ") and "\n" not in str(info.value), name
+    path = tmp_path / "vlen.h5"
+    with h5py.File(path, "w") as f:
+        f["t_s"], f["velocity_mm_s"] = t, v
+        f.create_dataset("beam", data=["1", "2"], dtype=h5py.string_dtype())
+    with pytest.raises(RecordingError, match="beam: expected numbers"):
+        read_recording(path, IDS)
+
+
+def test_h5_twist_table_datasets_of_the_wrong_kind_are_named(tmp_path):
+    n = 5
+    good = {name: np.arange(n, dtype=float) for name in ("t_s", *DOF)}
+    cases = {
+        "group": ({**good, "wz_rad_s": "group"}, "wz_rad_s: expected a dataset"),
+        "strings": ({**good, "vx_mm_s": np.array([b"a"] * n)}, "vx_mm_s: expected numbers"),
+        "2-D": ({**good, "t_s": np.zeros((n, 2))}, "t_s: expected a 1-D dataset"),
+        "length": ({**good, "vy_mm_s": np.zeros(n - 2)}, "datasets differ in length"),
+        "ok": ({**good, "ok": np.array([b"x"] * n)}, "ok: expected numbers"),
+        "scalar": ({**good, "vz_mm_s": 3.0}, "vz_mm_s: expected a 1-D dataset"),
+    }
+    for name, (data, problem) in cases.items():
+        path = tmp_path / f"{name}.h5"
+        _h5(path, data)
+        with pytest.raises(RecordingError, match=problem) as info:
+            read_twist_table(path)
+        assert str(info.value).startswith(f"{path}: ") and "\n" not in str(info.value), name
+
+
+@pytest.mark.parametrize("option", ["recording", "--truth", "--reference"])
+def test_bad_bytes_through_the_commands_give_one_error_line(tmp_path, option):
+    from typer.testing import CliRunner
+
+    from ldvtool.cli.main import app
+    from ldvtool.io.examples import example_rig_path
+
+    runner = CliRunner()
+    rig = str(example_rig_path())
+    rec, truth = tmp_path / "rec.csv", tmp_path / "truth.csv"
+    res = runner.invoke(
+        app,
+        [
+            "simulate",
+            "recording",
+            "-c",
+            rig,
+            "--duration",
+            "0.5",
+            "-o",
+            str(rec),
+            "--truth",
+            str(truth),
+            "-q",
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    bad = tmp_path / "bad.csv"
+    target = truth if option != "recording" else rec
+    bad.write_bytes(target.read_bytes().replace(b"\n", b"\xff\n", 3))
+    if option == "--reference":
+        args = ["refine", "-c", rig, "--recording", str(rec), "--reference", str(bad), "--dry-run"]
+    elif option == "--truth":
+        args = ["replay", str(rec), "-c", rig, "--truth", str(bad), "-o", str(tmp_path / "o.csv")]
+    else:
+        args = ["replay", str(bad), "-c", rig, "-o", str(tmp_path / "o.csv")]
+    res = runner.invoke(app, args)
+    assert res.exit_code == 1, res.output
+    errors = [line for line in res.output.splitlines() if line.startswith("error:")]
+    column = len(target.read_bytes().split(b"\n")[0]) + 1
+    assert errors == [f"error: {bad}: line 1: not UTF-8 text (byte 0xff at column {column})"]
+
+
+@pytest.mark.parametrize(
+    ("line", "problem"),
+    [
+        ("# slot_rate_hz: -5", "line 3: slot_rate_hz must be a positive number of Hz, got -5"),
+        (
+            "# slot_rate_hz: 3000 Hz",
+            "line 3: slot_rate_hz must be a positive number of Hz, got '3000 Hz'",
+        ),
+        ("# sample_rate_hz: 0", "line 3: sample_rate_hz must be a positive number of Hz, got 0"),
+        (
+            '# mode: "simultanous"',
+            "line 3: mode must be time-division or simultaneous, got 'simultanous' "
+            "(did you mean `simultaneous`?)",
+        ),
+        ("# version: 7", "line 3: version 7 is newer than this ldvtool (1) reads"),
+        ('# format: "ldvtool-twist"', "line 3: format must be 'ldvtool-recording'"),
+        (
+            "# slot_rate: 1500.0",
+            "line 3: unknown metadata key `slot_rate` (did you mean `slot_rate_hz`?)",
+        ),
+        ('# Mode: "time-division"', "line 3: unknown metadata key `Mode` (did you mean `mode`?)"),
+    ],
+)
+def test_bad_metadata_is_one_error_with_its_line(tmp_path, line, problem):
+    path = tmp_path / "rec.csv"
+    path.write_text(f'# format: "ldvtool-recording"\n# version: 1\n{line}\n{HEADER}0.1,1,2.0,1\n')
+    with pytest.raises(RecordingError) as info:
+        RecordingReader(path, IDS)
+    assert str(info.value) == f"{path}: {problem}" or str(info.value).startswith(
+        f"{path}: {problem}"
+    ), str(info.value)
+
+
+def test_bad_metadata_of_hdf5_names_the_attributes(tmp_path):
+    import h5py
+
+    path = tmp_path / "rec.h5"
+    write_recording(path, _samples(duration=0.05).samples, {"mode": "time-division"})
+    with h5py.File(path, "a") as f:
+        f.attrs["slot_rate_hz"] = "3000 Hz"
+    with pytest.raises(RecordingError) as info:
+        RecordingReader(path, None)
+    assert str(info.value) == (
+        f"{path}: attributes: slot_rate_hz must be a positive number of Hz, got '3000 Hz'"
+    )
+
+
+@pytest.mark.parametrize("ext", [".csv", ".h5"])
+def test_metadata_keys_not_read_are_warnings(tmp_path, ext):
+    path = tmp_path / f"rec{ext}"
+    meta = {"mode": "time-division", "slot_rate_hz": 3000.0, "operator": "A. B.", "sead": 3}
+    write_recording(path, _samples(duration=0.05).samples, meta)
+    reader = RecordingReader(path, None)
+    place = {".csv": ("line 5", "line 6"), ".h5": ("attributes", "attributes")}[ext]
+    assert reader.warnings == [
+        f"{path}: {place[0]}: unknown metadata key `operator`, ignored",
+        f"{path}: {place[1]}: unknown metadata key `sead` (did you mean `seed`?), ignored",
+    ]
+    # what ldvtool writes itself gives none
+    clean = tmp_path / f"clean{ext}"
+    sim = _samples(duration=0.05)
+    write_recording(clean, sim.samples, sim.metadata)
+    assert RecordingReader(clean, None).warnings == []

@@ -68,8 +68,12 @@ from ldvtool.io.tables import (
     create_h5_columns,
     csv_head,
     file_kind,
+    h5_columns,
+    h5_read,
     h5_read_attrs,
+    open_csv,
     open_h5,
+    parse_metadata_line,
     read_csv_header,
     require_columns,
     split_data_lines,
@@ -201,6 +205,88 @@ def _value_problem(
     return None
 
 
+#: Metadata keys ldvtool reads: their values are checked, and a misspelling of one is an error.
+METADATA_READ = ("format", "version", "mode", "slot_rate_hz", "sample_rate_hz", "beam_ids")
+#: Metadata keys ldvtool writes (``simulate``, ``measure``) and does not read back.
+METADATA_WRITTEN = tuple(
+    (
+        "settle_s units source calibration origin_mm seed pattern duration_s jitter_s "
+        "noise_mm_s dropout_rate_hz dropout_mean_samples dropout_detected spike_mm_s "
+        "beam_error_deg beam_error_mm calibration_error provenance"
+    ).split()
+)
+MODES = ("time-division", "simultaneous")
+
+
+def _metadata_value_problem(key: str, value: Any) -> str | None:
+    """What is wrong with the value of a metadata key ldvtool reads (None: nothing)."""
+    from ldvtool.io.keys import nearest_key
+
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if key in ("slot_rate_hz", "sample_rate_hz"):
+        if not (number and math.isfinite(value) and value > 0):
+            return f"{key} must be a positive number of Hz, got {value!r}"
+    elif key == "mode" and value not in MODES:
+        near = nearest_key(value, MODES) if isinstance(value, str) else None
+        hint = f" (did you mean `{near}`?)" if near else ""
+        return f"mode must be {' or '.join(MODES)}, got {value!r}{hint}"
+    elif key == "format" and value != FORMAT_NAME:
+        return f"format must be {FORMAT_NAME!r} for a recording, got {value!r}"
+    elif key == "version":
+        if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+            return f"version must be a positive integer, got {value!r}"
+        if value > FORMAT_VERSION:
+            return (
+                f"version {value} is newer than this ldvtool ({FORMAT_VERSION}) reads; "
+                "upgrade ldvtool"
+            )
+    return None
+
+
+def check_metadata(path: Path, metadata: dict[str, Any], places: dict[str, str]) -> list[str]:
+    """Check a recording's metadata; return the warnings (keys ldvtool does not know, ignored).
+
+    Parameters
+    ----------
+    path:
+        The recording (named in every message).
+    metadata:
+        Its metadata.
+    places:
+        Where each key is: ``line 3`` (CSV) or ``attributes`` (HDF5).
+
+    Raises
+    ------
+    RecordingError
+        The first key read with a bad value (``line 3: slot_rate_hz must be a positive number
+        of Hz, got '3000 Hz'``), or a misspelling of a key read (``did you mean
+        `slot_rate_hz`?``).
+    """
+    from ldvtool.io.keys import is_typo, key_name, nearest_key
+
+    warnings = []
+    for key, value in metadata.items():
+        place = places.get(key, "metadata")
+        if key in METADATA_READ:
+            problem = _metadata_value_problem(key, value)
+            if problem is not None:
+                raise RecordingError(path, f"{place}: {problem}")
+        elif key in METADATA_WRITTEN:
+            continue
+        elif is_typo(key, METADATA_READ):
+            near = nearest_key(key, METADATA_READ)
+            raise RecordingError(
+                path, f"{place}: unknown metadata key `{key_name(key)}` (did you mean `{near}`?)"
+            )
+        else:
+            near = nearest_key(key, METADATA_WRITTEN)
+            hint = f" (did you mean `{near}`?)" if near else ""
+            warnings.append(
+                f"{path}: {place}: unknown metadata key `{key_name(key)}`{hint}, ignored"
+            )
+    return warnings
+
+
 def check_beam_ids(path: Path, metadata: dict[str, Any], known_ids: Sequence[int] | None) -> None:
     """Refuse a recording whose ``beam_ids`` metadata do not match the calibration's beams."""
     ids = metadata.get("beam_ids")
@@ -235,6 +321,9 @@ class RecordingReader:
         The file's metadata (read on opening).
     n_rows:
         The number of rows when known without reading the data (HDF5), else None.
+    warnings:
+        Metadata keys ldvtool does not know (ignored), one line each with the file and the
+        place (:func:`check_metadata`).
     """
 
     def __init__(
@@ -255,16 +344,27 @@ class RecordingReader:
             self._open_csv()
         else:
             self._open_h5()
+        self.warnings = check_metadata(self.path, self.metadata, self._metadata_places())
         check_beam_ids(self.path, self.metadata, self.known_ids)
+
+    def _metadata_places(self) -> dict[str, str]:
+        """Where each metadata key is: its line (the last before the header, as
+        :func:`~ldvtool.io.tables.read_csv_header` keeps the last) or ``attributes`` (HDF5)."""
+        if self.kind != "csv":
+            return dict.fromkeys(self.metadata, "attributes")
+        places = {}
+        with open_csv(self.path) as fh:
+            for k, line in enumerate(itertools.islice(fh, self._csv_header_line), start=1):
+                text = line.strip()
+                item = parse_metadata_line(text) if text[:1] == "#" else None
+                if item is not None:
+                    places[item[0]] = f"line {k}"
+        return places
 
     # CSV
     def _open_csv(self) -> None:
-        try:
-            fh = open(self.path, encoding="utf-8", newline="")
-        except OSError as exc:
-            raise InputFileError(self.path, f"cannot read: {exc.strerror or exc}") from exc
-        with fh:
-            header, line_no = read_csv_header(fh, self.metadata)
+        with open_csv(self.path) as fh:
+            header, line_no = read_csv_header(self.path, fh, self.metadata)
         if header is None:
             raise RecordingError(
                 self.path,
@@ -282,7 +382,7 @@ class RecordingReader:
     def _csv_chunks(self) -> Iterator[BeamSamples]:
         checker = _Checker(self.path, self.known_ids)
         ncols = len(self._csv_names)
-        with open(self.path, encoding="utf-8", newline="") as fh:
+        with open_csv(self.path) as fh:
             line_no = self._csv_header_line
             for _ in range(line_no):
                 fh.readline()
@@ -290,7 +390,9 @@ class RecordingReader:
                 raw = list(itertools.islice(fh, self.chunk_rows))
                 if not raw:
                     break
-                data, lines = split_data_lines(raw, line_no + 1, self.metadata, overwrite=False)
+                data, lines = split_data_lines(
+                    self.path, raw, line_no + 1, self.metadata, overwrite=False
+                )
                 line_no += len(raw)
                 if not data:
                     continue
@@ -338,46 +440,31 @@ class RecordingReader:
         return checker.fail(0, lines, "cannot parse the rows")
 
     # HDF5
-    def _open_h5(self) -> None:
-        import h5py
+    def _h5_datasets(self, f: Any) -> dict[str, Any]:
+        """The recording's datasets in the open file ``f``, checked (:func:`h5_columns`)."""
+        hint = " (expected t_s, beam, velocity_mm_s[, valid])"
+        return h5_columns(self.path, f, RECORDING_REQUIRED, ("valid",), hint)
 
+    def _open_h5(self) -> None:
         with open_h5(self.path) as f:
-            self.metadata = h5_read_attrs(f.attrs)
-            hint = " (expected t_s, beam, velocity_mm_s[, valid])"
-            require_columns(self.path, RECORDING_REQUIRED, f, "missing dataset(s)", hint)
-            lengths = {}
-            for c in RECORDING_COLUMNS:
-                if c in f:
-                    ds = f[c]
-                    if not isinstance(ds, h5py.Dataset) or ds.ndim != 1:
-                        raise RecordingError(self.path, f"{c}: expected a 1-D dataset")
-                    lengths[c] = ds.shape[0]
-            if len(set(lengths.values())) != 1:
-                raise RecordingError(
-                    self.path,
-                    "datasets differ in length: "
-                    + ", ".join(f"{k} {n}" for k, n in lengths.items()),
-                )
-            self.n_rows = int(lengths["t_s"])
+            self.metadata = h5_read_attrs(self.path, f.attrs)
+            datasets = self._h5_datasets(f)
+            self.n_rows = int(datasets["t_s"].shape[0])
             if self.n_rows == 0:
                 raise RecordingError(self.path, "empty recording: no samples")
-            self._h5_has_valid = "valid" in f
+            self._h5_has_valid = "valid" in datasets
 
     def _h5_chunks(self) -> Iterator[BeamSamples]:
-        import h5py
-
         checker = _Checker(self.path, self.known_ids)
         assert self.n_rows is not None
-        with h5py.File(self.path, "r") as f:
-            ds_t, ds_b, ds_v = f["t_s"], f["beam"], f["velocity_mm_s"]
-            ds_ok = f["valid"] if self._h5_has_valid else None
+        with open_h5(self.path) as f:
+            datasets = self._h5_datasets(f)
             for lo in range(0, self.n_rows, self.chunk_rows):
                 hi = min(self.n_rows, lo + self.chunk_rows)
-                t = np.asarray(ds_t[lo:hi], dtype=np.float64)
-                b = ds_b[lo:hi]
-                v = np.asarray(ds_v[lo:hi], dtype=np.float64)
-                ok = None if ds_ok is None else ds_ok[lo:hi]
-                yield checker.check(t, b, v, ok)
+                cols = {name: h5_read(self.path, name, ds, lo, hi) for name, ds in datasets.items()}
+                t = cols["t_s"].astype(np.float64, copy=False)
+                v = cols["velocity_mm_s"].astype(np.float64, copy=False)
+                yield checker.check(t, cols["beam"], v, cols.get("valid"))
 
     def chunks(self) -> Iterator[BeamSamples]:
         """Consecutive validated chunks of up to ``chunk_rows`` rows."""

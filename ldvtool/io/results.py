@@ -215,9 +215,10 @@ def read_twist_table(path: str | os.PathLike[str]) -> tuple[TwistSeries, dict[st
     if kind == "h5":
         return _read_twist_h5(path)
     md: dict[str, Any] = {}
-    with open(path, encoding="utf-8") as fh:
-        header_text, header_line = tables.read_csv_header(fh, md)
-        rows, line_nos = tables.split_data_lines(fh, header_line + 1, md, overwrite=True)
+    with tables.open_csv(path) as fh:
+        header_text, header_line = tables.read_csv_header(path, fh, md)
+        rest = fh.readlines()
+    rows, line_nos = tables.split_data_lines(path, rest, header_line + 1, md, overwrite=True)
     header = None if header_text is None else [c.strip() for c in header_text.split(",")]
     if header is None:
         raise RecordingError(
@@ -255,10 +256,11 @@ def read_twist_table(path: str | os.PathLike[str]) -> tuple[TwistSeries, dict[st
 
 def _read_twist_h5(path: Path) -> tuple[TwistSeries, dict[str, Any]]:
     with tables.open_h5(path) as f:
-        tables.require_columns(path, tables.TWIST_REQUIRED, f, "missing dataset(s)")
-        names = [*tables.TWIST_REQUIRED, *(["ok"] if "ok" in f else [])]
-        data = np.column_stack([np.asarray(f[c][:], dtype=np.float64) for c in names])
-        md = tables.h5_read_attrs(f.attrs)
+        datasets = tables.h5_columns(path, f, tables.TWIST_REQUIRED, ("ok",))
+        data = np.column_stack(
+            [tables.h5_read(path, c, ds).astype(np.float64) for c, ds in datasets.items()]
+        )
+        md = tables.h5_read_attrs(path, f.attrs)
     if len(data) == 0:
         raise RecordingError(path, "no rows")
     return _series_from(path, data, md, None), md

@@ -2,12 +2,14 @@
 
 A table is a ``.csv`` or an ``.h5``/``.hdf5`` file (:func:`file_kind`):
 
-- **CSV**: ``# key: value`` metadata lines (the value in JSON; a value that does not parse as
-  JSON is kept as text; other ``#`` lines are comments), a header line naming the columns, then
-  one line per row; an empty field is NaN.
-- **HDF5**: one 1-D dataset per column at the root, all of the same length; metadata are
-  attributes of the root group (numbers and strings as themselves, lists and mappings as JSON
-  text).
+- **CSV**: UTF-8 text, with or without a byte-order mark (a spreadsheet's "CSV UTF-8"), lines
+  ending in LF or CRLF: ``# key: value`` metadata lines (the value in JSON; a value that does
+  not parse as JSON is kept as text; other ``#`` lines are comments), a header line naming the
+  columns, then one line per row; an empty field is NaN. A byte that is not UTF-8 is refused
+  with its line and column (:func:`open_csv`).
+- **HDF5**: one 1-D dataset of numbers per column at the root, all of the same length
+  (:func:`h5_columns`); metadata are attributes of the root group (numbers and strings as
+  themselves, lists and mappings as JSON text).
 
 The columns of each table (:data:`RECORDING_COLUMNS`, :func:`twist_columns`,
 :data:`POSE_CSV_COLUMNS`) are named here once; :func:`layout` gives their stored form (HDF5
@@ -27,6 +29,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from collections.abc import Container, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +42,7 @@ from ldvtool.core.model import DOF_COLUMNS
 from ldvtool.core.samples import TwistSeries
 from ldvtool.errors import InputFileError, RecordingError
 from ldvtool.io.atomic import atomic_path, cannot_write
+from ldvtool.io.files import not_utf8, one_line
 
 CSV_SUFFIXES = (".csv",)
 H5_SUFFIXES = (".h5", ".hdf5")
@@ -204,13 +208,49 @@ def _store_metadata(line: str, metadata: dict[str, Any], overwrite: bool) -> Non
         metadata.setdefault(item[0], item[1])
 
 
-def read_csv_header(lines: Iterable[str], metadata: dict[str, Any]) -> tuple[str | None, int]:
-    """Read ``lines`` up to the header line, putting the metadata lines before it into
-    ``metadata``; return the header's text and its line number (from 1), or None and the
-    number of lines read when there is no header."""
+def open_csv(path: Path) -> Any:
+    """``path`` opened as CSV text: UTF-8 with or without a byte-order mark, any line ends.
+
+    Bytes that are not UTF-8 are kept (as the code points U+DC80..U+DCFF) for
+    :func:`read_csv_header` and :func:`split_data_lines` to refuse with their place; decoding
+    strictly would fail somewhere in a block of text, without telling the line.
+    """
+    try:
+        return open(path, encoding="utf-8-sig", errors="surrogateescape", newline="")
+    except OSError as exc:
+        raise InputFileError(path, f"cannot read: {exc.strerror or exc}") from exc
+
+
+#: The code points that stand for bytes that were not UTF-8 (see :func:`open_csv`).
+_NOT_UTF8 = re.compile("[\udc80-\udcff]")
+
+
+def check_text(path: Path, lines: Sequence[str], first_line: int) -> None:
+    """Raise :class:`RecordingError` ``line L: not UTF-8 text (byte 0xff at column C)`` for
+    the first byte of ``lines`` (read by :func:`open_csv`; the first is line ``first_line``)
+    that was not UTF-8."""
+    if "".join(lines).isascii():  # all plain ASCII: nothing to look for (the usual case)
+        return
+    for k, line in enumerate(lines, start=first_line):
+        found = _NOT_UTF8.search(line)
+        if found is not None:
+            column = found.start() + 1
+            start = line.encode("utf-8", "surrogateescape")[:2]
+            byte = ord(found.group()) - 0xDC00
+            raise RecordingError(path, not_utf8(k, column, byte, start))
+
+
+def read_csv_header(
+    path: Path, lines: Iterable[str], metadata: dict[str, Any]
+) -> tuple[str | None, int]:
+    """Read ``lines`` (of :func:`open_csv`) up to the header line, putting the metadata lines
+    before it into ``metadata``; return the header's text and its line number (from 1), or
+    None and the number of lines read when there is no header. A byte that is not UTF-8 is
+    refused (:func:`check_text`)."""
     line_no = 0
     for line in lines:
         line_no += 1
+        check_text(path, [line], line_no)
         text = line.strip()
         if text and text[0] != "#":
             return text, line_no
@@ -220,11 +260,18 @@ def read_csv_header(lines: Iterable[str], metadata: dict[str, Any]) -> tuple[str
 
 
 def split_data_lines(
-    lines: Iterable[str], first_line: int, metadata: dict[str, Any], *, overwrite: bool
+    path: Path,
+    lines: Sequence[str],
+    first_line: int,
+    metadata: dict[str, Any],
+    *,
+    overwrite: bool,
 ) -> tuple[list[str], list[int]]:
-    """The data lines among ``lines`` (stripped) and their line numbers (the first line is
-    number ``first_line``); blank lines are skipped, metadata lines go into ``metadata``
-    (replacing an earlier value with ``overwrite``, else keeping it)."""
+    """The data lines among ``lines`` (of :func:`open_csv`, stripped) and their line numbers
+    (the first line is number ``first_line``); blank lines are skipped, metadata lines go into
+    ``metadata`` (replacing an earlier value with ``overwrite``, else keeping it). A byte that
+    is not UTF-8 is refused (:func:`check_text`)."""
+    check_text(path, lines, first_line)
     data: list[str] = []
     numbers: list[int] = []
     for k, line in enumerate(lines, start=first_line):
@@ -273,10 +320,15 @@ def write_h5_attrs(f: Any, metadata: Mapping[str, Any]) -> None:
         f.attrs[key] = h5_attr_value(value)
 
 
-def h5_read_attrs(attrs: Any) -> dict[str, Any]:
-    """HDF5 attributes back to metadata (JSON text decoded, numpy scalars made plain)."""
+def h5_read_attrs(path: Path, attrs: Any) -> dict[str, Any]:
+    """HDF5 attributes back to metadata (JSON text decoded, numpy scalars made plain);
+    :class:`RecordingError` when they cannot be read."""
+    try:
+        items = [(key, attrs[key]) for key in attrs]
+    except H5_ERRORS as exc:
+        raise RecordingError(path, f"cannot read the attributes ({one_line(exc)})") from None
     out: dict[str, Any] = {}
-    for key, value in attrs.items():
+    for key, value in items:
         if isinstance(value, bytes):
             value = value.decode("utf-8", "replace")
         if isinstance(value, np.generic):
@@ -292,14 +344,61 @@ def h5_read_attrs(attrs: Any) -> dict[str, Any]:
     return out
 
 
+#: What h5py raises on a damaged file (HDF5's own errors come as OSError, RuntimeError,
+#: KeyError or ValueError, depending on where the library notices).
+H5_ERRORS = (OSError, RuntimeError, KeyError, ValueError, TypeError)
+
+
 def open_h5(path: Path) -> Any:
     """``h5py.File(path, "r")``; :class:`RecordingError` when it is not a readable HDF5 file."""
     import h5py
 
     try:
         return h5py.File(path, "r")
-    except OSError as exc:
-        raise RecordingError(path, f"not a readable HDF5 file ({exc})") from exc
+    except H5_ERRORS as exc:
+        raise RecordingError(path, f"not a readable HDF5 file ({one_line(exc)})") from None
+
+
+def h5_columns(
+    path: Path, f: Any, required: Sequence[str], optional: Sequence[str] = (), hint: str = ""
+) -> dict[str, Any]:
+    """The column datasets of the open HDF5 file ``f``: every name of ``required`` and those of
+    ``optional`` that are present, checked to be 1-D datasets of numbers (integers, floats or
+    booleans) of one length; :class:`RecordingError` naming the dataset otherwise (``hint``
+    follows the list of missing ones)."""
+    import h5py
+
+    try:
+        require_columns(path, required, f, "missing dataset(s)", hint)
+        found = {name: f[name] for name in (*required, *(c for c in optional if c in f))}
+        for name, ds in found.items():
+            if not isinstance(ds, h5py.Dataset):
+                raise RecordingError(path, f"{name}: expected a dataset, found a group")
+            shape = ds.shape
+            if shape is None or len(shape) != 1:
+                got = "no data" if shape is None else f"shape {shape}"
+                raise RecordingError(path, f"{name}: expected a 1-D dataset, found {got}")
+            if ds.dtype.kind not in "iufb":
+                kind = "strings" if ds.dtype.kind in "SUO" else f"type {ds.dtype}"
+                raise RecordingError(path, f"{name}: expected numbers, found {kind}")
+    except H5_ERRORS as exc:
+        raise RecordingError(path, f"cannot read the datasets ({one_line(exc)})") from None
+    lengths = {name: ds.shape[0] for name, ds in found.items()}
+    if len(set(lengths.values())) > 1:
+        raise RecordingError(
+            path,
+            "datasets differ in length: " + ", ".join(f"{k} {n}" for k, n in lengths.items()),
+        )
+    return found
+
+
+def h5_read(path: Path, name: str, ds: Any, lo: int = 0, hi: int | None = None) -> NDArray[Any]:
+    """Rows ``lo:hi`` of the dataset ``ds`` (named ``name``); :class:`RecordingError` when the
+    file is damaged there."""
+    try:
+        return np.asarray(ds[lo:hi])
+    except H5_ERRORS as exc:
+        raise RecordingError(path, f"{name}: cannot read the data ({one_line(exc)})") from None
 
 
 def create_h5_columns(f: Any, columns: Sequence[Column], chunk_rows: int) -> list[Any]:
