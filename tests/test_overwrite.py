@@ -38,7 +38,10 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 CASES = {
     "simulate -o": ("simulate recording -c {rig} -o {out}", ".csv"),
     "simulate --truth": ("simulate recording -c {rig} -o {tmp}/new.csv --truth {out}", ".csv"),
-    "frames --truth": ("simulate frames -c {rig} -o {tmp}/frames --truth {out}", ".csv"),
+    "frames --truth": (
+        "simulate frames -c {rig} -o {tmp}/frames --duration 0.04 --fps 50 --truth {out}",
+        ".csv",
+    ),
     "measure --record": ("measure --fast --duration 0.05 -q --record {out}", ".csv"),
     "measure -o": ("measure --fast --duration 0.05 -q -o {out}", ".csv"),
     "replay -o": ("replay {rec} -c {rig} -o {out}", ".csv"),
@@ -79,6 +82,7 @@ def test_an_existing_output_is_refused_without_force(files, tmp_path, case):
 FAST = {
     "simulate -o", "simulate --truth", "measure --record", "measure -o", "replay -o",
     "replay --pose-out", "replay --plot", "optimize --out", "design separation",
+    "design patterns", "frames --truth", "optimize --plot",
 }  # fmt: skip
 
 
@@ -92,8 +96,8 @@ def test_force_replaces_an_existing_output(files, tmp_path, case):
     if case in FAST:
         assert res.exit_code == 0, res.output
         assert out.read_bytes() != KEEP
-    else:  # the inputs are empty folders or too short: refused later, for another reason
-        assert res.exit_code in (0, 1), res.output
+    else:  # empty folders or too short a recording: refused later, for another reason
+        assert res.exit_code == 1 and out.read_bytes() == KEEP, res.output
 
 
 @pytest.mark.parametrize(
