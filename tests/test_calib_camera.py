@@ -495,3 +495,16 @@ def test_the_docs_print_what_the_command_prints_on_opencvs_samples(
     assert printed == shown
     published = load_intrinsics(OPENCV_SAMPLES / "left_intrinsics.yml")
     assert f"fx {published.matrix[0, 0]:.1f}, cx {published.matrix[0, 2]:.1f}" in page
+
+
+def test_filestorage_xml_is_written_for_a_command_line_with_options(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import sys
+
+    cam = _cam()
+    monkeypatch.setattr(sys, "argv", ["ldvtool", "calibrate", "data", "--camera-only"])
+    write_opencv_intrinsics(tmp_path / "camera.xml", cam)
+    got = load_intrinsics(tmp_path / "camera.xml")
+    np.testing.assert_array_equal(got.matrix, cam.matrix)
+    assert "- -camera-only" in (tmp_path / "camera.xml").read_text()

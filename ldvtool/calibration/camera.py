@@ -669,7 +669,9 @@ def write_opencv_intrinsics(
     fs = cv2.FileStorage("", mode)
     prov = provenance_entry()
     for key in ("tool", "version", "written_utc", "command"):
-        fs.writeComment(f"{key}: {prov[key]}")
+        comment = f"{key}: {prov[key]}"
+        # an XML comment may not hold "--" (options on the command line do): OpenCV refuses it
+        fs.writeComment(comment.replace("--", "- -") if xml else comment)
     fs.write("calibration_time", prov["written_utc"])
     if intrinsics is not None:
         fs.write("nr_of_frames", int(intrinsics.used.sum()))
