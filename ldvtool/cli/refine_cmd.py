@@ -21,7 +21,7 @@ from ldvtool.cli.common import (
     reference_smoothing,
     require_estimates,
 )
-from ldvtool.cli.options import ForceOption, at_least, checked, positive
+from ldvtool.cli.options import ForceOption, at_least, checked, output_option, positive
 
 
 def refine(
@@ -39,13 +39,7 @@ def refine(
         ),
     ],
     output: Annotated[
-        Path | None,
-        typer.Option(
-            "--output",
-            "-o",
-            help="Write the refined calibration here (default: into -c).",
-            dir_okay=False,
-        ),
+        Path | None, output_option("Write the refined calibration here (default: into -c).")
     ] = None,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Report only; write nothing.")] = False,
     max_offset: Annotated[
