@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -322,3 +324,51 @@ def test_calibrated_scanners_are_found(seed: int, n_vp: int, per_vp: int) -> Non
     assert groups(rep.viewpoints) == scanners
     np.testing.assert_allclose([v.point_mm for v in rep.viewpoints], vps, atol=1e-6)
     assert rep.ambiguous == () and rep.can_sense_6dof
+
+
+# ---- inspect ----------------------------------------------------------------------------------
+
+
+def _inspect(path: Path) -> tuple[dict[str, Any], str, str]:
+    from typer.testing import CliRunner
+
+    from ldvtool.cli.main import app
+
+    res = CliRunner().invoke(app, ["inspect", "-c", str(path), "--json"])
+    assert res.exit_code in (0, 1), res.output
+    return json.loads(res.stdout), res.stderr, res.stdout
+
+
+def test_inspect_lists_crossings_apart(example_calibration: Rig, tmp_path: Path) -> None:
+    from ldvtool.io.calibration import save_calibration
+
+    path = tmp_path / "rig.yaml"
+    save_calibration(path, example_calibration)
+    data, err, _ = _inspect(path)
+    assert data["viewpoints"] == 3
+    assert [v["beam_ids"] for v in data["viewpoint_list"]] == [[1, 2], [3, 4], [5, 6]]
+    assert [c["beam_ids"] for c in data["crossing_list"]] == [[4, 5]]
+    assert all(v["sigma_mm"] > 0 for v in data["viewpoint_list"])
+    assert data["ambiguous_beams"] == [] and "warning" not in err
+    data, _, _ = _inspect(example_rig_path())
+    assert [c["beam_ids"] for c in data["crossing_list"]] == [[2, 3], [4, 5]]
+
+
+def test_inspect_warns_of_ambiguous_beams_and_shared_points(tmp_path: Path) -> None:
+    from ldvtool.io.calibration import save_calibration
+
+    v1, v2 = np.array([0.0, 0.0, 0.0]), np.array([0.0, 0.0, -500.0])
+    src = np.array([v1, v2, v2, [650, 0, 0], [650, 0, 0], [0, 650, 0], [0, 650, 0.0]])
+    spots = np.column_stack(
+        [[90, 0, -80, 50, -40, 70, -60], [40, 0, 60, -60, -90, -20, 10], np.full(7, 1500.0)]
+    )
+    save_calibration(tmp_path / "amb.yaml", with_covariance(lines_to(src, spots)))
+    data, err, _ = _inspect(tmp_path / "amb.yaml")
+    assert data["ambiguous_beams"] == [2]
+    assert any(ln.startswith("warning:") and "beam 2" in ln for ln in err.splitlines())
+    rig, _ = one_target_point(np.random.default_rng(2))
+    save_calibration(tmp_path / "one.yaml", with_covariance(rig))
+    data, err, _ = _inspect(tmp_path / "one.yaml")
+    assert data["rank"] == 3 and data["conditions"]["three_viewpoints"] is False
+    assert [c["beam_ids"] for c in data["crossing_list"]] == [[1, 2, 3, 4, 5, 6]]
+    assert "common point" in err

@@ -19,6 +19,15 @@ from ldvtool.cli.rig_report import (
 )
 
 
+def _meeting_json(m: Any) -> dict[str, Any]:
+    return {
+        "point_mm": m.point_mm.tolist(),
+        "beam_ids": list(m.beam_ids),
+        "spread_mm": m.spread_mm,
+        "sigma_mm": m.sigma_mm,
+    }
+
+
 def report_dict(report: Any, rig: Any) -> dict[str, Any]:
     """The ``--json`` form of a :class:`~ldvtool.core.conditions.RigReport`."""
     sigma = sigma_json([report.sigma[name] for name in DOF_NAMES])
@@ -33,14 +42,10 @@ def report_dict(report: Any, rig: Any) -> dict[str, Any]:
         "origin": report.origin_mm.tolist(),
         "noise_mm_s": report.noise_mm_s,
         "sigma": sigma,
-        "viewpoint_list": [
-            {
-                "point_mm": vp.point_mm.tolist(),
-                "beam_ids": list(vp.beam_ids),
-                "spread_mm": vp.spread_mm,
-            }
-            for vp in report.viewpoints
-        ],
+        "viewpoint_list": [_meeting_json(vp) for vp in report.viewpoints],
+        "crossing_list": [_meeting_json(c) for c in report.crossings],
+        "ambiguous_beams": list(report.ambiguous),
+        "viewpoint_notes": list(report.notes),
         "beam_list": [
             {
                 "id": b.id,
@@ -72,19 +77,27 @@ def print_report(out: Output, report: Any, rig: Any, title: str) -> None:
         )
     out.print(beams)
 
-    vps = Table(title="Equivalent viewpoints", title_justify="left")
-    vps.add_column("viewpoint", justify="right")
-    vps.add_column("point (mm)")
-    vps.add_column("beams")
-    vps.add_column("spread (mm)", justify="right")
-    for k, vp in enumerate(report.viewpoints):
-        vps.add_row(
-            str(k + 1),
-            fmt_vec(vp.point_mm, 1),
-            ", ".join(map(str, vp.beam_ids)),
-            f"{vp.spread_mm:.3f}",
-        )
-    out.print(vps)
+    # calibrated lines: how well each group's lines are known where they meet
+    shared = [*report.viewpoints, *report.crossings]
+    with_sigma = any(m.sigma_mm > 0 for m in shared)
+    for title, label, meetings in (
+        ("Equivalent viewpoints", "viewpoint", report.viewpoints),
+        ("Crossings on the target side (not viewpoints)", "crossing", report.crossings),
+    ):
+        if not meetings:
+            continue
+        table = Table(title=title, title_justify="left")
+        table.add_column(label, justify="right")
+        table.add_column("point (mm)")
+        table.add_column("beams")
+        table.add_column("spread (mm)", justify="right")
+        if with_sigma:
+            table.add_column("line 1-sigma (mm)", justify="right")
+        for k, m in enumerate(meetings):
+            cells = [str(k + 1), fmt_vec(m.point_mm, 1), ", ".join(map(str, m.beam_ids))]
+            cells.append(f"{m.spread_mm:.3f}")
+            table.add_row(*cells, *([f"{m.sigma_mm:.3f}"] if with_sigma else []))
+        out.print(table)
 
     cond = Table(title="Conditions for 6-DOF sensing (Sec. 2.2.1)", title_justify="left")
     cond.add_column("condition")
@@ -97,9 +110,10 @@ def print_report(out: Output, report: Any, rig: Any, title: str) -> None:
     cond.add_row(
         "at least six non-overlapping beams", str(report.n_distinct_beams), mark(report.six_beams)
     )
-    cond.add_row(
-        "at least three viewpoints", str(len(report.viewpoints)), mark(report.three_viewpoints)
-    )
+    n_vp = len(report.viewpoints)
+    # crossings can leave fewer common points than viewpoints: those bound the rank
+    shown = str(n_vp) if report.fewest_points >= n_vp else f"{report.fewest_points} shared"
+    cond.add_row("at least three viewpoints", shown, mark(report.three_viewpoints))
     cond.add_row("viewpoints not collinear", "", mark(report.non_collinear))
     cond.add_row("rank of A", str(report.rank), mark(report.rank == 6))
     out.print(cond)
@@ -123,7 +137,8 @@ def inspect(
         float,
         typer.Option(
             "--viewpoint-tol",
-            help="Lines passing within this distance (mm) share a viewpoint.",
+            help="Lines passing within this distance (mm) share a viewpoint; lines with a "
+            "stored covariance meet within 3 sigma of their own uncertainty instead.",
             callback=positive("mm"),
         ),
     ] = 2.0,
@@ -131,7 +146,8 @@ def inspect(
 ) -> None:
     """Check whether the rig can sense 6 DOF, its conditioning (kappa) and the noise to expect.
 
-    Reports the beams and their equivalent viewpoints, the three conditions of the paper's
+    Reports the beams, their equivalent viewpoints (scanners, on the rig's side) and the
+    crossings of beams on the target's side, the three conditions of the paper's
     Sec. 2.2.1 each on its own, the rank of A, kappa(A(c)) at the stored origin c, and the
     predicted 1-sigma error of each DOF (deg/s, mm/s) for --noise mm/s per beam. Exits with
     status 1 when 6-DOF sensing is impossible.
@@ -144,6 +160,8 @@ def inspect(
     report = analyse_rig(cal.rig, noise_mm_s=noise, viewpoint_tol_mm=viewpoint_tol)
     out = Output(json_out)
     print_report(out, report, cal.rig, f"Rig {calibration}: {report.n_beams} beams")
+    for note in report.notes:
+        out.warn(note)
     out.emit_json(report_dict(report, cal.rig))
     if not report.can_sense_6dof:
         failed = ", ".join(report.failed_conditions()) or "the beams are degenerate"
