@@ -195,6 +195,21 @@ def test_the_right_truth_agrees(rig_name, noise, pattern):
 
 
 @pytest.mark.parametrize("rig_name", sorted(RIGS))
+@pytest.mark.parametrize("pattern", ["wx", "random", "vz"])
+@pytest.mark.parametrize("seed", [3, 4])
+def test_the_right_truth_agrees_with_a_miscalibrated_rig(rig_name, pattern, seed):
+    """0.2 deg and 1 mm of calibration error per beam, as the docs' refine example has."""
+    from ldvtool.core.simulate import perturb_rig
+
+    rig = RIGS[rig_name]
+    true_rig = perturb_rig(rig, seed, np.deg2rad(0.2), 1.0)
+    cfg = _config("time-division", 0.5)
+    sim = simulate(rig, make_motion(pattern, seed=seed), 3.0, cfg, seed=9, true_rig=true_rig)
+    res = _replay_against(rig, sim.samples, sim.truth)
+    assert res.agreement is not None and res.agreement.problems() == []
+
+
+@pytest.mark.parametrize("rig_name", sorted(RIGS))
 @pytest.mark.parametrize("noise", [0.05, 0.5, 5.0])
 @pytest.mark.parametrize(
     ("pattern", "other", "seed"),
@@ -207,7 +222,7 @@ def test_a_truth_of_another_recording_disagrees(rig_name, noise, pattern, other,
     wrong = simulate(rig, make_motion(other, seed=seed), 2.0, _config("time-division", noise))
     res = _replay_against(rig, sim.samples, wrong.truth)
     assert res.agreement is not None and res.agreement.disagreeing, res.agreement
-    assert "disagree" in " ".join(res.agreement.problems())
+    assert "differ from the recording" in " ".join(res.agreement.problems())
 
 
 def test_a_truth_that_covers_part_of_the_recording_is_named(rig):

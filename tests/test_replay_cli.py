@@ -270,9 +270,8 @@ def test_a_truth_of_another_recording_is_named(tmp_path):
     res = runner.invoke(app, ["replay", str(rec), "-c", RIG, "--truth", str(truth), "--json"])
     assert res.exit_code == 0, res.output
     warning = " ".join(res.stderr.split())
-    assert f"warning: {truth} does not match {rec}: beam(s) 1, 2, 3, 4, 5, 6 of 6 disagree" in (
-        warning
-    )
+    assert f"warning: {truth} does not match {rec}: the beam values it implies differ" in warning
+    assert "(beam(s) 1, 2, 3, 4, 5, 6 of 6)" in warning
     data = json.loads(res.stdout)
     assert data["agreement"]["agrees"] is False and data["output"] is None
     # a truth of a shorter recording covers part of it

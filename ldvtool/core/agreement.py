@@ -9,16 +9,19 @@ truth implies, ``A X_truth``, over the rows both have (N beams, K rows, mm/s):
 - the truth covers the recording: at least ``MIN_COVERAGE`` (90 %) of the time span of its
   solved rows lies inside the truth's time span (a reference filmed a little after the
   recording started still covers it; a truth of a recording half as long does not);
-- each beam's residual RMS, ``r_i = rms(y_i - (A X_truth)_i)``, is within what noise and a
-  small calibration error explain. With the right truth, ``r_i`` is the noise of the beam's
+- the residual, ``r = rms over beams and rows of (y - A X_truth)``, is within what noise and a
+  calibration error explain. With the right truth, each beam's part is the noise of its
   estimated value, at most the beam noise ``sigma_i`` measured from its samples
   (:func:`ldvtool.core.kalman.estimate_beam_noise`; interpolation and the solve over more than
-  six beams only lower it); a calibration error adds a part proportional to the motion. Beam i
-  **disagrees** when ``r_i > NOISE_FACTOR sigma_i`` (3: far above the noise, whose RMS over
-  K >= 100 rows is within ~10 % of sigma_i) **and** ``r_i > SIGNAL_FRACTION s`` (a tenth of
-  the RMS ``s`` of the values the truth implies, over all beams: a calibration error of 0.2 deg
-  and 1 mm per beam leaves about 1 % of it, while the truth of another take of the same pattern
-  leaves 15 % or more).
+  six beams only lower it), and a calibration error adds a part proportional to the motion.
+  The truth **disagrees** when ``r > NOISE_FACTOR sigma`` (3 times the RMS of the sigma_i: far
+  above the noise, whose RMS over K >= 100 rows is within ~10 % of it) **and**
+  ``r > SIGNAL_FRACTION s`` (0.15 of the RMS ``s`` of the values the truth implies: a
+  calibration error of 0.2 deg and 1 mm per beam on the example rig leaves 1 to 6 % of it, a
+  camera-tracked reference about the same, while the truth of another take of the same
+  pattern, another seed, leaves 18 % or more and that of another motion 50 % or more). The
+  beams named are those whose own residual ``r_i`` exceeds both limits with their own
+  ``sigma_i`` (or the worst beam).
 
 Pure numpy; the replay reports the result (:class:`Agreement`) as a warning.
 """
@@ -39,7 +42,7 @@ FloatArray = NDArray[np.float64]
 NOISE_FACTOR = 3.0
 #: ... and above this fraction of the RMS beam value the truth implies is more than a
 #: calibration error (0.2 deg and 1 mm per beam leave about 1 %) or a reference's own errors.
-SIGNAL_FRACTION = 0.1
+SIGNAL_FRACTION = 0.15
 #: The truth must cover at least this fraction of the recording's solved time span.
 MIN_COVERAGE = 0.9
 
@@ -75,10 +78,32 @@ class Agreement:
     covered_s: tuple[float, float]
 
     @property
+    def residual_mm_s(self) -> float:
+        """The residual's RMS over all beams, mm/s."""
+        return float(np.sqrt(np.mean(self.residual_rms_mm_s**2)))
+
+    @property
+    def noise_all_mm_s(self) -> float:
+        """The beam noise's RMS over all beams, mm/s."""
+        return float(np.sqrt(np.mean(self.noise_mm_s**2)))
+
+    @property
+    def matches(self) -> bool:
+        """The residual is within noise or a calibration error (module docstring)."""
+        r = self.residual_mm_s
+        return (
+            r <= NOISE_FACTOR * self.noise_all_mm_s or r <= SIGNAL_FRACTION * self.signal_rms_mm_s
+        )
+
+    @property
     def disagreeing(self) -> list[int]:
-        """Ids of the beams whose residual is more than noise and calibration error explain."""
+        """Ids of the beams that disagree (empty when the truth :attr:`matches`)."""
+        if self.matches:
+            return []
         r = self.residual_rms_mm_s
         bad = (r > NOISE_FACTOR * self.noise_mm_s) & (r > SIGNAL_FRACTION * self.signal_rms_mm_s)
+        if not bad.any():
+            bad = r == r.max()
         return [b for b, flag in zip(self.beam_ids, bad.tolist(), strict=True) if flag]
 
     @property
@@ -104,14 +129,11 @@ class Agreement:
             )
         bad = self.disagreeing
         if bad:
-            k = [self.beam_ids.index(b) for b in bad]
-            worst = max(k, key=lambda i: self.residual_rms_mm_s[i] / self.noise_mm_s[i])
             out.append(
-                f"beam(s) {', '.join(map(str, bad))} of {len(self.beam_ids)} disagree "
-                f"(beam {self.beam_ids[worst]}: residual RMS "
-                f"{self.residual_rms_mm_s[worst]:.3g} mm/s against a noise of "
-                f"{self.noise_mm_s[worst]:.3g} mm/s; the beam values it implies have an RMS of "
-                f"{self.signal_rms_mm_s:.3g} mm/s)"
+                f"the beam values it implies differ from the recording's by "
+                f"{self.residual_mm_s:.3g} mm/s RMS, against a beam noise of "
+                f"{self.noise_all_mm_s:.3g} mm/s and values of {self.signal_rms_mm_s:.3g} mm/s "
+                f"RMS (beam(s) {', '.join(map(str, bad))} of {len(self.beam_ids)})"
             )
         return out
 
@@ -123,6 +145,7 @@ class Agreement:
             "covered_s": list(self.covered_s),
             "span_s": list(self.span_s),
             "rows": self.rows,
+            "residual_mm_s": self.residual_mm_s,
             "disagreeing_beams": self.disagreeing,
             "residual_rms_mm_s": self.residual_rms_mm_s.tolist(),
             "noise_mm_s": self.noise_mm_s.tolist(),
