@@ -225,3 +225,31 @@ def test_full_tmpfs_gives_a_readable_file(tmp_path, rng, ext):
     finally:
         with contextlib.suppress(Exception):
             subprocess.run(["umount", str(mnt)], check=False)
+
+
+def test_h5_torn_by_a_kill_inside_a_flush_reads_its_complete_rows(tmp_path, rng):
+    # a process killed inside HDF5's flush may leave one dataset longer than the others (its
+    # extent reached the disk, its rows perhaps not): the reader keeps the rows the writer
+    # stated complete instead of refusing the recording
+    import h5py
+
+    path = tmp_path / "rec.h5"
+    rec = open_sample_recorder(path, {"mode": "time-division"}, flush_interval_s=0.0)
+    first, second = _samples(rng, 300), _samples(rng, 200, t0=1.0)
+    rec.append_samples(first)
+    rec.flush()
+    rec.append_samples(second)
+    rec.close()
+    with h5py.File(path, "r+") as f:
+        assert int(f["t_s"].attrs["rows_complete"]) == 500
+        f["t_s"].attrs["rows_complete"] = 300  # the count of the last complete flush
+        f["valid"].resize((450,))  # a flush cut in the middle
+    samples, _ = read_recording(path, [1, 2, 3, 4, 5, 6])
+    assert len(samples) == 300
+    np.testing.assert_array_equal(samples.t_s, first.t_s)
+    np.testing.assert_array_equal(samples.velocity_mm_s, first.velocity_mm_s)
+    # without the writer's statement, datasets of different lengths stay an error
+    with h5py.File(path, "r+") as f:
+        del f["t_s"].attrs["rows_complete"]
+    with pytest.raises(RecordingError, match="datasets differ in length"):
+        read_recording(path, [1, 2, 3, 4, 5, 6])

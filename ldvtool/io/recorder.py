@@ -56,6 +56,7 @@ from ldvtool.core.samples import BeamSamples, TwistSeries
 from ldvtool.errors import OptionError, RecordingError
 from ldvtool.io.tables import (
     CSV_SUFFIXES,
+    H5_ROWS_COMPLETE,
     H5_SUFFIXES,
     LIVE_RECORDING_LAYOUT,
     LIVE_TWIST_LAYOUT,
@@ -214,6 +215,8 @@ class H5Sink(TableSink):
             if swmr:
                 self._file.swmr_mode = True
             else:
+                # SWMR's ordered flushes need no count; others state what is complete
+                self._datasets[0].attrs[H5_ROWS_COMPLETE] = np.int64(0)
                 self._file.flush()
         except Exception:
             self._file.close()
@@ -239,6 +242,10 @@ class H5Sink(TableSink):
                 for ds in self._datasets:
                     ds.flush()
             else:
+                # the rows first, then the count: a kill inside either flush leaves a count
+                # that the rows on disk honour
+                self._file.flush()
+                self._datasets[0].attrs[H5_ROWS_COMPLETE] = np.int64(hi)
                 self._file.flush()
         except Exception as exc:
             self._truncate(lo)
@@ -269,6 +276,8 @@ class H5Sink(TableSink):
         with contextlib.suppress(Exception):
             for ds in self._datasets:
                 ds.resize((rows,))
+            if not self.swmr:
+                self._datasets[0].attrs[H5_ROWS_COMPLETE] = np.int64(rows)
             self._file.flush()
 
     def sync(self) -> None:

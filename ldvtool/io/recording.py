@@ -71,6 +71,7 @@ from ldvtool.io.tables import (
     h5_columns,
     h5_read,
     h5_read_attrs,
+    h5_rows,
     open_csv,
     open_h5,
     parse_metadata_line,
@@ -449,7 +450,7 @@ class RecordingReader:
         with open_h5(self.path) as f:
             self.metadata = h5_read_attrs(self.path, f.attrs)
             datasets = self._h5_datasets(f)
-            self.n_rows = int(datasets["t_s"].shape[0])
+            self.n_rows = h5_rows(self.path, datasets)
             if self.n_rows == 0:
                 raise RecordingError(self.path, "empty recording: no samples")
             self._h5_has_valid = "valid" in datasets

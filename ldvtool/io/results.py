@@ -257,8 +257,9 @@ def read_twist_table(path: str | os.PathLike[str]) -> tuple[TwistSeries, dict[st
 def _read_twist_h5(path: Path) -> tuple[TwistSeries, dict[str, Any]]:
     with tables.open_h5(path) as f:
         datasets = tables.h5_columns(path, f, tables.TWIST_REQUIRED, ("ok",))
+        n = tables.h5_rows(path, datasets)
         data = np.column_stack(
-            [tables.h5_read(path, c, ds).astype(np.float64) for c, ds in datasets.items()]
+            [tables.h5_read(path, c, ds, 0, n).astype(np.float64) for c, ds in datasets.items()]
         )
         md = tables.h5_read_attrs(path, f.attrs)
     if len(data) == 0:

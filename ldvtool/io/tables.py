@@ -383,13 +383,33 @@ def h5_columns(
                 raise RecordingError(path, f"{name}: expected numbers, found {kind}")
     except H5_ERRORS as exc:
         raise RecordingError(path, f"cannot read the datasets ({one_line(exc)})") from None
-    lengths = {name: ds.shape[0] for name, ds in found.items()}
+    return found
+
+
+#: Attribute of a table's first dataset in which the crash-safe writer (``measure``) states how
+#: many rows are complete on disk: a process killed inside a flush may leave the datasets of
+#: different lengths, and the rows past this count may not have reached the file.
+H5_ROWS_COMPLETE = "rows_complete"
+
+
+def h5_rows(path: Path, datasets: Mapping[str, Any]) -> int:
+    """The number of rows of the checked column datasets (:func:`h5_columns`): their common
+    length, or, in a file the crash-safe writer stated it for (:data:`H5_ROWS_COMPLETE`), the
+    rows it completed; :class:`RecordingError` for datasets of different lengths otherwise."""
+    lengths = {name: int(ds.shape[0]) for name, ds in datasets.items()}
+    first = next(iter(datasets.values()))
+    try:
+        stated = first.attrs.get(H5_ROWS_COMPLETE)
+    except H5_ERRORS:
+        stated = None
+    if stated is not None and np.ndim(stated) == 0 and np.asarray(stated).dtype.kind in "iu":
+        return max(0, min(int(stated), *lengths.values()))
     if len(set(lengths.values())) > 1:
         raise RecordingError(
             path,
             "datasets differ in length: " + ", ".join(f"{k} {n}" for k, n in lengths.items()),
         )
-    return found
+    return next(iter(lengths.values()))
 
 
 def h5_read(path: Path, name: str, ds: Any, lo: int = 0, hi: int | None = None) -> NDArray[Any]:
