@@ -8,7 +8,13 @@ from typing import Annotated, Any
 
 import typer
 
-from ldvtool.cli.common import CalibrationOption, JsonOption, Output, fmt_vec
+from ldvtool.cli.common import (
+    CalibrationOption,
+    JsonOption,
+    Output,
+    fmt_vec,
+    load_calibration_file,
+)
 from ldvtool.cli.options import noise_option, positive
 from ldvtool.cli.rig_report import (
     DOF_NAMES,
@@ -154,15 +160,16 @@ def inspect(
     """
     from ldvtool.core.conditions import analyse_rig
     from ldvtool.errors import RigError
-    from ldvtool.io.calibration import load_calibration
 
-    cal = load_calibration(Path(calibration))
+    cal = load_calibration_file(Path(calibration))
     report = analyse_rig(cal.rig, noise_mm_s=noise, viewpoint_tol_mm=viewpoint_tol)
     out = Output(json_out)
     print_report(out, report, cal.rig, f"Rig {calibration}: {report.n_beams} beams")
     for note in report.notes:
         out.warn(note)
-    out.emit_json(report_dict(report, cal.rig))
+    if cal.unknown_sections:
+        out.print(f"unknown sections, kept as they are: {', '.join(cal.unknown_sections)}")
+    out.emit_json({**report_dict(report, cal.rig), "unknown_sections": cal.unknown_sections})
     if not report.can_sense_6dof:
         failed = ", ".join(report.failed_conditions()) or "the beams are degenerate"
         raise RigError(
