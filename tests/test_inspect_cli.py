@@ -224,3 +224,56 @@ def test_file_for_a_folder_is_one_error_line(tmp_path: Path) -> None:
     assert res.stderr.strip().splitlines() == [
         f"error: {path}: is a file; --output expects a folder"
     ]
+
+
+def _rig_with_unknown_keys(tmp_path: Path) -> Path:
+    doc = yaml.safe_load(example_rig_path().read_text(encoding="utf-8"))
+    doc["lab_notes"] = "hello"
+    doc["beams"][0]["comment"] = "spare"
+    path = tmp_path / "k10.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+    return path
+
+
+def test_inspect_command_names_unknown_sections_and_keys(tmp_path: Path) -> None:
+    path = _rig_with_unknown_keys(tmp_path)
+    for extra in ([], ["--json"]):
+        res = subprocess.run(
+            [sys.executable, "-m", "ldvtool", "inspect", "-c", str(path), *extra],
+            capture_output=True,
+            text=True,
+        )
+        assert res.returncode == 0, res.stderr
+        warnings = [ln for ln in res.stderr.splitlines() if ln.startswith("warning:")]
+        assert warnings == [
+            f"warning: {path}: lab_notes: unknown section, kept as it is (ldvtool does not "
+            "read it)",
+            f"warning: {path}: beams[0].comment: unknown key, kept as it is (ldvtool does not "
+            "read it)",
+        ]
+    assert json.loads(res.stdout)["unknown_sections"] == ["lab_notes"]
+    res = runner.invoke(app, ["inspect", "-c", str(path)])
+    assert "unknown sections, kept as they are: lab_notes" in res.stdout
+
+
+def test_inspect_quiet_drops_the_tables_but_keeps_warnings(tmp_path: Path) -> None:
+    path = _rig_with_unknown_keys(tmp_path)
+    for flag in ("-q", "--quiet"):
+        res = runner.invoke(app, ["inspect", "-c", str(path), flag])
+        assert res.exit_code == 0, res.output
+        assert res.stdout == ""
+        assert f"warning: {path}: lab_notes: unknown section" in res.stderr
+    res = runner.invoke(app, ["inspect", "-c", str(path), "-q", "--json"])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout)["unknown_sections"] == ["lab_notes"]
+    assert "condition number" not in res.stderr
+    doc = yaml.safe_load(example_rig_path().read_text(encoding="utf-8"))
+    doc["beams"] = [dict(b) for b in doc["beams"][:2] * 3]
+    for k, beam in enumerate(doc["beams"]):
+        beam["id"] = k + 1
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+    res = runner.invoke(app, ["inspect", "-c", str(bad), "-q"])
+    assert res.exit_code == 1
+    assert res.stdout == ""
+    assert "cannot sense 6 DOF" in res.stderr

@@ -156,6 +156,7 @@ def test_nidaqmx_without_a_daq_section_or_driver(tmp_path):
     res = _run("--source", "nidaqmx", "--duration", "0.1", "-q")
     assert res.exit_code == 1
     assert "acquisition.daq: missing" in _error_line(res)
+    assert "see docs/formats.md" in _error_line(res)
     doc = yaml.safe_load(example_rig_path().read_text())
     doc["acquisition"]["daq"] = {"device": "Dev1", "clock_rate_hz": 30000.0}
     cal = tmp_path / "rig.yaml"
@@ -712,3 +713,37 @@ def test_timeout_zero_or_inf_waits_forever_and_bad_values_are_refused():
         assert _error_line(res).startswith("error: --timeout must be a number of s >= 0")
     res = runner.invoke(app, ["measure", "--help"], terminal_width=200)
     assert "0 or inf: wait for data forever" in " ".join(res.stdout.split())
+
+
+@pytest.mark.parametrize(
+    ("text", "why"),
+    [
+        ("0.0,1,1.0\n0.001,2,1.0\n0.002,3,1.0\n", "only 3 of the rig's 6 beams had samples"),
+        (
+            "".join(f"{k / 1500.0!r},{k % 6 + 1},1.0\n" for k in range(6)),
+            "all 6 beams had samples, but too few of them for one estimate"
+            " (is the stated rate right?)",
+        ),
+    ],
+)
+def test_samples_but_no_twist_estimated_is_one_error_and_keeps_the_files(tmp_path, text, why):
+    out = tmp_path / "twists.csv"
+    n = len(text.splitlines())
+    res = _run("--source", "stdin", "-o", str(out), input=text)
+    assert res.exit_code == 1, res.output
+    assert "stopped (" in res.stdout  # the summary is printed first
+    assert f"twists: {out} ({n} rows)" in res.stdout
+    assert _error_line(res) == f"error: stdin: no twist was estimated from {n} samples ({why})"
+    rows = [ln for ln in out.read_text().splitlines() if not ln.startswith("#")]
+    assert len(rows) == n + 1  # kept: the header and n rows without a twist
+    res = _run("--source", "stdin", "-q", "--json", input=text)
+    assert res.exit_code == 1
+    assert json.loads(res.stdout)["estimates"] == n  # the --json summary comes first
+
+
+def test_a_run_with_one_twist_estimated_exits_0():
+    text = "".join(f"{k / 1500.0!r},{k % 6 + 1},1.0\n" for k in range(60))
+    res = _run("--source", "stdin", "-q", "--json", input=text)
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert out["estimates"] > out["not_estimated"]

@@ -151,6 +151,9 @@ class MeasureSummary:
     udp_out: dict[str, int] | None = None
     #: With ``stop_reason`` ``no data``: how long the source had been quiet, s.
     quiet_s: float | None = None
+    #: Beams of the rig, and how many of them had valid samples.
+    rig_beams: int = 0
+    beams_with_samples: int = 0
 
     def nothing_valid(self) -> str | None:
         """The error for a run in which no valid sample arrived (None when one did, or when
@@ -165,6 +168,21 @@ class MeasureSummary:
         else:
             why = "the input was empty"
         return f"{st.source}: nothing valid arrived ({why}); no twist was estimated"
+
+    def no_twist(self) -> str | None:
+        """The error for a run in which samples arrived but no twist was estimated (None when
+        one was, when none arrived, or when the run was stopped by Ctrl-C / SIGTERM)."""
+        st = self.state
+        if st.samples == 0 or st.estimates > st.not_estimated or self.stop_reason == "stopped":
+            return None
+        if self.beams_with_samples < min(6, self.rig_beams):
+            why = f"only {self.beams_with_samples} of the rig's {self.rig_beams} beams had samples"
+        else:
+            why = (
+                f"all {self.rig_beams} beams had samples, but too few of them for one estimate"
+                " (is the stated rate right?)"
+            )
+        return f"{st.source}: no twist was estimated from {st.samples} samples ({why})"
 
     def summary_line(self) -> str:
         """One line for people: why it stopped, the counts, the time, the latency."""
@@ -399,6 +417,7 @@ def run_measurement(
     t_last = math.nan
     start = clock()
     reason = "end of input"
+    seen: set[int] = set()
 
     def emit(series: TwistSeries) -> None:
         nonlocal next_trend_t
@@ -434,6 +453,8 @@ def run_measurement(
                     emit(estimator.update(good))
                 raise
             outputs.write_samples(block)
+            if len(seen) < len(rig_ids):
+                seen.update(np.unique(block.beam[block.valid]).tolist())
             series = estimator.update(block)
             emit(series)
             done = clock()
@@ -483,6 +504,7 @@ def run_measurement(
         reason, state, np.asarray(delays), data_s, state.pose.copy(), pose is not None
     )
     summary.quiet_s = source.ended_quiet_s if reason == "no data" else None
+    summary.rig_beams, summary.beams_with_samples = len(rig_ids), len(seen)
     return summary
 
 

@@ -12,6 +12,7 @@ from ldvtool.cli.common import (
     CalibrationOption,
     JsonOption,
     Output,
+    QuietOption,
     fmt_vec,
     load_calibration_file,
 )
@@ -149,6 +150,7 @@ def inspect(
         ),
     ] = 2.0,
     json_out: JsonOption = False,
+    quiet: QuietOption = False,
 ) -> None:
     """Check whether the rig can sense 6 DOF, its conditioning (kappa) and the noise to expect.
 
@@ -163,7 +165,7 @@ def inspect(
 
     cal = load_calibration_file(Path(calibration))
     report = analyse_rig(cal.rig, noise_mm_s=noise, viewpoint_tol_mm=viewpoint_tol)
-    out = Output(json_out)
+    out = Output(json_out, quiet)
     print_report(out, report, cal.rig, f"Rig {calibration}: {report.n_beams} beams")
     for note in report.notes:
         out.warn(note)

@@ -39,7 +39,8 @@ def print_end(
     out: Output, summary: MeasureSummary, record: Path | None, output: Path | None
 ) -> None:
     """Why the run stopped and what it wrote (or the ``--json`` summary); then, when no valid
-    sample arrived, the error that ends the command with status 1 (the files are kept)."""
+    sample arrived or no twist was estimated, the error that ends the command with status 1
+    (the files are kept)."""
     from ldvtool.errors import SourceError
 
     if not out.json_mode:
@@ -48,5 +49,5 @@ def print_end(
             if path is not None and label in summary.rows_written:
                 out.print(f"{label}: {path} ({summary.rows_written[label]} rows)")
     out.emit_json(summary.as_dict())
-    if (nothing := summary.nothing_valid()) is not None:
+    if (nothing := summary.nothing_valid() or summary.no_twist()) is not None:
         raise SourceError(nothing)
