@@ -53,6 +53,18 @@ def test_line_parser_skips_and_counts_malformed_lines():
     assert rest.velocity_mm_s.tolist() == [4.5]
 
 
+def test_a_byte_order_mark_before_the_header_is_not_a_malformed_line():
+    p = LineParser()
+    block = p.feed(b"\xef\xbb\xbft_s,beam,velocity_mm_s\n0.0,1,1.0\n")
+    assert p.malformed == 0 and block.beam.tolist() == [1]
+    p = LineParser()  # without a header, the first sample keeps its values
+    block = p.feed(b"\xef\xbb\xbf0.0,1,1.0\n0.1,2,2.0\n")
+    assert p.malformed == 0 and block.beam.tolist() == [1, 2]
+    p = LineParser()  # the mark arriving alone in the first piece
+    block = BeamSamples.concatenate([p.feed(b"\xef\xbb"), p.feed(b"\xbf0.0,1,1.0\n")])
+    assert p.malformed == 0 and block.beam.tolist() == [1]
+
+
 def test_format_lines_round_trips(rng):
     block = BeamSamples(
         np.sort(rng.uniform(0, 1, 20)),

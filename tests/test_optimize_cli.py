@@ -44,7 +44,7 @@ def test_dry_run_reports_and_writes_nothing(rig_copy: Path) -> None:
     assert rig_copy.read_bytes() == before
     for text in ("stored origin", "kappa optimum", "variance optimum", "sigma vx (mm/s)"):
         assert text in res.stdout
-    assert "dry run" in res.stdout
+    assert f"dry run: {rig_copy} not written" in res.stdout
 
 
 def test_writes_origin_and_provenance_keeping_other_sections(rig_copy: Path) -> None:
@@ -115,6 +115,8 @@ def test_plot_writes_a_png(rig_copy: Path, tmp_path: Path) -> None:
     )
     assert res.exit_code == 0, res.output
     assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert f"dry run: {rig_copy} not written" in res.stdout
+    assert "no file written" not in res.stdout
 
 
 def test_rig_that_cannot_sense_6dof_is_refused_and_untouched(tmp_path: Path) -> None:

@@ -80,6 +80,42 @@ def test_bad_csv_gives_one_clear_error(tmp_path, text, problem):
     assert "\n" not in msg
 
 
+@pytest.mark.parametrize(
+    "header, rows, problem",
+    [
+        # a decimal comma in row 5 of a three-column recording
+        (
+            "t_s,beam,velocity_mm_s",
+            ["0.001,1,2.0"] * 4 + ["0.0028666666666666667,5,-41,677"] + ["0.003,1,2.0"],
+            "row 5 (line 6): expected 3 comma-separated values, got 4",
+        ),
+        (
+            "t_s,beam,velocity_mm_s",
+            ["0.001,1,2.0", "0.002,2,1.0,99", "0.003,3,1.0"],
+            "row 2 (line 3): expected 3 comma-separated values, got 4",
+        ),
+        (
+            HEADER,
+            ["0.001,1,2.0,1", "0.002,5,1,5,1"],
+            "row 2 (line 3): expected 4 comma-separated values, got 5",
+        ),
+        # a column not read: a short row and a long one do not make up for each other
+        (
+            "t_s,beam,velocity_mm_s,note",
+            ["0.001,1,2.0,a", "0.002,2,1.0", "0.003,3,1.0,b,c"],
+            "row 2 (line 3): expected 4 comma-separated values, got 3",
+        ),
+    ],
+)
+@pytest.mark.parametrize("chunk_rows", [3, 100_000])
+def test_every_csv_row_is_checked_for_extra_fields(tmp_path, header, rows, problem, chunk_rows):
+    path = tmp_path / "extra.csv"
+    path.write_text(header.strip() + "\n" + "\n".join(rows) + "\n")
+    with pytest.raises(RecordingError) as info:
+        RecordingReader(path, IDS, chunk_rows=chunk_rows).read_all()
+    assert str(info.value) == f"{path}: {problem}"
+
+
 def test_bad_h5_gives_one_clear_error(tmp_path):
     import h5py
 

@@ -8,7 +8,8 @@ Any acquisition front end can feed ldvtool by sending text lines, one beam sampl
 the calibration file, ``velocity_mm_s`` the velocity along the beam (mm/s, float) and the
 optional ``valid`` is ``1`` (default) or ``0`` (the front end knows the signal was bad). Fields
 are separated by commas; spaces around them are ignored. Empty lines, lines starting with
-``#`` and a header line starting with ``t_s`` are ignored. Any other line that does not parse
+``#`` and a header line starting with ``t_s`` are ignored, as is a byte-order mark starting the
+first line. Any other line that does not parse
 (wrong number of fields, text in a number field, NaN or infinite numbers, ``valid`` not 0/1) is
 counted as malformed and skipped. A UDP datagram may carry several lines.
 """
@@ -34,6 +35,7 @@ class LineParser:
         self.malformed = 0
         self.lines = 0
         self._partial = b""
+        self._first = True  # the stream's first line may start with a byte-order mark
 
     def feed(self, data: bytes, final: bool = False) -> BeamSamples:
         """Parse the complete lines in ``data`` (plus what was kept from before).
@@ -61,6 +63,9 @@ class LineParser:
         valid: list[bool] = []
         for raw in lines:
             line = raw.decode("utf-8", "replace") if isinstance(raw, bytes) else raw
+            if self._first:
+                self._first = False
+                line = line.removeprefix("\ufeff")
             line = line.strip()
             if not line or line.startswith("#") or line.startswith("t_s"):
                 continue

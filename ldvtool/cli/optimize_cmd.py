@@ -187,11 +187,13 @@ def optimize_origin(
         f"kappa {choice.kappa_before:.1f} -> {choice.kappa_after:.1f}"
     )
 
-    written = None if dry_run else Path(out_path or calibration)
-    if written is not None:
+    target = Path(out_path or calibration)
+    if dry_run:
+        out.print(f"dry run: {target} not written")
+    else:
         details = choice.provenance(rig, box, seed)
-        save_calibration(written, rig.with_origin(chosen), cal.document, details=details)
-    out.print("dry run: no file written" if written is None else f"wrote origin to {written}")
+        save_calibration(target, rig.with_origin(chosen), cal.document, details=details)
+        out.print(f"wrote origin to {target}")
 
     if plot is not None:
         from ldvtool.plots.origin import plot_origin_search
@@ -219,7 +221,7 @@ def optimize_origin(
             "evidence": evidence,
             "box": {"centre_mm": list(centre), "size_mm": list(size)},
             "samples": len(result.sample_kappa),
-            "written": written,
+            "written": None if dry_run else target,
             "plot": plot,
         }
     )

@@ -131,7 +131,7 @@ class DaqConfig:
                     (
                         "acquisition.daq",
                         "missing: the nidaqmx source needs a daq section "
-                        "(device, channels, clock rate; see the README)",
+                        "(device, channels, clock rate; see docs/formats.md)",
                     )
                 ],
             )

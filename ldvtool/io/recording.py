@@ -398,9 +398,10 @@ class RecordingReader:
                 if not data:
                     continue
                 line_arr = np.asarray(lines, dtype=np.int64)
+                text = "\n".join(data)
                 try:
                     arr = np.loadtxt(
-                        io.StringIO("\n".join(data)),
+                        io.StringIO(text),
                         delimiter=",",
                         dtype=np.float64,
                         usecols=self._csv_cols,
@@ -409,7 +410,11 @@ class RecordingReader:
                     )
                     if arr.shape[0] != len(data):
                         raise ValueError("row count")
-                    if data[0].count(",") + 1 != ncols:
+                    # usecols ignores extra fields. When every column is read, a short row
+                    # fails above, so the chunk's total of separators tells a long one.
+                    if text.count(",") != (ncols - 1) * len(data) or (
+                        len(self._csv_cols) < ncols and any(s.count(",") != ncols - 1 for s in data)
+                    ):
                         raise ValueError("columns")
                 except ValueError:
                     raise self._csv_problem(data, line_arr, checker) from None
