@@ -628,3 +628,37 @@ def test_ctrl_c_stops_calibrate_at_once(dataset: Path, tmp_path: Path) -> None:
     assert err.strip().splitlines() == ["error: interrupted"]
     assert seconds < 1.5
     assert sorted(p.name for p in tmp_path.iterdir()) == ["camera.yaml", "ds"]
+
+
+@pytest.mark.parametrize(
+    ("option", "name"),
+    [
+        ("--report", "beam_1/img_000.png"),
+        ("--camera-out", "camera.yaml"),
+        ("--output", "camera.yaml"),
+        ("--report", "intrinsics/view_000.png"),
+        ("--camera-only", "img_000.png"),  # -o cam.yaml, a hard link to img_000.png
+    ],
+)
+def test_outputs_never_replace_the_datasets_files(
+    small: Path, dataset: Path, tmp_path: Path, option: str, name: str
+) -> None:
+    shutil.copytree(dataset / "intrinsics", small / "intrinsics")
+    out = small / name
+    if option == "--camera-only":
+        small = small / "beam_1"
+        out = small / "cam.yaml"
+        out.hardlink_to(small / name)
+        args = ["--camera-only", "-o", out]
+    else:
+        args = ["-o", tmp_path / "r.yaml", option, small / name]
+        if option == "--output":
+            args = ["-o", small / name]
+    before = {p: p.read_bytes() for p in small.rglob("*") if p.is_file()}
+    r = _calibrate(small, *args, "--force")
+    assert r.exit_code == 1 and len(_errors(r)) == 1, r.output
+    assert _errors(r)[0] == (
+        f"error: {out}: is also the dataset's {name}, read by this command: "
+        "an output cannot replace it"
+    )
+    assert {p: p.read_bytes() for p in small.rglob("*") if p.is_file()} == before

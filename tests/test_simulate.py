@@ -292,3 +292,73 @@ def test_ctrl_c_stops_simulate_calibration_at_once(tmp_path: Path) -> None:
     assert err.strip().splitlines() == ["error: interrupted"]
     assert seconds < 1.5
     assert list(tmp_path.iterdir()) == []
+
+
+_SMALL_DS = ["--poses", "2", "--intrinsic-views", "0", "--size", "320x256", "-q"]
+
+
+def _tree(root: Path) -> dict[str, bytes | None]:
+    return {
+        str(p.relative_to(root)): (p.read_bytes() if p.is_file() else None)
+        for p in sorted(root.rglob("*"))
+    }
+
+
+def test_force_replaces_only_a_calibration_dataset(tmp_path: Path) -> None:
+    ds = tmp_path / "ds"
+    args = ["simulate", "calibration", "-o", str(ds), *_SMALL_DS]
+    assert runner.invoke(app, args).exit_code == 0
+    res = runner.invoke(app, [*args, "--force", "--seed", "1"])
+    assert res.exit_code == 0, res.output
+    precious = tmp_path / "precious"
+    (precious / "sub").mkdir(parents=True)
+    (precious / "notes.txt").write_text("x\n")
+    (ds / "beam_1" / "mine.txt").write_text("y\n")
+    before = _tree(tmp_path)
+    res = runner.invoke(
+        app, ["simulate", "calibration", "-o", str(precious), *_SMALL_DS, "--force"]
+    )
+    assert _one_error(res) == (
+        f"error: {precious}: not a calibration dataset (holds notes.txt, sub/): "
+        "refusing to replace it"
+    )
+    res = runner.invoke(app, [*args, "--force"])
+    assert "not a calibration dataset (holds beam_1/mine.txt)" in _one_error(res)
+    assert _tree(tmp_path) == before
+
+
+@pytest.mark.parametrize("out", [".", "..", "/"])
+@pytest.mark.parametrize("command", ["calibration", "frames"])
+def test_the_working_folder_and_its_ancestors_are_never_replaced(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, out: str, command: str
+) -> None:
+    work = tmp_path / "a" / "work"
+    work.mkdir(parents=True)
+    if command == "frames" and out == "..":
+        (tmp_path / "a" / "other").mkdir()
+    monkeypatch.chdir(work)
+    extra = _SMALL_DS if command == "calibration" else ["--duration", "0.04", "--fps", "50"]
+    before = _tree(tmp_path)
+    res = runner.invoke(app, ["simulate", command, "-o", out, *extra, "--force"])
+    assert _one_error(res) == (
+        f"error: {out}: is the working folder or holds it: refusing to replace it"
+    )
+    assert _tree(tmp_path) == before
+
+
+def test_a_dataset_holding_the_calibration_read_is_never_replaced(tmp_path: Path) -> None:
+    ds = tmp_path / "ds"
+    assert runner.invoke(app, ["simulate", "calibration", "-o", str(ds), *_SMALL_DS]).exit_code == 0
+    p2 = tmp_path / "p2"
+    p2.mkdir()
+    (p2 / "rig.yaml").write_bytes((ds / "truth" / "rig.yaml").read_bytes())
+    before = _tree(tmp_path)
+    for rig, out in ((ds / "truth" / "rig.yaml", ds), (p2 / "rig.yaml", p2)):
+        res = runner.invoke(
+            app, ["simulate", "calibration", "-c", str(rig), "-o", str(out), *_SMALL_DS, "--force"]
+        )
+        assert _one_error(res) == (
+            f"error: {out}: holds the calibration {rig}, read by this command: "
+            "refusing to replace it"
+        )
+    assert _tree(tmp_path) == before

@@ -518,6 +518,24 @@ def camera_images(root: str | Path) -> tuple[list[Path], str]:
     return files, f"{r}/"
 
 
+def dataset_inputs(root: str | Path, *, camera_only: bool = False) -> dict[str, Path]:
+    """Every file dataset ``root`` provides (its camera file, the images of ``intrinsics/`` and
+    ``beam_*/``; with ``camera_only``, those of :func:`camera_images`), named for
+    :func:`~ldvtool.io.atomic.check_outputs`: no output may replace one, even with ``--force``.
+    Empty when ``root`` is not a dataset (the run then refuses it with its own message)."""
+    r = Path(root)
+    try:
+        if camera_only:
+            files = camera_images(r)[0]
+        else:
+            layout = scan_dataset(r)
+            files = [p for fs in layout.beams.values() for p in fs] + layout.intrinsics_images
+            files += [layout.camera_file] if layout.camera_file is not None else []
+    except InputFileError:
+        return {}
+    return {f"the dataset's {p.relative_to(r)}": p for p in files}
+
+
 def calibrate_camera_only(
     root: str | Path,
     board: Board,

@@ -36,7 +36,7 @@ from ldvtool.calibration.board import Board, box_inside, printed_pattern, sample
 from ldvtool.calibration.camera import CameraModel, project_points
 from ldvtool.core.model import Beam, Rig
 from ldvtool.errors import InputFileError, OptionError
-from ldvtool.io.atomic import staged_folder
+from ldvtool.io.atomic import check_output_folder, staged_folder
 
 FloatArray = NDArray[np.float64]
 
@@ -473,6 +473,53 @@ def _write_camera_file(path: Path, camera: CameraModel) -> None:
     path.write_text(yaml.safe_dump(section, sort_keys=False), encoding="utf-8")
 
 
+# what write_dataset writes: top-level entries, and the files of each of its folders
+_DATASET_FILES = {"camera.yaml"}
+_DATASET_FOLDERS = {
+    "beam_": ("img_*.png",),
+    "intrinsics": ("view_*.png",),
+    "truth": ("rig.yaml", "images.yaml"),
+}
+
+
+def check_dataset_folder(
+    out: str | Path,
+    *,
+    overwrite: bool = False,
+    inputs: dict[str, str | Path | None] | None = None,
+) -> None:
+    """Refuse (:class:`InputFileError`) to write a dataset into ``out`` when that would lose
+    data: ``out`` is not a folder, is the working folder or an ancestor, or holds one of
+    ``inputs`` (always); it is not empty (unless ``overwrite``); it holds anything that
+    :func:`write_dataset` does not write (always)."""
+    out = Path(out)
+    check_output_folder(out, inputs)
+    if not out.is_dir() or not any(out.iterdir()):
+        return
+    if not overwrite:
+        raise InputFileError(out, "folder exists and is not empty (use --force to replace it)")
+    foreign = []
+    for entry in sorted(out.iterdir()):
+        key = "beam_" if entry.name.startswith("beam_") else entry.name
+        if entry.is_symlink() or not (entry.is_dir() or key in _DATASET_FILES):
+            foreign.append(entry.name)
+        elif entry.is_dir() and key not in _DATASET_FOLDERS:
+            foreign.append(f"{entry.name}/")
+        elif entry.is_dir():
+            foreign += [
+                f"{entry.name}/{p.name}" + ("/" if p.is_dir() else "")
+                for p in sorted(entry.iterdir())
+                if p.is_symlink()
+                or not p.is_file()
+                or not any(p.match(pattern) for pattern in _DATASET_FOLDERS[key])
+            ]
+    if foreign:
+        listed = ", ".join(foreign[:4]) + (", ..." if len(foreign) > 4 else "")
+        raise InputFileError(
+            out, f"not a calibration dataset (holds {listed}): refusing to replace it"
+        )
+
+
 def write_dataset(
     out_dir: str | Path,
     spec: DatasetSpec,
@@ -493,10 +540,7 @@ def write_dataset(
     from ldvtool.io.calibration import build_document, dump_document
 
     out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise InputFileError(out, "exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not overwrite:
-        raise InputFileError(out, "folder exists and is not empty (use --force to replace it)")
+    check_dataset_folder(out, overwrite=overwrite)
     parent = out.resolve().parent
     if not parent.is_dir():
         raise InputFileError(out, f"cannot write: folder {parent} does not exist")
@@ -522,7 +566,7 @@ def write_dataset(
             rel = f"beam_{beam.id}/img_{k:03d}.png"
             jobs.append((rel, View(R, t, (beam,), int(rng.integers(2**31)))))
             truth_images.append({"file": rel, "beam": beam.id, **_pose_entry(R, t)})
-    with staged_folder(out) as tmp:
+    with staged_folder(out, lambda p: check_dataset_folder(p, overwrite=overwrite)) as tmp:
         for rel, _ in jobs:
             (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
         (tmp / "truth").mkdir()
@@ -580,12 +624,18 @@ def write_frames(
     """
 
     out = Path(out_dir)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise InputFileError(out, "exists and is not an empty folder")
+    check_output_folder(out)
+
+    def check_empty(folder: Path) -> None:
+        if not folder.is_dir() or any(folder.iterdir()):
+            raise InputFileError(folder, "exists and is not an empty folder")
+
+    if out.exists():
+        check_empty(out)
     G = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
     width = len(str(len(G)))
     names = [f"frame_{k:0{width}d}.png" for k in range(len(G))]
-    with staged_folder(out) as tmp:
+    with staged_folder(out, check_empty) as tmp:
         st = RenderSettings()
         views = [View(g[:3, :3], g[:3, 3], (), seed=seed * 100_003 + k) for k, g in enumerate(G)]
         args = [(camera, board, v, st, str(tmp / n)) for v, n in zip(views, names, strict=True)]

@@ -107,7 +107,7 @@ def calibrate(
     """
     from ldvtool.calibration.board import parse_board
     from ldvtool.calibration.camera import write_opencv_intrinsics
-    from ldvtool.calibration.pipeline import rig_to_write
+    from ldvtool.calibration.pipeline import dataset_inputs, rig_to_write
     from ldvtool.cli.common import load_calibration_file
     from ldvtool.io.atomic import check_outputs
     from ldvtool.io.calibration import check_calibration_output, save_calibration
@@ -125,7 +125,8 @@ def calibrate(
 
         figure_path(report, "--report")
     outputs = {"--output": output, "--report": report, "--camera-out": camera_out}
-    check_outputs(outputs, force=force, inputs={"--intrinsics": intrinsics})
+    inputs = {"--intrinsics": intrinsics, **dataset_inputs(dataset)}
+    check_outputs(outputs, force=force, inputs=inputs)
     # an existing file (--force) is read first: a broken one is refused, not overwritten
     base = load_calibration_file(output, min_beams=1) if output.exists() else None
 
@@ -188,6 +189,7 @@ def _camera_only(
 ) -> None:  # fmt: skip
     """``--camera-only``: the intrinsics alone, written to ``output``."""
     from ldvtool.calibration.camera import write_opencv_intrinsics
+    from ldvtool.calibration.pipeline import dataset_inputs
     from ldvtool.errors import OptionError
     from ldvtool.io.atomic import check_outputs
 
@@ -195,7 +197,8 @@ def _camera_only(
         if value is not None:
             raise OptionError(f"{name} is not used with --camera-only (it writes -o alone)")
     _check_camera_name(output, "--output")
-    check_outputs({"--output": output}, force=force)
+    dataset_files = dataset_inputs(dataset, camera_only=True)
+    check_outputs({"--output": output}, force=force, inputs=dataset_files)
     run = _run_with_progress(out, dataset, board, None, "robust", workers, camera_only=True)
     print_run(out, run)
     write_opencv_intrinsics(output, run.camera, run.intrinsics)

@@ -83,7 +83,10 @@ def calibration(
     seed: Annotated[int, seed_option("Seed of everything random.")] = 0,
     workers: Annotated[int | None, workers_option("Processes for rendering.")] = None,
     force: Annotated[
-        bool, typer.Option("--force", help="Replace an existing dataset folder.")
+        bool,
+        typer.Option(
+            "--force", help="Replace a dataset folder (one holding only what this command writes)."
+        ),
     ] = False,
     json_out: JsonOption = False,
     quiet: QuietOption = False,
@@ -100,12 +103,15 @@ def calibration(
     from ldvtool.calibration.render import (
         DatasetSpec,
         RenderSettings,
+        check_dataset_folder,
         default_camera,
     )
     from ldvtool.cli.common import load_calibration_file
     from ldvtool.errors import OptionError
     from ldvtool.io.examples import example_rig_path
 
+    # before any work: --force replaces a dataset, never another folder or one holding -c
+    check_dataset_folder(output, overwrite=force, inputs={"the calibration": calibration_file})
     b = parse_board(board, square)
     wh = parse_image_size(size)
     if depth_range >= 2 * depth:

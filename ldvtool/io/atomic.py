@@ -11,7 +11,7 @@ import contextlib
 import os
 import shutil
 import tempfile
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 
 from ldvtool.errors import InputFileError
@@ -106,11 +106,37 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
         raise
 
 
-@contextlib.contextmanager
-def staged_folder(out: str | os.PathLike[str]) -> Iterator[Path]:
-    """A temporary folder beside ``out`` to build it in, moved into place (replacing ``out``)
-    when the block succeeds and removed when it fails, so that ``out`` is never half-written."""
+def check_output_folder(
+    out: str | os.PathLike[str], inputs: Mapping[str, str | os.PathLike[str] | None] | None = None
+) -> None:
+    """Refuse, even with ``--force``, an output folder that must never be replaced: one that is
+    not a folder, a symbolic link, the working folder or one of its ancestors, or one that holds
+    one of ``inputs`` (what each is, ``"the calibration"``, to its path)."""
     target = Path(out)
+    resolved = target.resolve()
+    if os.path.lexists(target) and (target.is_symlink() or not target.is_dir()):
+        raise InputFileError(target, "exists and is not a folder: refusing to replace it")
+    cwd = Path.cwd().resolve()
+    if resolved == cwd or resolved in cwd.parents:
+        raise InputFileError(target, "is the working folder or holds it: refusing to replace it")
+    for name, source in (inputs or {}).items():
+        if source is not None and Path(source).resolve().is_relative_to(resolved):
+            raise InputFileError(
+                target, f"holds {name} {source}, read by this command: refusing to replace it"
+            )
+
+
+@contextlib.contextmanager
+def staged_folder(
+    out: str | os.PathLike[str], check: Callable[[Path], None] | None = None
+) -> Iterator[Path]:
+    """A temporary folder beside ``out`` to build it in, moved into place (replacing ``out``)
+    when the block succeeds and removed when it fails, so that ``out`` is never half-written.
+
+    ``out`` is refused as :func:`check_output_folder` does; ``check(out)``, when given, runs
+    again right before an existing ``out`` is removed (it raises to keep it)."""
+    target = Path(out)
+    check_output_folder(target)
     parent = target.resolve().parent
     if not parent.is_dir():
         raise InputFileError(target, f"cannot write: folder {parent} does not exist")
@@ -120,6 +146,9 @@ def staged_folder(out: str | os.PathLike[str]) -> Iterator[Path]:
         os.chmod(tmp, 0o777 & ~_umask())
         yield tmp
         if target.exists():
+            check_output_folder(target)
+            if check is not None:
+                check(target)
             shutil.rmtree(target)
         os.replace(tmp, target)
     except BaseException:
