@@ -155,6 +155,18 @@ def test_readers_agree(tmp_path: Path) -> None:
             b"image_size: [320, 240]\n",
             r": line 3, column 1: duplicate key 'image_size' \(first at line 1\)$",
         ),
+        (
+            b"image_size: [640, 480]\nmatrx: [[500, 0, 320], [0, 500, 240], [0, 0, 1]]\n",
+            r": matrx: unknown key \(did you mean `matrix`\?\)$",
+        ),
+        (
+            b"camra:\n  image_size: [640, 480]\n",
+            r": camra: unknown key \(did you mean `camera`\?\)$",
+        ),
+        (
+            b"image_width: 640\nimage_height: 480\ncamera_matrx: {rows: 3}\n",
+            r": camera_matrx: unknown key \(did you mean `camera_matrix`\?\)$",
+        ),
     ],
 )
 def test_bad_intrinsics_files(tmp_path: Path, content: bytes, match: str) -> None:

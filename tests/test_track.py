@@ -211,6 +211,26 @@ def test_frames_come_with_their_camera_for_track(tmp_path: Path) -> None:
     assert not other.exists()
 
 
+def test_frames_size_other_than_the_rigs_camera_is_refused(
+    tmp_path: Path, rig_with_camera: Path
+) -> None:
+    """A rig with a camera renders at the camera's size: an explicit --size that differs is one
+    error line and nothing is written; the camera's own size is accepted."""
+    frames = tmp_path / "frames"
+    args = ["simulate", "frames", "-c", str(rig_with_camera), "-o", str(frames), "--duration",
+            "0.02", "--fps", "100", "-q"]  # fmt: skip
+    res = runner.invoke(app, [*args, "--size", "320x240"])
+    assert res.exit_code == 1, res.output
+    assert res.stderr.strip().splitlines() == [
+        f"error: {rig_with_camera}: camera: is 640x480 px, not --size 320x240 (the frames are "
+        "rendered with the calibration's camera; leave --size out)"
+    ]
+    assert not frames.exists()
+    res = runner.invoke(app, [*args, "--size", "640x480"])
+    assert res.exit_code == 0, res.output
+    assert len(list(frames.glob("*.png"))) == 2
+
+
 def test_frames_are_searched_near_the_previous_corners(
     tmp_path: Path, rig_with_camera: Path
 ) -> None:

@@ -332,7 +332,13 @@ def load_intrinsics(path: str | Path) -> CameraModel:
         return _read_ldvtool(p, doc, "")
     if "camera_matrix" in doc and isinstance(doc["camera_matrix"], Mapping):
         return _read_ros(p, doc)
+    # a misspelt key of one of the forms (matrx:) is named, rather than the form not told
+    check_intrinsics_keys(p, doc, _ALL_KEYS, typos_only=True)
     raise InputFileError(p, "unknown intrinsics file: " + _KINDS)
+
+
+#: The top-level keys of every form of intrinsics file that :func:`load_intrinsics` reads.
+_ALL_KEYS = tuple(dict.fromkeys(("camera", *CAMERA_KEYS, *FILESTORAGE_KEYS, *ROS_KEYS)))
 
 
 _KINDS = (

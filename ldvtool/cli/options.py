@@ -234,3 +234,14 @@ StudyPlotOption = Annotated[
 def radius_option(help: str) -> Any:
     """``--radius`` of a design study's target pattern, a positive number of mm."""
     return typer.Option("--radius", help=help, callback=positive("mm"))
+
+
+def given_options(ctx: typer.Context, names: tuple[str, ...]) -> list[str]:
+    """The options among ``names`` (parameter names) given on the command line or by an
+    environment variable, not left at their default: their first names, in the command's order."""
+    return [
+        p.opts[0]
+        for p in ctx.command.params
+        if p.name in names
+        and getattr(ctx.get_parameter_source(p.name), "name", "") in ("COMMANDLINE", "ENVIRONMENT")
+    ]

@@ -22,6 +22,7 @@ from ldvtool.cli.options import (
     calibration_option,
     duration_option,
     file_option,
+    given_options,
     output_option,
     pattern_option,
     positive,
@@ -33,6 +34,7 @@ from ldvtool.cli.progress import progress_callback
 
 
 def frames(
+    ctx: typer.Context,
     output: Annotated[
         Path, output_option("Folder for the frames (created; must be empty).", folder=True)
     ],
@@ -47,7 +49,9 @@ def frames(
     fps: FpsOption = 500.0,
     board: BoardOption = "9x6",
     square: SquareOption = 30.0,
-    size: Annotated[str, size_option("Image size, px, when the rig has no camera.")] = "640x480",
+    size: Annotated[
+        str, size_option("Image size, px (with a camera in the rig: its size).")
+    ] = "640x480",
     truth: Annotated[
         Path | None, file_option("--truth", "Also write the true twist at every frame.")
     ] = None,
@@ -92,6 +96,13 @@ def frames(
     cal = load_calibration_file(cal_path)
     if cal.camera is not None:
         camera = load_intrinsics(cal_path)
+        w, h = camera.image_size
+        if given_options(ctx, ("size",)) and parse_image_size(size) != (w, h):
+            sw, sh = parse_image_size(size)
+            raise OptionError(
+                f"{cal_path}: camera: is {w}x{h} px, not --size {sw}x{sh} (the frames are "
+                "rendered with the calibration's camera; leave --size out)"
+            )
     else:
         camera = default_camera(parse_image_size(size))
     c = cal.rig.origin_mm
