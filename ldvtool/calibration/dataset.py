@@ -367,20 +367,22 @@ def _pool_worker_init() -> None:
 
 
 @contextlib.contextmanager
-def _sigint_ignored() -> Iterator[None]:
-    """SIGINT ignored while the workers start: a started process inherits that, so Python in it
-    never turns a Ctrl-C into a traceback, even before its initializer has run."""
+def _sigint_held() -> Iterator[None]:
+    """SIGINT blocked while the workers start: a started process inherits the signal mask, so
+    Python in it never turns a Ctrl-C into a traceback, even before its initializer has run;
+    and a Ctrl-C that comes meanwhile is held, not lost: it reaches this process (as
+    ``KeyboardInterrupt``) as soon as the workers have been started."""
     import signal
     import threading
 
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, old)
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def _call(job: tuple[int, tuple[Callable[..., R], tuple[Any, ...]]]) -> tuple[int, R]:
@@ -483,7 +485,7 @@ def run_jobs(
     ctx = multiprocessing.get_context("spawn")
     pool = ProcessPoolExecutor(max_workers=nw, initializer=_pool_worker_init, mp_context=ctx)
     try:
-        with single_threaded_children(), _sigint_ignored():
+        with single_threaded_children(), _sigint_held():
             for _ in range(nw):  # a worker starts with each submit until there are nw
                 pool.submit(int)
         # a few jobs ahead of the workers, not all of them: little to drop when work stops
