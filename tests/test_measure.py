@@ -486,7 +486,14 @@ def test_signals_stop_a_silent_source_at_once(tmp_path, kind, sig, with_data):
     rec, tw = tmp_path / "rec.csv", tmp_path / "tw.csv"
     port = _free_udp_port()
     spec = "stdin" if kind == "stdin" else f"udp:127.0.0.1:{port}"
-    args = ["--source", spec, "--timeout", "600", "--record", str(rec), "-o", str(tw)]
+    # the files are created before the first sample when the estimator needs none: a rig
+    # stating no rate and --max-gap (a stated rate is checked on the first samples)
+    doc = yaml.safe_load(example_rig_path().read_text())
+    doc.pop("acquisition")
+    cal = tmp_path / "rig.yaml"
+    cal.write_text(yaml.safe_dump(doc))
+    args = ["-c", str(cal), "--max-gap", "0.01", "--source", spec, "--timeout", "600"]
+    args += ["--record", str(rec), "-o", str(tw)]
     proc = subprocess.Popen(
         [*_ldvtool(), "measure", *args],
         stdin=subprocess.PIPE,
@@ -747,3 +754,46 @@ def test_a_run_with_one_twist_estimated_exits_0():
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
     assert out["estimates"] > out["not_estimated"]
+
+
+def test_sim_options_with_another_source_warn():
+    text = "".join(f"{k / 1500.0!r},{k % 6 + 1},1.0\n" for k in range(60))
+    sim = ["--pattern", "vx", "--noise", "5", "--seed", "4"]
+    res = _run("--source", "stdin", "-q", *sim, input=text)
+    assert res.exit_code == 0, res.output
+    want = "warning: --pattern, --noise, --seed apply to --source sim; ignored by stdin"
+    assert want in res.stderr.splitlines()
+    res = _run("--source", "stdin", "-q", input=text)
+    assert res.exit_code == 0, res.output
+    assert "ignored" not in res.stderr
+
+
+def test_stdin_at_a_rate_the_calibration_contradicts_gives_replays_twists(tmp_path):
+    from ldvtool.core.samples import BeamSamples
+    from ldvtool.io.recording import write_recording
+
+    k = np.arange(3000)
+    t, beam = k / 150, k % 6 + 1
+    lines = "".join(f"{ti!r},{b},12.5\n" for ti, b in zip(t.tolist(), beam.tolist(), strict=True))
+    rec = tmp_path / "samples.csv"
+    write_recording(rec, BeamSamples(t, beam, np.full(3000, 12.5)), {})
+    live_out, replay_out = tmp_path / "live.csv", tmp_path / "replay.csv"
+    res = _run("--source", "stdin", "-q", "-o", str(live_out), input=lines)
+    assert res.exit_code == 0, res.output
+    want = (
+        "the calibration states 1500 Hz (time-division) but the samples of each beam are "
+        "40 ms apart: using 150 Hz"
+    )
+    assert f"warning: stdin: {want}" in res.stderr.splitlines()
+    res = runner.invoke(
+        app, ["replay", str(rec), "-c", str(example_rig_path()), "-o", str(replay_out)]
+    )
+    assert res.exit_code == 0, res.output
+    assert f"warning: {rec}: {want}" in res.stderr.splitlines()
+    live, live_md = read_twist_table(live_out)
+    batch, _ = read_twist_table(replay_out)
+    assert live_md["slot_rate_hz"] == pytest.approx(150.0, rel=1e-9)
+    assert live.ok.sum() > 2900
+    np.testing.assert_array_equal(live.t_s, batch.t_s)
+    np.testing.assert_array_equal(live.ok, batch.ok)
+    np.testing.assert_array_equal(live.twist, batch.twist)

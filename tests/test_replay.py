@@ -77,7 +77,9 @@ def test_timing_from_metadata_else_calibration_else_samples(recording, rig):
     md = {"mode": "simultaneous", "sample_rate_hz": 250}
     acq = {"mode": "time-division", "slot_rate_hz": 1500}
     assert acquisition_timing(md, acq, s, 6) == AcquisitionTiming("simultaneous", 250.0)
-    assert acquisition_timing({"mode": "simultaneous"}, acq, s, 6) == ("time-division", 1500.0)
+    # a mode the recording states wins; the rate then comes from the samples
+    got = acquisition_timing({"mode": "simultaneous"}, acq, s, 6)
+    assert got.mode == "simultaneous" and got.rate_hz == pytest.approx(250.0, rel=1e-9)
     mode, rate = acquisition_timing({}, {}, s, rig.n_beams)
     assert mode == "time-division" and abs(rate - 1500.0) < 1e-6
     one = BeamSamples(np.zeros(1), np.ones(1, dtype=np.int64), np.zeros(1), np.ones(1, bool))

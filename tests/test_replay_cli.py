@@ -295,3 +295,33 @@ def test_replay_without_output_prints_the_metrics_and_needs_something_to_do(tmp_
     )
     res = runner.invoke(app, ["replay", str(rec), "-c", RIG, "--json"])
     assert res.exit_code == 0 and json.loads(res.stdout)["samples"] == 3000
+
+
+def test_a_mode_the_recording_states_wins_over_the_calibrations(tmp_path):
+    import yaml
+
+    from ldvtool.core.samples import BeamSamples
+    from ldvtool.core.timing import AcquisitionTiming, acquisition_timing
+    from ldvtool.io.recording import write_recording
+
+    k = np.arange(3000)
+    samples = BeamSamples(k / 1500, k % 6 + 1, np.full(3000, 12.5))
+    rec = tmp_path / "rec.csv"
+    write_recording(rec, samples, {"mode": "time-division"})  # a mode, no rate
+    doc = yaml.safe_load(example_rig_path().read_text(encoding="utf-8"))
+    doc["acquisition"].pop("slot_rate_hz")
+    doc["acquisition"].update(mode="simultaneous", sample_rate_hz=1500.0)
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+    res = runner.invoke(app, ["replay", str(rec), "-c", str(rig), "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert out["mode"] == "time-division" and out["latency_slots"] == 5
+    # the rate comes from the calibration only when it states the same mode
+    same = {"mode": "time-division", "slot_rate_hz": 1400.0}
+    timing = acquisition_timing({"mode": "time-division"}, same, samples, 6)
+    assert timing == AcquisitionTiming("time-division", 1400.0)
+    other = {"mode": "simultaneous", "sample_rate_hz": 1400.0}
+    timing = acquisition_timing({"mode": "time-division"}, other, samples, 6)
+    assert timing.mode == "time-division"
+    assert timing.rate_hz == pytest.approx(1500.0, rel=1e-9)

@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 from ldvtool.acquisition.base import BlockChecker, Source, check_source_matches_rig
 from ldvtool.core.samples import BeamSamples, TwistSeries
 from ldvtool.core.streaming import StreamingEstimator
-from ldvtool.core.timing import AcquisitionTiming
+from ldvtool.core.timing import AcquisitionTiming, timing_mismatch
 from ldvtool.errors import SourceError
 
 FloatArray = NDArray[np.float64]
@@ -562,19 +562,24 @@ TIMING_SAMPLES_PER_BEAM = 32
 
 
 def read_until_timing(
-    blocks: Iterator[BeamSamples], n_beams: int, stop: threading.Event | None = None
+    blocks: Iterator[BeamSamples],
+    n_beams: int,
+    stop: threading.Event | None = None,
+    stated: AcquisitionTiming | None = None,
 ) -> tuple[list[BeamSamples], AcquisitionTiming]:
-    """The first blocks of a source whose rate nobody states, and the timing they show.
+    """The first blocks of a live source, and the timing they show.
 
     Blocks are read until they hold :data:`TIMING_SAMPLES_PER_BEAM` samples per beam and
     tell the mode and the beam period (:func:`ldvtool.core.timing.timing_from_samples`, as
     ``replay`` finds them in a file that states none), or until the source ends or ``stop``
-    is set; the caller feeds the blocks read to the estimator before the rest.
+    is set; the caller feeds the blocks read to the estimator before the rest. With a
+    ``stated`` timing (the calibration's), that is returned when the samples cannot tell:
+    the caller compares the two (:func:`ldvtool.core.timing.timing_mismatch`).
 
     Raises
     ------
     SourceError
-        The samples received do not tell the beam period.
+        Nothing is stated and the samples received do not tell the beam period.
     """
     from ldvtool.core.timing import TimingError, timing_from_samples
 
@@ -592,6 +597,8 @@ def read_until_timing(
     if timing is None and first:
         with contextlib.suppress(TimingError):
             timing = timing_from_samples(BeamSamples.concatenate(first), n_beams)
+    if timing is None and stated is not None:
+        return first, stated
     if timing is None:
         what = f"the {rows} samples received do not tell it" if rows else "no sample arrived"
         raise SourceError(
@@ -616,6 +623,7 @@ def measure_live(
     display: AbstractContextManager[Display] | None = None,
     duration_s: float | None = None,
     integrate_pose: bool = True,
+    on_warning: Callable[[str], None] = lambda message: None,
 ) -> MeasureSummary:
     """A whole measurement: open, run :func:`run_measurement`, close.
 
@@ -630,10 +638,13 @@ def measure_live(
         The source, not yet open.
     estimator:
         The estimator (warmed up: :func:`warm_up`), or None when the source's rate is not
-        known: then the first samples tell it (:func:`read_until_timing`), the source's
-        ``mode`` and ``rate_hz`` are set to what they show, and ``make_estimator`` builds the
-        estimator for that timing, so that the same samples give the same twists live and
-        replayed from a file.
+        known or is to be checked: then the first samples tell it (:func:`read_until_timing`),
+        the source's ``mode`` and ``rate_hz`` are set to what they show, and
+        ``make_estimator`` builds the estimator for that timing, so that the same samples
+        give the same twists live and replayed from a file. A rate the source states (the
+        calibration's) is kept unless the samples contradict it
+        (:func:`ldvtool.core.timing.timing_mismatch`, as ``replay`` checks it): then
+        ``on_warning`` is called with the mismatch's message and the samples' rate is used.
     rig_ids, kappa:
         See :func:`run_measurement`.
     record, output:
@@ -669,7 +680,16 @@ def measure_live(
                 raise ValueError("give an estimator or make_estimator")
             source.stop_event = stop
             stream = source.blocks()
-            first, timing = read_until_timing(stream, len(rig_ids), stop)
+            stated = None
+            if source.rate_hz is not None:
+                stated = AcquisitionTiming(source.mode, source.rate_hz)
+            first, timing = read_until_timing(stream, len(rig_ids), stop, stated)
+            if stated is not None and first:
+                timing = stated
+                found = timing_mismatch(stated, BeamSamples.concatenate(first), len(rig_ids))
+                if found is not None:
+                    on_warning(found._replace(stated_by="the calibration").message)
+                    timing = found.measured
             source.mode, source.rate_hz = timing
             estimator = make_estimator(timing)
             warm_up(estimator)

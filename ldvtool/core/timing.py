@@ -9,6 +9,9 @@ second). :func:`acquisition_timing` tells which, and at what rate, from the firs
 3. the samples themselves: the median time between two samples of one beam, and whether rows
    share their times (simultaneous) or not (time-division).
 
+A mode the recording states wins: when it states no rate, the calibration's rate is taken only
+if the calibration states the same mode, else the rate comes from the samples (in that mode).
+
 Pure functions: the metadata are passed in as dictionaries, the samples as arrays.
 """
 
@@ -71,27 +74,42 @@ def estimate_beam_period_s(samples: BeamSamples) -> float:
     return float(np.median(d)) if len(d) else float("nan")
 
 
+#: The metadata key of each mode's rate.
+_RATE_KEYS = {"time-division": "slot_rate_hz", "simultaneous": "sample_rate_hz"}
+
+
 def stated_timing(*sources: Mapping[str, Any]) -> AcquisitionTiming | None:
-    """The mode and rate the first of ``sources`` states (a recording's metadata, a
-    calibration's ``acquisition`` section), or None when none states both."""
+    """The mode and rate ``sources`` state (a recording's metadata, a calibration's
+    ``acquisition`` section), or None when none states both.
+
+    The first source stating a mode decides it; its rate is the first one stated by a source
+    of that mode (a source stating another mode is passed over).
+    """
+    mode = None
     for src in sources:
-        mode = src.get("mode")
-        if mode == "time-division" and _positive(src.get("slot_rate_hz")):
-            return AcquisitionTiming(mode, float(src["slot_rate_hz"]))
-        if mode == "simultaneous" and _positive(src.get("sample_rate_hz")):
-            return AcquisitionTiming(mode, float(src["sample_rate_hz"]))
+        m = src.get("mode")
+        if m not in _RATE_KEYS or (mode is not None and m != mode):
+            continue
+        mode = m
+        if _positive(src.get(_RATE_KEYS[m])):
+            return AcquisitionTiming(m, float(src[_RATE_KEYS[m]]))
     return None
 
 
-def timing_from_samples(samples: BeamSamples, n_beams: int) -> AcquisitionTiming:
-    """The mode and rate the samples themselves show (see the module docstring).
+def timing_from_samples(
+    samples: BeamSamples, n_beams: int, mode: str | None = None
+) -> AcquisitionTiming:
+    """The mode and rate the samples themselves show (see the module docstring); with
+    ``mode``, the rate in that mode that gives the samples' beam period.
 
     Raises :class:`TimingError` when no beam has two samples at different times.
     """
     period = estimate_beam_period_s(samples)
     if not math.isfinite(period):
         raise TimingError("cannot tell the beam sampling period")
-    mode = "time-division" if len(np.unique(samples.t_s)) == len(samples) else "simultaneous"
+    if mode not in _RATE_KEYS:
+        unique = len(np.unique(samples.t_s)) == len(samples)
+        mode = "time-division" if unique else "simultaneous"
     return AcquisitionTiming(mode, n_beams / period if mode == "time-division" else 1.0 / period)
 
 
@@ -178,10 +196,13 @@ def acquisition_timing(
     n_beams: int,
 ) -> AcquisitionTiming:
     """The recording's mode and rate: as its metadata state them, else as the calibration's
-    ``acquisition`` section does, else from the samples (:func:`timing_from_samples`, which
-    raises :class:`TimingError` when they cannot tell)."""
+    ``acquisition`` section does (:func:`stated_timing`: a mode the recording states wins),
+    else from the samples (:func:`timing_from_samples`, in the mode the recording states if
+    it states one; it raises :class:`TimingError` when they cannot tell)."""
     stated = stated_timing(metadata, acquisition)
-    return stated if stated is not None else timing_from_samples(samples, n_beams)
+    if stated is not None:
+        return stated
+    return timing_from_samples(samples, n_beams, metadata.get("mode"))
 
 
 def _positive(x: Any) -> bool:
