@@ -9,7 +9,7 @@ from typing import Annotated, Any
 
 import typer
 
-from ldvtool.cli.common import JsonOption, Output, QuietOption
+from ldvtool.cli.common import JsonOption, Output, QuietOption, print_warnings
 from ldvtool.cli.estimator_options import (
     BandwidthOption,
     BeamNoiseOption,
@@ -214,8 +214,10 @@ def measure(
 
     estimator = None
     # without a stated rate (or --max-gap) the first samples tell it, as replay finds it in a
-    # file that states none: measure_live builds the estimator then
-    if source.rate_hz is not None or max_gap is not None:
+    # file that states none, and they check the rate a line source states (sim and nidaqmx
+    # keep their own clocks): measure_live builds the estimator then
+    build_now = own_clock if source.rate_hz is not None else max_gap is not None
+    if build_now:
         estimator = make_estimator(source.mode, source.rate_hz)
         # compile and warm the estimator before the source starts (see run.warm_up)
         warm_up(estimator)
@@ -234,5 +236,6 @@ def measure(
         display=LiveView(enabled=not quiet),
         duration_s=None if own_clock else duration,
         integrate_pose=not quiet,
+        on_warning=lambda message: print_warnings([f"{source.name}: {message}"]),
     )
     print_end(out, summary, record, output)
