@@ -115,3 +115,33 @@ def test_replay_folder_for_a_file_is_one_error_line(tmp_path: Path, option: str,
     assert res.exit_code == 1, res.output
     assert res.stderr.strip().splitlines() == [line.format(p=folder)]
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "line"),
+    [
+        (["--model", "cv"], "warning: --model applies to kalman and smoother; ignored by interp"),
+        (
+            ["--bandwidth", "3"],
+            "warning: --bandwidth applies to kalman and smoother; ignored by interp",
+        ),
+        (
+            ["--model", "ca", "--bandwidth", "0.5"],
+            "warning: --model and --bandwidth apply to kalman and smoother; ignored by interp",
+        ),
+    ],
+)
+def test_kalman_options_with_interp_warn(tmp_path: Path, args: list[str], line: str) -> None:
+    rec = tmp_path / "rec.csv"
+    runner.invoke(app, ["simulate", "recording", "-c", RIG, "--duration", "0.2", "-o", str(rec)])
+    out = tmp_path / "o.csv"
+    res = runner.invoke(app, ["replay", str(rec), "-c", RIG, "-o", str(out), "-q", *args])
+    assert res.exit_code == 0, res.output
+    assert line in res.stderr.splitlines()
+    res = runner.invoke(app, ["measure", "-c", RIG, "--fast", "--duration", "0.2", "-q", *args])
+    assert res.exit_code == 0, res.output
+    assert line in res.stderr.splitlines()
+    kalman = ["--force", "--estimator", "kalman", *args]
+    res = runner.invoke(app, ["replay", str(rec), "-c", RIG, "-o", str(out), "-q", *kalman])
+    assert res.exit_code == 0, res.output
+    assert "ignored" not in res.stderr

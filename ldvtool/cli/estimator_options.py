@@ -34,20 +34,26 @@ BeamNoiseOption = Annotated[
     ),
 ]
 BandwidthOption = Annotated[
-    float,
+    float | None,
     typer.Option(
         "--bandwidth",
         help="kalman/smoother: how fast the motion changes, Hz (sets the process noise; "
-        "0.5 suits motion by hand; larger follows faster motion with more noise).",
+        "0.5 suits motion by hand; larger follows faster motion with more noise). "
+        "[default: 0.5]",
     ),
 ]
 ModelOption = Annotated[
-    Literal["ca", "cv"],
+    Literal["ca", "cv"] | None,
     typer.Option(
         "--model",
-        help="kalman/smoother process model: ca (constant acceleration) or cv (constant velocity).",
+        help="kalman/smoother process model: ca (constant acceleration) or cv (constant "
+        "velocity). [default: ca]",
     ),
 ]
+
+#: The process noise bandwidth and model of kalman and smoother when not given.
+DEFAULT_BANDWIDTH = 0.5
+DEFAULT_MODEL = "ca"
 GateOption = Annotated[
     float | None,
     typer.Option(
@@ -83,20 +89,28 @@ RobustOption = Annotated[
 def check_estimator_options(
     name: str,
     beam_noise: float | None,
-    bandwidth: float,
-    model: str,
+    bandwidth: float | None,
+    model: str | None,
     gate: float | None,
     covariance: bool,
     live: bool,
     robust: bool = False,
 ) -> EstimatorSpec:
-    """Validate the options (``OptionError`` with the option's name on a bad value)."""
+    """Validate the options (``OptionError`` with the option's name on a bad value).
+
+    ``bandwidth`` and ``model`` are None when not given: they take their defaults, and a
+    ``warning:`` line says when they are given to interp, which does not use them.
+    """
+    from ldvtool.cli.common import print_warnings
     from ldvtool.core.estimators import ESTIMATORS, EstimatorSpec
 
     if name not in ESTIMATORS:
         raise OptionError(f"--estimator must be one of {', '.join(ESTIMATORS)}, got {name!r}")
     if live and name == "smoother":
         raise OptionError("--estimator smoother needs future samples: use it with replay")
+    given = [o for o, v in (("--model", model), ("--bandwidth", bandwidth)) if v is not None]
+    bandwidth = DEFAULT_BANDWIDTH if bandwidth is None else bandwidth
+    model = DEFAULT_MODEL if model is None else model
     if beam_noise is not None and not (math.isfinite(beam_noise) and beam_noise > 0):
         raise OptionError(f"--beam-noise must be a positive number of mm/s, got {beam_noise}")
     if not (math.isfinite(bandwidth) and bandwidth > 0):
@@ -109,4 +123,7 @@ def check_estimator_options(
         raise OptionError(f"--gate must be a positive number of sigmas (or inf), got {gate}")
     if robust and name != "interp":
         raise OptionError(f"--robust applies to --estimator interp, not {name}")
+    if name == "interp" and given:
+        verb = "applies" if len(given) == 1 else "apply"
+        print_warnings([f"{' and '.join(given)} {verb} to kalman and smoother; ignored by interp"])
     return EstimatorSpec(name, beam_noise, bandwidth, model, gate, covariance, robust)

@@ -23,6 +23,7 @@ from ldvtool.cli.options import (
     ForceOption,
     Motion,
     checked,
+    given_options,
     noise_option,
     non_negative,
     pattern_option,
@@ -31,6 +32,7 @@ from ldvtool.cli.options import (
 
 
 def measure(
+    ctx: typer.Context,
     calibration: Annotated[
         Path | None,
         typer.Option(
@@ -134,8 +136,8 @@ def measure(
         ),
     ] = 5.0,
     beam_noise: BeamNoiseOption = None,
-    bandwidth: BandwidthOption = 0.5,
-    model: ModelOption = "ca",
+    bandwidth: BandwidthOption = None,
+    model: ModelOption = None,
     gate: GateOption = None,
     covariance: CovarianceOption = False,
     robust: RobustOption = False,
@@ -197,6 +199,10 @@ def measure(
         timeout_s=timeout or math.inf,
         sim=sim_opts,
     )
+    # the simulator's options, which no other source reads
+    sim_only = ("fast", "pattern", "noise", "dropout_rate", "seed", "sim_calibration", "block_ms")
+    if kind != "sim" and (sim_given := given_options(ctx, sim_only)):
+        print_warnings([f"{', '.join(sim_given)} apply to --source sim; ignored by {kind}"])
     sigma = assumed_beam_noise(
         spec.beam_noise_mm_s, cal.acquisition, noise if kind == "sim" else None
     )
