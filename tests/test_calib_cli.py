@@ -587,12 +587,19 @@ def interrupt_after_start(args: list[str], started: Callable[[], bool]) -> tuple
     import sys
     import time
 
+    def as_from_a_terminal() -> None:
+        # a shell runs a command with Ctrl-C at its default; this test may itself run where
+        # SIGINT is ignored (a background job of a non-interactive shell), which a child inherits
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        signal.pthread_sigmask(signal.SIG_SETMASK, set())
+
     proc = subprocess.Popen(
         [sys.executable, "-m", "ldvtool", *args],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,
+        preexec_fn=as_from_a_terminal,
     )
     try:
         deadline = time.monotonic() + 120
