@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ldvtool.errors import InputFileError
+from ldvtool.io.calibration import CAMERA_KEYS
 from ldvtool.io.files import decode_text, read_input_bytes
 
 FloatArray = NDArray[np.float64]
@@ -41,9 +42,6 @@ MIN_INTRINSIC_VIEWS = 3
 
 _N_DIST = (4, 5, 8, 12, 14)
 
-#: The keys of ldvtool's intrinsics: the ``camera`` section of a calibration file, or a
-#: ``camera.yaml`` holding them at the top level.
-CAMERA_KEYS = ("image_size", "matrix", "distortion", "source", "rms_reprojection_px")
 #: The keys of an OpenCV FileStorage intrinsics file: those read, then the rest of what
 #: OpenCV's calibration samples write.
 FILESTORAGE_KEYS = tuple(

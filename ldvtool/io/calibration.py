@@ -61,6 +61,9 @@ BEAM_KEYS = ("id", "origin", "direction", "scan", "channel", "ldv", "fit", "cova
 #: The keys of the ``acquisition`` section (its ``ldv`` and ``daq`` subsections': see
 #: :mod:`ldvtool.io.daq_config`).
 ACQUISITION_KEYS = ("mode", "slot_rate_hz", "sample_rate_hz", "settle_s", "ldv", "daq")
+#: The keys of ldvtool's intrinsics: the ``camera`` section of a calibration file, or a
+#: ``camera.yaml`` holding them at the top level.
+CAMERA_KEYS = ("image_size", "matrix", "distortion", "source", "rms_reprojection_px")
 #: Names a calibration file may be written under.
 CALIBRATION_SUFFIXES = (".yaml", ".yml")
 
@@ -176,8 +179,6 @@ def _kind(value: Any) -> str:
 
 
 def _check_camera(cam: Any, problems: _Problems) -> None:
-    from ldvtool.calibration.camera import CAMERA_KEYS
-
     if not isinstance(cam, Mapping):
         problems.add("camera", f"expected a mapping, got {_kind(cam)}")
         return
