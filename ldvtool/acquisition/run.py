@@ -24,7 +24,7 @@ from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,6 +34,10 @@ from ldvtool.core.samples import BeamSamples, TwistSeries
 from ldvtool.core.streaming import StreamingEstimator
 from ldvtool.core.timing import AcquisitionTiming, timing_mismatch
 from ldvtool.errors import SourceError
+
+if TYPE_CHECKING:
+    from ldvtool.core.estimators import EstimatorSpec
+    from ldvtool.core.model import Rig
 
 FloatArray = NDArray[np.float64]
 
@@ -340,17 +344,37 @@ def warm_up(estimator: StreamingEstimator) -> bool:
     return True
 
 
-class Outputs:
-    """Where estimates and samples go (all optional): recorders and the UDP publisher."""
+class Sink(Protocol):
+    """Something else a measurement feeds (a bag, a viewer's log): it is given every block of
+    samples that passes the source's checks, as the recording is, and every twist block as it
+    is estimated. It must be quick; it is called on the measuring thread."""
 
-    def __init__(self, samples: Any = None, twists: Any = None, publisher: Any = None) -> None:
+    def write_samples(self, block: BeamSamples) -> None: ...
+
+    def write_twists(self, series: TwistSeries) -> None: ...
+
+
+class Outputs:
+    """Where estimates and samples go (all optional): recorders, the UDP publisher and any
+    further :class:`Sink`."""
+
+    def __init__(
+        self,
+        samples: Any = None,
+        twists: Any = None,
+        publisher: Any = None,
+        sinks: Iterable[Sink] = (),
+    ) -> None:
         self.samples = samples
         self.twists = twists
         self.publisher = publisher
+        self.sinks = list(sinks)
 
     def write_samples(self, block: BeamSamples) -> None:
         if self.samples is not None:
             self.samples.append_samples(block)
+        for sink in self.sinks:
+            sink.write_samples(block)
 
     def write_twists(self, series: TwistSeries) -> None:
         if len(series) == 0:
@@ -359,6 +383,8 @@ class Outputs:
             self.twists.append_twists(series)
         if self.publisher is not None:
             self.publisher.publish(series)
+        for sink in self.sinks:
+            sink.write_twists(series)
 
 
 def run_measurement(
@@ -561,6 +587,59 @@ PathLike = str | os.PathLike[str]
 TIMING_SAMPLES_PER_BEAM = 32
 
 
+class LiveEstimatorBuilder:
+    """Builds ``measure``'s estimator for a timing: at once when the source states its rate
+    (:meth:`initial`), else for the timing the first samples show (called by
+    :func:`measure_live` as its ``make_estimator``).
+
+    Live, kalman's 1-sigma is always computed (the live view draws its bands); interp's
+    covariance is left to ``replay``. :attr:`last` is the estimator built last (its metadata
+    goes into the files).
+    """
+
+    def __init__(
+        self, spec: EstimatorSpec, rig: Rig, beam_noise_mm_s: float, max_gap_s: float | None
+    ) -> None:
+        import dataclasses
+
+        self.spec = dataclasses.replace(spec, covariance=spec.name != "interp")
+        self.rig, self.beam_noise_mm_s, self.max_gap_s = rig, beam_noise_mm_s, max_gap_s
+        self.last: StreamingEstimator | None = None
+
+    def __call__(self, timing: AcquisitionTiming) -> StreamingEstimator:
+        return self.build(timing.mode, timing.rate_hz)
+
+    def build(self, mode: str, rate_hz: float | None) -> StreamingEstimator:
+        """The estimator for ``mode`` at ``rate_hz`` (None: its default, with ``max_gap_s``)."""
+        from ldvtool.core.estimators import build_estimator
+        from ldvtool.errors import OptionError
+
+        try:
+            self.last = build_estimator(
+                self.spec,
+                self.rig,
+                mode,
+                rate_hz,
+                self.beam_noise_mm_s,
+                self.max_gap_s,
+            )
+        except (ValueError, TypeError) as exc:
+            raise OptionError(f"--estimator: {exc}") from None
+        return self.last
+
+    def initial(self, source: Source, own_clock: bool) -> StreamingEstimator | None:
+        """The estimator, built and warmed up (:func:`warm_up`) before the source starts, or
+        None when the first samples are to tell (or check) the rate: a source without a stated
+        rate (unless ``max_gap_s`` is given), or a line source whose stated rate is the
+        calibration's (sources with ``own_clock``, the simulator and the DAQ, keep theirs)."""
+        build_now = own_clock if source.rate_hz is not None else self.max_gap_s is not None
+        if not build_now:
+            return None
+        estimator = self.build(source.mode, source.rate_hz)
+        warm_up(estimator)
+        return estimator
+
+
 def read_until_timing(
     blocks: Iterator[BeamSamples],
     n_beams: int,
@@ -624,6 +703,7 @@ def measure_live(
     duration_s: float | None = None,
     integrate_pose: bool = True,
     on_warning: Callable[[str], None] = lambda message: None,
+    sinks: Iterable[AbstractContextManager[Sink]] = (),
 ) -> MeasureSummary:
     """A whole measurement: open, run :func:`run_measurement`, close.
 
@@ -661,6 +741,9 @@ def measure_live(
         more at the end.
     duration_s, integrate_pose:
         See :func:`run_measurement`.
+    sinks:
+        Further outputs (:class:`Sink`), each entered after the files are open (once the
+        source's timing is known) and exited, flushing what it holds, when the run ends.
     """
     from ldvtool.io.recorder import open_sample_recorder, open_twist_recorder
 
@@ -707,11 +790,12 @@ def measure_live(
                     upstream=samples_rec,
                 )
             )
+        extra = [stack.enter_context(sink) for sink in sinks]
         view = stack.enter_context(display) if display is not None else None
         summary = run_measurement(
             source,
             estimator,
-            Outputs(samples_rec, twist_rec, publisher),
+            Outputs(samples_rec, twist_rec, publisher, extra),
             rig_ids=rig_ids,
             kappa=kappa,
             duration_s=duration_s,

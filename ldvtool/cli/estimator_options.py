@@ -1,9 +1,16 @@
-"""The ``--estimator`` family of options, shared by ``replay`` and ``measure``."""
+"""The ``--estimator`` family of options, shared by ``replay`` and ``measure``.
+
+They are declared once: :func:`estimator_options` adds them to a command's signature and hands
+the command one validated :class:`~ldvtool.core.estimators.EstimatorSpec`.
+"""
 
 from __future__ import annotations
 
+import functools
+import inspect
 import math
-from typing import TYPE_CHECKING, Annotated, Literal
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 
 import typer
 
@@ -127,3 +134,67 @@ def check_estimator_options(
         verb = "applies" if len(given) == 1 else "apply"
         print_warnings([f"{' and '.join(given)} {verb} to kalman and smoother; ignored by interp"])
     return EstimatorSpec(name, beam_noise, bandwidth, model, gate, covariance, robust)
+
+
+#: The parameters :func:`estimator_options` adds, with their annotations and defaults.
+_PARAMETERS: tuple[tuple[str, Any, Any], ...] = (
+    ("estimator", EstimatorOption, "interp"),
+    ("beam_noise", BeamNoiseOption, None),
+    ("bandwidth", BandwidthOption, None),
+    ("model", ModelOption, None),
+    ("gate", GateOption, None),
+    ("covariance", CovarianceOption, False),
+    ("robust", RobustOption, False),
+)
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def estimator_options(live: bool) -> Callable[[F], F]:
+    """Give a command the estimator options, checked into one ``EstimatorSpec``.
+
+    The command declares a parameter ``spec`` (annotated ``EstimatorSpec``) where the options
+    are to stand in its ``--help``; typer sees ``--estimator``, ``--beam-noise``,
+    ``--bandwidth``, ``--model``, ``--gate``, ``--covariance`` and ``--robust`` there instead,
+    and the command is called with ``spec`` = :func:`check_estimator_options` of their values
+    (``live``: the command measures live, so the smoother is refused).
+    """
+
+    def decorate(command: F) -> F:
+        # the annotations are strings (``from __future__ import annotations``); evaluate those of
+        # the options typer reads, as inspect.signature(eval_str=True) would, but not ``spec``'s,
+        # whose type the command module imports only for type checking
+        signature = inspect.signature(command)
+        added = [
+            inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=d, annotation=a)
+            for name, a, d in _PARAMETERS
+        ]
+        params: list[inspect.Parameter] = []
+        for p in signature.parameters.values():
+            a = p.annotation
+            a = eval(a, command.__globals__) if isinstance(a, str) and p.name != "spec" else a
+            keyword = p.replace(kind=inspect.Parameter.KEYWORD_ONLY, annotation=a)
+            params.extend(added if p.name == "spec" else [keyword])
+        if len(params) == len(signature.parameters):
+            raise TypeError(f"{command.__name__} has no parameter 'spec' for the estimator")
+
+        @functools.wraps(command)
+        def wrapper(**kwargs: Any) -> Any:
+            values = {name: kwargs.pop(name) for name, _, _ in _PARAMETERS}
+            kwargs["spec"] = check_estimator_options(
+                values["estimator"],
+                values["beam_noise"],
+                values["bandwidth"],
+                values["model"],
+                values["gate"],
+                values["covariance"],
+                live=live,
+                robust=values["robust"],
+            )
+            return command(**kwargs)
+
+        setattr(wrapper, "__signature__", signature.replace(parameters=params))  # noqa: B010
+        wrapper.__annotations__ = {p.name: p.annotation for p in params}
+        return wrapper  # type: ignore[return-value]
+
+    return decorate

@@ -2,23 +2,14 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from ldvtool.cli.common import JsonOption, Output, QuietOption, print_warnings
-from ldvtool.cli.estimator_options import (
-    BandwidthOption,
-    BeamNoiseOption,
-    CovarianceOption,
-    EstimatorOption,
-    GateOption,
-    ModelOption,
-    RobustOption,
-)
+from ldvtool.cli.estimator_options import estimator_options
 from ldvtool.cli.options import (
     ForceOption,
     Motion,
@@ -30,9 +21,14 @@ from ldvtool.cli.options import (
     positive,
 )
 
+if TYPE_CHECKING:
+    from ldvtool.core.estimators import EstimatorSpec
 
+
+@estimator_options(live=True)
 def measure(
     ctx: typer.Context,
+    *,
     calibration: Annotated[
         Path | None,
         typer.Option(
@@ -81,7 +77,7 @@ def measure(
             "--udp-out", help="Publish every twist as a JSON datagram.", metavar="HOST:PORT"
         ),
     ] = None,
-    estimator_name: EstimatorOption = "interp",
+    spec: EstimatorSpec,
     max_gap: Annotated[
         float | None,
         typer.Option(
@@ -135,12 +131,6 @@ def measure(
             callback=checked(lambda x: x >= 0, "a number of s >= 0 (0 or inf: no timeout)"),
         ),
     ] = 5.0,
-    beam_noise: BeamNoiseOption = None,
-    bandwidth: BandwidthOption = None,
-    model: ModelOption = None,
-    gate: GateOption = None,
-    covariance: CovarianceOption = False,
-    robust: RobustOption = False,
     force: ForceOption = False,
     quiet: QuietOption = False,
     json_out: JsonOption = False,
@@ -157,20 +147,15 @@ def measure(
     100 ms are missing.
     """
     from ldvtool.acquisition.factory import SimOptions, open_source
-    from ldvtool.acquisition.run import assumed_beam_noise, measure_live, warm_up
-    from ldvtool.cli.estimator_options import check_estimator_options
+    from ldvtool.acquisition.run import LiveEstimatorBuilder, assumed_beam_noise, measure_live
     from ldvtool.cli.live_view import LiveView
     from ldvtool.cli.measure_outputs import file_metadata, print_end
-    from ldvtool.core.estimators import build_estimator
     from ldvtool.core.solver import condition_number
-    from ldvtool.errors import OptionError, RigError
+    from ldvtool.errors import RigError
     from ldvtool.io.atomic import check_outputs
     from ldvtool.io.calibration import load_calibration
     from ldvtool.io.examples import example_rig_path
 
-    spec = check_estimator_options(
-        estimator_name, beam_noise, bandwidth, model, gate, covariance, live=True, robust=robust
-    )
     cal_path = Path(calibration) if calibration is not None else example_rig_path()
     inputs = {"the calibration": cal_path, "--sim-calibration": sim_calibration}
     check_outputs({"--record": record, "--output": output}, force=force, inputs=inputs)
@@ -206,38 +191,20 @@ def measure(
     sigma = assumed_beam_noise(
         spec.beam_noise_mm_s, cal.acquisition, noise if kind == "sim" else None
     )
-    built: list[Any] = []
-
-    def make_estimator(mode: str, rate: float | None) -> Any:
-        try:
-            # the live view shows kalman's 1-sigma bands even without --covariance (interp's
-            # covariance is left to replay)
-            live = dataclasses.replace(spec, covariance=spec.name != "interp")
-            built.append(build_estimator(live, cal.rig, mode, rate, sigma, max_gap))
-        except (ValueError, TypeError) as exc:
-            raise OptionError(f"--estimator: {exc}") from None
-        return built[-1]
-
-    estimator = None
     # without a stated rate (or --max-gap) the first samples tell it, as replay finds it in a
-    # file that states none, and they check the rate a line source states (sim and nidaqmx
-    # keep their own clocks): measure_live builds the estimator then
-    build_now = own_clock if source.rate_hz is not None else max_gap is not None
-    if build_now:
-        estimator = make_estimator(source.mode, source.rate_hz)
-        # compile and warm the estimator before the source starts (see run.warm_up)
-        warm_up(estimator)
+    # file that states none, and they check the rate a line source states
+    builder = LiveEstimatorBuilder(spec, cal.rig, sigma, max_gap)
     out = Output(json_mode=json_out, quiet=quiet)
     summary = measure_live(
         source,
-        estimator,
-        make_estimator=lambda timing: make_estimator(*timing),
+        builder.initial(source, own_clock),
+        make_estimator=builder,
         rig_ids=list(cal.rig.ids),
         kappa=kappa,
         record=record,
         output=output,
-        file_metadata=lambda kind: file_metadata(kind, cal, source, built[-1]),
-        sigma_columns=covariance,
+        file_metadata=lambda kind: file_metadata(kind, cal, source, builder.last),
+        sigma_columns=spec.covariance,
         udp_out=udp_out,
         display=LiveView(enabled=not quiet),
         duration_s=None if own_clock else duration,

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -20,16 +20,7 @@ from ldvtool.cli.common import (
     reference_smoothing,
     require_estimates,
 )
-from ldvtool.cli.estimator_options import (
-    BandwidthOption,
-    BeamNoiseOption,
-    CovarianceOption,
-    EstimatorOption,
-    GateOption,
-    ModelOption,
-    RobustOption,
-    check_estimator_options,
-)
+from ldvtool.cli.estimator_options import estimator_options
 from ldvtool.cli.options import ForceOption
 from ldvtool.cli.progress import progress_callback
 from ldvtool.cli.replay_outputs import (
@@ -40,7 +31,11 @@ from ldvtool.cli.replay_outputs import (
     twist_writer,
 )
 
+if TYPE_CHECKING:
+    from ldvtool.core.estimators import EstimatorSpec
 
+
+@estimator_options(live=False)
 def replay(
     recording: Annotated[
         Path,
@@ -52,6 +47,7 @@ def replay(
         ),
     ],
     calibration: CalibrationOption,
+    *,
     output: Annotated[
         Path | None,
         typer.Option(
@@ -128,13 +124,7 @@ def replay(
     chunk_rows: Annotated[
         int, typer.Option("--chunk-rows", help="Samples read and solved per chunk.")
     ] = 1 << 18,
-    estimator: EstimatorOption = "interp",
-    beam_noise: BeamNoiseOption = None,
-    bandwidth: BandwidthOption = None,
-    model: ModelOption = None,
-    gate: GateOption = None,
-    covariance: CovarianceOption = False,
-    robust: RobustOption = False,
+    spec: EstimatorSpec,
     force: ForceOption = False,
     json_out: JsonOption = False,
     quiet: QuietOption = False,
@@ -158,9 +148,6 @@ def replay(
     from ldvtool.io.recording import RecordingReader
 
     out = Output(json_out, quiet)
-    spec = check_estimator_options(
-        estimator, beam_noise, bandwidth, model, gate, covariance, live=False, robust=robust
-    )
     if max_gap is not None and not (math.isfinite(max_gap) and max_gap > 0):
         raise OptionError(f"--max-gap must be a positive number of s, got {max_gap}")
     if chunk_rows < 1:
@@ -193,7 +180,7 @@ def replay(
                 reader,
                 cal.rig,
                 spec,
-                open_output=twist_writer(output, recording, calibration, cal.rig, covariance),
+                open_output=twist_writer(output, recording, calibration, cal.rig, spec.covariance),
                 acquisition=cal.acquisition,
                 max_gap_s=max_gap,
                 truth=table if truth is not None else None,
