@@ -12,6 +12,7 @@ from ldvtool.cli.common import JsonOption, Output, QuietOption, print_warnings
 from ldvtool.cli.estimator_options import estimator_options
 from ldvtool.cli.options import (
     ForceOption,
+    MaxGapOption,
     Motion,
     checked,
     given_options,
@@ -78,15 +79,7 @@ def measure(
         ),
     ] = None,
     spec: EstimatorSpec,
-    max_gap: Annotated[
-        float | None,
-        typer.Option(
-            "--max-gap",
-            help="Longest gap between valid samples of a beam that is interpolated across, s "
-            "(default 2.5 beam periods).",
-            callback=positive(),
-        ),
-    ] = None,
+    max_gap: MaxGapOption = None,
     fast: Annotated[
         bool,
         typer.Option("--fast", help="sim: run unpaced, as fast as possible (tests, benchmarks)."),

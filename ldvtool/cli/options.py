@@ -236,6 +236,17 @@ def radius_option(help: str) -> Any:
     return typer.Option("--radius", help=help, callback=positive("mm"))
 
 
+MaxGapOption = Annotated[
+    float | None,
+    typer.Option(
+        "--max-gap",
+        help="Longest gap between two valid samples of a beam that is interpolated across, s "
+        "(default 2.5 beam periods).",
+        callback=positive("s"),
+    ),
+]
+
+
 def given_options(ctx: typer.Context, names: tuple[str, ...]) -> list[str]:
     """The options among ``names`` (parameter names) given on the command line or by an
     environment variable, not left at their default: their first names, in the command's order."""

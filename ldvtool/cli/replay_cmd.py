@@ -6,11 +6,8 @@ comparison table, opens the outputs and prints the result.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
-
-import typer
+from typing import TYPE_CHECKING, Any
 
 from ldvtool.cli.common import (
     CalibrationOption,
@@ -21,8 +18,20 @@ from ldvtool.cli.common import (
     require_estimates,
 )
 from ldvtool.cli.estimator_options import estimator_options
-from ldvtool.cli.options import ForceOption
+from ldvtool.cli.options import ForceOption, MaxGapOption
 from ldvtool.cli.progress import progress_callback
+from ldvtool.cli.replay_options import (
+    ChunkRowsOption,
+    DriftAfterOption,
+    LikeReferenceOption,
+    MaxOffsetOption,
+    PlotOption,
+    PoseOutOption,
+    RecordingArgument,
+    ReferenceOption,
+    TruthOption,
+    TwistOutputOption,
+)
 from ldvtool.cli.replay_outputs import (
     check_replay_outputs,
     figure,
@@ -37,93 +46,19 @@ if TYPE_CHECKING:
 
 @estimator_options(live=False)
 def replay(
-    recording: Annotated[
-        Path,
-        typer.Argument(
-            help="Recording to solve (.csv or .h5), as written by simulate/measure.",
-            metavar="RECORDING",
-            show_default=False,
-            dir_okay=False,
-        ),
-    ],
+    recording: RecordingArgument,
     calibration: CalibrationOption,
     *,
-    output: Annotated[
-        Path | None,
-        typer.Option(
-            "--output",
-            "-o",
-            help="Twist table to write (.csv or .h5): t_s, w (rad/s), "
-            "v (mm/s) at the calibration's origin, plus ok and beams_used.",
-            dir_okay=False,
-        ),
-    ] = None,
-    pose_out: Annotated[
-        Path | None,
-        typer.Option(
-            "--pose-out",
-            help="Integrated pose: .tum (metres, TUM format) or .csv (mm).",
-            dir_okay=False,
-        ),
-    ] = None,
-    truth: Annotated[
-        Path | None,
-        typer.Option(
-            "--truth",
-            help="Ground-truth or reference twist table (.csv/.h5): print "
-            "Table 1 figures (bias, std, RMS per DOF and norm; 10-s pose drift).",
-            dir_okay=False,
-        ),
-    ] = None,
-    reference: Annotated[
-        Path | None,
-        typer.Option(
-            "--reference",
-            help="Reference twist table of the same motion (for example from ldvtool track): "
-            "its clock offset is estimated by cross-correlating the beam values the two imply, "
-            "then it is compared like --truth on common times and drawn in --plot.",
-            dir_okay=False,
-        ),
-    ] = None,
-    max_offset: Annotated[
-        float | None,
-        typer.Option(
-            "--max-offset",
-            help="--reference: largest clock offset searched, s (default: 1 s, or a fifth of "
-            "the streams' overlap when that is less).",
-            show_default=False,
-        ),
-    ] = None,
-    like_reference: Annotated[
-        bool,
-        typer.Option(
-            "--like-reference",
-            help="--reference: compare (and plot) the LDV's twists seen through the reference's "
-            "own filter at the reference's times (its window_s and polyorder, as ldvtool track "
-            "writes them), so that both have the same bandwidth; without it the estimator's "
-            "twists are compared as they are.",
-        ),
-    ] = False,
-    plot: Annotated[
-        Path | None,
-        typer.Option(
-            "--plot", help="Figure like the paper's Fig. 8 (.png or .pdf).", dir_okay=False
-        ),
-    ] = None,
-    max_gap: Annotated[
-        float | None,
-        typer.Option(
-            "--max-gap",
-            help="Longest gap between two valid samples of a beam that is "
-            "interpolated across, s (default 2.5 beam periods).",
-        ),
-    ] = None,
-    drift_after: Annotated[
-        float, typer.Option("--drift-after", help="Time after the start for the drift, s.")
-    ] = 10.0,
-    chunk_rows: Annotated[
-        int, typer.Option("--chunk-rows", help="Samples read and solved per chunk.")
-    ] = 1 << 18,
+    output: TwistOutputOption = None,
+    pose_out: PoseOutOption = None,
+    truth: TruthOption = None,
+    reference: ReferenceOption = None,
+    max_offset: MaxOffsetOption = None,
+    like_reference: LikeReferenceOption = False,
+    plot: PlotOption = None,
+    max_gap: MaxGapOption = None,
+    drift_after: DriftAfterOption = 10.0,
+    chunk_rows: ChunkRowsOption = 1 << 18,
     spec: EstimatorSpec,
     force: ForceOption = False,
     json_out: JsonOption = False,
@@ -148,18 +83,10 @@ def replay(
     from ldvtool.io.recording import RecordingReader
 
     out = Output(json_out, quiet)
-    if max_gap is not None and not (math.isfinite(max_gap) and max_gap > 0):
-        raise OptionError(f"--max-gap must be a positive number of s, got {max_gap}")
-    if chunk_rows < 1:
-        raise OptionError(f"--chunk-rows must be positive, got {chunk_rows}")
-    if not (math.isfinite(drift_after) and drift_after > 0):
-        raise OptionError(f"--drift-after must be a positive number of s, got {drift_after}")
     if max_offset is not None and reference is None:
         raise OptionError("--max-offset needs --reference")
     if truth is not None and reference is not None:
         raise OptionError("give --truth or --reference, not both")
-    if max_offset is not None and not (math.isfinite(max_offset) and max_offset > 0):
-        raise OptionError(f"--max-offset must be a positive number of s, got {max_offset}")
     if like_reference and reference is None:
         raise OptionError("--like-reference needs --reference")
     check_replay_outputs(
