@@ -245,6 +245,9 @@ def test_inspect_command_names_unknown_sections_and_keys(tmp_path: Path) -> None
         )
         assert res.returncode == 0, res.stderr
         warnings = [ln for ln in res.stderr.splitlines() if ln.startswith("warning:")]
+        # the beams without a covariance are named once (the calibration error's default)
+        assert sum("no covariance in the calibration file" in ln for ln in warnings) == 1
+        warnings = [ln for ln in warnings if "no covariance" not in ln]
         assert warnings == [
             f"warning: {path}: lab_notes: unknown section, kept as it is (ldvtool does not "
             "read it)",

@@ -8,6 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
+from ldvtool.cli.calibration_error_options import LikeOption, MotionScaleOption
 from ldvtool.cli.common import (
     CalibrationOption,
     JsonOption,
@@ -19,6 +20,7 @@ from ldvtool.cli.common import (
 from ldvtool.cli.options import noise_option, positive
 from ldvtool.cli.rig_report import (
     DOF_NAMES,
+    calibration_error_report,
     sigma_cells,
     sigma_json,
     sigma_table,
@@ -149,6 +151,8 @@ def inspect(
             callback=positive("mm"),
         ),
     ] = 2.0,
+    motion_scale: MotionScaleOption = None,
+    like: LikeOption = None,
     json_out: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:
@@ -157,8 +161,9 @@ def inspect(
     Reports the beams, their equivalent viewpoints (scanners, on the rig's side) and the
     crossings of beams on the target's side, the three conditions of the paper's
     Sec. 2.2.1 each on its own, the rank of A, kappa(A(c)) at the stored origin c, and the
-    predicted 1-sigma error of each DOF (deg/s, mm/s) for --noise mm/s per beam. Exits with
-    status 1 when 6-DOF sensing is impossible.
+    predicted 1-sigma error of each DOF (deg/s, mm/s) for --noise mm/s per beam; beside it the
+    calibration's 1-sigma for a motion of --motion-scale (or --like a recording) and each
+    beam's share of it. Exits with status 1 when 6-DOF sensing is impossible.
     """
     from ldvtool.core.conditions import analyse_rig
     from ldvtool.errors import RigError
@@ -169,9 +174,14 @@ def inspect(
     print_report(out, report, cal.rig, f"Rig {calibration}: {report.n_beams} beams")
     for note in report.notes:
         out.warn(note)
+    extra: dict[str, Any] = {}
+    if report.can_sense_6dof:
+        noise_sigma = [report.sigma[n] for n in DOF_NAMES]
+        extra = calibration_error_report(out, cal, noise_sigma, motion_scale, like)
     if cal.unknown_sections:
         out.print(f"unknown sections, kept as they are: {', '.join(cal.unknown_sections)}")
-    out.emit_json({**report_dict(report, cal.rig), "unknown_sections": cal.unknown_sections})
+    unknown = cal.unknown_sections
+    out.emit_json({**report_dict(report, cal.rig), "unknown_sections": unknown, **extra})
     if not report.can_sense_6dof:
         failed = ", ".join(report.failed_conditions()) or "the beams are degenerate"
         raise RigError(

@@ -20,16 +20,17 @@ def sigma_json(sigma: Any) -> dict[str, float]:
     }
 
 
-def sigma_table(title: str, first: str | None = None) -> Any:
+def sigma_table(title: str, first: str | None = None, units: bool = True) -> Any:
     """A rich table for per-DOF 1-sigma rows: an optional ``first`` column, then wx, wy, wz
-    (deg/s) and vx, vy, vz (mm/s)."""
+    (deg/s) and vx, vy, vz (mm/s) (without the units for shares: ``units=False``)."""
     from rich.table import Table
 
     table = Table(title=title, title_justify="left")
     if first is not None:
         table.add_column(first, justify="right")
     for name in DOF_NAMES:
-        table.add_column(f"{name} ({'deg/s' if name[0] == 'w' else 'mm/s'})", justify="right")
+        unit = f" ({'deg/s' if name[0] == 'w' else 'mm/s'})" if units else ""
+        table.add_column(f"{name}{unit}", justify="right")
     return table
 
 
@@ -51,3 +52,58 @@ def warn_near_degenerate(out: Any, report: Any) -> None:
             "rank(A) is 6 only through small deviations from a degenerate layout "
             f"({', '.join(report.failed_conditions())}); expect poor conditioning"
         )
+
+
+def calibration_error_report(
+    out: Any,
+    cal: Any,
+    noise_sigma: Any,
+    motion_scale: Any,
+    like: Any = None,
+) -> dict[str, Any]:
+    """Print the calibration's 1-sigma per DOF (for ``motion_scale`` W,V, or the motion of the
+    recording ``like``; ``motion_scale`` as ``--motion-scale`` gives it: (W, V) or None) beside
+    the noise's (``noise_sigma``, (6,) rad/s and mm/s), the budget
+    per beam and the advice it gives; return the ``--json`` keys (``calibration_sigma``,
+    ``calibration_budget``, ``calibration_sources``, ``motion_scale``)."""
+    import numpy as np
+
+    from ldvtool.cli.calibration_error_options import DEFAULT_MOTION_SCALE
+    from ldvtool.core.calibration_error import budget_lines, expected_covariance, second_moment
+    from ldvtool.io.calibration_error import load_error_model, recording_moment
+
+    model = load_error_model(cal)
+    for w in model.warnings:
+        out.warn(w)
+    if like is not None:
+        if motion_scale is not None:
+            from ldvtool.errors import OptionError
+
+            raise OptionError("give --motion-scale or --like, not both")
+        moment = recording_moment(like, cal)
+        scale: dict[str, Any] = {"like": str(like)}
+        what = f"the motion of {like}"
+    else:
+        w_rms, v_rms = motion_scale or DEFAULT_MOTION_SCALE
+        moment = second_moment(w_rms, v_rms)
+        scale = {"w_rms_rad_s": w_rms, "v_rms_mm_s": v_rms}
+        what = f"a motion of {w_rms:g} rad/s and {v_rms:g} mm/s RMS per component"
+    expected = expected_covariance(model, moment)
+    cal_sigma = expected.sigma
+    total = np.sqrt(np.asarray(noise_sigma, dtype=float) ** 2 + cal_sigma**2)
+    table = sigma_table(f"Predicted 1-sigma error from the calibration, for {what}", "part")
+    table.add_row("calibration", *sigma_cells(cal_sigma, digits=4))
+    table.add_row("noise + calibration", *sigma_cells(total, digits=4))
+    out.print(table)
+    budget = sigma_table("Share of each DOF's calibration variance, per beam (%)", "beam", False)
+    shares = expected.shares()
+    rows = [(str(bid), shares[i]) for i, bid in enumerate(expected.ids)]
+    if np.any(expected.frame_variance):
+        rows.append(("frame", expected.frame_variance / np.diag(expected.covariance)))
+    for name, share in rows:
+        budget.add_row(name, *[f"{100 * s:.1f}" for s in share])
+    out.print(budget)
+    for line in budget_lines(expected):
+        out.print(line)
+    sources = {str(b.id): src for b, src in zip(cal.rig.beams, model.sources, strict=True)}
+    return {**expected.to_dict(), "calibration_sources": sources, "motion_scale": scale}

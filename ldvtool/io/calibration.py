@@ -275,6 +275,12 @@ def _check_beam(entry: Any, k: int, problems: _Problems) -> Beam | None:
             elif abs(norm - 1.0) > UNIT_TOLERANCE:
                 problems.add(f"{place}.direction", f"not a unit vector (norm {norm:.6g})")
                 direction = None
+    if entry.get("covariance") is not None:
+        from ldvtool.core.calibration_error import stored_covariance_problem
+
+        problem = stored_covariance_problem(entry["covariance"])
+        if problem is not None:
+            problems.add(f"{place}.covariance", f"beam {beam_id}: {problem}")
     if "scan" in entry:
         scan = entry["scan"]
         if not isinstance(scan, (list, tuple)) or not scan or not all(_is_number(x) for x in scan):
