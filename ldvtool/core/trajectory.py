@@ -343,15 +343,121 @@ def reference_twists(
     )
 
 
+# -- a simulated tracker ---------------------------------------------------------------------
+@dataclass(frozen=True)
+class SimulatedTracker:
+    """A tracker for simulations: its rate, noise, world frame and clock.
+
+    The defaults are a motion-capture system at 240 Hz with 0.1 mm and 0.05 deg of noise per
+    frame, its world frame W turned 40 deg about an oblique axis and 2 m away from the rig's
+    frame R, its clock 12 ms behind the LDV's.
+
+    Attributes
+    ----------
+    rate_hz:
+        Frame rate, Hz.
+    noise_mm:
+        1-sigma noise of each coordinate of the marker's position, per frame, mm.
+    noise_deg:
+        1-sigma noise of a rotation about each of the marker's axes, per frame, deg.
+    angle_deg, axis:
+        ``T_R_W``'s rotation: ``angle_deg`` about the (3,) ``axis`` (normalised), in R.
+    distance_mm, direction:
+        ``T_R_W``'s translation (W's origin in R): ``distance_mm`` along the (3,)
+        ``direction`` (normalised).
+    offset_s:
+        The clock offset: seconds to add to the tracker's time stamps to put them on the
+        LDV's clock (positive: the tracker's clock is behind).
+    """
+
+    rate_hz: float = 240.0
+    noise_mm: float = 0.1
+    noise_deg: float = 0.05
+    angle_deg: float = 40.0
+    axis: tuple[float, float, float] = (1.0, -2.0, 0.5)
+    distance_mm: float = 2000.0
+    direction: tuple[float, float, float] = (0.6, -0.8, 0.3)
+    offset_s: float = 0.012
+
+    def T_R_W(self) -> FloatArray:
+        """(4, 4) the transform from the tracker's world frame W to the rig's frame R, mm."""
+        from ldvtool.core.se3 import so3_exp
+
+        axis = np.asarray(self.axis, dtype=np.float64)
+        direction = np.asarray(self.direction, dtype=np.float64)
+        T = np.eye(4)
+        T[:3, :3] = so3_exp(axis / np.linalg.norm(axis) * math.radians(self.angle_deg))
+        T[:3, 3] = direction / np.linalg.norm(direction) * self.distance_mm
+        return T
+
+    def to_dict(self) -> dict[str, object]:
+        """The settings and the true ``T_R_W`` (for ``--json`` and the file's metadata)."""
+        T = self.T_R_W()
+        return {
+            "rate_hz": self.rate_hz,
+            "noise_mm": self.noise_mm,
+            "noise_deg": self.noise_deg,
+            "T_R_W_rotation_matrix": T[:3, :3].tolist(),
+            "T_R_W_translation_mm": T[:3, 3].tolist(),
+            "offset_s": self.offset_s,
+        }
+
+
+def simulated_trajectory(
+    motion: object,
+    origin_mm: ArrayLike,
+    duration_s: float,
+    tracker: SimulatedTracker,
+    rng: np.random.Generator | None = None,
+    marker_mm: ArrayLike = (0.0, 0.0, 0.0),
+) -> PoseTrajectory:
+    """The poses a :class:`SimulatedTracker` reports of a marker moving with ``motion``.
+
+    The marker frame M sits on the body at ``origin_mm + marker_mm`` (R's axes) at the
+    motion's time 0; the tracker's frames are at ``k / rate_hz`` on its clock, the motion's
+    times ``k / rate_hz + offset_s``, for those inside ``[0, duration_s]``; it reports
+    ``T_W_M = T_R_W^-1 T_R_M`` with independent per-frame noise: ``N(0, noise_mm)`` on each
+    coordinate of the position and a rotation of ``N(0, noise_deg)`` about each of the
+    marker's axes.
+
+    Parameters
+    ----------
+    motion:
+        A :class:`ldvtool.core.motion.Motion` (its ``pose(t)``: (K, 4, 4) in the frame with
+        origin c, identity at t = 0).
+    origin_mm:
+        (3,) the motion's origin c in R, mm.
+    """
+    from ldvtool.core.reference import poses_from_twist_truth
+    from ldvtool.core.se3 import invert, so3_exp
+
+    rng = rng if rng is not None else np.random.default_rng()
+    c = np.asarray(origin_mm, dtype=np.float64).reshape(3)
+    off = tracker.offset_s
+    first = math.ceil(-off * tracker.rate_hz - 1e-9)
+    last = math.floor((duration_s - off) * tracker.rate_hz + 1e-9)
+    t = np.arange(first, last + 1) / tracker.rate_hz
+    start = np.eye(4)
+    start[:3, 3] = c + np.asarray(marker_mm, dtype=np.float64).reshape(3)
+    T_R_M = poses_from_twist_truth(motion.pose(t + off), c, start)  # type: ignore[attr-defined]
+    T_W_M = invert(tracker.T_R_W()) @ T_R_M
+    sigma = math.radians(tracker.noise_deg)
+    T_W_M[:, :3, :3] = T_W_M[:, :3, :3] @ so3_exp(rng.normal(0, sigma, (len(t), 3)))
+    T_W_M[:, :3, 3] += rng.normal(0, tracker.noise_mm, (len(t), 3))
+    return PoseTrajectory(t, T_W_M, source="simulated tracker", format="simulated")
+
+
 __all__ = [
     "DROP_STEP",
     "QUATERNION_NORM_TOL",
     "PoseTrajectory",
     "ReferenceTwists",
+    "SimulatedTracker",
     "fill_dropped_frames",
     "nominal_period",
     "poses_from_parts",
     "quaternion_problem",
     "reference_twists",
+    "simulated_trajectory",
     "time_order_problem",
 ]

@@ -1,0 +1,408 @@
+"""Pose references from trackers: the readers (io.poses) and the twists in W (core.trajectory)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ldvtool.core.model import shift_twist
+from ldvtool.core.motion import random_smooth_motion
+from ldvtool.core.se3 import invert, rotation_to_quaternion, so3_log
+from ldvtool.core.trajectory import (
+    PoseTrajectory,
+    SimulatedTracker,
+    reference_twists,
+    simulated_trajectory,
+)
+from ldvtool.errors import InputFileError, OptionError
+from ldvtool.io.poses import (
+    ColumnSpec,
+    parse_simulated_tracker,
+    read_pose_trajectory,
+    reference_format,
+)
+from ldvtool.io.results import write_pose
+
+ORIGIN = np.array([70.0, -70.0, 840.0])
+
+
+def true_twist_W(motion, t_ldv, T_R_W):
+    """The motion's spatial twist in W at W's origin (Ad(T_W_R) of the twist at R's origin)."""
+    X_R = shift_twist(motion.twist(t_ldv), motion.origin_mm, np.zeros(3))
+    T_W_R = invert(T_R_W)
+    R, p = T_W_R[:3, :3], T_W_R[:3, 3]
+    w = X_R[:, :3] @ R.T
+    v = X_R[:, 3:] @ R.T + np.cross(p, w)
+    return np.hstack([w, v])
+
+
+def tracker_case(seed, **changes):
+    tracker = SimulatedTracker(**changes)
+    motion = random_smooth_motion(seed, ORIGIN)
+    rng = np.random.default_rng(seed)
+    traj = simulated_trajectory(motion, ORIGIN, 4.0, tracker, rng, marker_mm=(30.0, -20.0, 5.0))
+    return tracker, motion, traj
+
+
+def assert_same_poses(
+    a: PoseTrajectory, b: PoseTrajectory, mm: float, rad: float, s: float = 1e-9
+) -> None:
+    np.testing.assert_allclose(a.t_s, b.t_s, atol=s)
+    good = np.isfinite(b.T_W_M[:, 0, 0])
+    np.testing.assert_array_equal(np.isfinite(a.T_W_M[:, 0, 0]), good)
+    np.testing.assert_allclose(a.T_W_M[good, :3, 3], b.T_W_M[good, :3, 3], atol=mm)
+    dR = np.swapaxes(a.T_W_M[good, :3, :3], 1, 2) @ b.T_W_M[good, :3, :3]
+    assert np.max(np.linalg.norm(so3_log(dR), axis=1)) < rad
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("noise", [0.0, 1.0])
+def test_simulated_tracker_twists_in_W_are_the_motions(seed: int, noise: float) -> None:
+    tracker, motion, traj = tracker_case(
+        seed, noise_mm=0.1 * noise, noise_deg=0.05 * noise, angle_deg=20.0 * seed + 10.0
+    )
+    ref = reference_twists(traj)
+    truth = true_twist_W(motion, ref.t_s + tracker.offset_s, tracker.T_R_W())
+    # the fit's own bias on the motion (a cubic over 0.2 s) plus noise: compare the ok rows
+    err = ref.twist_W[ref.ok] - truth[ref.ok]
+    scale = np.sqrt(np.mean(truth[ref.ok] ** 2, axis=0))
+    rel = np.sqrt(np.mean(err**2, axis=0)) / scale
+    assert ref.ok.mean() > 0.85
+    assert rel.max() < (0.01 if noise == 0 else 0.05), rel
+    assert ref.rate_hz == pytest.approx(240.0)
+    assert ref.dropped == ref.lost == 0
+
+
+@pytest.mark.parametrize("suffix", [".tum", ".csv"])
+def test_tum_and_pose_csv_read_back_what_write_pose_wrote(tmp_path: Path, suffix: str) -> None:
+    _, _, traj = tracker_case(3)
+    path = tmp_path / f"poses{suffix}"
+    write_pose(path, traj.t_s, traj.T_W_M, {"source": "test"})
+    assert reference_format(path) == ("tum" if suffix == ".tum" else "pose-csv")
+    got = read_pose_trajectory(path)
+    assert got.format == reference_format(path)
+    assert_same_poses(got, traj, mm=2e-6 if suffix == ".tum" else 1e-5, rad=1e-7)
+
+
+def test_tum_with_another_suffix_is_told_from_its_lines(tmp_path: Path) -> None:
+    path = tmp_path / "traj.txt"
+    path.write_text("# evo\n0.0 1 2 3 0 0 0 1\n0.1 1 2 3 0 0 0 1\n")
+    assert reference_format(path) == "tum"
+    got = read_pose_trajectory(path)
+    np.testing.assert_allclose(got.T_W_M[:, :3, 3], [[1000, 2000, 3000]] * 2)
+
+
+def motive_text(traj: PoseTrajectory, unit: str = "Meters", extra: str = "") -> str:
+    """A Motive 1.23 CSV export of the trajectory as rigid body "board", with a second rigid
+    body, a rigid body marker and empty cells where the body was lost."""
+    scale = {"Meters": 1e-3, "Millimeters": 1.0, "Centimeters": 0.1}[unit]
+    q = rotation_to_quaternion(traj.T_W_M[:, :3, :3])
+    p = traj.T_W_M[:, :3, 3] * scale
+    head = (
+        "Format Version,1.23,Take Name,Take 1,Capture Frame Rate,240.000000,"
+        "Export Frame Rate,240.000000,Total Exported Frames,"
+        f"{len(traj)},Rotation Type,Quaternion,{extra}Length Units,{unit},"
+        "Coordinate Space,Global\n\n"
+    )
+    types = ",Type" + ",Rigid Body" * 8 + ",Rigid Body Marker" * 3 + ",Rigid Body" * 7
+    names = ",Name" + ",board" * 8 + ",board:Marker1" * 3 + ",wand" * 7
+    ids = ",ID" + ",1" * 8 + ",2" * 3 + ",3" * 7
+    kinds = (
+        ",,"
+        + "Rotation," * 4
+        + "Position," * 3
+        + "Mean Marker Error,"
+        + "Position," * 3
+        + "Rotation," * 4
+        + "Position," * 3
+    ).rstrip(",")
+    axes = "Frame,Time (Seconds),X,Y,Z,W,X,Y,Z,,X,Y,Z,X,Y,Z,W,X,Y,Z"
+    rows = []
+    for k in range(len(traj)):
+        if not np.isfinite(p[k, 0]):
+            body = ",,,,,,"
+        else:
+            body = ",".join(f"{v:.6f}" for v in (*q[k], *p[k]))
+        rows.append(f"{k},{traj.t_s[k]:.6f},{body},0.0001,1,2,3,0,0,0,1,4,5,6")
+    return head + "\n".join([types, names, ids, kinds, axes, *rows]) + "\n"
+
+
+@pytest.mark.parametrize("unit", ["Meters", "Millimeters", "Centimeters"])
+def test_motive_export_reads_the_rigid_body_in_the_stated_unit(tmp_path: Path, unit: str) -> None:
+    _, _, traj = tracker_case(4)
+    T = traj.T_W_M.copy()
+    T[50:53] = np.nan
+    traj = PoseTrajectory(traj.t_s - traj.t_s[0], T)
+    path = tmp_path / "take.csv"
+    path.write_text(motive_text(traj, unit))
+    assert reference_format(path) == "motive"
+    got = read_pose_trajectory(path, topic="board")
+    mm = {"Meters": 1e-3, "Millimeters": 1e-6, "Centimeters": 1e-5}[unit]
+    assert_same_poses(got, traj, mm=mm, rad=1e-5, s=1e-6)
+    wand = read_pose_trajectory(path, topic="wand")
+    to_mm = {"Meters": 1000.0, "Millimeters": 1.0, "Centimeters": 10.0}[unit]
+    np.testing.assert_allclose(
+        wand.T_W_M[:, :3, 3], np.tile([4.0, 5.0, 6.0], (len(traj), 1)) * to_mm
+    )
+    ref = reference_twists(got)
+    assert ref.lost == 3 and ref.bridged == 3
+
+
+def test_motive_errors_are_one_line(tmp_path: Path) -> None:
+    _, _, traj = tracker_case(5)
+    path = tmp_path / "take.csv"
+    path.write_text(motive_text(traj))
+    with pytest.raises(InputFileError, match="2 rigid bodies \\(board, wand\\): choose one"):
+        read_pose_trajectory(path)
+    with pytest.raises(InputFileError, match="no rigid body 'bord'; its rigid bodies are board"):
+        read_pose_trajectory(path, topic="bord")
+    path.write_text(motive_text(traj).replace("Length Units,Meters,", ""))
+    with pytest.raises(InputFileError, match="states no Length Units"):
+        read_pose_trajectory(path, topic="board")
+    path.write_text(motive_text(traj).replace("Rotation Type,Quaternion", "Rotation Type,XYZ"))
+    with pytest.raises(InputFileError, match="Rotation Type XYZ: only quaternions"):
+        read_pose_trajectory(path, topic="board")
+    path.write_text(motive_text(traj).replace("Length Units,Meters", "Length Units,Furlongs"))
+    with pytest.raises(InputFileError, match="Furlongs' is not a known unit"):
+        read_pose_trajectory(path, topic="board")
+
+
+@pytest.mark.parametrize(
+    ("spec", "unit_mm", "order"),
+    [
+        ("t=time,xyz=px:py:pz,unit=m,qxyzw=qx:qy:qz:qw", 1000.0, "xyzw"),
+        ("t=time,xyz=px:py:pz,unit=cm,qwxyz=qw:qx:qy:qz,time_unit=ms", 10.0, "wxyz"),
+        ("xyz=px:py:pz,t=time,unit=mm,rotvec=rx:ry:rz", 1.0, "rotvec"),
+    ],
+)
+def test_generic_columns(tmp_path: Path, spec: str, unit_mm: float, order: str) -> None:
+    _, _, traj = tracker_case(6)
+    q = rotation_to_quaternion(traj.T_W_M[:, :3, :3])
+    r = so3_log(traj.T_W_M[:, :3, :3])
+    t = traj.t_s * (1e3 if "ms" in spec else 1.0)
+    p = traj.T_W_M[:, :3, 3] / unit_mm
+    cols = {"time": t, "px": p[:, 0], "py": p[:, 1], "pz": p[:, 2], "junk": t * 0 + 7}
+    if order == "rotvec":
+        cols.update(rx=r[:, 0], ry=r[:, 1], rz=r[:, 2])
+    else:
+        cols.update(qx=q[:, 0], qy=q[:, 1], qz=q[:, 2], qw=q[:, 3])
+    names = list(cols)
+    path = tmp_path / "poses.csv"
+    lines = [",".join(names)] + [
+        ",".join(f"{cols[n][k]:.12g}" for n in names) for k in range(len(t))
+    ]
+    path.write_text("\n".join(lines) + "\n")
+    got = read_pose_trajectory(path, columns=ColumnSpec.parse(spec))
+    assert got.format == "columns"
+    assert_same_poses(got, traj, mm=1e-6, rad=1e-9)
+
+
+def test_column_spec_errors() -> None:
+    with pytest.raises(OptionError, match="unknown key \\(did you mean `unit`\\?\\)"):
+        ColumnSpec.parse("t=a,xyz=b:c:d,units=m,qxyzw=e:f:g:h")
+    with pytest.raises(OptionError, match="give one of qxyzw=, qwxyz= or rotvec="):
+        ColumnSpec.parse("t=a,xyz=b:c:d,unit=m")
+    with pytest.raises(OptionError, match="unit= is missing"):
+        ColumnSpec.parse("t=a,xyz=b:c:d,rotvec=e:f:g")
+    with pytest.raises(OptionError, match="xyz needs 3 column names"):
+        ColumnSpec.parse("t=a,xyz=b:c,unit=m,rotvec=e:f:g")
+    with pytest.raises(OptionError, match="unit must be m, cm or mm"):
+        ColumnSpec.parse("t=a,xyz=b:c:d,unit=in,rotvec=e:f:g")
+
+
+def write_tum(path: Path, rows: list[str]) -> Path:
+    path.write_text("# t x y z qx qy qz qw\n" + "\n".join(rows) + "\n")
+    return path
+
+
+@pytest.mark.parametrize(
+    ("rows", "message"),
+    [
+        (["0 0 0 0 0 0 0 1", "0.1 0 0 0 0 0 0 2"], "line 3: the quaternion is not of unit norm"),
+        (["0 0 0 0 0 0 0 1", "0.1 0 0 0 nan 0 0 1"], "line 3: the quaternion is partly NaN"),
+        (["0 0 0 0 0 0 0 1", "0.1 0 0 0 0 0 0 1", "0.05 0 0 0 0 0 0 1"],
+         "line 4: the time goes backwards \\(0.05 s after 0.1 s\\)"),
+        (["0 0 0 0 0 0 0 1", "0 0 0 0 0 0 0 1"], "line 3: the time repeats"),
+        (["0 0 0 0 0 0 0 1", "0.1 0 0 0 0 0 1"], "line 3: expected 8 space-separated values"),
+        (["0 0 0 0 0 0 0 1", "0.1 0 0 x 0 0 0 1"], "line 3: tz: 'x' is not a number"),
+        (["0 0 0 0 0 0 0 1"], "1 pose\\(s\\): a trajectory needs at least two"),
+    ],
+)  # fmt: skip
+def test_bad_tum_rows_are_one_line_naming_the_line(
+    tmp_path: Path, rows: list[str], message: str
+) -> None:
+    path = write_tum(tmp_path / "bad.tum", rows)
+    with pytest.raises(InputFileError, match=message) as err:
+        read_pose_trajectory(path)
+    assert "\n" not in str(err.value) and str(path) in str(err.value)
+
+
+def test_missing_columns_and_unknown_formats(tmp_path: Path) -> None:
+    path = tmp_path / "p.csv"
+    path.write_text("t_s,x_mm,y_mm,z_mm,qx,qy,qz\n0,0,0,0,0,0,0\n")
+    with pytest.raises(InputFileError, match="cannot tell the reference's format"):
+        read_pose_trajectory(path)
+    with pytest.raises(InputFileError, match="lacks column\\(s\\) qw \\(its columns: t_s"):
+        read_pose_trajectory(path, "pose-csv")
+    spec = ColumnSpec.parse("t=t_s,xyz=x_mm:y_mm:z_mm,unit=mm,qxyzw=qx:qy:qz:q_w")
+    with pytest.raises(InputFileError, match="lacks column\\(s\\) q_w"):
+        read_pose_trajectory(path, columns=spec)
+    with pytest.raises(OptionError, match="--reference-topic applies to ROS 2 bags and Motive"):
+        read_pose_trajectory(path, "pose-csv", topic="/x")
+    with pytest.raises(OptionError, match="--reference-format 'vicon': expected one of"):
+        read_pose_trajectory(path, "vicon")
+    twist = tmp_path / "twist.csv"
+    twist.write_text("t_s,wx_rad_s,wy_rad_s,wz_rad_s,vx_mm_s,vy_mm_s,vz_mm_s\n0,0,0,0,0,0,0\n")
+    assert reference_format(twist) == "twist"
+    with pytest.raises(OptionError, match="a twist table is not a pose file"):
+        read_pose_trajectory(twist)
+
+
+def test_dropped_and_lost_frames_are_bridged_and_long_gaps_reported() -> None:
+    tracker, motion, traj = tracker_case(7, noise_mm=0.0, noise_deg=0.0)
+    keep = np.ones(len(traj), dtype=bool)
+    keep[200:204] = False  # 4 dropped frames (17 ms): bridged
+    keep[500:560] = False  # 0.25 s: longer than the window's quarter
+    T = traj.T_W_M[keep].copy()
+    T[300:302] = np.nan  # 2 lost frames
+    ref = reference_twists(PoseTrajectory(traj.t_s[keep], T))
+    assert ref.dropped == 64 and ref.lost == 2
+    assert len(ref.t_s) == len(traj)
+    np.testing.assert_allclose(ref.t_s, traj.t_s, atol=1e-12)
+    assert ref.gaps_s.shape == (1, 2)
+    np.testing.assert_allclose(ref.gaps_s[0], traj.t_s[[499, 560]])
+    assert ref.ok[200:204].all() and not ref.ok[500:560].any()
+    truth = true_twist_W(motion, ref.t_s + tracker.offset_s, tracker.T_R_W())
+    bridged = np.r_[200:204]
+    err = np.abs(ref.twist_W[bridged] - truth[bridged]) / np.abs(truth).max(axis=0)
+    assert err.max() < 0.01
+    assert "64 dropped, 2 without a pose" in ref.summary()
+    assert "1 gap(s) longer than 0.05 s" in ref.summary()
+
+
+def test_simulated_tracker_spec() -> None:
+    default = parse_simulated_tracker("")
+    assert default == SimulatedTracker()
+    T = default.T_R_W()
+    assert math.degrees(np.linalg.norm(so3_log(T[:3, :3]))) == pytest.approx(40.0)
+    assert np.linalg.norm(T[:3, 3]) == pytest.approx(2000.0)
+    spec = parse_simulated_tracker("rate_hz=120, offset_s=-0.005,axis=0:0:1")
+    assert (spec.rate_hz, spec.offset_s, spec.axis) == (120.0, -0.005, (0.0, 0.0, 1.0))
+    with pytest.raises(OptionError, match="did you mean `noise_mm`"):
+        parse_simulated_tracker("noise_m=1")
+    with pytest.raises(OptionError, match=r"rate_hz=0'?: expected a positive number"):
+        parse_simulated_tracker("rate_hz=0")
+    with pytest.raises(OptionError, match="expected three numbers"):
+        parse_simulated_tracker("axis=0:0:0")
+
+
+def test_simulated_tracker_clock_and_frame() -> None:
+    tracker, motion, traj = tracker_case(8, noise_mm=0.0, noise_deg=0.0, offset_s=0.012)
+    # the tracker's frame k is at k / rate on its clock, the motion's time plus the offset
+    assert traj.t_s[0] == pytest.approx(-0.012, abs=1 / 240)
+    k = 100
+    c = ORIGIN
+    G = motion.pose(np.array([traj.t_s[k] + 0.012]))[0]
+    start = np.eye(4)
+    start[:3, 3] = c + np.array([30.0, -20.0, 5.0])
+    D = np.eye(4)
+    D[:3, 3] = -c
+    T_R_M = invert(D) @ G @ D @ start
+    np.testing.assert_allclose(tracker.T_R_W() @ traj.T_W_M[k], T_R_M, atol=1e-9)
+
+
+# -- ROS 2 bags ------------------------------------------------------------------------------
+START_NS = 1_765_000_000_123_000_000
+
+
+def write_pose_bag(path: Path, traj: PoseTrajectory) -> None:
+    """A bag with the trajectory as PoseStamped (/mocap/pose), Odometry (/odom), and in /tf
+    (child "board", beside a second child "wand"), stamped START_NS + t."""
+    pytest.importorskip("rosbags")
+    from rosbags.rosbag2 import Writer
+
+    from ldvtool.io.rosbag import typestore
+
+    store = typestore()
+    T = store.types
+    q = rotation_to_quaternion(traj.T_W_M[:, :3, :3])
+    p = traj.T_W_M[:, :3, 3] / 1000.0
+    with Writer(path, version=9) as writer:
+        conns = {
+            "pose": writer.add_connection(
+                "/mocap/pose", "geometry_msgs/msg/PoseStamped", typestore=store
+            ),
+            "odom": writer.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=store),
+            "tf": writer.add_connection("/tf", "tf2_msgs/msg/TFMessage", typestore=store),
+        }  # fmt: skip
+        for k in range(len(traj)):
+            ns = START_NS + round(traj.t_s[k] * 1e9)
+            stamp = T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9)
+            header = T["std_msgs/msg/Header"](stamp=stamp, frame_id="world")
+            point = T["geometry_msgs/msg/Point"](x=p[k, 0], y=p[k, 1], z=p[k, 2])
+            quat = T["geometry_msgs/msg/Quaternion"](x=q[k, 0], y=q[k, 1], z=q[k, 2], w=q[k, 3])
+            pose = T["geometry_msgs/msg/Pose"](position=point, orientation=quat)
+            msgs = {
+                "pose": T["geometry_msgs/msg/PoseStamped"](header=header, pose=pose),
+                "odom": T["nav_msgs/msg/Odometry"](
+                    header=header,
+                    child_frame_id="board",
+                    pose=T["geometry_msgs/msg/PoseWithCovariance"](
+                        pose=pose, covariance=np.zeros(36)
+                    ),
+                    twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                        twist=T["geometry_msgs/msg/Twist"](
+                            linear=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+                            angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+                        ),
+                        covariance=np.zeros(36),
+                    ),
+                ),
+            }
+            transforms = []
+            for child, xyz in (("board", p[k]), ("wand", (1.0, 2.0, 3.0))):
+                transforms.append(
+                    T["geometry_msgs/msg/TransformStamped"](
+                        header=header,
+                        child_frame_id=child,
+                        transform=T["geometry_msgs/msg/Transform"](
+                            translation=T["geometry_msgs/msg/Vector3"](
+                                x=xyz[0], y=xyz[1], z=xyz[2]
+                            ),
+                            rotation=quat,
+                        ),
+                    )
+                )
+            msgs["tf"] = T["tf2_msgs/msg/TFMessage"](transforms=transforms)
+            for key, msg in msgs.items():
+                writer.write(conns[key], ns, store.serialize_cdr(msg, conns[key].msgtype))
+
+
+@pytest.mark.parametrize("topic", ["/mocap/pose", "/odom", "/tf:board"])
+def test_bag_poses(tmp_path: Path, topic: str) -> None:
+    _, _, traj = tracker_case(9)
+    traj = PoseTrajectory(traj.t_s[:200] - traj.t_s[0], traj.T_W_M[:200])
+    bag = tmp_path / "mocap"
+    write_pose_bag(bag, traj)
+    assert reference_format(bag) == "rosbag"
+    got = read_pose_trajectory(bag, topic=topic, epoch_ns=START_NS)
+    assert got.format == "rosbag"
+    assert_same_poses(got, traj, mm=1e-9, rad=1e-9)
+
+
+def test_bag_errors(tmp_path: Path) -> None:
+    _, _, traj = tracker_case(10)
+    traj = PoseTrajectory(traj.t_s[:20] - traj.t_s[0], traj.T_W_M[:20])
+    bag = tmp_path / "mocap"
+    write_pose_bag(bag, traj)
+    with pytest.raises(InputFileError, match="no topic /pose; its topics are /mocap/pose"):
+        read_pose_trajectory(bag, topic="/pose")
+    with pytest.raises(InputFileError, match="give --reference-topic /tf:CHILD"):
+        read_pose_trajectory(bag, topic="/tf")
+    with pytest.raises(InputFileError, match="no transform of child frame 'bord'"):
+        read_pose_trajectory(bag, topic="/tf:bord")
+    with pytest.raises(InputFileError, match="give the topic of the poses with --reference-topic"):
+        read_pose_trajectory(bag)
