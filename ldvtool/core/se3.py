@@ -251,6 +251,18 @@ def rotation_to_quaternion(R: ArrayLike) -> FloatArray:
     return q.reshape((*R_.shape[:-2], 4))
 
 
+def continuous_quaternions(R: ArrayLike, before: ArrayLike | None = None) -> FloatArray:
+    """(M, 4) quaternions ``(qx, qy, qz, qw)`` of (M, 3, 3) rotations, each on the side of the
+    one before (``q`` and ``-q`` are the same rotation), the first on the side of ``before``
+    (4,) when given, so that the columns are continuous as trajectory tools and plots expect."""
+    q = rotation_to_quaternion(R)
+    if len(q) == 0:
+        return q
+    first = q[:1] if before is None else np.asarray(before, dtype=np.float64).reshape(1, 4)
+    flips = np.einsum("ij,ij->i", q, np.concatenate([first, q[:-1]])) < 0
+    return q * np.cumprod(np.where(flips, -1.0, 1.0))[:, None]
+
+
 def quaternion_to_rotation(q: ArrayLike) -> FloatArray:
     """Rotation matrices of quaternions ``(qx, qy, qz, qw)``; (M, 4) -> (M, 3, 3)."""
     q_ = np.asarray(q, dtype=np.float64)
