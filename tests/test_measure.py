@@ -343,13 +343,12 @@ def test_no_recording_folder_is_one_error(tmp_path):
 
 
 def test_live_pose_is_exact_for_a_constant_twist():
-    from ldvtool.acquisition.run import _PoseIntegrator
     from ldvtool.core.samples import TwistSeries
-    from ldvtool.core.se3 import se3_exp
+    from ldvtool.core.se3 import PoseIntegrator, se3_exp
 
     X = np.array([0.3, -0.2, 0.5, 40.0, -10.0, 25.0])
     t = np.arange(20000) / 20000.0  # 1 s at 20 kHz: averaged over 1 ms windows
-    integ = _PoseIntegrator()
+    integ = PoseIntegrator()
     for k in range(0, len(t), 3000):
         sl = slice(k, k + 3000)
         n = len(t[sl])

@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 
 from ldvtool.acquisition.base import BlockChecker, Source, check_source_matches_rig
 from ldvtool.core.samples import BeamSamples, TwistSeries
+from ldvtool.core.se3 import PoseIntegrator
 from ldvtool.core.streaming import StreamingEstimator
 from ldvtool.core.timing import AcquisitionTiming, timing_mismatch
 from ldvtool.errors import SourceError
@@ -45,8 +46,6 @@ FloatArray = NDArray[np.float64]
 TREND_POINTS = 48
 #: Time between two trend points, s (of data).
 TREND_STEP_S = 0.1
-#: The live pose is integrated from twists averaged over windows of this length, s.
-POSE_STEP_S = 1e-3
 #: Window of the rate estimates, s (wall clock).
 RATE_WINDOW_S = 1.0
 #: The summary line's words for each ``stop_reason``.
@@ -247,50 +246,6 @@ class MeasureSummary:
         } | ({} if self.udp_out is None else {"udp_out": self.udp_out})
 
 
-class _PoseIntegrator:
-    """Integrates the estimated twists on SE(3) block by block, for the live view.
-
-    Rows with ``ok = False`` are skipped. At high rates the twists are first averaged over
-    windows of :data:`POSE_STEP_S` (each window's mean twist at its mean time), which keeps the
-    cost at most ~1000 exponentials a second; the integration itself is the trapezoid rule
-    with exact exponentials of :func:`ldvtool.core.se3.integrate_twists`, so a constant twist
-    is integrated exactly either way. (``replay --pose-out`` integrates every estimate.)
-    """
-
-    def __init__(self) -> None:
-        self.G = np.eye(4)
-        self._t_last: float | None = None
-        self._X_last: FloatArray | None = None
-
-    def add(self, series: TwistSeries) -> None:
-        from ldvtool.core.se3 import integrate_twists
-
-        ok = series.ok
-        if not np.any(ok):
-            return
-        t, X = series.t_s[ok], series.twist[ok]
-        if len(t) > 2 and t[-1] - t[0] > POSE_STEP_S:
-            window = np.floor((t - t[0]) / POSE_STEP_S).astype(np.int64)
-            counts = np.bincount(window)
-            used = counts > 0
-            t_mean = np.bincount(window, weights=t)[used] / counts[used]
-            X_mean = (
-                np.column_stack([np.bincount(window, weights=X[:, k])[used] for k in range(6)])
-                / counts[used][:, None]
-            )
-            # keep the first and last estimate so the integral spans exactly their times
-            t = np.concatenate([t[:1], t_mean, t[-1:]]).astype(np.float64)
-            X = np.vstack([X[:1], X_mean, X[-1:]])
-        if self._t_last is None or self._X_last is None:
-            poses = integrate_twists(t, X, self.G)
-        else:
-            poses = integrate_twists(
-                np.concatenate([[self._t_last], t]), np.vstack([self._X_last, X]), self.G
-            )[1:]
-        self.G = poses[-1]
-        self._t_last, self._X_last = float(t[-1]), X[-1].copy()
-
-
 #: Scan cycles of synthetic samples :func:`warm_up` feeds the estimator's copy.
 WARM_UP_CYCLES = 12
 
@@ -332,7 +287,7 @@ def warm_up(estimator: StreamingEstimator) -> bool:
         valid[len(t) // 2] = False
         block = BeamSamples(t.astype(np.float64), beam, vel, valid)
         half = (len(block) // 2 // n) * n + 1
-        pose = _PoseIntegrator()
+        pose = PoseIntegrator()
         for series in (
             est.update(block.slice(0, half)),
             est.update(block.slice(half, len(block))),
@@ -435,7 +390,7 @@ def run_measurement(
     state = LiveState(
         kappa=kappa, latency_s=estimator.latency_s, source=source.name, estimator=estimator.name
     )
-    pose = _PoseIntegrator() if integrate_pose else None
+    pose = PoseIntegrator() if integrate_pose else None
     in_rate, out_rate = _Rate(), _Rate()
     delays: list[float] = []
     next_trend_t = -math.inf

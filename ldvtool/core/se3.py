@@ -10,11 +10,16 @@ starts from the identity.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 
+#: The live pose (:class:`PoseIntegrator`) is integrated from twists averaged over windows of
+#: this length, s.
+POSE_STEP_S = 1e-3
 #: Rows per block in :func:`integrate_twists` (bounds the memory of the prefix product).
 INTEGRATION_BLOCK = 1 << 15
 
@@ -155,6 +160,57 @@ def integrate_twists(
         out[lo:hi] = block
         G = block[-1]
     return out
+
+
+class PoseIntegrator:
+    """Integrates estimated twists on SE(3) block by block, for live views and live outputs.
+
+    Rows with ``ok = False`` are skipped. At high rates the twists are first averaged over
+    windows of ``step_s`` (each window's mean twist at its mean time), which keeps the cost at
+    most ``1 / step_s`` exponentials a second; the integration itself is the trapezoid rule
+    with exact exponentials of :func:`integrate_twists`, so a constant twist is integrated
+    exactly either way. (``replay --pose-out`` integrates every estimate.)
+
+    Attributes
+    ----------
+    G:
+        (4, 4) the pose after the last block (translation mm), identity before the first.
+    """
+
+    def __init__(self, step_s: float = POSE_STEP_S) -> None:
+        self.step_s = float(step_s)
+        self.G = np.eye(4)
+        self._t_last: float | None = None
+        self._X_last: FloatArray | None = None
+
+    def add(self, series: Any) -> tuple[FloatArray, FloatArray]:
+        """Integrate the estimated rows of a :class:`~ldvtool.core.samples.TwistSeries`;
+        returns the times (P,) and the poses (P, 4, 4) reached in it (P = 0 without a row)."""
+        ok = series.ok
+        if not np.any(ok):
+            return np.zeros(0), np.zeros((0, 4, 4))
+        t, X = series.t_s[ok], series.twist[ok]
+        if len(t) > 2 and t[-1] - t[0] > self.step_s:
+            window = np.floor((t - t[0]) / self.step_s).astype(np.int64)
+            counts = np.bincount(window)
+            used = counts > 0
+            t_mean = np.bincount(window, weights=t)[used] / counts[used]
+            X_mean = (
+                np.column_stack([np.bincount(window, weights=X[:, k])[used] for k in range(6)])
+                / counts[used][:, None]
+            )
+            # keep the first and last estimate so the integral spans exactly their times
+            t = np.concatenate([t[:1], t_mean, t[-1:]]).astype(np.float64)
+            X = np.vstack([X[:1], X_mean, X[-1:]])
+        if self._t_last is None or self._X_last is None:
+            poses = integrate_twists(t, X, self.G)
+        else:
+            poses = integrate_twists(
+                np.concatenate([[self._t_last], t]), np.vstack([self._X_last, X]), self.G
+            )[1:]
+        self.G = poses[-1]
+        self._t_last, self._X_last = float(t[-1]), X[-1].copy()
+        return t, poses
 
 
 def _prefix_product(E: FloatArray) -> FloatArray:
