@@ -179,8 +179,8 @@ def test_console_script_runs_and_help_is_fast() -> None:
     # --help must not import the heavy libraries
     code = (
         "import sys; from ldvtool.cli.main import app; "
-        "print(','.join(m for m in ('cv2', 'scipy', 'matplotlib', 'h5py', 'rosbags', 'pyuff') "
-        "if m in sys.modules))"
+        "print(','.join(m for m in ('cv2', 'scipy', 'matplotlib', 'h5py', 'rosbags', 'pyuff', "
+        "'rerun') if m in sys.modules))"
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert res.stdout.strip() == ""

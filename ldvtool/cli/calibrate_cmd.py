@@ -7,11 +7,11 @@ from typing import Annotated, Any
 
 import typer
 
-from ldvtool.cli.calibrate_print import print_run
+from ldvtool.cli.calibrate_print import print_run, run_with_progress
 from ldvtool.cli.common import JsonOption, Output, QuietOption, fmt_vec
 from ldvtool.cli.options import ForceOption, LineFit, file_option, output_option, workers_option
-from ldvtool.cli.progress import progress_bars
 from ldvtool.cli.rig_report import warn_near_degenerate
+from ldvtool.cli.viz_options import RerunAddrOption, RerunOption, RerunSaveOption
 
 
 def calibrate(
@@ -91,6 +91,9 @@ def calibrate(
     workers: Annotated[
         int | None, workers_option("Processes for image detection (default: all CPUs).")
     ] = None,
+    rerun: RerunOption = False,
+    rerun_addr: RerunAddrOption = None,
+    rerun_save: RerunSaveOption = None,
     force: ForceOption = False,
     json_out: JsonOption = False,
     quiet: QuietOption = False,
@@ -109,13 +112,17 @@ def calibrate(
     from ldvtool.calibration.camera import write_opencv_intrinsics
     from ldvtool.calibration.pipeline import dataset_inputs, rig_to_write
     from ldvtool.cli.common import load_calibration_file
+    from ldvtool.cli.viz_options import log_calibration, rerun_target
     from ldvtool.io.atomic import check_outputs
     from ldvtool.io.calibration import check_calibration_output, save_calibration
 
     b = parse_board(board, square)
     out = Output(json_out, quiet)
     if camera_only:
-        _camera_only(out, dataset, b, output, force, workers, intrinsics, camera_out, report)
+        viz_given = rerun or rerun_addr or rerun_save or None
+        _camera_only(
+            out, dataset, b, output, force, workers, intrinsics, camera_out, report, viz_given
+        )
         return
     # the outputs are checked before the long work: a bad name fails at once
     check_calibration_output(output, "--output")
@@ -127,6 +134,7 @@ def calibrate(
     outputs = {"--output": output, "--report": report, "--camera-out": camera_out}
     inputs = {"--intrinsics": intrinsics, **dataset_inputs(dataset)}
     check_outputs(outputs, force=force, inputs=inputs)
+    viz = rerun_target(rerun, rerun_addr, rerun_save, force=force, inputs=inputs)
     # an existing file (--force) is read first: a broken one is refused, not overwritten
     base = load_calibration_file(output, min_beams=1) if output.exists() else None
 
@@ -134,7 +142,7 @@ def calibrate(
         write_opencv_intrinsics(camera_out, camera, intr)  # type: ignore[arg-type]
         out.print(f"wrote {camera_out}: camera {camera.image_size[0]}x{camera.image_size[1]}")
 
-    run = _run_with_progress(
+    run = run_with_progress(
         out, dataset, b, intrinsics, fit, workers, save_camera if camera_out else None
     )
     print_run(out, run)
@@ -167,6 +175,7 @@ def calibrate(
         from ldvtool.plots.calibration import plot_calibration_report
 
         plot_calibration_report(run, rig, report)
+    log_calibration(viz, run, rig)
     save_calibration(
         output,
         rig,
@@ -185,7 +194,7 @@ def calibrate(
 
 def _camera_only(
     out: Output, dataset: Path, board: Any, output: Path, force: bool, workers: int | None,
-    *unused: Path | None,
+    *unused: object,
 ) -> None:  # fmt: skip
     """``--camera-only``: the intrinsics alone, written to ``output``."""
     from ldvtool.calibration.camera import write_opencv_intrinsics
@@ -193,13 +202,15 @@ def _camera_only(
     from ldvtool.errors import OptionError
     from ldvtool.io.atomic import check_outputs
 
-    for value, name in zip(unused, ("--intrinsics", "--camera-out", "--report"), strict=True):
+    for value, name in zip(
+        unused, ("--intrinsics", "--camera-out", "--report", "--rerun"), strict=True
+    ):
         if value is not None:
             raise OptionError(f"{name} is not used with --camera-only (it writes -o alone)")
     _check_camera_name(output, "--output")
     dataset_files = dataset_inputs(dataset, camera_only=True)
     check_outputs({"--output": output}, force=force, inputs=dataset_files)
-    run = _run_with_progress(out, dataset, board, None, "robust", workers, camera_only=True)
+    run = run_with_progress(out, dataset, board, None, "robust", workers, camera_only=True)
     print_run(out, run)
     write_opencv_intrinsics(output, run.camera, run.intrinsics)
     w, h = run.camera.image_size
@@ -212,38 +223,3 @@ def _check_camera_name(path: Path | None, option: str) -> None:
         from ldvtool.errors import OptionError
 
         raise OptionError(f"{path}: {option} is an intrinsics file, written as .yaml or .xml")
-
-
-def _run_with_progress(
-    out: Output,
-    dataset: Path,
-    board: Any,
-    intrinsics: Path | None,
-    fit: str,
-    workers: int | None,
-    on_camera: Any = None,
-    camera_only: bool = False,
-) -> Any:
-    from ldvtool.calibration.pipeline import calibrate_camera_only, calibrate_dataset
-
-    with progress_bars(out) as bars:
-        tasks: dict[str, Any] = {}
-
-        def progress(stage: str, done: int, total: int) -> None:
-            if stage not in tasks:
-                label = "camera views" if stage == "intrinsics" else "beam images"
-                tasks[stage] = bars.add_task(label, total=total)
-            bars.update(tasks[stage], completed=done)
-
-        report = None if bars is None else progress
-        if camera_only:
-            return calibrate_camera_only(dataset, board, workers=workers, progress=report)
-        return calibrate_dataset(
-            dataset,
-            board,
-            intrinsics_file=intrinsics,
-            fit=fit,
-            workers=workers,
-            progress=report,
-            on_camera=on_camera,
-        )

@@ -1,11 +1,14 @@
-"""What ``ldvtool calibrate`` prints: the camera, the images skipped, the beams' fits."""
+"""What ``ldvtool calibrate`` shows: its progress, the camera, the images skipped, the beams'
+fits."""
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 from ldvtool.cli.common import Output
+from ldvtool.cli.progress import progress_bars
 
 
 def _angle(a: Any, b: Any) -> float:
@@ -86,3 +89,41 @@ def print_run(out: Output, run: Any) -> None:
             "-" if other is None else f"{_angle(other.direction, f.direction):.4f}",
         )
     out.print(t)
+
+
+def run_with_progress(
+    out: Output,
+    dataset: Path,
+    board: Any,
+    intrinsics: Path | None,
+    fit: str,
+    workers: int | None,
+    on_camera: Any = None,
+    camera_only: bool = False,
+) -> Any:
+    """The calibration run (:func:`~ldvtool.calibration.pipeline.calibrate_dataset`, or with
+    ``camera_only`` :func:`~ldvtool.calibration.pipeline.calibrate_camera_only`), with progress
+    bars of the camera views and the beam images."""
+    from ldvtool.calibration.pipeline import calibrate_camera_only, calibrate_dataset
+
+    with progress_bars(out) as bars:
+        tasks: dict[str, Any] = {}
+
+        def progress(stage: str, done: int, total: int) -> None:
+            if stage not in tasks:
+                label = "camera views" if stage == "intrinsics" else "beam images"
+                tasks[stage] = bars.add_task(label, total=total)
+            bars.update(tasks[stage], completed=done)
+
+        report = None if bars is None else progress
+        if camera_only:
+            return calibrate_camera_only(dataset, board, workers=workers, progress=report)
+        return calibrate_dataset(
+            dataset,
+            board,
+            intrinsics_file=intrinsics,
+            fit=fit,
+            workers=workers,
+            progress=report,
+            on_camera=on_camera,
+        )

@@ -21,6 +21,14 @@ from ldvtool.cli.options import (
     pattern_option,
     positive,
 )
+from ldvtool.cli.viz_options import (
+    RerunAddrOption,
+    RerunOption,
+    RerunSaveOption,
+    live_display,
+    rerun_logs,
+    rerun_target,
+)
 
 if TYPE_CHECKING:
     from ldvtool.core.estimators import EstimatorSpec
@@ -124,6 +132,9 @@ def measure(
             callback=checked(lambda x: x >= 0, "a number of s >= 0 (0 or inf: no timeout)"),
         ),
     ] = 5.0,
+    rerun: RerunOption = False,
+    rerun_addr: RerunAddrOption = None,
+    rerun_save: RerunSaveOption = None,
     force: ForceOption = False,
     quiet: QuietOption = False,
     json_out: JsonOption = False,
@@ -152,6 +163,7 @@ def measure(
     cal_path = Path(calibration) if calibration is not None else example_rig_path()
     inputs = {"the calibration": cal_path, "--sim-calibration": sim_calibration}
     check_outputs({"--record": record, "--output": output}, force=force, inputs=inputs)
+    viz = rerun_target(rerun, rerun_addr, rerun_save, force=force, inputs=inputs)
     cal = load_calibration(cal_path)
     kappa = condition_number(cal.rig.matrix())
     if not math.isfinite(kappa):
@@ -188,6 +200,7 @@ def measure(
     # file that states none, and they check the rate a line source states
     builder = LiveEstimatorBuilder(spec, cal.rig, sigma, max_gap)
     out = Output(json_mode=json_out, quiet=quiet)
+    logs = rerun_logs(viz, cal, sigma)
     summary = measure_live(
         source,
         builder.initial(source, own_clock),
@@ -199,7 +212,8 @@ def measure(
         file_metadata=lambda kind: file_metadata(kind, cal, source, builder.last),
         sigma_columns=spec.covariance,
         udp_out=udp_out,
-        display=LiveView(enabled=not quiet),
+        display=live_display(LiveView(enabled=not quiet), logs),
+        sinks=logs,
         duration_s=None if own_clock else duration,
         integrate_pose=not quiet,
         on_warning=lambda message: print_warnings([f"{source.name}: {message}"]),
