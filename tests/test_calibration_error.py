@@ -214,3 +214,32 @@ def test_not_psd_is_refused() -> None:
     C[:3, :3] = np.array([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 0.0]])
     problem = stored_covariance_problem(C.tolist())
     assert problem is not None and "positive semi-definite" in problem
+
+
+def test_blockwise_drift_and_row_variance_match_the_whole() -> None:
+    from ldvtool.core.calibration_error import DriftAccumulator, calibration_variance
+
+    rig = well_conditioned_rig(np.random.default_rng(8))
+    model = error_model(rig, frame_rotation_sigma_deg=0.02)
+    motion = make_motion("random", seed=5, origin_mm=rig.origin_mm, scale=1.5)
+    t = np.arange(0, 6, 1 / 400)
+    X = motion.twist(t)
+    X[100:130] = np.nan  # a gap, bridged as the metrics bridge it
+    acc = DriftAccumulator(model, at_s=4.0)
+    for lo in range(0, len(t), 777):
+        acc.update(t[lo : lo + 777], X[lo : lo + 777])
+    from ldvtool.core.metrics import fill_missing
+
+    whole = drift_jacobian(model, t, fill_missing(t, X))
+    np.testing.assert_allclose(acc.jacobian(), whole, rtol=1e-9, atol=1e-12 * np.abs(whole).max())
+    at, sig = acc.sigma_at()
+    k = int(np.searchsorted(t, 4.0, side="right"))
+    L4 = drift_jacobian(model, t[:k], fill_missing(t[:k], X[:k]))
+    want = np.sqrt(np.diag(L4 @ model.parameter_covariance() @ L4.T))
+    assert at == pytest.approx(t[k - 1])
+    np.testing.assert_allclose(sig, want, rtol=1e-9)
+    ok = np.all(np.isfinite(X), axis=1)
+    full = calibration_covariance(model, X[ok])
+    np.testing.assert_allclose(
+        calibration_variance(model, X[ok]), np.einsum("kaa->ka", full), rtol=1e-10
+    )

@@ -107,3 +107,59 @@ def calibration_error_report(
         out.print(line)
     sources = {str(b.id): src for b, src in zip(cal.rig.beams, model.sources, strict=True)}
     return {**expected.to_dict(), "calibration_sources": sources, "motion_scale": scale}
+
+
+def replay_error_model(out: Any, cal: Any, covariance: bool, compared: Any) -> Any:
+    """The calibration error model ``replay`` uses (warnings printed): with ``--covariance`` or
+    a truth or reference (``compared``), else None."""
+    if not covariance and compared is None:
+        return None
+    from ldvtool.io.calibration_error import load_error_model
+
+    model = load_error_model(cal)
+    for w in model.warnings:
+        out.warn(w)
+    return model
+
+
+def print_replay_calibration(out: Any, res: Any) -> None:
+    """The calibration part of a replay (its ``ReplayResult.calibration``): the noise's and the
+    calibration's 1-sigma, the drift the calibration predicts and the coverage of the total."""
+    import numpy as np
+
+    cal = res.calibration
+    if cal is None:
+        return
+    table = sigma_table(f"1-sigma error per row (RMS over {cal.rows} rows)", "part")
+    total = np.sqrt(cal.noise_sigma**2 + cal.calibration_sigma**2)
+    for name, sig in (("noise", cal.noise_sigma), ("calibration", cal.calibration_sigma)):
+        table.add_row(name, *sigma_cells(sig, digits=4))
+    table.add_row("noise + calibration", *sigma_cells(total, digits=4))
+    out.print(table)
+    drifts = [(cal.drift_time_s, cal.drift_sigma)]
+    if cal.drift_at is not None and cal.drift_at[0] < cal.drift_time_s:
+        drifts.insert(0, cal.drift_at)
+    for t, s in drifts:
+        out.print(
+            f"pose drift from the calibration alone after {t:.3g} s (1-sigma): rotation "
+            f"{_sig3(np.degrees(s[:3]))} deg, translation {_sig3(s[3:])} mm"
+        )
+    if cal.coverage is not None:
+        from ldvtool.core.calibration_error import NORMAL_COVERAGE
+
+        cov = sigma_table(
+            f"Rows within the predicted total's bounds (noise + calibration; {cal.coverage_rows} "
+            "rows, %)",
+            "bound",
+            False,
+        )
+        cov.add_column("normal", justify="right")
+        for n in range(3):
+            cells = [f"{100 * x:.1f}" for x in cal.coverage[n]]
+            cov.add_row(f"{n + 1} sigma", *cells, f"{100 * NORMAL_COVERAGE[n]:.1f}")
+        out.print(cov)
+
+
+def _sig3(values: Any) -> str:
+    """``[a, b, c]`` with 3 significant digits."""
+    return "[" + ", ".join(f"{float(x):.3g}" for x in values) + "]"

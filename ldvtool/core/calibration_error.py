@@ -590,3 +590,296 @@ def budget_lines(expected: ExpectedError, threshold: float = 0.5) -> list[str]:
 def sigma_dict(sigma: Sequence[float]) -> dict[str, float]:
     """(6,) 1-sigmas (rad/s, mm/s) by :data:`SIGMA_KEYS` (deg/s, mm/s)."""
     return _by_key(sigma)
+
+
+def calibration_variance(model: ErrorModel, twist: ArrayLike) -> FloatArray:
+    """(K, 6) the diagonal of :func:`calibration_covariance` for (K, 6) twists, without
+    forming the (K, 6, 6) stack (what ``replay --covariance`` writes per row); NaN rows give
+    NaN."""
+    X = np.asarray(twist, dtype=np.float64).reshape(-1, 6)
+    n = model.rig.n_beams
+    pinv = model.pinv()
+    Q = model.beam_forms()  # (N, 6, 6)
+    # q[k, i] = X_k^T Q_i X_k, as one matrix product and a sum
+    QX = (X @ Q.transpose(1, 0, 2).reshape(6, 6 * n)).reshape(-1, n, 6)
+    q = np.einsum("kne,ke->kn", QX, X)
+    var = q @ (pinv.T**2)
+    if model.has_frame:
+        Mf = np.einsum("ace,ke->kac", _FRAME_TENSOR, X)
+        var += np.einsum("kac,cd,kad->ka", Mf, model.frame_covariance, Mf)
+    return np.asarray(var, dtype=np.float64)
+
+
+class DriftAccumulator:
+    """The calibration's pose-drift Jacobian (:func:`drift_jacobian`) built block by block, so
+    that a recording of any length needs no more memory than a block.
+
+    Rows without a twist are bridged as :func:`ldvtool.core.metrics.compare` does, by linear
+    interpolation within each block (a block that starts or ends without one takes its nearest
+    twist, and the first block's start is its first finite row).
+
+    Parameters
+    ----------
+    model:
+        The error model.
+    at_s:
+        Also keep the drift this long after the first row (s), as the metrics take it.
+    """
+
+    def __init__(self, model: ErrorModel, at_s: float | None = None) -> None:
+        self.model = model
+        self.at_s = at_s
+        self._H = np.zeros((6, 6, 6))
+        self._G = np.eye(4)
+        self._last: tuple[float, FloatArray] | None = None
+        self._t0: float | None = None
+        self._snapshot: tuple[float, FloatArray, FloatArray] | None = None
+
+    def update(self, t_s: ArrayLike, twist: ArrayLike, ok: ArrayLike | None = None) -> None:
+        """Add rows (K,) times, (K, 6) twists, (K,) ``ok`` (default: finite rows)."""
+        from ldvtool.core.metrics import fill_missing
+        from ldvtool.core.se3 import integrate_twists, invert
+
+        t = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        X = np.asarray(twist, dtype=np.float64).reshape(-1, 6)
+        good = np.all(np.isfinite(X), axis=1)
+        if ok is not None:
+            good &= np.asarray(ok, dtype=bool).reshape(-1)
+        if self._last is None:
+            have = np.flatnonzero(good)
+            if len(have) == 0:
+                return
+            t, X, good = t[have[0] :], X[have[0] :], good[have[0] :]
+            self._last = (float(t[0]), X[0].copy())
+            self._t0 = float(t[0])
+            t, X, good = t[1:], X[1:], good[1:]
+        if len(t) == 0:
+            return
+        X = fill_missing(t, np.where(good[:, None], X, np.nan)) if not good.all() else X
+        tt = np.concatenate([[self._last[0]], t])
+        XX = np.vstack([self._last[1], X])
+        if self.at_s is not None and self._snapshot is None:
+            assert self._t0 is not None
+            cut = int(np.searchsorted(tt, self._t0 + self.at_s, side="right"))
+            if cut < len(tt):
+                self._add(tt[:cut], XX[:cut], integrate_twists, invert)
+                self._snapshot = (float(tt[cut - 1]), self._H.copy(), self._G.copy())
+                tt, XX = tt[cut - 1 :], XX[cut - 1 :]
+        self._add(tt, XX, integrate_twists, invert)
+        self._last = (float(t[-1]), X[-1].copy())
+
+    def _add(self, tt: FloatArray, XX: FloatArray, integrate: Any, invert: Any) -> None:
+        if len(tt) < 2:
+            return
+        G = integrate(tt, XX, self._G)
+        Xbar = 0.5 * (XX[1:] + XX[:-1])
+        self._H += np.einsum(
+            "k,kab,ke->abe", np.diff(tt), adjoint(invert(G[1:])), Xbar, optimize=True
+        )
+        self._G = G[-1]
+
+    def _jacobian(self, H: FloatArray, G: FloatArray) -> FloatArray:
+        from ldvtool.core.se3 import hat
+
+        L = adjoint(G) @ np.einsum("abe,bpe->ap", H, self.model.tensor())
+        out = L.copy()
+        out[3:] = L[3:] - hat(G[:3, 3]) @ L[:3]
+        return np.asarray(out, dtype=np.float64)
+
+    def _sigma(self, H: FloatArray, G: FloatArray) -> FloatArray:
+        L = self._jacobian(H, G)
+        C = L @ self.model.parameter_covariance() @ L.T
+        return np.sqrt(np.maximum(np.diag(C), 0.0))
+
+    @property
+    def duration_s(self) -> float:
+        """Time from the first row to the last added, s (0 before any)."""
+        if self._last is None or self._t0 is None:
+            return 0.0
+        return self._last[0] - self._t0
+
+    def jacobian(self) -> FloatArray:
+        """(6, P) :func:`drift_jacobian` of all rows added so far."""
+        return self._jacobian(self._H, self._G)
+
+    def sigma(self) -> FloatArray:
+        """(6,) the drift's 1-sigma after all rows added so far: rotation (rad), translation
+        (mm)."""
+        return self._sigma(self._H, self._G)
+
+    def sigma_at(self) -> tuple[float, FloatArray] | None:
+        """(time after the first row, s; (6,) 1-sigma) at ``at_s`` (None when the rows did not
+        reach it: then :meth:`sigma` is the drift at their end)."""
+        if self._snapshot is None or self._t0 is None:
+            return None
+        t, H, G = self._snapshot
+        return t - self._t0, self._sigma(H, G)
+
+
+#: The fractions of a normal variable within 1, 2 and 3 sigma.
+NORMAL_COVERAGE = (0.6826894921370859, 0.9544997361036416, 0.9973002039367398)
+
+
+def coverage(error: ArrayLike, variance: ArrayLike) -> FloatArray:
+    """(3, 6) fraction of the rows whose error lies within 1, 2 and 3 predicted sigma, per DOF.
+
+    Parameters
+    ----------
+    error:
+        (K, 6) estimate minus truth (rad/s, mm/s).
+    variance:
+        (K, 6) the predicted variance of each (noise and calibration); rows with a NaN in
+        either are left out.
+    """
+    E = np.asarray(error, dtype=np.float64).reshape(-1, 6)
+    V = np.asarray(variance, dtype=np.float64).reshape(-1, 6)
+    use = np.all(np.isfinite(E), axis=1) & np.all(np.isfinite(V), axis=1)
+    if not use.any():
+        return np.full((3, 6), np.nan)
+    z = np.abs(E[use]) / np.sqrt(np.maximum(V[use], 1e-300))
+    return np.array([np.mean(z <= n, axis=0) for n in (1, 2, 3)])
+
+
+@dataclass
+class ReplayCalibration:
+    """What the calibration's uncertainty means for a replayed recording.
+
+    Attributes
+    ----------
+    noise_sigma:
+        (6,) RMS over the rows of the noise's 1-sigma per DOF (the estimator's covariance
+        where it gives one, else that of the least squares with every beam), rad/s and mm/s.
+    calibration_sigma:
+        (6,) RMS over the solved rows of the calibration's 1-sigma per DOF.
+    drift_time_s, drift_sigma:
+        The recording's length from its first solved row (s) and the 1-sigma of the pose drift
+        the calibration alone predicts at its end: rotation vector (rad, 3), translation (mm, 3).
+    drift_at:
+        The same at the metrics' drift time (its time, s, and (6,) 1-sigma), when the
+        recording reaches it.
+    coverage:
+        With a truth or reference: (3, 6) the fraction of the compared rows whose error lies
+        within 1, 2 and 3 sigma of the predicted total (noise and calibration) per DOF.
+    coverage_rows:
+        Rows in :attr:`coverage`.
+    rows:
+        Solved rows counted.
+    """
+
+    noise_sigma: FloatArray
+    calibration_sigma: FloatArray
+    drift_time_s: float
+    drift_sigma: FloatArray
+    drift_at: tuple[float, FloatArray] | None = None
+    coverage: FloatArray | None = None
+    coverage_rows: int = 0
+    rows: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``--json`` object (deg/s and mm/s per DOF; drift in deg and mm)."""
+
+        def drift(t: float, s: FloatArray) -> dict[str, Any]:
+            return {
+                "after_s": t,
+                "rotation_deg": np.degrees(s[:3]).tolist(),
+                "translation_mm": s[3:].tolist(),
+            }
+
+        out: dict[str, Any] = {
+            "rows": self.rows,
+            "noise_sigma_rms": _by_key(self.noise_sigma),
+            "calibration_sigma_rms": _by_key(self.calibration_sigma),
+            "total_sigma_rms": _by_key(np.sqrt(self.noise_sigma**2 + self.calibration_sigma**2)),
+            "pose_drift_sigma": drift(self.drift_time_s, self.drift_sigma),
+            "pose_drift_sigma_at_drift_time": None
+            if self.drift_at is None
+            else drift(*self.drift_at),
+        }
+        if self.coverage is not None:
+            out["coverage"] = {
+                "rows": self.coverage_rows,
+                **{
+                    f"within_{n + 1}_sigma": _by_key(self.coverage[n], degrees=False)
+                    for n in range(3)
+                },
+                "normal": list(NORMAL_COVERAGE),
+            }
+        return out
+
+
+class ReplayTracker:
+    """Accumulates, block by block, what :class:`ReplayCalibration` reports: the second moment
+    of the twists (the mean of the rows' calibration covariance follows from it, since
+    ``M(X)`` is linear in X), the noise's mean variance and the drift (:class:`DriftAccumulator`).
+
+    Parameters
+    ----------
+    model:
+        The error model.
+    drift_at_s:
+        The metrics' drift time (s after the first solved row).
+    noise_mm_s:
+        (N,) the beam noise the estimator assumed, mm/s: the noise's part of the rows without
+        a covariance of their own is the least squares' with every beam for it.
+    """
+
+    def __init__(
+        self, model: ErrorModel, drift_at_s: float | None = None, noise_mm_s: Any = 1.0
+    ) -> None:
+        from ldvtool.core.solver import covariance
+
+        self.model = model
+        self._ls = np.diag(covariance(model.rig.matrix(), noise_mm_s))
+        self.drift = DriftAccumulator(model, drift_at_s)
+        self._S = np.zeros((6, 6))
+        self._rows = 0
+        self._noise = np.zeros(6)
+        self._noise_rows = 0
+
+    def update(self, t_s: ArrayLike, twist: ArrayLike, ok: ArrayLike, cov: Any = None) -> None:
+        """Add a block: (K,) times, (K, 6) twists, (K,) ``ok``, optional (K, 6, 6) noise
+        covariance (NaN rows are left out of the noise's mean)."""
+        X = np.asarray(twist, dtype=np.float64).reshape(-1, 6)
+        good = np.asarray(ok, dtype=bool).reshape(-1) & np.all(np.isfinite(X), axis=1)
+        Xg = X[good]
+        self._S += Xg.T @ Xg
+        self._rows += len(Xg)
+        d = np.broadcast_to(self._ls, Xg.shape)
+        if cov is not None:
+            d = np.einsum("kaa->ka", np.asarray(cov)[good])
+            d = np.where(np.all(np.isfinite(d), axis=1)[:, None], d, self._ls)
+        self._noise += d.sum(axis=0)
+        self._noise_rows += len(Xg)
+        self.drift.update(t_s, X, good)
+
+    def finish(self) -> ReplayCalibration:
+        """The summary of all blocks added."""
+        n = max(self._rows, 1)
+        cal = expected_covariance(self.model, self._S / n).sigma
+        noise = np.sqrt(self._noise / max(self._noise_rows, 1))
+        return ReplayCalibration(
+            noise_sigma=noise,
+            calibration_sigma=cal,
+            drift_time_s=self.drift.duration_s,
+            drift_sigma=self.drift.sigma(),
+            drift_at=self.drift.sigma_at(),
+            rows=self._rows,
+        )
+
+
+def predicted_variance(
+    model: ErrorModel, twist: ArrayLike, noise_covariance: Any, beam_noise_mm_s: ArrayLike
+) -> FloatArray:
+    """(K, 6) the predicted total variance of each row: the calibration's part for the twists
+    (K, 6) plus the noise's, from ``noise_covariance`` (K, 6, 6) where it is finite, else that
+    of the least squares with every beam for ``beam_noise_mm_s`` (N,) mm/s."""
+    from ldvtool.core.solver import covariance
+
+    X = np.asarray(twist, dtype=np.float64).reshape(-1, 6)
+    ls = np.diag(covariance(model.rig.matrix(), beam_noise_mm_s))
+    noise = np.broadcast_to(ls, X.shape).copy()
+    if noise_covariance is not None:
+        d = np.einsum("kaa->ka", np.asarray(noise_covariance))
+        fin = np.all(np.isfinite(d), axis=1)
+        noise[fin] = d[fin]
+    return np.asarray(calibration_variance(model, X) + noise, dtype=np.float64)

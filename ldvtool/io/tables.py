@@ -60,14 +60,22 @@ TWIST_REQUIRED: tuple[str, ...] = ("t_s", *DOF_COLUMNS)
 TWIST_FLAGS: tuple[str, ...] = ("ok", "beams_used")
 #: Optional 1-sigma columns, one per DOF (rad/s, mm/s).
 TWIST_SIGMAS: tuple[str, ...] = tuple(f"sigma_{c}" for c in DOF_COLUMNS)
+#: With a calibration error model (``replay --covariance``): the 1-sigma of the calibration's
+#: part, then of both parts together (:data:`TWIST_SIGMAS` is then the noise's part).
+TWIST_CAL_SIGMAS: tuple[str, ...] = tuple(f"sigma_cal_{c}" for c in DOF_COLUMNS)
+TWIST_TOTAL_SIGMAS: tuple[str, ...] = tuple(f"sigma_total_{c}" for c in DOF_COLUMNS)
 #: A pose table in CSV (mm; ``.tum`` has its own fixed layout).
 POSE_CSV_COLUMNS: tuple[str, ...] = ("t_s", "x_mm", "y_mm", "z_mm", "qx", "qy", "qz", "qw")
 
 
-def twist_columns(*, flags: bool, sigmas: bool = False) -> tuple[str, ...]:
+def twist_columns(
+    *, flags: bool, sigmas: bool = False, calibration: bool = False
+) -> tuple[str, ...]:
     """The columns of a twist table, in file order: :data:`TWIST_REQUIRED`, then
-    :data:`TWIST_FLAGS` (``flags``), then :data:`TWIST_SIGMAS` (``sigmas``)."""
-    return TWIST_REQUIRED + (TWIST_FLAGS if flags else ()) + (TWIST_SIGMAS if sigmas else ())
+    :data:`TWIST_FLAGS` (``flags``), then :data:`TWIST_SIGMAS` (``sigmas``), then
+    :data:`TWIST_CAL_SIGMAS` and :data:`TWIST_TOTAL_SIGMAS` (``sigmas`` and ``calibration``)."""
+    cal = TWIST_CAL_SIGMAS + TWIST_TOTAL_SIGMAS if sigmas and calibration else ()
+    return TWIST_REQUIRED + (TWIST_FLAGS if flags else ()) + (TWIST_SIGMAS if sigmas else ()) + cal
 
 
 # -- number formats and layouts --------------------------------------------------------------
@@ -107,7 +115,8 @@ def layout(names: Sequence[str], *, live: bool = False) -> tuple[Column, ...]:
         elif live:
             columns.append(Column(name, "f8", SHORTEST_FLOAT))
         else:
-            columns.append(Column(name, "f8", SIGMA_FLOAT if name in TWIST_SIGMAS else EXACT_FLOAT))
+            sigma = name.startswith("sigma_")
+            columns.append(Column(name, "f8", SIGMA_FLOAT if sigma else EXACT_FLOAT))
     return tuple(columns)
 
 
@@ -142,11 +151,16 @@ def twist_sigmas(series: TwistSeries) -> NDArray[np.float64]:
 
 
 def twist_table_columns(
-    series: TwistSeries, *, flags: bool, sigmas: bool = False
+    series: TwistSeries,
+    *,
+    flags: bool,
+    sigmas: bool = False,
+    calibration_variance: NDArray[np.float64] | None = None,
 ) -> list[NDArray[Any]]:
     """The columns of :func:`twist_columns` for ``series``, one (K,) array each: the twist is
     NaN where ``ok`` is False, ``beams_used`` (the series' ``n_used``) -1
-    when unknown."""
+    when unknown; with ``sigmas`` and ``calibration_variance`` ((K, 6), the calibration's part
+    of each row's variance), the calibration's 1-sigma and the total's after the noise's."""
     twist = series.twist
     if not np.all(series.ok):
         twist = np.where(series.ok[:, None], twist, np.nan)
@@ -157,7 +171,13 @@ def twist_table_columns(
         columns.append(series.ok.astype(np.uint8))
         columns.append(np.full(len(series), -1, np.int64) if used is None else np.asarray(used))
     if sigmas:
-        columns += list(twist_sigmas(series).T)
+        noise = twist_sigmas(series)
+        columns += list(noise.T)
+        if calibration_variance is not None:
+            cal = np.where(series.ok[:, None], calibration_variance, np.nan)
+            with np.errstate(invalid="ignore"):
+                columns += list(np.sqrt(cal).T)
+                columns += list(np.sqrt(noise**2 + cal).T)
     return columns
 
 
