@@ -56,9 +56,9 @@ WHITE_SIGMA = (2e-4,) * 3 + (0.1,) * 3
 
 def true_params(cb, tb) -> list[float]:  # type: ignore[no-untyped-def]
     """The four parameters that move calibrated beam ``cb`` onto the true line ``tb``."""
-    from ldvtool.core.refine import _basis
+    from ldvtool.core.se3 import perpendicular_basis
 
-    e1, e2 = _basis(cb.direction)
+    e1, e2 = perpendicular_basis(cb.direction)
     d = tb.direction / (tb.direction @ cb.direction)
     p = tb.point_mm + ((cb.point_mm - tb.point_mm) @ tb.direction) * tb.direction
     return [

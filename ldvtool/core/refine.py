@@ -30,25 +30,18 @@ the twist is linear in the beam values for a fixed rig, this is the LDV's twist 
 filter, with the same bandwidth as the reference. Use it for the fit and for the held-out
 error.
 
-Weights. ``U`` whitens the residuals by their covariance across the beams, which is the noise
-of both streams together: each beam's own (after smoothing) and the reference's seen through
-every beam (for a camera far from the LDV's: depth is seen much worse than motion across the
-view, and its noise reaches every beam at once). It is estimated from the data: the first fit
-weighs the beams alike, each further fit (up to :data:`MAX_PASSES`) whitens by the covariance
-of the residuals at the previous optimum, until the weighted residuals' covariance has
-eigenvalues within :data:`WHITE_ENOUGH` of each other.
-
-Uncertainty. Smoothed streams have residuals correlated over about the window, so the
-covariance of the parameters (and of the clock offset) is the sandwich
-``(J^T J)^-1 S (J^T J)^-1``, with ``S`` the long-run covariance of the scores ``J_k^T r_k`` of
-the reference times (Newey-West: Bartlett weights over three times the lag at which the
-residuals' autocorrelation falls below 0.05), not ``s^2 (J^T J)^-1``, which would treat every
-row as independent. The scores are those of the residuals that each block of that many rows
-has against the fit linearised without it (a block jackknife), not of the fit's own residuals:
-with noise correlated over the window, a recording of a few seconds holds only a few dozen
-independent windows for the 4N + 1 parameters, the fit absorbs a sizeable part of their noise,
-and its own residuals made the sigmas optimistic by 1.3 to 3 times in repeated simulations
-(``benchmarks/bench_refine_sigma.py``).
+Weights, prior and uncertainty (:mod:`ldvtool.core.refine_stats`). ``U`` whitens the
+residuals by their covariance across the beams, which is the noise of both streams together:
+each beam's own (after smoothing) and the reference's seen through every beam (for a camera far
+from the LDV's: depth is seen much worse than motion across the view, and its noise reaches every
+beam at once); it is estimated from the data over a few passes. With ``prior`` (each beam's 4 x 4
+covariance of its line parameters from the chessboard calibration,
+:func:`ldvtool.core.refine_prior.line_prior`) the fit is a MAP fit: the prior's
+``theta^T Sigma^-1 theta`` is added, the data weighed by their information once the residuals'
+correlation in time is allowed for, so that a motion that determines a line poorly leaves it
+near the chessboard's, and the covariance reported is the posterior's. The covariance is a
+sandwich over the residuals' correlation in time (block-jackknife scores, Newey-West), honest
+within the Monte-Carlo of ``benchmarks/bench_refine_sigma.py``.
 
 Part of the reference is held out of the fit (every third block of ``holdout_block_s``), and the
 RMS error of the twists on it is reported before and after.
@@ -56,44 +49,25 @@ RMS error of the twists on it is reported before and after.
 
 from __future__ import annotations
 
-import itertools
-import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ldvtool.core.calibration_error import PARAMS_PER_BEAM, perturbed_rig
 from ldvtool.core.model import Beam, Rig
-from ldvtool.core.se3 import perpendicular_basis
 
 if TYPE_CHECKING:
     from ldvtool.core.reference import TimeOffset
+    from ldvtool.core.refine_prior import MotionReport
     from ldvtool.core.samples import BeamSamples, TwistSeries
 
 FloatArray = NDArray[np.float64]
 
-#: Parameters per beam: two direction angles (rad) and two perpendicular shifts (mm).
-PARAMS_PER_BEAM = 4
 #: When the clock offset is fitted, rows are kept only if the reference is defined this far (s)
 #: before and after them.
 TAU_MARGIN_S = 0.05
-#: Fits at most, each whitening the residuals by their covariance at the one before.
-MAX_PASSES = 4
-#: The weighting is final when the weighted residuals' covariance has eigenvalues within this
-#: ratio of each other.
-WHITE_ENOUGH = 1.2
-
-
-def perturbed_rig(rig: Rig, theta: ArrayLike) -> Rig:
-    """The rig with each beam's line moved by its four parameters (see the module docstring)."""
-    th = np.asarray(theta, dtype=np.float64).reshape(rig.n_beams, PARAMS_PER_BEAM)
-    beams = []
-    for b, (a1, a2, s1, s2) in zip(rig.beams, th, strict=True):
-        e1, e2 = perpendicular_basis(b.direction)
-        d = b.direction + math.tan(a1) * e1 + math.tan(a2) * e2
-        beams.append(Beam(b.id, b.point_mm + s1 * e1 + s2 * e2, d, dict(b.extra)))
-    return rig.with_beams(beams)
 
 
 @dataclass
@@ -123,6 +97,21 @@ class RefineResult:
     time_offset_s, time_offset_sigma_s:
         The fitted residual clock offset of the reference (it is read at ``t + tau``) and its
         1-sigma, s (0 when not fitted).
+    theta_covariance:
+        (N, 4, 4) each beam's covariance of its parameters (the posterior's with a prior; the
+        prior itself where the lines were left as calibrated).
+    covariance:
+        (4N, 4N) the covariance of all beams' parameters together (the blocks of
+        ``theta_covariance`` on its diagonal).
+    prior_sigma:
+        (N, 4) the prior's 1-sigmas (None without a prior).
+    motion:
+        What the motion excited, and whether it added enough to move the lines
+        (:class:`ldvtool.core.refine_prior.MotionReport`).
+    T_R_W, frame_covariance:
+        Against a tracker: the fitted (4, 4) transform from its world frame to the rig's (mm),
+        and the (6, 6) covariance of its rotation (rad, about R's axes, on the left) and
+        translation (mm); None otherwise.
     """
 
     rig: Rig
@@ -139,6 +128,20 @@ class RefineResult:
     iterations: int
     time_offset_s: float = 0.0
     time_offset_sigma_s: float = 0.0
+    theta_covariance: FloatArray | None = None
+    covariance: FloatArray | None = None
+    prior_sigma: FloatArray | None = None
+    motion: MotionReport | None = None
+    T_R_W: FloatArray | None = None
+    frame_covariance: FloatArray | None = None
+
+    @property
+    def gain(self) -> FloatArray | None:
+        """(N, 4) how much the motion added to what the chessboard knew: the prior's 1-sigma
+        over the posterior's, per line parameter (1: nothing; None without a prior)."""
+        if self.prior_sigma is None:
+            return None
+        return np.asarray(self.prior_sigma / np.maximum(self.theta_sigma, 1e-300))
 
 
 class RefineError(ValueError):
@@ -152,93 +155,6 @@ def _twists(rig: Rig, B: FloatArray) -> FloatArray:
         return np.full((B.shape[0], 6), np.nan)
     pinv = (Vt.T / s) @ U.T
     return np.asarray(B @ pinv.T)
-
-
-def _segments(t: FloatArray) -> list[slice]:
-    """Runs of ``t`` without a gap longer than 1.5 times the median step."""
-    if len(t) < 2:
-        return [slice(0, len(t))]
-    d = np.diff(t)
-    cut = np.flatnonzero(d > 1.5 * np.median(d)) + 1
-    bounds = [0, *cut.tolist(), len(t)]
-    return [slice(a, b) for a, b in itertools.pairwise(bounds) if b > a]
-
-
-def correlation_lags(r: FloatArray, t: FloatArray) -> int:
-    """Rows over which the residuals ``r`` (K, D) at times ``t`` (K,) stay correlated.
-
-    The first lag at which their autocorrelation (all columns together, within runs of
-    :func:`_segments`) drops below 0.05; at most a quarter of the longest run.
-    """
-    segs = _segments(t)
-    longest = max(s.stop - s.start for s in segs)
-    max_lag = max(longest // 4, 1)
-    num = np.zeros(max_lag + 1)
-    for s in segs:
-        x = r[s]
-        m = len(x)
-        size = 1 << math.ceil(math.log2(2 * m))
-        f = np.fft.rfft(x, size, axis=0)
-        ac = np.fft.irfft(np.abs(f) ** 2, size, axis=0)[: min(m, max_lag + 1)].sum(axis=1)
-        num[: len(ac)] += ac
-    if num[0] <= 0:
-        return 0
-    below = np.flatnonzero(num / num[0] < 0.05)
-    return int(below[0]) if len(below) else max_lag
-
-
-def _left_out_residuals(
-    J: FloatArray, fun: FloatArray, t: FloatArray, ncol: int, block: int
-) -> FloatArray:
-    """(K, ncol) residuals of every block of ``block`` consecutive rows against the fit without it.
-
-    At the optimum the fit has absorbed part of every row's noise, the more where a row
-    weighs more in it (its leverage). With noise correlated over the window, the residuals of
-    one window are absorbed together, and with a few dozen windows for 4N + 1 parameters
-    their scores understate the noise (by 1.3 to 3 times in sigma on 4-8 s recordings). The fit
-    linearised without block ``b`` predicts its rows with residuals
-    ``r_b + J_b (J^T J - J_b^T J_b)^-1 J_b^T r_b`` (Woodbury: ``(I - H_bb)^-1 r_b``), the
-    block jackknife's (CR3 of the cluster-robust covariance, with the blocks as clusters).
-    """
-    P = J.shape[1]
-    J3 = J.reshape(-1, ncol, P)
-    rr = fun.reshape(-1, ncol)
-    out = rr.copy()
-    JtJ = J.T @ J
-    for s in _segments(t):
-        for a in range(s.start, s.stop, block):
-            b = min(a + block, s.stop)
-            Jb = J3[a:b].reshape(-1, P)
-            rb = rr[a:b].ravel()
-            rest = JtJ - Jb.T @ Jb
-            step = np.linalg.lstsq(rest, Jb.T @ rb, rcond=1e-12)[0]
-            out[a:b] = (rb + Jb @ step).reshape(-1, ncol)
-    return out
-
-
-def _long_run_scores(J: FloatArray, fun: FloatArray, t: FloatArray, ncol: int = 6) -> FloatArray:
-    """(P, P) long-run covariance of the scores ``J_k^T r_k`` of the K residual rows.
-
-    ``J`` (6K, P) and ``fun`` (6K,) are the weighted Jacobian and residuals, six per row; the
-    rows are correlated over a span of :func:`correlation_lags` (both streams are smoothed),
-    so the sum of the scores' products is taken over lags up to three times that span with
-    Bartlett weights (Newey-West), within each run of consecutive rows. The residuals are those
-    of every block of that many rows left out of the fit (:func:`_left_out_residuals`), not the
-    fit's own, which it has partly absorbed.
-    """
-    P = J.shape[1]
-    span = correlation_lags(fun.reshape(-1, ncol), t)
-    L = 3 * span
-    rr = _left_out_residuals(J, fun, t, ncol, max(L, 1))
-    g = np.einsum("kdp,kd->kp", J.reshape(-1, ncol, P), rr)
-    S = np.zeros((P, P))
-    for s in _segments(t):
-        gs = g[s]
-        S += gs.T @ gs
-        for lag in range(1, min(L, len(gs) - 1) + 1):
-            c = gs[:-lag].T @ gs[lag:]
-            S += (1.0 - lag / (L + 1)) * (c + c.T)
-    return S
 
 
 def _rms(e: FloatArray) -> FloatArray:
@@ -360,6 +276,8 @@ def refine_beams(
     holdout_block_s: float = 1.0,
     max_evaluations: int = 2000,
     reference: tuple[ArrayLike, ArrayLike] | None = None,
+    prior: ArrayLike | None = None,
+    frame_start: ArrayLike | None = None,
 ) -> RefineResult:
     """Fit every beam's line so that the recording matches the reference (module docstring).
 
@@ -385,6 +303,16 @@ def refine_beams(
         residual clock offset ``tau`` is fitted with the lines (the reference is then taken at
         ``t_s + tau`` by linear interpolation, and ``twist_ref`` only gives the rows to use).
         Fitting it keeps a timing error from being absorbed into the lines.
+    prior:
+        Optional (N, 4, 4) covariance of each beam's line parameters from the chessboard
+        calibration (:func:`ldvtool.core.calibration_error.error_model`): a MAP fit with this
+        prior (mean: the calibration), the posterior covariance reported, and the lines left as
+        calibrated when the motion adds too little to it
+        (:func:`ldvtool.core.refine_prior.motion_report`). None: the motion alone.
+    frame_start:
+        Optional (4, 4) ``T_R_W`` (mm) to start from: the reference twists are then spatial
+        twists in a tracker's world frame W at W's origin, and ``T_R_W`` is fitted with the
+        lines, the beams' mean pose held at the calibration's (:mod:`ldvtool.core.refine_frame`).
 
     Raises
     ------
@@ -392,7 +320,9 @@ def refine_beams(
         Too little data, a reference without enough motion to determine the lines, or no
         convergence.
     """
-    from scipy.optimize import least_squares
+    from ldvtool.core.refine_frame import FRAME_SCALE, FrameParameters
+    from ldvtool.core.refine_prior import LineParameters, blocks, motion_report
+    from ldvtool.core.refine_stats import UNDEFINED, FitError, PriorFit, fit_with_prior
 
     t = np.asarray(t_s, dtype=np.float64).reshape(-1)
     n = rig.n_beams
@@ -439,58 +369,74 @@ def refine_beams(
         r = (B_fit - target @ perturbed_rig(rig, p[:n_par]).matrix().T) @ white.T
         return np.where(np.isfinite(r), r, 1e3).ravel()
 
-    scale = np.tile([1e-3, 1e-3, 1.0, 1.0], n)  # ~0.06 deg and 1 mm
-    if fit_tau:
-        scale = np.append(scale, 1e-3)  # 1 ms
-    x0 = np.zeros(len(scale))
-    white = np.eye(n)  # the beams alike, to start with
-    nfev = 0
-    for _ in range(MAX_PASSES):
-        res = least_squares(
-            residual,
-            x0,
-            x_scale=scale,
-            method="lm",
-            max_nfev=max_evaluations,
-            args=(white,),
+    lines = LineParameters.of(rig, prior, frame_start is not None)
+    frame = None
+    if frame_start is not None:
+        frame = FrameParameters(np.asarray(frame_start, dtype=np.float64), rig.origin_mm)
+
+    def fitted(p: FloatArray, with_lines: bool) -> tuple[Rig, FloatArray, float]:
+        """The rig, the frame's transform of the reference (6, 6) and the offset at ``p``."""
+        nl = lines.size if with_lines else 0
+        theta = lines.theta(p[:nl]) if with_lines else np.zeros(n_par)
+        M = np.eye(6) if frame is None else frame.matrix(p[nl : nl + 6])
+        return perturbed_rig(rig, theta), M, float(p[-1]) if fit_tau else 0.0
+
+    def run(with_lines: bool) -> PriorFit:
+        def residual(p: FloatArray, white: FloatArray) -> FloatArray:
+            r_, M, tau = fitted(p, with_lines)
+            target = ref_at(t_fit, tau) if fit_tau else X_fit
+            r = (B_fit - target @ (r_.matrix() @ M).T) @ white.T
+            return np.where(np.isfinite(r), r, UNDEFINED).ravel()
+
+        scale = np.concatenate(
+            [
+                lines.scale if with_lines else np.zeros(0),
+                np.zeros(0) if frame is None else FRAME_SCALE,
+                [1e-3] if fit_tau else [],  # 1 ms
+            ]
         )
-        nfev += int(res.nfev)
-        if not res.success or res.status <= 0:
-            raise RefineError(f"the refinement did not converge ({res.message})")
-        # the residuals' covariance across the beams at this optimum: the noise of both
-        # streams together (the beams' own, and the reference's seen through every beam)
-        rw = res.fun.reshape(-1, n)
-        rw = rw[np.all(np.abs(rw) < 1e3, axis=1)]
-        cov_w = rw.T @ rw / max(len(rw), 1)
-        ev = np.linalg.eigvalsh(cov_w)
-        if not (np.all(np.isfinite(ev)) and ev[0] > 1e-12 * ev[-1]):
-            break
-        if ev[-1] / ev[0] < WHITE_ENOUGH:
-            break  # already whitened
-        # whiten by it from now on: L^-1 U, with L L^T the covariance of the residuals U r
-        L = np.linalg.cholesky(cov_w)
-        white = np.asarray(np.linalg.solve(L, white), dtype=np.float64)
-        x0 = res.x
-    # in the parameters' own scales, so that radians, millimetres and seconds compare
-    J = res.jac * scale
-    JtJ = J.T @ J
-    ev = np.linalg.eigvalsh(JtJ)
-    if ev[0] <= ev[-1] * 1e-12:
-        raise RefineError(
-            "the reference motion does not determine every beam's line "
-            "(it needs rotation and translation about several axes)"
-        )
-    bread = np.linalg.inv(JtJ)
-    meat = _long_run_scores(J, res.fun, t_fit, n)
-    cov = bread @ meat @ bread * np.outer(scale, scale)
-    theta = res.x[:n_par].reshape(n, PARAMS_PER_BEAM)
-    sigma = np.sqrt(np.diag(cov))[:n_par].reshape(n, PARAMS_PER_BEAM)
-    tau = float(res.x[n_par]) if fit_tau else 0.0
-    tau_sigma = float(np.sqrt(cov[n_par, n_par])) if fit_tau else 0.0
+        P0 = None
+        if prior is not None:
+            P0 = np.zeros((len(scale), len(scale)))
+            if with_lines:
+                P0[: lines.size, : lines.size] = lines.precision
+        try:
+            return fit_with_prior(residual, scale, t_fit, n, P0, max_evaluations)
+        except FitError as exc:
+            if str(exc) != "undetermined":
+                raise RefineError(str(exc)) from None
+            raise RefineError(
+                "the reference motion does not determine every beam's line "
+                "(it needs rotation and translation about several axes)"
+            ) from None
+
+    out = run(True)
+    post = np.sqrt(np.maximum(np.diag(lines.covariance(out.cov[: lines.size, : lines.size])), 0))
+    report = motion_report(
+        rig,
+        X_fit @ fitted(out.x, True)[1].T,
+        post.reshape(n, PARAMS_PER_BEAM),
+        None if prior is None else blocks(lines.prior_covariance()),
+    )
+    if not report.informative:
+        # the motion adds too little to what the chessboard knew: the lines stay where they
+        # were (and the frame and the offset are fitted with them held)
+        out = run(False) if (frame is not None or fit_tau) else out
+    with_lines = report.informative
+    new, M, tau = fitted(out.x, with_lines)
+    nl = lines.size if with_lines else 0
+    if with_lines:
+        theta = lines.theta(out.x[:nl]).reshape(n, PARAMS_PER_BEAM)
+        cov = lines.covariance(out.cov[:nl, :nl])
+    else:
+        theta = np.zeros((n, PARAMS_PER_BEAM))
+        cov = lines.prior_covariance()
+    sigma = np.sqrt(np.maximum(np.diag(cov), 0.0)).reshape(n, PARAMS_PER_BEAM)
+    tau_sigma = float(np.sqrt(out.cov[-1, -1])) if fit_tau else 0.0
+    M0 = np.eye(6) if frame is None else frame.matrix(np.zeros(6))
     if fit_tau:
         Xr = ref_at(t, tau)
         X_fit = ref_at(t_fit, tau)
-    new = perturbed_rig(rig, res.x[:n_par])
     ang = np.degrees(
         np.arccos(np.clip(np.einsum("ij,ij->i", rig.directions, new.directions), -1.0, 1.0))
     )
@@ -501,15 +447,23 @@ def refine_beams(
         theta_sigma=sigma,
         direction_change_deg=ang,
         position_change_mm=shift,
-        rms_before=_rms(_twists(rig, B[held]) - Xr[held]),
-        rms_after=_rms(_twists(new, B[held]) - Xr[held]),
-        rms_fit_before=_rms(_twists(rig, B_fit) - X_fit),
-        rms_fit_after=_rms(_twists(new, B_fit) - X_fit),
+        rms_before=_rms(_twists(rig, B[held]) - Xr[held] @ M0.T),
+        rms_after=_rms(_twists(new, B[held]) - Xr[held] @ M.T),
+        rms_fit_before=_rms(_twists(rig, B_fit) - X_fit @ M0.T),
+        rms_fit_after=_rms(_twists(new, B_fit) - X_fit @ M.T),
         n_fit=int(fit.sum()),
         n_holdout=int(held.sum()),
-        iterations=nfev,
+        iterations=out.nfev,
         time_offset_s=tau,
         time_offset_sigma_s=tau_sigma,
+        theta_covariance=blocks(cov),
+        covariance=cov,
+        prior_sigma=None
+        if prior is None
+        else np.sqrt(np.diag(lines.prior_covariance())).reshape(n, PARAMS_PER_BEAM),
+        motion=report,
+        T_R_W=None if frame is None else frame.transform(out.x[nl : nl + 6]),
+        frame_covariance=None if frame is None else out.cov[nl : nl + 6, nl : nl + 6],
     )
 
 

@@ -1,0 +1,142 @@
+"""Refining the beams against a tracker: the lines, ``T_R_W`` and the clock offset together.
+
+A tracker's reference is the spatial twist ``xi_W`` of the body in its world frame W (at W's
+origin, :mod:`ldvtool.core.frame_align`); in the rig's frame R at the computation origin c it is
+``M(T_R_W) xi_W``, with ``M`` the adjoint of ``T_R_W`` followed by the move to c
+(:func:`ldvtool.core.frame_align.twists_in_rig`). :func:`ldvtool.core.refine.refine_beams` with
+``frame_start`` fits ``b_k = A(theta) M(T_R_W) xi_W(t_k + tau)``.
+
+Gauge. The lines and the frame cannot all be free: moving every beam by one rigid motion ``g``
+changes each beam value exactly as turning the reference by ``g^-1`` does, so a common rigid
+motion of the beams is indistinguishable from a change of ``T_R_W``. The fit holds the beams'
+mean pose at the chessboard calibration's: the line parameters ``theta`` (4N,) are kept in the
+subspace with no common rigid part, ``G^T W theta = 0``, where ``G`` (4N, 6) maps a small rigid
+motion of all beams (a rotation about c, rad, and a translation, mm) to their line parameters
+(:func:`rigid_motion_basis`) and ``W`` is the calibration's precision (the prior's inverse
+covariance; without a prior, the parameters' scales: 1e-3 rad against 1 mm): the rigid motion
+that best explains the lines' changes, weighted as the calibration knows them, is zero. The
+refined lines thus stay in the calibration camera's frame, and the frame takes the rest. This is
+a hard constraint: the part of a calibration error that is a common rigid motion of the beams is
+not seen by any tracker, and is not corrected (it is a change of the frame R itself).
+
+Fixing ``T_R_W`` from a first alignment instead (:func:`ldvtool.core.frame_align.align_frame`
+with the calibrated beams) would let it absorb the calibration's error, and the refined beams
+inherit it; that alignment is only the fit's start.
+
+Parameters of the frame: a small rotation ``phi`` (rad) on the left of the start's rotation,
+about R's axes, and the translation ``p`` of ``T_R_W`` (mm), as in
+:class:`ldvtool.core.frame_align.FrameAlignment`, whose sigmas have the same meaning.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ldvtool.core.model import Rig
+from ldvtool.core.se3 import perpendicular_basis, so3_exp
+
+FloatArray = NDArray[np.float64]
+
+#: Typical sizes of the frame's parameters for the optimiser: rotation (rad), translation (mm).
+FRAME_SCALE = np.array([1e-3, 1e-3, 1e-3, 1.0, 1.0, 1.0])
+
+
+def rigid_motion_basis(rig: Rig) -> FloatArray:
+    """(4N, 6) ``G``: the line parameters ``(a1, a2, s1, s2)`` of every beam (rad, mm) under a
+    small rigid motion of all beams, a rotation ``omega`` about the rig's origin c (rad) and a
+    translation ``u`` (mm).
+
+    The direction turns by ``omega x l``, so ``a_k = e_k . (omega x l) = (l x e_k) . omega``;
+    the point moves by ``omega x (o - c) + u``, so ``s_k = ((o - c) x e_k) . omega + e_k . u``.
+    """
+    c = rig.origin_mm
+    G = np.zeros((4 * rig.n_beams, 6))
+    for i, b in enumerate(rig.beams):
+        for k, e in enumerate(perpendicular_basis(b.direction)):
+            G[4 * i + k, :3] = np.cross(b.direction, e)
+            G[4 * i + 2 + k, :3] = np.cross(b.point_mm - c, e)
+            G[4 * i + 2 + k, 3:] = e
+    return G
+
+
+def without_rigid_part(rig: Rig, theta: ArrayLike, weight: ArrayLike) -> FloatArray:
+    """``theta`` (4N,) less its common rigid part in the metric ``weight`` (4N, 4N): the
+    weighted least-squares rigid motion ``g`` of :func:`rigid_motion_basis` taken out,
+    ``theta - G g`` (then ``G^T W (theta - G g) = 0``)."""
+    G = rigid_motion_basis(rig)
+    W = np.asarray(weight, dtype=np.float64)
+    th = np.asarray(theta, dtype=np.float64).reshape(-1)
+    g = np.linalg.solve(G.T @ W @ G, G.T @ W @ th)
+    return np.asarray(th - G @ g, dtype=np.float64)
+
+
+def constrained_basis(rig: Rig, scale: ArrayLike, weight: ArrayLike) -> FloatArray:
+    """(4N, 4N - 6) ``T`` with orthonormal columns in the scaled parameters ``theta / scale``:
+    every ``theta = T q`` has no common rigid part (``G^T W theta = 0``), and every such theta
+    is one."""
+    D = np.asarray(scale, dtype=np.float64).reshape(-1)
+    C = D[:, None] * (np.asarray(weight, dtype=np.float64) @ rigid_motion_basis(rig))
+    U, _, _ = np.linalg.svd(C, full_matrices=True)
+    return np.asarray(D[:, None] * U[:, 6:], dtype=np.float64)
+
+
+@dataclass
+class FrameParameters:
+    """``T_R_W`` as parameters ``(phi (3,) rad, dp (3,) mm)`` about a start ``T0`` (4, 4).
+
+    ``T_R_W = [so3_exp(phi) R0, p0 + dp]``; :meth:`matrix` is the (6, 6) map of a spatial
+    twist in W at W's origin to the twist in R at ``origin_mm``.
+    """
+
+    start: FloatArray
+    origin_mm: FloatArray
+
+    def transform(self, x: ArrayLike) -> FloatArray:
+        """(4, 4) ``T_R_W`` at the parameters ``x`` (6,)."""
+        q = np.asarray(x, dtype=np.float64)
+        T = np.eye(4)
+        T[:3, :3] = so3_exp(q[:3]) @ self.start[:3, :3]
+        T[:3, 3] = self.start[:3, 3] + q[3:]
+        return T
+
+    def matrix(self, x: ArrayLike) -> FloatArray:
+        """(6, 6) ``M`` with ``X_R(c) = M xi_W``."""
+        from ldvtool.core.frame_align import twists_in_rig
+
+        return np.asarray(twists_in_rig(self.transform(x), np.eye(6), self.origin_mm).T)
+
+
+def frame_alignment(
+    frame: FrameParameters,
+    x: ArrayLike,
+    cov: ArrayLike,
+    offset_s: float,
+    offset_sigma_s: float,
+    residual_rms: ArrayLike,
+    rows: int,
+    correlation: float,
+) -> object:
+    """The fitted frame as a :class:`ldvtool.core.frame_align.FrameAlignment` (the same keys
+    in ``--json`` as ``replay``'s): ``T_R_W`` at ``x`` (6,), its (6, 6) covariance ``cov``
+    (rad, mm) and the offset (s) with its 1-sigma, in its (7, 7) covariance."""
+    from ldvtool.core.frame_align import FrameAlignment
+
+    C6 = np.asarray(cov, dtype=np.float64).reshape(6, 6)
+    C7 = np.zeros((7, 7))
+    C7[:6, :6] = C6
+    C7[6, 6] = offset_sigma_s**2
+    sig = np.sqrt(np.maximum(np.diag(C6), 0.0))
+    return FrameAlignment(
+        T_R_W=frame.transform(x),
+        rotation_sigma_rad=sig[:3],
+        translation_sigma_mm=sig[3:],
+        offset_s=float(offset_s),
+        offset_sigma_s=float(offset_sigma_s),
+        covariance=C7,
+        residual_rms=np.asarray(residual_rms, dtype=np.float64),
+        rows=int(rows),
+        correlation=float(correlation),
+    )
