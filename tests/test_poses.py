@@ -406,3 +406,40 @@ def test_bag_errors(tmp_path: Path) -> None:
         read_pose_trajectory(bag, topic="/tf:bord")
     with pytest.raises(InputFileError, match="give the topic of the poses with --reference-topic"):
         read_pose_trajectory(bag)
+
+
+# -- simulate recording --tracker-poses ------------------------------------------------------
+def test_simulate_writes_tracker_poses_on_the_recordings_motion(tmp_path: Path) -> None:
+    import json
+
+    from typer.testing import CliRunner
+
+    from ldvtool.cli.main import app
+    from ldvtool.io.results import read_twist_table
+
+    runner = CliRunner()
+    rec, truth, poses = tmp_path / "rec.h5", tmp_path / "truth.csv", tmp_path / "mocap.tum"
+    args = ["simulate", "recording", "-o", str(rec), "--truth", str(truth), "--pattern"]
+    args += ["random", "--duration", "3", "--tracker-poses", str(poses), "--json"]
+    res = runner.invoke(app, [*args, "--tracker", "noise_mm=0,noise_deg=0,offset_s=0.02"])
+    assert res.exit_code == 0, res.output
+    info = json.loads(res.stdout)["tracker"]
+    T_R_W = np.eye(4)
+    T_R_W[:3, :3] = info["T_R_W_rotation_matrix"]
+    T_R_W[:3, 3] = info["T_R_W_translation_mm"]
+    assert info["offset_s"] == 0.02
+    ref = reference_twists(read_pose_trajectory(poses))
+    # the truth (at the rig's origin c, on the LDV's clock) in W, at the tracker's times
+    series, _ = read_twist_table(truth)
+    t = ref.t_s[ref.ok] + 0.02
+    inside = (t > series.t_s[0]) & (t < series.t_s[-1])
+    X_R = np.column_stack([np.interp(t[inside], series.t_s, series.twist[:, d]) for d in range(6)])
+    X_R = shift_twist(X_R, series.origin_mm, np.zeros(3))
+    T_W_R = invert(T_R_W)
+    w = X_R[:, :3] @ T_W_R[:3, :3].T
+    v = X_R[:, 3:] @ T_W_R[:3, :3].T + np.cross(T_W_R[:3, 3], w)
+    err = ref.twist_W[ref.ok][inside] - np.hstack([w, v])
+    rel = np.sqrt(np.mean(err**2, axis=0)) / np.sqrt(np.mean(np.hstack([w, v]) ** 2, axis=0))
+    assert rel.max() < 0.02, rel
+    again = runner.invoke(app, args)
+    assert again.exit_code == 1 and "exists; give --force" in again.stderr

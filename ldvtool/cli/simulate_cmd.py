@@ -31,6 +31,7 @@ from ldvtool.cli.options import (
     seed_option,
 )
 from ldvtool.cli.progress import progress_callback
+from ldvtool.cli.reference_options import TrackerOption, TrackerPosesOption
 
 
 def _rate(name: str, help: str) -> Any:
@@ -39,30 +40,6 @@ def _rate(name: str, help: str) -> Any:
 
 def _zero_up(name: str, help: str, unit: str) -> Any:
     return typer.Option(name, help=help, callback=non_negative(unit))
-
-
-def _check_mode_options(
-    given: str | None, acquisition: Any, slot_rate: Any, sample_rate: Any, settle: Any
-) -> None:
-    """Refuse timing options that do not apply to the acquisition mode (the ``given`` one,
-    else the calibration's ``acquisition`` section's): they would be ignored."""
-    from ldvtool.errors import OptionError
-
-    mode = given or acquisition.get("mode") or "time-division"
-    from_calibration = given is None and acquisition.get("mode") is not None
-    why = " (the calibration's acquisition.mode)" if from_calibration else ""
-    if mode == "time-division" and sample_rate is not None:
-        raise OptionError(
-            f"--sample-rate applies to --mode simultaneous only; this recording is "
-            f"time-division{why}: give --slot-rate, or --mode simultaneous"
-        )
-    if mode == "simultaneous":
-        for value, name in ((slot_rate, "--slot-rate"), (settle, "--settle")):
-            if value is not None:
-                raise OptionError(
-                    f"{name} applies to --mode time-division only; this recording is "
-                    f"simultaneous{why}: give --sample-rate, or --mode time-division"
-                )
 
 
 def recording(
@@ -148,6 +125,8 @@ def recording(
         float, typer.Option("--speed", help="translate-z: speed, mm/s.", callback=finite("mm/s"))
     ] = 100.0,
     seed: Annotated[int, seed_option("Seed of the motion and the noise.")] = 0,
+    tracker_poses: TrackerPosesOption = None,
+    tracker: TrackerOption = "",
     force: ForceOption = False,
     json_out: JsonOption = False,
     quiet: QuietOption = False,
@@ -168,14 +147,20 @@ def recording(
     )
     from ldvtool.errors import OptionError
     from ldvtool.io.examples import example_rig_path
-    from ldvtool.io.simulated import check_simulation_outputs, write_simulation
+    from ldvtool.io.poses import parse_simulated_tracker, write_simulated_tracker
+    from ldvtool.io.simulated import check_mode_options, check_simulation_outputs, write_simulation
 
     out = Output(json_out, quiet)
-    check_simulation_outputs(output, truth, force=force, calibration=calibration)
+    check_simulation_outputs(
+        output, truth, force=force, calibration=calibration, tracker_poses=tracker_poses
+    )
+    if tracker and tracker_poses is None:
+        raise OptionError("--tracker needs --tracker-poses")
+    tracker_spec = parse_simulated_tracker(tracker)
     cal_path = Path(calibration) if calibration is not None else example_rig_path()
     cal = load_calibration_file(cal_path)
     rig = cal.rig
-    _check_mode_options(mode, cal.acquisition, slot_rate, sample_rate, settle)
+    check_mode_options(mode, cal.acquisition, slot_rate, sample_rate, settle)
     try:
         sim = recording_simulator(
             rig,
@@ -233,10 +218,17 @@ def recording(
     )
     if truth is not None:
         out.print(f"wrote {truth}: true twist at {rig.origin_mm.round(1).tolist()} mm")
+    if tracker_poses is not None:
+        poses = write_simulated_tracker(tracker_poses, sim.motion, duration, tracker_spec, seed)
+        out.print(
+            f"wrote {tracker_poses}: {len(poses)} tracker poses at {tracker_spec.rate_hz:g} Hz"
+        )
     out.emit_json(
         {
             "recording": str(output),
             "truth": None if truth is None else str(truth),
+            "tracker_poses": None if tracker_poses is None else str(tracker_poses),
+            "tracker": None if tracker_poses is None else tracker_spec.to_dict(),
             "samples": written.rows,
             "invalid_samples": written.invalid,
             "beams": rig.ids,

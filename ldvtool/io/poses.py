@@ -707,15 +707,54 @@ def parse_simulated_tracker(text: str, option: str = "--tracker") -> SimulatedTr
     return spec
 
 
+#: Where the simulated tracker's marker frame M sits on the body, from the motion's origin c
+#: at time 0 (R's axes), mm: off c, so that the example shows M cancelling out.
+SIM_MARKER_MM = (40.0, 30.0, -20.0)
+
+
+def write_simulated_tracker(
+    path: str | os.PathLike[str],
+    motion: Any,
+    duration_s: float,
+    tracker: SimulatedTracker,
+    seed: int,
+) -> PoseTrajectory:
+    """Write the poses a simulated tracker reports of a marker on the body moving with
+    ``motion`` (:func:`~ldvtool.core.trajectory.simulated_trajectory`, marker at
+    :data:`SIM_MARKER_MM`), as a ``.tum`` (metres) or ``.csv`` (mm) pose file, atomically.
+
+    The file's ``# key: value`` lines state the tracker's settings, the true ``T_R_W``, the
+    clock offset and the provenance (a TUM reader takes them for comments). The noise is
+    seeded from ``seed``.
+    """
+    from ldvtool.core.trajectory import simulated_trajectory
+    from ldvtool.io.provenance import provenance_entry
+    from ldvtool.io.results import write_pose
+
+    rng = np.random.default_rng([seed, 240])
+    traj = simulated_trajectory(
+        motion, motion.origin_mm, duration_s, tracker, rng, marker_mm=SIM_MARKER_MM
+    )
+    metadata = {
+        "tracker": tracker.to_dict(),
+        "marker_mm": list(SIM_MARKER_MM),
+        "provenance": provenance_entry(),
+    }
+    write_pose(path, traj.t_s, traj.T_W_M, metadata)
+    return traj
+
+
 __all__ = [
     "BAG_POSE_TYPES",
     "LENGTH_UNITS_MM",
     "POSE_FORMATS",
     "REFERENCE_FORMATS",
+    "SIM_MARKER_MM",
     "TIME_UNITS_S",
     "TRACKER_KEYS",
     "ColumnSpec",
     "parse_simulated_tracker",
     "read_pose_trajectory",
     "reference_format",
+    "write_simulated_tracker",
 ]

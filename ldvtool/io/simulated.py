@@ -38,23 +38,54 @@ class WrittenSimulation:
     invalid: int
 
 
+def check_mode_options(
+    given: str | None, acquisition: Any, slot_rate: Any, sample_rate: Any, settle: Any
+) -> None:
+    """Refuse timing options that do not apply to the acquisition mode (the ``given`` one,
+    else the calibration's ``acquisition`` section's): they would be ignored."""
+    from ldvtool.errors import OptionError
+
+    mode = given or acquisition.get("mode") or "time-division"
+    from_calibration = given is None and acquisition.get("mode") is not None
+    why = " (the calibration's acquisition.mode)" if from_calibration else ""
+    if mode == "time-division" and sample_rate is not None:
+        raise OptionError(
+            f"--sample-rate applies to --mode simultaneous only; this recording is "
+            f"time-division{why}: give --slot-rate, or --mode simultaneous"
+        )
+    if mode == "simultaneous":
+        for value, name in ((slot_rate, "--slot-rate"), (settle, "--settle")):
+            if value is not None:
+                raise OptionError(
+                    f"{name} applies to --mode time-division only; this recording is "
+                    f"simultaneous{why}: give --sample-rate, or --mode time-division"
+                )
+
+
 def check_simulation_outputs(
     output: str | os.PathLike[str],
     truth: str | os.PathLike[str] | None = None,
     *,
     force: bool = False,
     calibration: str | os.PathLike[str] | None = None,
+    tracker_poses: str | os.PathLike[str] | None = None,
 ) -> None:
     """Before any work: the recording ``output`` and the ``truth`` table are .csv or .h5
-    names, and :func:`ldvtool.io.atomic.check_outputs` accepts them (different files, not the
-    ``calibration``, in folders that exist, new unless ``force``)."""
+    names, ``tracker_poses`` a .tum or .csv name, and :func:`ldvtool.io.atomic.check_outputs`
+    accepts them (different files, not the ``calibration``, in folders that exist, new unless
+    ``force``)."""
+    from pathlib import Path
+
+    from ldvtool.errors import InputFileError
     from ldvtool.io.atomic import check_outputs
     from ldvtool.io.tables import file_kind
 
     file_kind(output)
     if truth is not None:
         file_kind(truth)
-    outputs = {"--output": output, "--truth": truth}
+    if tracker_poses is not None and Path(tracker_poses).suffix.lower() not in (".tum", ".csv"):
+        raise InputFileError(tracker_poses, "--tracker-poses must be a .tum or .csv file")
+    outputs = {"--output": output, "--truth": truth, "--tracker-poses": tracker_poses}
     check_outputs(outputs, force=force, inputs={"the calibration": calibration})
 
 
