@@ -10,12 +10,8 @@ from typing import Annotated
 
 import typer
 
-from ldvtool.cli.common import JsonOption, Output, QuietOption
 from ldvtool.cli.options import (
     DistanceOption,
-    ForceOption,
-    SigmaNoiseOption,
-    StudyPlotOption,
     positive,
     radius_option,
     seed_option,
@@ -24,10 +20,13 @@ from ldvtool.cli.options import (
 from ldvtool.cli.parsing import parse_values
 from ldvtool.cli.progress import progress_steps
 from ldvtool.cli.rig_report import sigma_cells, sigma_json, sigma_table
+from ldvtool.cli.study_options import Study, study_options
 from ldvtool.errors import OptionError
 
 
+@study_options
 def patterns(
+    *,
     n_patterns: Annotated[
         int, typer.Option("--patterns", "-n", help="Random patterns per point count.", min=1)
     ] = 10_000,
@@ -63,11 +62,7 @@ def patterns(
         ),
     ] = 25,
     seed: Annotated[int, seed_option("Seed of the patterns.")] = 0,
-    noise: SigmaNoiseOption = 1.0,
-    plot: StudyPlotOption = None,
-    force: ForceOption = False,
-    json_out: JsonOption = False,
-    quiet: QuietOption = False,
+    shared: Study,
 ) -> None:
     """The distribution of kappa over random scan patterns (paper Sec. 2.2.2).
 
@@ -81,8 +76,6 @@ def patterns(
     from rich.table import Table
 
     from ldvtool.core.design import pattern_study
-    from ldvtool.io.atomic import check_outputs
-    from ldvtool.plots.figures import figure_path
 
     counts = [
         int(v)
@@ -95,10 +88,7 @@ def patterns(
     thr = parse_values(thresholds, "--thresholds", examples=("500,1000", "500:2000:500"))
     if any(t <= 0 for t in thr):
         raise OptionError(f"--thresholds must be positive, got {thresholds!r}")
-    if plot is not None:
-        figure_path(plot)
-        check_outputs([plot], force=force)
-    out = Output(json_out, quiet)
+    out, noise, plot = shared.out, shared.noise_mm_s, shared.plot
     with progress_steps(out, len(counts), "pattern study", "point counts") as advance:
         study = pattern_study(
             n_patterns=n_patterns,

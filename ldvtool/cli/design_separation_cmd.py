@@ -11,13 +11,10 @@ from typing import Annotated
 
 import typer
 
-from ldvtool.cli.common import JsonOption, Output, QuietOption, fmt_vec
+from ldvtool.cli.common import fmt_vec
 from ldvtool.cli.options import (
     DesignPattern,
     DistanceOption,
-    ForceOption,
-    SigmaNoiseOption,
-    StudyPlotOption,
     radius_option,
     seed_option,
     values_option,
@@ -25,10 +22,13 @@ from ldvtool.cli.options import (
 from ldvtool.cli.parsing import parse_values
 from ldvtool.cli.progress import progress_steps
 from ldvtool.cli.rig_report import sigma_cells, sigma_json, sigma_table
+from ldvtool.cli.study_options import Study, study_options
 from ldvtool.errors import OptionError
 
 
+@study_options
 def separation(
+    *,
     separations: Annotated[
         str,
         values_option(
@@ -54,11 +54,7 @@ def separation(
     ] = "interleaved",
     radius: Annotated[float, radius_option("Radius of the target pattern, mm.")] = 100.0,
     seed: Annotated[int, seed_option("Seed (random pattern, origin search).")] = 0,
-    noise: SigmaNoiseOption = 1.0,
-    plot: StudyPlotOption = None,
-    force: ForceOption = False,
-    json_out: JsonOption = False,
-    quiet: QuietOption = False,
+    shared: Study,
 ) -> None:
     """kappa against viewpoint separation d, for the paper's Fig. 2(a) layout.
 
@@ -72,15 +68,10 @@ def separation(
     from rich.table import Table
 
     from ldvtool.core.design import Layout, separation_study
-    from ldvtool.io.atomic import check_outputs
-    from ldvtool.plots.figures import figure_path
 
     d_values = parse_values(separations, "--separations", examples=("300,650", "100:1200:100"))
     if any(d < 0 for d in d_values):
         raise OptionError(f"--separations must be >= 0 mm, got {separations!r}")
-    if plot is not None:
-        figure_path(plot)
-        check_outputs([plot], force=force)
     layout = Layout(
         n_viewpoints=viewpoints,
         beams_per_viewpoint=beams_per_viewpoint,
@@ -89,7 +80,7 @@ def separation(
         pattern_radius_mm=radius,
         seed=seed,
     )
-    out = Output(json_out, quiet)
+    out, noise, plot = shared.out, shared.noise_mm_s, shared.plot
     with progress_steps(out, len(d_values), "separation study", "separations") as advance:
         study = separation_study(d_values, layout, noise_mm_s=noise, seed=seed, progress=advance)
 

@@ -6,14 +6,13 @@ the command one validated :class:`~ldvtool.core.estimators.EstimatorSpec`.
 
 from __future__ import annotations
 
-import functools
-import inspect
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import typer
 
+from ldvtool.cli.options import F, option_group
 from ldvtool.errors import OptionError
 
 if TYPE_CHECKING:
@@ -147,8 +146,6 @@ _PARAMETERS: tuple[tuple[str, Any, Any], ...] = (
     ("robust", RobustOption, False),
 )
 
-F = TypeVar("F", bound=Callable[..., Any])
-
 
 def estimator_options(live: bool) -> Callable[[F], F]:
     """Give a command the estimator options, checked into one ``EstimatorSpec``.
@@ -160,41 +157,17 @@ def estimator_options(live: bool) -> Callable[[F], F]:
     (``live``: the command measures live, so the smoother is refused).
     """
 
-    def decorate(command: F) -> F:
-        # the annotations are strings (``from __future__ import annotations``); evaluate those of
-        # the options typer reads, as inspect.signature(eval_str=True) would, but not ``spec``'s,
-        # whose type the command module imports only for type checking
-        signature = inspect.signature(command)
-        added = [
-            inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=d, annotation=a)
-            for name, a, d in _PARAMETERS
-        ]
-        params: list[inspect.Parameter] = []
-        for p in signature.parameters.values():
-            a = p.annotation
-            a = eval(a, command.__globals__) if isinstance(a, str) and p.name != "spec" else a
-            keyword = p.replace(kind=inspect.Parameter.KEYWORD_ONLY, annotation=a)
-            params.extend(added if p.name == "spec" else [keyword])
-        if len(params) == len(signature.parameters):
-            raise TypeError(f"{command.__name__} has no parameter 'spec' for the estimator")
+    def build(
+        estimator: str,
+        beam_noise: float | None,
+        bandwidth: float | None,
+        model: str | None,
+        gate: float | None,
+        covariance: bool,
+        robust: bool,
+    ) -> EstimatorSpec:
+        return check_estimator_options(
+            estimator, beam_noise, bandwidth, model, gate, covariance, live=live, robust=robust
+        )
 
-        @functools.wraps(command)
-        def wrapper(**kwargs: Any) -> Any:
-            values = {name: kwargs.pop(name) for name, _, _ in _PARAMETERS}
-            kwargs["spec"] = check_estimator_options(
-                values["estimator"],
-                values["beam_noise"],
-                values["bandwidth"],
-                values["model"],
-                values["gate"],
-                values["covariance"],
-                live=live,
-                robust=values["robust"],
-            )
-            return command(**kwargs)
-
-        setattr(wrapper, "__signature__", signature.replace(parameters=params))  # noqa: B010
-        wrapper.__annotations__ = {p.name: p.annotation for p in params}
-        return wrapper  # type: ignore[return-value]
-
-    return decorate
+    return option_group("spec", _PARAMETERS, build)

@@ -1,0 +1,47 @@
+"""The options the ``design`` studies share (beam noise, figure, --force, --json, --quiet),
+declared once: :func:`study_options` adds them and hands the command a :class:`Study`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from ldvtool.cli.common import JsonOption, Output, QuietOption
+from ldvtool.cli.options import F, ForceOption, SigmaNoiseOption, StudyPlotOption, option_group
+
+
+@dataclass(frozen=True)
+class Study:
+    """What a study command prints to and the options it shares with the other studies."""
+
+    out: Output
+    #: 1-sigma noise of each beam the predicted sigmas are for, mm/s.
+    noise_mm_s: float
+    #: The figure to write (already checked: its format, and not there unless --force).
+    plot: Path | None
+
+
+def _study(noise: float, plot: Path | None, force: bool, json_out: bool, quiet: bool) -> Study:
+    if plot is not None:
+        from ldvtool.io.atomic import check_outputs
+        from ldvtool.plots.figures import figure_path
+
+        figure_path(plot)
+        check_outputs([plot], force=force)
+    return Study(Output(json_out, quiet), noise, plot)
+
+
+def study_options(command: F) -> F:
+    """Give a study command ``--noise``, ``--plot``, ``--force``, ``--json`` and ``--quiet``
+    where it declares its parameter ``shared`` (a :class:`Study`)."""
+    return option_group(
+        "shared",
+        (
+            ("noise", SigmaNoiseOption, 1.0),
+            ("plot", StudyPlotOption, None),
+            ("force", ForceOption, False),
+            ("json_out", JsonOption, False),
+            ("quiet", QuietOption, False),
+        ),
+        _study,
+    )(command)
