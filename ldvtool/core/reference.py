@@ -33,14 +33,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ldvtool.core.model import shift_twist
 from ldvtool.core.samples import TwistSeries
-from ldvtool.core.se3 import invert, se3_exp, so3_left_jacobian, so3_log
+from ldvtool.core.se3 import se3_exp, so3_left_jacobian, so3_log
+
+if TYPE_CHECKING:
+    from ldvtool.core.frame_align import FrameAlignment, TrackerReference
 
 FloatArray = NDArray[np.float64]
 
@@ -126,30 +129,28 @@ def twist_from_poses(
     edge = half * (1 + WINDOW_EDGE_TOL)
     lo = np.searchsorted(tt, t - edge, side="left")
     hi = np.searchsorted(tt, t + edge, side="right")
-    reach = 0.75 * half
-    for k in range(len(t)):
-        a, b = lo[k], hi[k]
-        if b - a < polyorder + 2:
-            continue
-        tw = tt[a:b]
-        # frames reaching most of the way to both ends of the window (a one-sided fit at the
-        # ends of the sequence is biased), and no gap in it longer than max_gap_s
-        if not (tw[0] <= t[k] - reach and tw[-1] >= t[k] + reach):
-            continue
-        if np.max(np.diff(tw)) > gap + 1e-12:
-            continue
-        V = np.vander(tw - t[k], polyorder + 1, increasing=True)
-        if tracked[k]:
-            centre = T[k]
-        else:
-            # a lost frame inside a bridged gap: its pose from the fit around the nearest
-            # tracked frame, then the fit around that pose as around a tracked one
-            near = TT[a + int(np.argmin(np.abs(tw - t[k])))]
-            first, *_ = np.linalg.lstsq(V, se3_log(TT[a:b] @ invert(near)), rcond=None)
-            centre = se3_exp(first[0]) @ near
-        coef, *_ = np.linalg.lstsq(V, se3_log(TT[a:b] @ invert(centre)), rcond=None)
-        out[k] = coef[1]
-        ok[k] = True
+    from ldvtool.core._pose_kernels import window_slopes
+    from ldvtool.core.se3 import rotation_to_quaternion
+
+    position = np.full(len(t), -1, dtype=np.int64)
+    position[idx] = np.arange(len(idx))
+    R = np.ascontiguousarray(TT[:, :3, :3])
+    window_slopes(
+        t,
+        position,
+        np.ascontiguousarray(tt),
+        rotation_to_quaternion(R),
+        R,
+        np.ascontiguousarray(TT[:, :3, 3]),
+        lo.astype(np.int64),
+        hi.astype(np.int64),
+        0.75 * half,
+        gap,
+        half,
+        int(polyorder),
+        out,
+        ok,
+    )
     out[ok] = shift_twist(out[ok], np.zeros(3), origin_mm)
     return out, ok
 
@@ -223,12 +224,16 @@ class TimeOffset:
         Peak normalised cross-correlation (1 for identical shapes).
     segments:
         Number of segments the uncertainty is from.
+    frame:
+        For a tracker's reference, the alignment of its frame and clock
+        (:class:`ldvtool.core.frame_align.FrameAlignment`, whose offset this is); else None.
     """
 
     offset_s: float
     sigma_s: float
     correlation: float
     segments: int
+    frame: FrameAlignment | None = None
 
 
 def _w_on_grid(t: FloatArray, w: FloatArray, grid: FloatArray) -> FloatArray:
@@ -275,11 +280,9 @@ def estimate_time_offset(
     twist_est: ArrayLike,
     t_ref_s: ArrayLike,
     twist_ref: ArrayLike,
-    max_offset_s: float | None = None,
-    dt_s: float = 1e-3,
-    segments: int = 8,
     *,
     A: ArrayLike | None = None,
+    **search: Any,
 ) -> TimeOffset:
     """Offset to add to the reference's times so that its twists match the estimate's.
 
@@ -297,16 +300,12 @@ def estimate_time_offset(
     t_ref_s, twist_ref:
         (L,) times and (L, 6) twists of the reference (the camera), at the estimate's origin
         when ``A`` is given.
-    max_offset_s:
-        Largest offset searched, s; None: :data:`DEFAULT_MAX_OFFSET_S`, or a fifth of the
-        streams' overlap when that is less.
-    dt_s:
-        Resampling step, s.
-    segments:
-        Segments of the overlap whose separate lags give the uncertainty.
     A:
         (N, 6) the rig's matrix at the origin of both twists (rad/s, mm/s), or None; for a rig
         of six beams ``A X_est`` is the beam values themselves.
+    search:
+        ``max_offset_s``, ``dt_s``, ``segments``: the search, as for
+        :func:`estimate_signal_offset`.
 
     Raises
     ------
@@ -321,7 +320,7 @@ def estimate_time_offset(
     else:
         M = np.asarray(A, dtype=np.float64)
         ye, yr, name = xe @ M.T, xr @ M.T, "the beams' velocity"
-    return estimate_signal_offset(t_est_s, ye, t_ref_s, yr, max_offset_s, dt_s, segments, name=name)
+    return estimate_signal_offset(t_est_s, ye, t_ref_s, yr, name=name, **search)
 
 
 class AlignmentError(ValueError):
@@ -352,14 +351,18 @@ def at_origin(series: TwistSeries, origin_mm: ArrayLike) -> TwistSeries:
 def align_reference(
     A: ArrayLike,
     estimate: TwistSeries,
-    reference: TwistSeries,
+    reference: TwistSeries | TrackerReference,
     max_offset_s: float | None = None,
 ) -> tuple[TwistSeries, TimeOffset]:
     """The reference on the recording's clock, and the offset found.
 
-    The offset is that of :func:`estimate_time_offset` given ``A``: the cross-correlation of
-    the beam values ``A X`` that the recording's twists and the reference's imply, which a
-    calibration error hardly shifts.
+    For a twist table in the rig's frame, the offset is that of :func:`estimate_time_offset`
+    given ``A``: the cross-correlation of the beam values ``A X`` that the recording's twists
+    and the reference's imply, which a calibration error hardly shifts. A tracker's reference
+    (:class:`~ldvtool.core.frame_align.TrackerReference`, twists in its own frame W) is
+    aligned by :func:`ldvtool.core.frame_align.align_tracker`: ``T_R_W`` (unless given) and
+    the offset together, the twists returned in the rig's frame at the estimate's origin, the
+    alignment in :attr:`TimeOffset.frame`.
 
     Parameters
     ----------
@@ -368,7 +371,7 @@ def align_reference(
     estimate:
         The twists solved from the recording (K rows; rows not ok are left out).
     reference:
-        The reference twists (L rows), at any origin.
+        The reference twists (L rows), at any origin; or a tracker's.
     max_offset_s:
         Largest offset searched, s (see :func:`estimate_signal_offset`).
 
@@ -381,8 +384,14 @@ def align_reference(
     Raises
     ------
     AlignmentError
-        When the two do not overlap in time, or the offset cannot be estimated.
+        When the two do not overlap in time, or the offset cannot be estimated (for a
+        tracker, also when the motion cannot fix its frame: a
+        :class:`~ldvtool.core.frame_align.FrameError`).
     """
+    if not isinstance(reference, TwistSeries):
+        from ldvtool.core.frame_align import align_tracker
+
+        return align_tracker(estimate, reference, max_offset_s)
     if reference.t_s[-1] < estimate.t_s[0] or reference.t_s[0] > estimate.t_s[-1]:
         raise AlignmentError("does not overlap the recording in time", overlap=False)
     ref_twist = shift_twist(reference.twist, reference.origin_mm, estimate.origin_mm)
@@ -410,10 +419,21 @@ def estimate_signal_offset(
 ) -> TimeOffset:
     """Offset to add to the reference's times so that its signal ``y_ref`` matches ``y_est``.
 
-    The same cross-correlation as :func:`estimate_time_offset` for any two streams of the same
-    D quantities: ``y_est`` (K, D) at ``t_est_s`` (K,) and ``y_ref`` (L, D) at ``t_ref_s``
-    (L,), for example the beam values measured and those predicted from a reference twist.
-    ``name`` names the signal in the error raised when it does not change.
+    The cross-correlation of any two streams of the same D quantities: ``y_est`` (K, D) at
+    ``t_est_s`` (K,) and ``y_ref`` (L, D) at ``t_ref_s`` (L,), for example the beam values
+    measured and those predicted from a reference twist (:func:`estimate_time_offset`).
+
+    Parameters
+    ----------
+    max_offset_s:
+        Largest offset searched, s; None: :data:`DEFAULT_MAX_OFFSET_S`, or a fifth of the
+        streams' overlap when that is less.
+    dt_s:
+        Resampling step, s.
+    segments:
+        Segments of the overlap whose separate lags give the uncertainty.
+    name:
+        The signal's name in the error raised when it does not change.
     """
     te = np.asarray(t_est_s, dtype=np.float64).reshape(-1)
     tr = np.asarray(t_ref_s, dtype=np.float64).reshape(-1)

@@ -26,7 +26,7 @@ import os
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,6 +40,10 @@ from ldvtool.core.samples import BeamSamples, TwistSeries
 from ldvtool.core.se3 import integrate_twists, pose_components
 from ldvtool.core.silence import SilentStretch
 from ldvtool.core.timing import beam_period_s, checked_timing, default_max_gap_s
+
+if TYPE_CHECKING:
+    from ldvtool.core.calibration_error import ErrorModel, ReplayCalibration
+    from ldvtool.core.frame_align import TrackerReference
 
 FloatArray = NDArray[np.float64]
 PathLike = str | os.PathLike[str]
@@ -134,6 +138,10 @@ class ReplayResult:
     agreement:
         Whether the truth or reference belongs to the recording (None without one;
         :func:`ldvtool.core.agreement.check_agreement`).
+    calibration:
+        With a calibration error model: the noise's and the calibration's 1-sigma, the pose
+        drift the calibration predicts and, with a truth or reference, the coverage of the
+        predicted total (:class:`~ldvtool.core.calibration_error.ReplayCalibration`).
     """
 
     samples: int
@@ -156,6 +164,7 @@ class ReplayResult:
     compared_rows: int = 0
     warnings: list[str] = field(default_factory=list)
     agreement: Agreement | None = None
+    calibration: ReplayCalibration | None = None
 
     @property
     def flagged(self) -> int:
@@ -196,6 +205,8 @@ class ReplayResult:
             d["metrics"] = self.metrics.to_dict()
         if self.agreement is not None:
             d["agreement"] = self.agreement.to_dict()
+        if self.calibration is not None:
+            d["calibration_error"] = self.calibration.to_dict()
         if self.offset is not None:
             f = self.reference_filter
             d["reference"] = {
@@ -203,6 +214,7 @@ class ReplayResult:
                 "offset_sigma_s": self.offset.sigma_s,
                 "correlation": self.offset.correlation,
                 "filter": None if f is None else {"window_s": f[0], "polyorder": f[1]},
+                "frame": None if self.offset.frame is None else self.offset.frame.to_dict(),
             }
         return d
 
@@ -216,13 +228,14 @@ def replay_recording(
     acquisition: Mapping[str, Any] | None = None,
     max_gap_s: float | None = None,
     truth: TwistSeries | None = None,
-    reference: TwistSeries | None = None,
+    reference: TwistSeries | TrackerReference | None = None,
     max_offset_s: float | None = None,
     reference_filter: tuple[float, int] | None = None,
     drift_after_s: float = 10.0,
     write_pose: Callable[[FloatArray, FloatArray], None] | None = None,
     draw: Callable[[ReplayFigure], None] | None = None,
     on_progress: Callable[[int], None] | None = None,
+    calibration: ErrorModel | None = None,
 ) -> ReplayResult:
     """Solve a recording with the chosen estimator (see the module docstring).
 
@@ -245,7 +258,9 @@ def replay_recording(
         Longest gap interpolated across, s (default: 2.5 beam periods).
     truth, reference:
         Twists to compare with (at most one): ground truth on the recording's clock, or a
-        reference whose clock offset is estimated first; at any origin.
+        reference whose clock offset is estimated first; at any origin; or a tracker's
+        (:class:`~ldvtool.core.frame_align.TrackerReference`), whose frame ``T_R_W`` is
+        estimated with the offset unless it is given.
     max_offset_s:
         Largest clock offset searched for the reference, s.
     reference_filter:
@@ -259,6 +274,10 @@ def replay_recording(
         Called with the :class:`ReplayFigure`.
     on_progress:
         Called after each chunk with the samples read so far.
+    calibration:
+        The calibration's error model (:func:`ldvtool.core.calibration_error.error_model`):
+        the result then says what it means for these twists (:attr:`ReplayResult.calibration`;
+        the writer gets the model for its per-row columns from the caller).
 
     Raises
     ------
@@ -281,7 +300,8 @@ def replay_recording(
         raise ValueError("give truth or reference, not both")
     target = truth if truth is not None else reference
     if target is not None:
-        target = at_origin(target, rig.origin_mm)
+        if isinstance(target, TwistSeries):  # a tracker's is put in the rig's frame later
+            target = at_origin(target, rig.origin_mm)
     chunks = reader.chunks()
     first = next(chunks)
     (mode, rate), mismatch = checked_timing(reader.metadata, acquisition or {}, first, rig.n_beams)
@@ -305,12 +325,19 @@ def replay_recording(
     keep = target is not None or write_pose is not None or draw is not None
     kept: list[TwistSeries] = []
     rows_out = ok_rows = 0
+    cal_tracker = None
+    if calibration is not None:
+        from ldvtool.core.calibration_error import ReplayTracker
+
+        cal_tracker = ReplayTracker(calibration, drift_after_s, sigma)
 
     def consume(writer: TwistWriter, block: TwistSeries) -> None:
         nonlocal rows_out, ok_rows
         if len(block) == 0:
             return
         writer.write(block)
+        if cal_tracker is not None:
+            cal_tracker.update(block.t_s, block.twist, block.ok, block.covariance)
         rows_out += len(block)
         ok_rows += int(block.ok.sum())
         if keep:
@@ -347,6 +374,7 @@ def replay_recording(
             silent_stretches=tracker.finish(),
             label="reference" if reference is not None else "truth",
             warnings=warnings,
+            calibration=None if cal_tracker is None else cal_tracker.finish(),
         )
         if keep:
             result.series = concatenate_series(kept, rig.origin_mm)
@@ -354,7 +382,7 @@ def replay_recording(
             measured = beam_noise(None, first, rig)
             _analyse(
                 result, rig, target, reference is not None, max_offset_s, reference_filter,
-                drift_after_s, write_pose, draw, measured,
+                drift_after_s, write_pose, draw, measured, calibration,
             )  # fmt: skip
     return result
 
@@ -435,7 +463,7 @@ def _integrated(series: TwistSeries) -> tuple[int, FloatArray, FloatArray]:
 def _analyse(
     result: ReplayResult,
     rig: Rig,
-    target: TwistSeries | None,
+    target: TwistSeries | TrackerReference | None,
     is_reference: bool,
     max_offset_s: float | None,
     reference_filter: tuple[float, int] | None,
@@ -443,12 +471,16 @@ def _analyse(
     write_pose: Callable[[FloatArray, FloatArray], None] | None,
     draw: Callable[[ReplayFigure], None] | None,
     noise_mm_s: FloatArray,
+    calibration: ErrorModel | None = None,
 ) -> None:
     """The reference's offset, the truth's agreement with the recording (beam noise
     ``noise_mm_s`` (N,), mm/s), the pose, the metrics and the figure from the kept twists.
 
     With ``reference_filter`` the twists through the reference's filter stand for the twists
     in the metrics and the figure; the pose is always integrated from the twists themselves.
+    With ``calibration``, the coverage of the predicted total by the errors of the compared
+    rows (the noise's part: the estimator's covariance where it gave one, else the least
+    squares' with every beam for the noise it assumed).
     """
     series = result.series
     assert series is not None
@@ -459,6 +491,7 @@ def _analyse(
             compared = through_filter(series, target, *reference_filter, result.max_gap_s)
             result.reference_filter = reference_filter
             result.compared_rows = len(compared)
+    assert target is None or isinstance(target, TwistSeries)  # a tracker's is aligned now
     if target is not None:
         result.agreement = check_agreement(rig.matrix(), list(rig.ids), series, target, noise_mm_s)
     # the pose starts at the first solved row
@@ -474,6 +507,16 @@ def _analyse(
         result.metrics = compare(shown, target, drift_after_s)
         if result.metrics.n_rows == 0:
             raise ReplayError(f"the {result.label} file does not overlap the recording in time")
+        if calibration is not None and result.calibration is not None:
+            from ldvtool.core.calibration_error import coverage, predicted_variance
+
+            sigma = np.asarray(result.estimator["beam_noise_mm_s"], dtype=np.float64)
+            var = predicted_variance(calibration, shown.twist, shown.covariance, sigma)
+            err = np.where(shown.ok[:, None], shown.twist, np.nan) - truth_at(target, shown.t_s)
+            result.calibration.coverage = coverage(err, var)
+            result.calibration.coverage_rows = int(
+                np.sum(np.all(np.isfinite(err), axis=1) & np.all(np.isfinite(var), axis=1))
+            )
         truth_tw = truth_at(target, t_p)
         if np.all(np.isfinite(truth_tw[0])):
             truth_pose = pose_components(integrate_twists(t_p, fill_missing(t_p, truth_tw)))
