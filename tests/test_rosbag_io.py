@@ -313,3 +313,48 @@ def test_bag_names_parse_and_refuse_unknown_keys() -> None:
         rosbag.BagNames.parse(["twst=/x"])
     with pytest.raises(OptionError, match="expected KEY=NAME"):
         rosbag.BagNames.parse(["twist"])
+
+
+def test_a_bag_is_a_recording(tmp_path: Path) -> None:
+    """The samples of a bag read back through the recording reader: the same rows as
+    written (velocity through m/s and back), its metadata from metadata.yaml, the start time
+    from the messages; a bag without the topic names the topics it has."""
+    from ldvtool.errors import RecordingError
+    from ldvtool.io.recording import ImportOptions, RecordingReader
+
+    rng = np.random.default_rng(8)
+    n = 3000
+    t = np.arange(n) / 1500.0
+    samples = BeamSamples(
+        t, np.arange(n) % 6 + 1, rng.normal(size=n) * 30, rng.uniform(size=n) > 0.1
+    )
+    bag = tmp_path / "rec"
+    md = {"mode": "time-division", "slot_rate_hz": 1500.0, "beam_ids": [1, 2, 3, 4, 5, 6]}
+    with rosbag.BagWriter(
+        bag, origin_mm=[0, 0, 0], calibration_text=None, start_ns=START_NS, recording_metadata=md
+    ) as w:
+        for lo in range(0, n, 128):
+            w.write_samples(samples.slice(lo, lo + 128))
+    reader = RecordingReader(bag, known_ids=range(1, 7), chunk_rows=1000)
+    assert reader.kind == "bag" and reader.n_rows == n
+    assert reader.metadata["slot_rate_hz"] == 1500.0
+    from ldvtool.io.provenance import parse_utc_ns
+
+    assert parse_utc_ns(reader.metadata["start_utc"]) == START_NS
+    chunks = list(reader.chunks())
+    assert all(len(c) <= 1000 + 128 for c in chunks)
+    got = BeamSamples.concatenate(chunks)
+    np.testing.assert_array_equal(got.t_s, samples.t_s)
+    np.testing.assert_array_equal(got.beam, samples.beam)
+    np.testing.assert_array_equal(got.valid, samples.valid)
+    np.testing.assert_allclose(got.velocity_mm_s, samples.velocity_mm_s, rtol=1e-15)
+    with pytest.raises(InputFileError, match=r"no topic /x; its topics are /ldvtool/beam_samples"):
+        RecordingReader(bag, imported=ImportOptions(bag_topic="/x"))
+    with pytest.raises(RecordingError, match=r"the recording's beams \[1, 2, 3, 4, 5, 6\] do"):
+        RecordingReader(bag, known_ids=range(1, 6))
+    # any bag with the sample topic, such as a bare MCAP file without metadata.yaml
+    bare = next(bag.glob("*.mcap"))
+    assert len(RecordingReader(bare).read_all()) == n
+    # whose rows are checked as any recording's
+    with pytest.raises(RecordingError, match="row 6: beam 6 is not in the calibration"):
+        RecordingReader(bare, known_ids=range(1, 6)).read_all()

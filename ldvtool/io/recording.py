@@ -50,6 +50,7 @@ import itertools
 import math
 import os
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -207,7 +208,15 @@ def _value_problem(
 
 
 #: Metadata keys ldvtool reads: their values are checked, and a misspelling of one is an error.
-METADATA_READ = ("format", "version", "mode", "slot_rate_hz", "sample_rate_hz", "beam_ids")
+METADATA_READ = (
+    "format",
+    "version",
+    "mode",
+    "slot_rate_hz",
+    "sample_rate_hz",
+    "beam_ids",
+    "start_utc",
+)
 #: Metadata keys ldvtool writes (``simulate``, ``measure``) and does not read back.
 METADATA_WRITTEN = tuple(
     (
@@ -231,6 +240,13 @@ def _metadata_value_problem(key: str, value: Any) -> str | None:
         near = nearest_key(value, MODES) if isinstance(value, str) else None
         hint = f" (did you mean `{near}`?)" if near else ""
         return f"mode must be {' or '.join(MODES)}, got {value!r}{hint}"
+    elif key == "start_utc":
+        from ldvtool.io.provenance import parse_utc_ns
+
+        try:
+            parse_utc_ns(value if isinstance(value, str) else repr(value))
+        except ValueError as exc:
+            return f"start_utc: {exc}"
     elif key == "format" and value != FORMAT_NAME:
         return f"format must be {FORMAT_NAME!r} for a recording, got {value!r}"
     elif key == "version":
@@ -304,17 +320,72 @@ def check_beam_ids(path: Path, metadata: dict[str, Any], known_ids: Sequence[int
 
 
 # -- readers ---------------------------------------------------------------------------------
+#: Recordings in other tools' formats, read through optional extras: ROS 2 bags (a folder, or
+#: a bare ``.mcap`` / ``.db3`` file) and UFF 58 files (``.uff``, ``.unv``).
+BAG_SUFFIXES = (".mcap", ".db3")
+UFF_SUFFIXES = (".uff", ".unv")
+IMPORTED_KINDS = ("bag", "uff")
+
+
+def recording_kind(path: str | os.PathLike[str]) -> str:
+    """``csv``, ``h5``, ``bag`` (a folder or a ``.mcap`` / ``.db3`` file) or ``uff``;
+    :class:`InputFileError` naming the types otherwise."""
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if p.is_dir() or suffix in BAG_SUFFIXES:
+        return "bag"
+    if suffix in UFF_SUFFIXES:
+        return "uff"
+    if suffix in (".csv", ".h5", ".hdf5"):
+        return file_kind(p)
+    raise InputFileError(
+        p, f"unknown recording type {suffix!r}: use .csv, .h5, a ROS 2 bag folder or .uff"
+    )
+
+
+@dataclass(frozen=True)
+class ImportOptions:
+    """How recordings in other tools' formats are read.
+
+    Attributes
+    ----------
+    bag_topic:
+        The bag topic of the beam samples (None: ``/ldvtool/beam_samples``).
+    uff_beams:
+        The beam id of each UFF 58 record, in file order (None: each record's response node).
+    """
+
+    bag_topic: str | None = None
+    uff_beams: tuple[int, ...] | None = None
+
+
+def _open_imported(kind: str, path: Path, options: ImportOptions) -> Any:
+    """The reader of a bag (:class:`ldvtool.io.rosbag.BagSamples`) or a UFF file
+    (:class:`ldvtool.io.uff.UffSamples`): ``metadata``, ``metadata_place``, ``n_rows``,
+    ``where`` and ``columns(chunk_rows)`` yielding ``(t_s, beam, velocity_mm_s, valid)``."""
+    if kind == "bag":
+        from ldvtool.io.rosbag import BagSamples
+
+        return BagSamples(path, options.bag_topic)
+    from ldvtool.io.uff import UffSamples
+
+    return UffSamples(path, options.uff_beams)
+
+
 class RecordingReader:
     """A recording opened for chunked reading.
 
     Parameters
     ----------
     path:
-        ``.csv`` or ``.h5``/``.hdf5`` file.
+        ``.csv`` or ``.h5``/``.hdf5`` file, a ROS 2 bag or a UFF 58 file
+        (:func:`recording_kind`).
     known_ids:
         The calibration's beam ids; rows naming other beams are refused (None: no check).
     chunk_rows:
         Rows per chunk from :meth:`chunks`.
+    imported:
+        How bags and UFF files are read (:class:`ImportOptions`).
 
     Attributes
     ----------
@@ -332,16 +403,22 @@ class RecordingReader:
         path: str | os.PathLike[str],
         known_ids: Sequence[int] | None = None,
         chunk_rows: int = DEFAULT_CHUNK_ROWS,
+        imported: ImportOptions | None = None,
     ) -> None:
         self.path = Path(path)
-        self.kind = file_kind(self.path)
+        self.kind = recording_kind(self.path)
         self.known_ids = None if known_ids is None else [int(x) for x in known_ids]
         self.chunk_rows = max(1, int(chunk_rows))
         self.metadata: dict[str, Any] = {}
         self.n_rows: int | None = None
-        if not self.path.is_file():
+        self._imported: Any = None
+        if self.kind in IMPORTED_KINDS:
+            self._imported = _open_imported(self.kind, self.path, imported or ImportOptions())
+            self.metadata = dict(self._imported.metadata)
+            self.n_rows = self._imported.n_rows
+        elif not self.path.is_file():
             raise InputFileError(self.path, "no such file")
-        if self.kind == "csv":
+        elif self.kind == "csv":
             self._open_csv()
         else:
             self._open_h5()
@@ -351,6 +428,8 @@ class RecordingReader:
     def _metadata_places(self) -> dict[str, str]:
         """Where each metadata key is: its line (the last before the header, as
         :func:`~ldvtool.io.tables.read_csv_header` keeps the last) or ``attributes`` (HDF5)."""
+        if self._imported is not None:
+            return dict.fromkeys(self.metadata, self._imported.metadata_place)
         if self.kind != "csv":
             return dict.fromkeys(self.metadata, "attributes")
         places = {}
@@ -472,9 +551,18 @@ class RecordingReader:
                 v = cols["velocity_mm_s"].astype(np.float64, copy=False)
                 yield checker.check(t, cols["beam"], v, cols.get("valid"))
 
+    def _imported_chunks(self) -> Iterator[BeamSamples]:
+        checker = _Checker(self.path, self.known_ids)
+        for t, beam, v, valid in self._imported.columns(self.chunk_rows):
+            yield checker.check(t, beam, v, valid)
+        if checker.rows == 0:
+            raise RecordingError(self.path, f"no samples {self._imported.where}")
+
     def chunks(self) -> Iterator[BeamSamples]:
         """Consecutive validated chunks of up to ``chunk_rows`` rows."""
-        if self.kind == "csv":
+        if self._imported is not None:
+            yield from self._imported_chunks()
+        elif self.kind == "csv":
             yield from self._csv_chunks()
         else:
             yield from self._h5_chunks()

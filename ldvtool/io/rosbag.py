@@ -275,32 +275,9 @@ def start_stamp_ns(metadata: Mapping[str, Any]) -> tuple[int, str | None]:
             "the recording states no start_utc: the bag's time stamps count from "
             "1970-01-01T00:00:00Z (the Unix epoch)"
         )
+    from ldvtool.io.provenance import parse_utc_ns
+
     return parse_utc_ns(str(text)), None
-
-
-def parse_utc_ns(text: str) -> int:
-    """``2026-12-17T03:08:14.250Z`` -> ns since the Unix epoch; ValueError when it is not an
-    ISO 8601 time in UTC (``Z`` or ``+00:00``)."""
-    import datetime as dt
-
-    try:
-        when = dt.datetime.fromisoformat(text.replace("Z", "+00:00"))
-    except ValueError:
-        raise ValueError(f"{text!r} is not an ISO 8601 time (2026-01-31T12:00:00.5Z)") from None
-    if when.utcoffset() != dt.timedelta(0):
-        raise ValueError(f"{text!r} is not in UTC (end it in Z)")
-    epoch = dt.datetime(1970, 1, 1, tzinfo=dt.timezone.utc)
-    delta = when - epoch
-    return (delta.days * 86400 + delta.seconds) * 1_000_000_000 + delta.microseconds * 1000
-
-
-def format_utc_ns(stamp_ns: int) -> str:
-    """ns since the Unix epoch -> ``2026-12-17T03:08:14.250000Z`` (microseconds)."""
-    import datetime as dt
-
-    epoch = dt.datetime(1970, 1, 1, tzinfo=dt.timezone.utc)
-    when = epoch + dt.timedelta(microseconds=stamp_ns // 1000)
-    return when.strftime("%Y-%m-%dT%H:%M:%S.%fZ")
 
 
 # -- conventions: ldvtool's twist to ROS's ---------------------------------------------------
@@ -410,6 +387,9 @@ class BagWriter:
         ``mcap`` (default) or ``sqlite3``.
     force:
         Replace an existing bag.
+    recording_metadata:
+        The recording's metadata (mode, rate, beam ids, ``start_utc``), kept in the bag's
+        ``metadata.yaml`` (``custom_data``) so that the bag replays as the recording did.
     """
 
     def __init__(
@@ -423,6 +403,7 @@ class BagWriter:
         names: BagNames | None = None,
         storage: str = "mcap",
         force: bool = False,
+        recording_metadata: Mapping[str, Any] | None = None,
     ) -> None:
         if storage not in STORAGES:
             raise ValueError(f"storage must be one of {STORAGES}, got {storage!r}")
@@ -435,6 +416,7 @@ class BagWriter:
         self.names = names or BagNames()
         self.storage = storage
         self.force = force
+        self.recording_metadata = dict(recording_metadata or {})
         self.counts = {"samples": 0, "twists": 0, "poses": 0}
         self._writer: Any = None
         self._staging: Path | None = None
@@ -443,6 +425,7 @@ class BagWriter:
     # opening and closing
     def __enter__(self) -> BagWriter:
         require_rosbags()
+        import json
         import tempfile
 
         from rosbags.rosbag2 import StoragePlugin
@@ -460,6 +443,9 @@ class BagWriter:
             cls = bulk_writer_class(self.storage)
             self._writer = cls(self._staging / self.path.name, version=9, storage_plugin=plugin)
             self._writer.open()
+            self._writer.set_custom_data(
+                RECORDING_METADATA_KEY, json.dumps(self.recording_metadata, sort_keys=True)
+            )
             self._store = samples_typestore()
             self._open_topics()
             self._bulk = bulk_writer(self._writer)
@@ -584,6 +570,10 @@ class BagWriter:
         )
         self.counts["samples"] += n
 
+    def write(self, series: Any) -> None:
+        """:meth:`write_twists` (the twist writer's protocol of :mod:`ldvtool.core.replay`)."""
+        self.write_twists(series)
+
     def write_twists(self, series: Any) -> None:
         """Append the estimated rows of a :class:`~ldvtool.core.samples.TwistSeries` (rows
         not estimated are left out), each with its covariance, else the predicted one."""
@@ -624,3 +614,236 @@ class BagWriter:
         tf["sec"], tf["nanosec"], tf["transform"] = sec, nsec, values
         self._bulk.write_many(self._conn["tf"], stamps, tf)
         self.counts["poses"] += len(t_s)
+
+
+#: The key of ``metadata.yaml``'s ``custom_data`` holding the recording's metadata (JSON).
+RECORDING_METADATA_KEY = "ldvtool.recording"
+
+
+def _custom_metadata(bag: Path) -> dict[str, Any]:
+    """The recording metadata stored in a bag folder's ``metadata.yaml`` (empty without)."""
+    import json
+
+    import yaml
+
+    meta = bag / "metadata.yaml"
+    if not meta.is_file():
+        return {}
+    try:
+        doc = yaml.safe_load(meta.read_text(encoding="utf-8"))
+        text = doc["rosbag2_bagfile_information"].get("custom_data") or {}
+        value = json.loads(text[RECORDING_METADATA_KEY]) if RECORDING_METADATA_KEY in text else {}
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError, AttributeError):
+        raise InputFileError(bag, "metadata.yaml: not a rosbag2 metadata file") from None
+    except ValueError:
+        raise InputFileError(
+            bag, f"metadata.yaml: custom_data {RECORDING_METADATA_KEY}: not JSON"
+        ) from None
+    if not isinstance(value, dict):
+        raise InputFileError(
+            bag, f"metadata.yaml: custom_data {RECORDING_METADATA_KEY}: not a mapping"
+        )
+    return value
+
+
+class BagSamples:
+    """The beam samples of a ROS 2 bag read as a recording (the reader behind
+    :class:`ldvtool.io.recording.RecordingReader` for bags).
+
+    Parameters
+    ----------
+    path:
+        The bag (folder, or a ``.mcap`` / ``.db3`` file).
+    topic:
+        The topic of :data:`SAMPLES_MSGTYPE` messages (None: :class:`BagNames`' default).
+
+    Attributes
+    ----------
+    metadata:
+        The recording's metadata as ldvtool stored it in ``metadata.yaml`` (mode, rate, beam
+        ids, ``start_utc``); ``start_utc`` from the first message when it is not there.
+    n_rows:
+        The number of samples on the topic.
+    """
+
+    metadata_place = "metadata.yaml custom_data"
+
+    def __init__(self, path: str | os.PathLike[str], topic: str | None = None) -> None:
+        from ldvtool.io.provenance import format_utc_ns
+
+        self.path = Path(path)
+        self.topic = topic or BagNames().samples
+        self.where = f"on topic {self.topic}"
+        self.n_rows = 0
+        start_ns = None
+        with open_bag(self.path) as reader:
+            connections = require_topic(self.path, reader, self.topic, [SAMPLES_MSGTYPE])
+            for _, msg in read_messages(self.path, reader, connections):
+                self._check(msg)
+                if start_ns is None:
+                    start_ns = msg.start.sec * 1_000_000_000 + msg.start.nanosec
+                self.n_rows += len(msg.t_s)
+        self.metadata = _custom_metadata(self.path) if self.path.is_dir() else {}
+        if start_ns is not None:
+            self.metadata.setdefault("start_utc", format_utc_ns(start_ns))
+
+    def _check(self, msg: Any) -> None:
+        lengths = {len(msg.t_s), len(msg.beam), len(msg.velocity_m_s), len(msg.valid)}
+        if len(lengths) != 1:
+            raise InputFileError(
+                self.path,
+                f"topic {self.topic}: a message's t_s, beam, velocity_m_s and valid differ in "
+                f"length ({len(msg.t_s)}, {len(msg.beam)}, {len(msg.velocity_m_s)}, "
+                f"{len(msg.valid)})",
+            )
+
+    def columns(
+        self, chunk_rows: int
+    ) -> Iterator[tuple[NDArray[np.float64], NDArray[Any], NDArray[np.float64], NDArray[Any]]]:
+        """``(t_s, beam, velocity_mm_s, valid)`` of up to about ``chunk_rows`` samples at a
+        time (whole messages), in bag order."""
+        parts: list[Any] = []
+        rows = 0
+        with open_bag(self.path) as reader:
+            connections = require_topic(self.path, reader, self.topic, [SAMPLES_MSGTYPE])
+            for _, msg in read_messages(self.path, reader, connections):
+                self._check(msg)
+                parts.append(msg)
+                rows += len(msg.t_s)
+                if rows >= chunk_rows:
+                    yield _joined(parts)
+                    parts, rows = [], 0
+        if parts:
+            yield _joined(parts)
+
+
+def _joined(
+    msgs: list[Any],
+) -> tuple[NDArray[np.float64], NDArray[Any], NDArray[np.float64], NDArray[Any]]:
+    """The columns of consecutive sample messages, velocity back in mm/s."""
+    return (
+        np.concatenate([np.asarray(m.t_s, dtype=np.float64) for m in msgs]),
+        np.concatenate([np.asarray(m.beam) for m in msgs]),
+        np.concatenate([np.asarray(m.velocity_m_s, dtype=np.float64) for m in msgs]) * 1000.0,
+        np.concatenate([np.asarray(m.valid) for m in msgs]),
+    )
+
+
+# -- replay and measure into a bag -----------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class BagTarget:
+    """What ``--bag`` asks for: the folder, its storage, the names, and ``--force``."""
+
+    path: Path
+    storage: str = "mcap"
+    names: BagNames = dataclasses.field(default_factory=BagNames)
+    force: bool = False
+
+
+def predicted_covariance(rig: Any, beam_noise_mm_s: Any) -> NDArray[np.float64]:
+    """(6, 6) the twist covariance the rig predicts for the beam noise (N,) or scalar, mm/s,
+    with all beams (:func:`ldvtool.core.solver.covariance`); NaN when it cannot be told."""
+    from ldvtool.core.solver import covariance
+
+    try:
+        return covariance(rig.matrix(), np.asarray(beam_noise_mm_s, dtype=np.float64))
+    except (ValueError, np.linalg.LinAlgError):
+        return np.full((6, 6), np.nan)
+
+
+class _ReplayBag:
+    """The bag of a replay: the recording's samples as they are read, the twists as they are
+    written, the pose when it is integrated (see :func:`replay_with_bag`)."""
+
+    def __init__(self, target: BagTarget, reader: Any, rig: Any, calibration_text: str) -> None:
+        self.target = target
+        self.inner = reader
+        self.rig = rig
+        self.calibration_text = calibration_text
+        self.bag: BagWriter | None = None
+        self.pending: list[Any] = []
+        self.start_ns, warning = start_stamp_ns(reader.metadata)
+        self.warnings = [] if warning is None else [warning]
+
+    @property
+    def metadata(self) -> Mapping[str, Any]:
+        return self.inner.metadata  # type: ignore[no-any-return]
+
+    def chunks(self) -> Iterator[Any]:
+        for chunk in self.inner.chunks():
+            if self.bag is None:
+                self.pending.append(chunk)
+            else:
+                self.bag.write_samples(chunk)
+            yield chunk
+
+    def opener(self, open_output: Any) -> Any:
+        @contextlib.contextmanager
+        def open_both(meta: dict[str, Any]) -> Iterator[Any]:
+            with contextlib.ExitStack() as stack:
+                inner = stack.enter_context(open_output(meta)) if open_output else None
+                self.bag = stack.enter_context(
+                    BagWriter(
+                        self.target.path,
+                        origin_mm=self.rig.origin_mm,
+                        calibration_text=self.calibration_text,
+                        start_ns=self.start_ns,
+                        predicted_covariance=predicted_covariance(
+                            self.rig, meta.get("beam_noise_mm_s", np.nan)
+                        ),
+                        names=self.target.names,
+                        storage=self.target.storage,
+                        force=self.target.force,
+                        recording_metadata=dict(self.inner.metadata),
+                    )
+                )
+                for chunk in self.pending:
+                    self.bag.write_samples(chunk)
+                self.pending = []
+                yield _Tee(inner, self.bag)  # the bag's write is write_twists
+
+        return open_both
+
+    def pose_writer(self, write_pose: Any) -> Any:
+        def write_both(t_s: NDArray[np.float64], poses: NDArray[np.float64]) -> None:
+            if write_pose is not None:
+                write_pose(t_s, poses)
+            if self.bag is not None:
+                self.bag.write_poses(t_s, poses)
+
+        return write_both
+
+
+class _Tee:
+    """The twist writer of a replay into a bag: the table's writer (if any) and the bag's."""
+
+    def __init__(self, *writers: Any) -> None:
+        self.writers = [w for w in writers if w is not None]
+
+    def write(self, series: Any) -> None:
+        for writer in self.writers:
+            writer.write(series)
+
+
+def replay_with_bag(
+    target: BagTarget | None,
+    reader: Any,
+    open_output: Any,
+    write_pose: Any,
+    rig: Any,
+    calibration_text: str,
+) -> tuple[Any, Any, Any, list[str]]:
+    """``replay``'s recording, ``open_output`` and ``write_pose``, also writing the bag
+    ``target`` (unchanged when it is None), and the warnings to show (a recording without
+    ``start_utc``).
+
+    The bag holds the recording's samples, its twists (every estimated row), the integrated
+    pose (the one ``--pose-out`` writes, in metres), the calibration's text and the static
+    transform to the origin frame, stamped with the recording's ``start_utc`` plus the sample
+    times. It is opened with the twist table, so that an error anywhere leaves neither.
+    """
+    if target is None:
+        return reader, open_output, write_pose, []
+    require_rosbags()
+    bag = _ReplayBag(target, reader, rig, calibration_text)
+    return bag, bag.opener(open_output), bag.pose_writer(write_pose), bag.warnings
