@@ -78,10 +78,10 @@ MISSING_FRAME = "no file with this frame number"
 UNREADABLE_FRAME = "cannot read the image"
 
 
-def _open_video(path: Path) -> tuple[Any, str]:
-    """``cv2.VideoCapture`` of ``path``, and what the decoder wrote to the standard error
-    while opening it (one line; the decoders print their complaints there themselves, which
-    would break the one-line error).
+def open_video(path: Path | int | str) -> tuple[Any, str]:
+    """``cv2.VideoCapture`` of ``path`` (a file, a device index or path, a URL), and what the
+    backends wrote to the standard error while opening it (one line; the decoders print their
+    complaints there themselves, which would break the one-line error).
 
     The capture is of the process's file descriptor 2 for the moment of opening only.
     """
@@ -90,14 +90,15 @@ def _open_video(path: Path) -> tuple[Any, str]:
 
     import cv2
 
+    target = path if isinstance(path, int) else str(path)
     try:
         sys_err = os.dup(2)
     except OSError:
-        return cv2.VideoCapture(str(path)), ""
+        return cv2.VideoCapture(target), ""
     with tempfile.TemporaryFile() as sink:
         try:
             os.dup2(sink.fileno(), 2)
-            cap = cv2.VideoCapture(str(path))
+            cap = cv2.VideoCapture(target)
         finally:
             os.dup2(sys_err, 2)
             os.close(sys_err)
@@ -121,7 +122,7 @@ def count_frames(source: str | Path) -> int:
         return index[-1] + 1 if index else 0
     import cv2
 
-    cap, _ = _open_video(p)
+    cap, _ = open_video(p)
     try:
         return max(int(cap.get(cv2.CAP_PROP_FRAME_COUNT)), 0)
     finally:
@@ -161,7 +162,7 @@ def iter_frames(source: str | Path) -> Iterator[tuple[int, NDArray[np.uint8] | N
         return
     import cv2
 
-    cap, said = _open_video(p)
+    cap, said = open_video(p)
     if not cap.isOpened():
         cap.release()
         why = f": {said}" if said else " (unknown format, corrupt, or no codec)"

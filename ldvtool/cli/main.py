@@ -54,6 +54,12 @@ class LdvGroup(LazyGroup):
             "Calibrate the camera and every beam's line (o_i, l_i) from chessboard images "
             "(Sec. 3.3).",
         ),
+        "capture": command(
+            "capture_cmd",
+            "capture",
+            "Capture the calibration images, judged frame by frame, into calibrate's dataset "
+            "layout.",
+        ),
         "track": command(
             "track_cmd",
             "track",

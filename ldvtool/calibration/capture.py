@@ -1,0 +1,1375 @@
+"""Guided collection of the calibration images (``ldvtool capture``): judging frames, the
+stages, the dataset and its log.
+
+The capture fills a dataset in ``calibrate``'s layout (:mod:`ldvtool.calibration.dataset`):
+``intrinsics/view_NNN.png`` when the camera's intrinsics are not known yet, then
+``beam_<id>/img_NNN.png`` for each beam, with ``camera.yaml`` when the intrinsics were given and
+``capture.yaml``, the log. Each frame is judged; a frame is kept when it passes every check,
+and every rejected frame is logged with its reason.
+
+Every frame gets a *quick look*, cheap enough for a live view (:func:`quick_look`):
+
+- **board**: OpenCV's classic detector (with its fast check) on the image reduced to at most
+  :data:`QUICK_SIDE_PX` px, else the sector-based one there;
+- **sharpness**: the width of the board's edges, :func:`edge_blur_px`: across the middle of
+  every side between two neighbouring inner corners, the 10 %-90 % rise of the grey level at
+  full resolution, as the standard deviation of a Gaussian blur (rise / 2.563), median over
+  the edges; a frame above :data:`MAX_EDGE_BLUR_PX`, or above :data:`MAX_EDGE_BLUR_SQUARES`
+  of a square's side, is *blurred*;
+- for a beam, the board's approximate pose and the depth z at which the beam (the running
+  line fit, else the rig's nominal line) meets it: within :data:`DEPTH_STEP_MM` of a kept
+  spot's depth is *depth already covered*;
+- for the intrinsics, the view's position, size and skew in the image (as ROS's
+  camera_calibration measures them, :func:`view_params`): a view nearer than
+  :data:`MIN_VIEW_DISTANCE` (sum of the four differences) to a kept one is *not new*.
+
+A frame that passes is written (atomically, into the hidden ``.capture/`` folder) and judged
+as ``calibrate`` will judge it, by the same functions (:func:`analyse_beam_image`: board,
+pose, the spot model of :mod:`ldvtool.calibration.spot`): the board found, exactly one spot,
+a pose that is not ambiguous (a board seen *face-on* fits two tilts), the spot's centre at
+least :data:`EDGE_CLEARANCE_SIGMAS` spot radii (the fitted Gaussian's sigma) from every edge
+of the printed squares, and a depth not yet covered. A kept image is then renamed into its
+folder. A beam is done when it has :data:`MIN_BEAM_IMAGES` images and its running line fit
+(the same robust fit as ``calibrate``) meets ``calibrate``'s own targets: a span of
+:data:`~ldvtool.calibration.pipeline.MIN_SPAN_MM` along the beam and a direction known to
+:data:`~ldvtool.calibration.pipeline.MAX_DIRECTION_SIGMA_DEG` (1 sigma).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import re
+import shutil
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ldvtool.acquisition.galvo import BeamAim
+from ldvtool.calibration.board import Board, BoardPose, board_pose, square_px
+from ldvtool.calibration.camera import CameraModel, calibrate_intrinsics
+from ldvtool.calibration.capture_camera import CameraSource, Frame
+from ldvtool.calibration.dataset import (
+    ImageResult,
+    analyse_beam_image,
+    analyse_intrinsics_image,
+    folder_files,
+)
+from ldvtool.calibration.geometry import LineFit, fit_line_robust
+from ldvtool.calibration.pipeline import MAX_DIRECTION_SIGMA_DEG, MIN_SPAN_MM
+from ldvtool.core.model import Rig
+from ldvtool.errors import InputFileError, OptionError
+
+FloatArray = NDArray[np.float64]
+
+#: The quick look searches the board on the image reduced to at most this side, px (the
+#: classic detector with its fast check, then the sector-based one).
+QUICK_SIDE_PX = 640
+#: A frame whose board edges are blurred by more than this (Gaussian sigma, px) is rejected ...
+MAX_EDGE_BLUR_PX = 2.0
+#: ... or by more than this fraction of a square's side (the measure saturates near a sixth of
+#: it, where the edges of neighbouring squares blur into each other).
+MAX_EDGE_BLUR_SQUARES = 1.0 / 7.0
+#: A Gaussian-blurred step rises from 10 % to 90 % over this many sigmas.
+RISE_10_90_SIGMAS = 2.563
+#: An intrinsics view this near a kept one (sum of the differences of :func:`view_params`) is
+#: not new (ROS camera_calibration's rule).
+MIN_VIEW_DISTANCE = 0.2
+#: The image is split into this many cells (columns, rows) for the corners' coverage.
+COVERAGE_GRID = (6, 5)
+#: A spot this near (mm, depth z) to a kept one covers no new depth.
+DEPTH_STEP_MM = 40.0
+#: The quick look's depth check uses this fraction of :data:`DEPTH_STEP_MM` (its depth is
+#: predicted, the full judgement's measured).
+QUICK_DEPTH_FRACTION = 0.75
+#: The spot's centre must be this many spot sigmas from the printed squares' edges.
+EDGE_CLEARANCE_SIGMAS = 2.0
+#: A beam image's board must be tilted by at least this from the line of sight (deg): seen
+#: face-on, its two planar-PnP tilts fit almost equally well.
+MIN_TILT_DEG = 10.0
+#: A beam is done with at least this many images (and calibrate's targets met).
+MIN_BEAM_IMAGES = 5
+#: Intrinsics views kept by default.
+DEFAULT_INTRINSICS_VIEWS = 12
+#: The log's name in the dataset, and the hidden folder where candidates are judged.
+LOG_NAME = "capture.yaml"
+STAGING_NAME = ".capture"
+LOG_FORMAT = "ldvtool-capture"
+#: The log is saved at least this often while frames are rejected, s.
+SAVE_INTERVAL_S = 2.0
+
+#: The kinds of rejection (``Verdict.kind``).
+REJECTIONS = (
+    "no board",
+    "blurred",
+    "not new",
+    "depth covered",
+    "face-on",
+    "no spot",
+    "two spots",
+    "spot on an edge",
+    "other",
+)
+
+
+# --- measures ----------------------------------------------------------------------------------
+
+
+def _reduced(gray: NDArray[np.uint8], side: int) -> tuple[NDArray[np.uint8], int]:
+    import cv2
+
+    f = max(1, math.ceil(max(gray.shape[:2]) / side))
+    if f == 1:
+        return gray, 1
+    return cv2.resize(gray, None, fx=1 / f, fy=1 / f, interpolation=cv2.INTER_AREA), f  # type: ignore[return-value]
+
+
+def quick_corners(gray: NDArray[np.uint8], board: Board) -> FloatArray | None:
+    """(cols * rows, 2) approximate corners (px, full image) from a reduced image, or None."""
+    import cv2
+
+    small, f = _reduced(gray, QUICK_SIDE_PX)
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
+    ok, c = cv2.findChessboardCorners(small, board.pattern_size, flags=flags)
+    if not ok or c is None:
+        ok, c = cv2.findChessboardCornersSB(
+            small, board.pattern_size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE
+        )
+        if not ok or c is None:
+            return None
+    corners = np.asarray(c, dtype=np.float64).reshape(-1, 2)
+    return (corners + 0.5) * f - 0.5
+
+
+def edge_blur_px(gray: NDArray[np.uint8], corners_px: FloatArray, board: Board) -> float:
+    """The board's edge blur (Gaussian sigma, px) from the 10 %-90 % rise across its edges.
+
+    Parameters
+    ----------
+    gray:
+        (H, W) 8-bit image.
+    corners_px:
+        (cols * rows, 2) the inner corners (approximate is enough: within a pixel or two).
+
+    Returns
+    -------
+    The median over the edges between neighbouring corners (NaN when none can be measured).
+    """
+    import cv2
+
+    grid = corners_px.reshape(board.rows, board.cols, 2)
+    a = np.concatenate([grid[:, :-1].reshape(-1, 2), grid[:-1, :].reshape(-1, 2)])
+    b = np.concatenate([grid[:, 1:].reshape(-1, 2), grid[1:, :].reshape(-1, 2)])
+    if len(a) > 48:  # enough edges for a median
+        pick = np.linspace(0, len(a) - 1, 48).astype(int)
+        a, b = a[pick], b[pick]
+    d = b - a
+    side = np.linalg.norm(d, axis=1)
+    ok = side > 4
+    a, d, side = a[ok], d[ok], side[ok]
+    if len(a) == 0:
+        return math.nan
+    along = d / side[:, None]
+    normal = np.column_stack([-along[:, 1], along[:, 0]])
+    mid = a + 0.5 * d
+    step = 0.25
+    s = np.arange(-0.35, 0.35 + 1e-9, step / float(np.median(side)))  # in sides
+    offsets = (-0.15, 0.0, 0.15)  # three parallel profiles per edge, averaged
+    E, S = len(a), len(s)
+    px = np.zeros((len(offsets), E, S), dtype=np.float32)
+    py = np.zeros_like(px)
+    for k, o in enumerate(offsets):
+        base = mid + o * d
+        px[k] = base[:, None, 0] + s[None, :] * side[:, None] * normal[:, None, 0]
+        py[k] = base[:, None, 1] + s[None, :] * side[:, None] * normal[:, None, 1]
+    vals = cv2.remap(
+        gray,
+        px.reshape(-1, S),
+        py.reshape(-1, S),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
+    prof = vals.astype(np.float64).reshape(len(offsets), E, S).mean(axis=0)
+    n_end = max(2, S // 6)
+    lo_side = prof[:, :n_end].mean(axis=1)
+    hi_side = prof[:, -n_end:].mean(axis=1)
+    contrast = hi_side - lo_side
+    widths = []
+    ds_px = s[1] - s[0]
+    for e in range(E):
+        c = contrast[e]
+        if abs(c) < 20:  # no clear edge (a spot, a reflection)
+            continue
+        p = (prof[e] - lo_side[e]) / c
+        centre = S // 2
+        # the crossings nearest the middle, walking outwards
+        i10 = next((i for i in range(centre, 0, -1) if p[i - 1] <= 0.1 < p[i]), None)
+        i90 = next((i for i in range(centre, S - 1) if p[i] < 0.9 <= p[i + 1]), None)
+        if i10 is None or i90 is None:
+            continue
+        x10 = i10 - 1 + (0.1 - p[i10 - 1]) / max(p[i10] - p[i10 - 1], 1e-9)
+        x90 = i90 + (0.9 - p[i90]) / max(p[i90 + 1] - p[i90], 1e-9)
+        widths.append((x90 - x10) * ds_px * side[e])
+    if not widths:
+        return math.nan
+    return float(np.median(widths)) / RISE_10_90_SIGMAS
+
+
+def view_params(corners_px: FloatArray, board: Board, image_size: tuple[int, int]) -> FloatArray:
+    """(4,) a view's x, y, size and skew in [0, 1], as ROS's camera_calibration measures them:
+    the board's centre across the image (less its size), the square root of its outline's area
+    over the image's, and how far the angle at its top-right corner is from 90 degrees (2 x
+    the difference in radians, at most 1)."""
+    w, h = image_size
+    c = corners_px.reshape(board.rows, board.cols, 2)
+    ul, ur, dr, dl = c[0, 0], c[0, -1], c[-1, -1], c[-1, 0]
+    quad = np.array([ul, ur, dr, dl])
+    x, y = quad[:, 0], quad[:, 1]
+    area = 0.5 * abs(float(np.dot(x, np.roll(y, 1)) - np.dot(y, np.roll(x, 1))))
+    border = math.sqrt(area)
+    mx, my = float(corners_px[:, 0].mean()), float(corners_px[:, 1].mean())
+    p_x = min(1.0, max(0.0, (mx - border / 2) / max(w - border, 1.0)))
+    p_y = min(1.0, max(0.0, (my - border / 2) / max(h - border, 1.0)))
+    p_size = math.sqrt(area / (w * h))
+    u, v = ul - ur, dr - ur
+    ang = math.acos(float(np.clip(u @ v / (np.linalg.norm(u) * np.linalg.norm(v)), -1, 1)))
+    skew = min(1.0, 2.0 * abs(math.pi / 2 - ang))
+    return np.array([p_x, p_y, p_size, skew])
+
+
+def spot_edge_clearance(
+    point_mm: FloatArray, pose: BoardPose, board: Board
+) -> tuple[float, tuple[float, float]]:
+    """The spot's distance (mm, on the board) from the nearest edge of the printed squares,
+    and its board coordinates (u, v), mm."""
+    u, v, _ = pose.R_cam_board.T @ (np.asarray(point_mm) - pose.t_cam_board_mm)
+    sq = board.square_mm
+    ku = np.clip(np.round(u / sq), -1, board.cols)
+    kv = np.clip(np.round(v / sq), -1, board.rows)
+    return float(min(abs(u - ku * sq), abs(v - kv * sq))), (float(u), float(v))
+
+
+def board_tilt_deg(pose: BoardPose, board: Board) -> float:
+    """Angle (deg) between the board's normal and the line of sight to its centre."""
+    centre = pose.R_cam_board @ board.object_points().mean(axis=0) + pose.t_cam_board_mm
+    c = float(abs(pose.normal_cam @ centre) / np.linalg.norm(centre))
+    return math.degrees(math.acos(min(1.0, c)))
+
+
+def _mm_per_px(res: ImageResult, board: Board) -> float:
+    assert res.corners_px is not None
+    return board.square_mm / square_px(res.corners_px, board)
+
+
+# --- what a frame gave ----------------------------------------------------------------------
+
+
+@dataclass
+class Look:
+    """The quick look at a frame.
+
+    Attributes
+    ----------
+    corners_px:
+        (cols * rows, 2) approximate corners, px, or None (no board).
+    blur_px:
+        Edge blur, Gaussian sigma, px (NaN without a board).
+    pose:
+        The board's approximate pose (beam stages).
+    depth_mm:
+        The depth z (mm) at which the beam is predicted to meet the board (beam stages).
+    params:
+        (4,) :func:`view_params` (intrinsics).
+    """
+
+    corners_px: FloatArray | None = None
+    blur_px: float = math.nan
+    pose: BoardPose | None = None
+    depth_mm: float = math.nan
+    params: FloatArray | None = None
+
+
+@dataclass
+class Verdict:
+    """What became of one frame.
+
+    Attributes
+    ----------
+    frame, t_s:
+        The frame's index and time (s).
+    stage:
+        ``intrinsics`` or ``beam <id>``.
+    kept:
+        The file it was kept as (relative to the dataset), or None.
+    kind, reason:
+        The kind of rejection (:data:`REJECTIONS`) and the reason in words; None when kept.
+    full:
+        True when the frame was judged in full (written and analysed as calibrate does).
+    look:
+        The quick look.
+    result:
+        The full analysis, when there was one.
+    """
+
+    frame: int
+    t_s: float
+    stage: str
+    kept: str | None = None
+    kind: str | None = None
+    reason: str | None = None
+    full: bool = False
+    look: Look = field(default_factory=Look)
+    result: ImageResult | None = None
+
+
+def _problem_kind(problem: str) -> str:
+    if problem.startswith("chessboard"):
+        return "no board"
+    if "laser spots found" in problem:
+        return "two spots"
+    if problem.startswith("no laser spot"):
+        return "no spot"
+    return "other"
+
+
+# --- stages ------------------------------------------------------------------------------------
+
+
+@dataclass
+class IntrinsicsStage:
+    """The camera's intrinsics: chessboard views until ``target`` are kept.
+
+    Attributes
+    ----------
+    target:
+        Views to keep.
+    files, corners, params:
+        The kept views: file (relative), (cols * rows, 2) corners, :func:`view_params`.
+    rms_px:
+        The running calibration's RMS reprojection error, px (NaN under 3 views).
+    camera:
+        The running calibration (None under 3 views).
+    """
+
+    target: int
+    files: list[str] = field(default_factory=list)
+    corners: list[FloatArray] = field(default_factory=list)
+    params: list[FloatArray] = field(default_factory=list)
+    rms_px: float = math.nan
+    camera: CameraModel | None = None
+    image_size: tuple[int, int] | None = None
+
+    name = "intrinsics"
+
+    @property
+    def done(self) -> bool:
+        return len(self.files) >= self.target
+
+    def coverage(self) -> NDArray[np.bool_]:
+        """(rows, cols) of :data:`COVERAGE_GRID`: True for the image cells that hold a corner of
+        a kept view."""
+        nx, ny = COVERAGE_GRID
+        cells = np.zeros((ny, nx), dtype=bool)
+        if self.image_size is None:
+            return cells
+        w, h = self.image_size
+        for c in self.corners:
+            ix = np.clip((c[:, 0] / w * nx).astype(int), 0, nx - 1)
+            iy = np.clip((c[:, 1] / h * ny).astype(int), 0, ny - 1)
+            cells[iy, ix] = True
+        return cells
+
+    def nearest(self, params: FloatArray) -> tuple[float, str | None]:
+        if not self.params:
+            return math.inf, None
+        d = [float(np.abs(params - p).sum()) for p in self.params]
+        k = int(np.argmin(d))
+        return d[k], self.files[k]
+
+    def add(self, file: str, corners: FloatArray, params: FloatArray, board: Board) -> None:
+        self.files.append(file)
+        self.corners.append(corners)
+        self.params.append(params)
+        if len(self.files) >= 3 and self.image_size is not None:
+            try:
+                intr = calibrate_intrinsics(board.object_points(), self.corners, self.image_size)
+            except Exception:  # a degenerate set of views so far: more views will do
+                return
+            self.camera, self.rms_px = intr.camera, intr.camera.rms_px
+
+    def status(self) -> str:
+        cov = self.coverage()
+        rms = "" if math.isnan(self.rms_px) else f", reprojection RMS {self.rms_px:.3f} px"
+        return (
+            f"{len(self.files)}/{self.target} views, image coverage {cov.mean():.0%}"
+            f" ({int(cov.sum())}/{cov.size} cells){rms}"
+        )
+
+    def advice(self, look: Look | None = None) -> str:
+        if self.done:
+            return "the camera views are complete"
+        cov = self.coverage()
+        if self.params:
+            P = np.array(self.params)
+            if P[:, 3].max() < 0.3:
+                return "tilt the board more (30 degrees or more) for the next views"
+            if P[:, 2].max() < 0.4:
+                return "bring the board closer: let it fill half the image"
+        if cov.any() and not cov.all():
+            ny, nx = cov.shape
+            iy, ix = np.argwhere(~cov)[0]
+            v = "top" if iy < ny / 3 else ("bottom" if iy >= 2 * ny / 3 else "middle")
+            hz = "left" if ix < nx / 3 else ("right" if ix >= 2 * nx / 3 else "centre")
+            return f"move the board towards the {v} {hz} of the image, tilted another way"
+        return "show the board in a new place or tilt of the image"
+
+
+@dataclass
+class BeamStage:
+    """One beam: images at new depths until calibrate's targets are met.
+
+    Attributes
+    ----------
+    id:
+        The beam id.
+    nominal_point_mm, nominal_direction:
+        (3,), (3,) the rig's line (mm, camera frame), used until two spots are kept.
+    files, points_mm, blur_px:
+        The kept images (relative), their spots' 3-D points (K, 3) mm and edge blur (px).
+    fit:
+        The running robust line fit (None under two spots).
+    """
+
+    id: int
+    nominal_point_mm: FloatArray
+    nominal_direction: FloatArray
+    files: list[str] = field(default_factory=list)
+    points_mm: list[FloatArray] = field(default_factory=list)
+    fit: LineFit | None = None
+    skipped: bool = False
+    aimed: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        return f"beam {self.id}"
+
+    def line(self) -> tuple[FloatArray, FloatArray]:
+        if self.fit is not None:
+            return self.fit.point_mm, self.fit.direction
+        return self.nominal_point_mm, self.nominal_direction
+
+    @property
+    def depths_mm(self) -> list[float]:
+        return [float(p[2]) for p in self.points_mm]
+
+    @property
+    def span_mm(self) -> float:
+        return self.fit.span_mm if self.fit is not None else 0.0
+
+    @property
+    def sigma_deg(self) -> float:
+        return self.fit.direction_sigma_deg if self.fit is not None else math.inf
+
+    @property
+    def done(self) -> bool:
+        return (
+            len(self.files) >= MIN_BEAM_IMAGES
+            and self.span_mm >= MIN_SPAN_MM
+            and self.sigma_deg <= MAX_DIRECTION_SIGMA_DEG
+        )
+
+    def covering(self, depth_mm: float, within_mm: float) -> tuple[str, float] | None:
+        """The kept image whose spot is within ``within_mm`` of ``depth_mm``, and its depth."""
+        for f, z in zip(self.files, self.depths_mm, strict=True):
+            if abs(z - depth_mm) < within_mm:
+                return f, z
+        return None
+
+    def predicted_depth(self, pose: BoardPose) -> float:
+        """Depth z (mm) where the current line meets the board plane of ``pose``."""
+        o, d = self.line()
+        n = pose.normal_cam
+        den = float(n @ d)
+        if abs(den) < 1e-6:
+            return math.nan
+        k = float(n @ (pose.t_cam_board_mm - o)) / den
+        return float(o[2] + k * d[2])
+
+    def add(self, file: str, point_mm: FloatArray) -> None:
+        self.files.append(file)
+        self.points_mm.append(np.asarray(point_mm, dtype=np.float64))
+        if len(self.points_mm) >= 2:
+            try:
+                self.fit = fit_line_robust(np.array(self.points_mm))
+            except ValueError:
+                self.fit = None
+
+    def status(self) -> str:
+        sig = "-" if not math.isfinite(self.sigma_deg) else f"{self.sigma_deg:.3f}"
+        return (
+            f"{len(self.files)}/{MIN_BEAM_IMAGES} images, span {self.span_mm:.0f}/"
+            f"{MIN_SPAN_MM:.0f} mm, sigma dir {sig}/{MAX_DIRECTION_SIGMA_DEG:g} deg"
+        )
+
+    def next_depth_mm(self) -> float | None:
+        """The depth z (mm) to show the board at next (None when done)."""
+        if self.done:
+            return None
+        z = sorted(self.depths_mm)
+        if not z:
+            return None
+        step = 1.5 * DEPTH_STEP_MM
+        if self.span_mm < MIN_SPAN_MM or len(z) < 2:
+            return z[-1] + step
+        gaps = np.diff(z)
+        k = int(np.argmax(gaps))
+        if gaps[k] >= 2 * DEPTH_STEP_MM:
+            return 0.5 * (z[k] + z[k + 1])
+        return z[-1] + step
+
+    def advice(self, look: Look | None = None) -> str:
+        if self.done:
+            return f"beam {self.id} is complete"
+        if not self.files:
+            return (
+                f"hold the board across beam {self.id}, its spot inside a square, the board "
+                "tilted by 20 degrees or more"
+            )
+        target = self.next_depth_mm()
+        now = look.depth_mm if look is not None and math.isfinite(look.depth_mm) else None
+        ref = now if now is not None else self.depths_mm[-1]
+        if target is None:  # pragma: no cover - done handled above
+            return ""
+        dz = target - ref
+        along = dz / max(abs(float(self.line()[1][2])), 1e-3)
+        way = (
+            "further along the beam (away from the camera)"
+            if dz > 0
+            else ("back along the beam (towards the camera)")
+        )
+        more = max(0, MIN_BEAM_IMAGES - len(self.files))
+        extra = f"; {more} more image(s) needed" if more else ""
+        return f"move the board ~{abs(along):.0f} mm {way}, to z ~{target:.0f} mm{extra}"
+
+
+# --- the log --------------------------------------------------------------------------------
+
+
+class CaptureLog:
+    """``capture.yaml``: what was captured, how, and why every rejected frame was rejected.
+
+    Rejections of one stage and kind in consecutive frames are one entry (first and last
+    frame, count, the first and last reasons), so that a long live run stays readable.
+    """
+
+    def __init__(self, path: Path, doc: dict[str, Any]) -> None:
+        self.path = path
+        self.doc = doc
+        self.last_save = 0.0
+
+    def reject(self, v: Verdict) -> None:
+        rej = self.doc.setdefault("rejected", [])
+        last = rej[-1] if rej else None
+        if (
+            last is not None
+            and last["stage"] == v.stage
+            and last["kind"] == v.kind
+            and last["frames"][1] == v.frame - 1
+            and last.get("run") == len(self.doc["runs"])
+        ):
+            last["frames"][1] = v.frame
+            last["count"] += 1
+            last["last_reason"] = v.reason
+            return
+        rej.append(
+            {
+                "run": len(self.doc["runs"]),
+                "stage": v.stage,
+                "kind": v.kind,
+                "frames": [v.frame, v.frame],
+                "count": 1,
+                "t_s": round(v.t_s, 3),
+                "reason": v.reason,
+            }
+        )
+
+    def save(self, force: bool = True) -> None:
+        now = time.monotonic()
+        if not force and now - self.last_save < SAVE_INTERVAL_S:
+            return
+        import yaml
+
+        from ldvtool.io.atomic import write_text_atomic
+        from ldvtool.io.provenance import utc_now
+
+        self.doc["updated_utc"] = utc_now()
+        text = "# ldvtool capture log: the images kept, the camera and galvo settings, and why\n"
+        text += "# every rejected frame was rejected\n"
+        text += yaml.safe_dump(_plain(self.doc), sort_keys=False, width=100)
+        write_text_atomic(self.path, text)
+        self.last_save = now
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, dict):  # beam ids stay numbers
+        return {k if isinstance(k, int) else str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def read_log(path: Path, board: Board) -> dict[str, Any]:
+    """Read a capture's log for ``--resume``; :class:`InputFileError` when it is not one or
+    was made with another board."""
+    from ldvtool.io.calibration import load_yaml_text
+
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise InputFileError(path, f"cannot read: {exc.strerror or exc}") from None
+    doc = load_yaml_text(text, path)
+    if not isinstance(doc, dict) or doc.get("format") != LOG_FORMAT:
+        raise InputFileError(path, f"not a capture log (format: {LOG_FORMAT} expected)")
+    b = doc.get("board")
+    if not isinstance(b, dict):
+        raise InputFileError(path, "board: missing")
+    theirs = (b.get("cols"), b.get("rows"), b.get("square_mm"))
+    if theirs != (board.cols, board.rows, board.square_mm):
+        raise InputFileError(
+            path.parent,
+            f"holds images of a {b.get('cols')}x{b.get('rows')} board of {b.get('square_mm')} mm "
+            f"squares (board: in {path.name}), not of --board {board} --square "
+            f"{board.square_mm:g}: resume it with that board, or capture into a new folder",
+        )
+    return doc
+
+
+# --- the capture --------------------------------------------------------------------------------
+
+
+@dataclass
+class CapturePlan:
+    """What to capture.
+
+    Attributes
+    ----------
+    dataset:
+        The dataset folder to fill.
+    board:
+        The chessboard.
+    rig:
+        The rig's nominal beams (the calibration file), mm, camera frame.
+    beams:
+        The beam ids to capture, in order.
+    camera:
+        The intrinsics, when known (else the intrinsics stage runs first).
+    camera_from:
+        Where they come from (for the log).
+    intrinsics_views:
+        Views the intrinsics stage keeps.
+    resume:
+        Continue the capture in ``dataset``.
+    calibration:
+        The calibration file's path (for the log).
+    interactive:
+        A user is at the keys (confirmations, key presses); else unattended.
+    """
+
+    dataset: Path
+    board: Board
+    rig: Rig
+    beams: list[int]
+    camera: CameraModel | None = None
+    camera_from: str = ""
+    intrinsics_views: int = DEFAULT_INTRINSICS_VIEWS
+    resume: bool = False
+    calibration: str = ""
+    interactive: bool = False
+
+
+class CaptureView:
+    """What the capture tells the user and asks of them; the default says and asks nothing
+    (unattended). The command's terminal view overrides these."""
+
+    def warn(self, line: str) -> None:
+        """Something the user should know (a camera setting the backend did not take)."""
+
+    def stage_started(self, session: CaptureSession, text: str) -> None:
+        """A stage starts (``text`` says what to do)."""
+
+    def confirm_aim(self, session: CaptureSession, beam: int) -> bool:
+        """Ask the user to aim the beam at the board; False to stop the capture."""
+        return True
+
+    def poll(self) -> str | None:
+        """A key pressed since the last call (``k`` keep, ``n`` next stage, ``q`` quit)."""
+        return None
+
+    def show(self, session: CaptureSession, verdict: Verdict, frame: Frame) -> None:
+        """A frame was judged."""
+
+
+@dataclass
+class CaptureSummary:
+    """How a capture ended.
+
+    Attributes
+    ----------
+    ended:
+        ``complete``, ``camera ended`` (the frames ran out), ``quit`` (the user stopped it).
+    """
+
+    dataset: Path
+    ended: str
+    intrinsics: IntrinsicsStage | None
+    beams: list[BeamStage]
+    frames: int
+    kept: int
+    rejected: dict[str, int]
+    skipped: int
+    elapsed_s: float
+
+    @property
+    def complete(self) -> bool:
+        return self.ended == "complete"
+
+    def incomplete(self) -> list[str]:
+        out = []
+        if self.intrinsics is not None and not self.intrinsics.done:
+            out.append(f"intrinsics ({self.intrinsics.status()})")
+        out += [f"beam {b.id} ({b.status()})" for b in self.beams if not b.done]
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        return _plain(
+            {
+                "dataset": str(self.dataset),
+                "ended": self.ended,
+                "frames_judged": self.frames,
+                "frames_skipped": self.skipped,
+                "kept": self.kept,
+                "rejected": self.rejected,
+                "elapsed_s": self.elapsed_s,
+                "intrinsics": None
+                if self.intrinsics is None
+                else {
+                    "views": len(self.intrinsics.files),
+                    "target": self.intrinsics.target,
+                    "rms_px": self.intrinsics.rms_px,
+                    "done": self.intrinsics.done,
+                },
+                "beams": [
+                    {
+                        "id": b.id,
+                        "images": len(b.files),
+                        "span_mm": b.span_mm,
+                        "direction_sigma_deg": b.sigma_deg,
+                        "done": b.done,
+                    }
+                    for b in self.beams
+                ],
+            }
+        )
+
+
+_NUMBERED = re.compile(r"(\d+)")
+
+
+class CaptureSession:
+    """One run of ``ldvtool capture``: :meth:`run` goes through the stages."""
+
+    def __init__(
+        self,
+        plan: CapturePlan,
+        source: CameraSource,
+        aim: BeamAim,
+        view: CaptureView | None = None,
+    ) -> None:
+        self.plan = plan
+        self.source = source
+        self.aim = aim
+        self.view = view or CaptureView()
+        self.board = plan.board
+        self.root = plan.dataset
+        self.camera = plan.camera
+        self.intrinsics: IntrinsicsStage | None = None
+        self.beams: list[BeamStage] = []
+        self.frames = 0
+        self.kept = 0
+        self.rejected: dict[str, int] = {}
+        self.size: tuple[int, int] | None = None
+        self.stage: IntrinsicsStage | BeamStage | None = None
+        self.started = time.monotonic()
+        self.log: CaptureLog | None = None
+        self._check_beams()
+
+    # -- setting up ------------------------------------------------------------------------
+
+    def _check_beams(self) -> None:
+        ids = self.plan.rig.ids
+        for b in self.plan.beams:
+            if b not in ids:
+                raise OptionError(
+                    f"--beam {b}: the rig ({self.plan.calibration or 'calibration'}) has no beam "
+                    f"{b} (its beams: {', '.join(map(str, ids))})"
+                )
+
+    def _prepare(self) -> None:
+        """Check the dataset folder, read what a resumed capture kept, start the log."""
+        from ldvtool.io.provenance import provenance_entry, utc_now
+
+        root = self.root
+        log_path = root / LOG_NAME
+        doc: dict[str, Any] | None = None
+        if root.exists() and not root.is_dir():
+            raise InputFileError(root, "exists and is not a folder")
+        if root.is_dir() and any(p.name != STAGING_NAME for p in root.iterdir()):
+            if not self.plan.resume:
+                raise InputFileError(
+                    root,
+                    "exists and is not empty: give --resume to continue the capture in it, "
+                    "or capture into a new folder",
+                )
+            if not log_path.is_file():
+                raise InputFileError(
+                    root, f"has no {LOG_NAME}: not a capture that --resume can continue"
+                )
+            doc = read_log(log_path, self.board)
+        if not root.parent.is_dir():
+            raise InputFileError(root, f"cannot write: folder {root.parent} does not exist")
+        root.mkdir(exist_ok=True)
+        if doc is None:
+            doc = {
+                "format": LOG_FORMAT,
+                "version": 1,
+                "board": {
+                    "cols": self.board.cols,
+                    "rows": self.board.rows,
+                    "square_mm": self.board.square_mm,
+                },
+                "calibration": self.plan.calibration,
+                "started_utc": utc_now(),
+                "runs": [],
+                "intrinsics": {},
+                "beams": {},
+                "rejected": [],
+            }
+        doc["runs"].append(
+            {
+                "started_utc": utc_now(),
+                "provenance": provenance_entry(),
+                "camera": {
+                    "spec": self.source.spec,
+                    "backend": self.source.backend,
+                    "settings": dict(self.source.settings),
+                },
+                "galvo": self.aim.describe()["source"],
+                "interactive": self.plan.interactive,
+            }
+        )
+        self.log = CaptureLog(log_path, doc)
+        self._restore()
+        self.log.save()
+
+    def _restore(self) -> None:
+        """The stages' state from the dataset's images (a resumed capture), judged again as
+        calibrate judges them; the intrinsics from ``camera.yaml`` or ``intrinsics/``."""
+        from ldvtool.calibration.camera import load_intrinsics
+
+        root, board = self.root, self.board
+        cam_file = root / "camera.yaml"
+        if self.camera is None and cam_file.is_file():
+            self.camera = load_intrinsics(cam_file)
+            self.plan.camera_from = str(cam_file)
+        if self.camera is None:
+            st = IntrinsicsStage(self.plan.intrinsics_views)
+            for p in _images(root / "intrinsics"):
+                res = analyse_intrinsics_image(str(p), board)
+                if res.corners_px is not None and res.image_size is not None:
+                    st.image_size = self.size = res.image_size
+                    params = view_params(res.corners_px, board, res.image_size)
+                    st.add(f"intrinsics/{p.name}", res.corners_px, params, board)
+            self.intrinsics = st
+            if st.done:
+                self.camera = st.camera
+        elif not cam_file.exists():
+            from ldvtool.calibration.camera import write_opencv_intrinsics
+
+            write_opencv_intrinsics(cam_file, self.camera)
+        if self.camera is not None:
+            self.size = self.camera.image_size
+        rig = self.plan.rig
+        for bid in self.plan.beams:
+            beam = rig.beams[rig.index_of(bid)]
+            st_b = BeamStage(bid, beam.point_mm, beam.direction)
+            if self.camera is not None:
+                for p in _images(root / f"beam_{bid}"):
+                    res = analyse_beam_image(str(p), bid, board, self.camera)
+                    if res.ok and res.point_mm is not None:
+                        st_b.add(f"beam_{bid}/{p.name}", res.point_mm)
+            self.beams.append(st_b)
+
+    # -- running -----------------------------------------------------------------------------
+
+    def run(self) -> CaptureSummary:
+        """Go through the stages; the galvo is released and the log saved however it ends
+        (Ctrl-C and errors included); the images kept stay."""
+        ended = "complete"
+        staging = self.root / STAGING_NAME
+        try:
+            self._prepare()
+            staging.mkdir(exist_ok=True)
+            if self.intrinsics is not None and not self.intrinsics.done:
+                ended = self._run_stage(self.intrinsics)
+                if self.intrinsics.done:
+                    self.camera = self.intrinsics.camera
+            for st in self.beams:
+                if ended != "complete":
+                    break
+                if st.done:
+                    continue
+                if self.camera is None:  # pragma: no cover - the intrinsics stage ended early
+                    break
+                ended = self._run_beam(st)
+        finally:
+            self.aim.release()
+            shutil.rmtree(staging, ignore_errors=True)
+            if self.log is not None:
+                run = self.log.doc["runs"][-1]
+                from ldvtool.io.provenance import utc_now
+
+                run["ended_utc"] = utc_now()
+                run["frames_judged"] = self.frames
+                run["frames_skipped"] = self.source.skipped
+                run["kept"] = self.kept
+                self._log_stages()
+                with contextlib.suppress(Exception):
+                    self.log.save()
+        if ended == "complete" and any(not b.done for b in self.beams):
+            ended = "incomplete"
+        return CaptureSummary(
+            self.root,
+            ended,
+            self.intrinsics,
+            self.beams,
+            self.frames,
+            self.kept,
+            dict(self.rejected),
+            self.source.skipped,
+            time.monotonic() - self.started,
+        )
+
+    def _run_beam(self, st: BeamStage) -> str:
+        from ldvtool.io.provenance import utc_now
+
+        self.aim.aim(st.id)
+        st.aimed = {**self.aim.describe(), "aimed_utc": utc_now()}
+        self._log_stages()
+        assert self.log is not None
+        self.log.save()
+        if not self.aim.driven and self.plan.interactive:
+            if not self.view.confirm_aim(self, st.id):
+                return "quit"
+        return self._run_stage(st)
+
+    def _run_stage(self, st: IntrinsicsStage | BeamStage) -> str:
+        self.stage = st
+        self.view.stage_started(self, st.advice())
+        force = False
+        while not st.done:
+            key = self.view.poll()
+            if key == "q":
+                return "quit"
+            if key == "n" and isinstance(st, BeamStage):
+                st.skipped = True
+                return "complete"
+            force = force or key == "k"
+            frame = self.source.read()
+            if frame is None:
+                return "camera ended"
+            self._check_size(frame)
+            verdict = self.judge(st, frame, force=force)
+            force = False
+            self._record(verdict)
+            self.view.show(self, verdict, frame)
+        return "complete"
+
+    def _check_size(self, frame: Frame) -> None:
+        size = (int(frame.image.shape[1]), int(frame.image.shape[0]))
+        if self.size is None:
+            self.size = size
+            if self.intrinsics is not None:
+                self.intrinsics.image_size = size
+            return
+        if size != self.size:
+            w, h = self.size
+            what = (
+                f"the intrinsics ({self.plan.camera_from or 'calibrated here'}) are for"
+                if self.camera is not None
+                else "the frames before were"
+            )
+            raise OptionError(
+                f"--camera {self.source.spec}: frame {frame.index} is {size[0]}x{size[1]} px but "
+                f"{what} {w}x{h}: use the camera at that size (--size {w}x{h}) or give its "
+                "intrinsics"
+            )
+
+    def _record(self, v: Verdict) -> None:
+        assert self.log is not None
+        self.frames += 1
+        if v.kept is not None:
+            self.kept += 1
+            self._log_stages()
+            self.log.save()
+            return
+        kind = v.kind or "other"
+        self.rejected[kind] = self.rejected.get(kind, 0) + 1
+        self.log.reject(v)
+        self.log.save(force=False)
+
+    def _log_stages(self) -> None:
+        assert self.log is not None
+        doc = self.log.doc
+        if self.intrinsics is not None:
+            doc["intrinsics"] = {
+                "views": list(self.intrinsics.files),
+                "target": self.intrinsics.target,
+                "rms_px": self.intrinsics.rms_px,
+                "done": self.intrinsics.done,
+            }
+        else:
+            doc["intrinsics"] = {"from": self.plan.camera_from}
+        beams = doc.setdefault("beams", {})
+        for st in self.beams:
+            entry = beams.setdefault(st.id, {})
+            entry.update(
+                {
+                    "images": [
+                        {"file": f, "point_mm": [round(float(x), 3) for x in p]}
+                        for f, p in zip(st.files, st.points_mm, strict=True)
+                    ],
+                    "span_mm": st.span_mm,
+                    "direction_sigma_deg": st.sigma_deg,
+                    "done": st.done,
+                }
+            )
+            aimed = entry.setdefault("aimed", [])
+            if st.aimed and (not aimed or aimed[-1] != st.aimed):
+                aimed.append(dict(st.aimed))
+
+    # -- judging ---------------------------------------------------------------------------
+
+    def judge(
+        self, st: IntrinsicsStage | BeamStage, frame: Frame, *, force: bool = False
+    ) -> Verdict:
+        """Judge one frame for stage ``st``: the quick look, then, for a frame worth keeping
+        (or with ``force``, a key press), the full analysis; keep it or say why not."""
+        v = Verdict(frame.index, frame.t_s, st.name)
+        gray = frame.image
+        corners = quick_corners(gray, self.board)
+        v.look.corners_px = corners
+        if corners is None:
+            return _rejected(
+                v, "no board", f"the {self.board} chessboard is not in view (or not whole)"
+            )
+        blur = edge_blur_px(gray, corners, self.board)
+        v.look.blur_px = blur
+        limit = min(MAX_EDGE_BLUR_PX, MAX_EDGE_BLUR_SQUARES * square_px(corners, self.board))
+        if math.isfinite(blur) and blur > limit:
+            return _rejected(
+                v,
+                "blurred",
+                f"blurred: the board's edges are {blur:.2f} px wide (Gaussian sigma; at most "
+                f"{limit:.2f} here): hold the board still, or focus",
+            )
+        if isinstance(st, IntrinsicsStage):
+            return self._judge_view(st, v, gray, force)
+        return self._judge_spot(st, v, gray, force)
+
+    def _judge_view(
+        self, st: IntrinsicsStage, v: Verdict, gray: NDArray[np.uint8], force: bool
+    ) -> Verdict:
+        assert v.look.corners_px is not None and self.size is not None
+        params = view_params(v.look.corners_px, self.board, self.size)
+        v.look.params = params
+        dist, like = st.nearest(params)
+        if dist < MIN_VIEW_DISTANCE and not force:
+            return _rejected(
+                v,
+                "not new",
+                f"not new: the view is like {like} (distance {dist:.2f}, at least "
+                f"{MIN_VIEW_DISTANCE:g}): move or tilt the board",
+            )
+        name = self._next_name(self.root / "intrinsics", "view")
+        with self._candidate(gray) as tmp:
+            res = analyse_intrinsics_image(str(tmp), self.board)
+            v.full, v.result = True, res
+            if res.problem or res.corners_px is None:
+                why = res.problem or "board not found"
+                return _rejected(v, _problem_kind(why), why)
+            params = view_params(res.corners_px, self.board, self.size)
+            dist, like = st.nearest(params)
+            if dist < MIN_VIEW_DISTANCE:
+                return _rejected(
+                    v,
+                    "not new",
+                    f"not new: the view is like {like} (distance {dist:.2f}, at least "
+                    f"{MIN_VIEW_DISTANCE:g}): move or tilt the board",
+                )
+            rel = self._keep(tmp, "intrinsics", name)
+        st.add(rel, res.corners_px, params, self.board)
+        v.kept = rel
+        return v
+
+    def _judge_spot(
+        self, st: BeamStage, v: Verdict, gray: NDArray[np.uint8], force: bool
+    ) -> Verdict:
+        assert v.look.corners_px is not None and self.camera is not None
+        try:
+            pose = board_pose(v.look.corners_px, self.board, self.camera)
+        except ValueError as exc:
+            return _rejected(v, "no board", str(exc))
+        v.look.pose = pose
+        v.look.depth_mm = z = st.predicted_depth(pose)
+        near = st.covering(z, QUICK_DEPTH_FRACTION * DEPTH_STEP_MM) if math.isfinite(z) else None
+        if near is not None and not force:
+            return _covered(v, near, z)
+        folder = f"beam_{st.id}"
+        name = self._next_name(self.root / folder, "img")
+        with self._candidate(gray) as tmp:
+            res = analyse_beam_image(str(tmp), st.id, self.board, self.camera)
+            v.full, v.result = True, res
+            if res.problem or res.point_mm is None or res.pose is None or res.spot is None:
+                why = res.problem or "no spot"
+                return _rejected(v, _problem_kind(why), why)
+            tilt = board_tilt_deg(res.pose, self.board)
+            if res.pose.ambiguous or tilt < MIN_TILT_DEG:
+                return _rejected(
+                    v,
+                    "face-on",
+                    f"the board is seen face-on (tilted {tilt:.0f} deg from the line of sight, "
+                    f"at least {MIN_TILT_DEG:g} needed): its tilt is ambiguous; tilt the board by "
+                    "20 degrees or more",
+                )
+            clear_mm, _ = spot_edge_clearance(res.point_mm, res.pose, self.board)
+            sigma_mm = float(res.spot["radius_px"]) * _mm_per_px(res, self.board)
+            if clear_mm < EDGE_CLEARANCE_SIGMAS * sigma_mm:
+                return _rejected(
+                    v,
+                    "spot on an edge",
+                    f"the spot is across a square's edge (its centre {clear_mm:.1f} mm from the "
+                    f"edge, its radius {sigma_mm:.1f} mm; {EDGE_CLEARANCE_SIGMAS:g} radii "
+                    "needed): move the board sideways a little, at the same depth",
+                )
+            z = float(res.point_mm[2])
+            v.look.depth_mm = z
+            near = st.covering(z, DEPTH_STEP_MM)
+            if near is not None:
+                return _covered(v, near, z)
+            rel = self._keep(tmp, folder, name)
+        st.add(rel, res.point_mm)
+        v.kept = rel
+        return v
+
+    # -- files -------------------------------------------------------------------------------
+
+    def _next_name(self, folder: Path, stem: str) -> str:
+        taken = [int(m.group(1)) for p in _images(folder) if (m := _NUMBERED.search(p.stem))]
+        return f"{stem}_{(max(taken) + 1) if taken else 0:03d}.png"
+
+    @contextlib.contextmanager
+    def _candidate(self, gray: NDArray[np.uint8]) -> Iterator[Path]:
+        """The frame as a PNG in the staging folder (removed unless :meth:`_keep` moved it)."""
+        import cv2
+
+        ok, buf = cv2.imencode(".png", gray)
+        if not ok:  # pragma: no cover
+            raise OSError("cannot encode the frame as PNG")
+        tmp = self.root / STAGING_NAME / "candidate.png"
+        with open(tmp, "wb") as fh:
+            fh.write(buf.tobytes())
+            fh.flush()
+            os.fsync(fh.fileno())
+        try:
+            yield tmp
+        finally:
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+
+    def _keep(self, tmp: Path, folder: str, name: str) -> str:
+        """Move the judged candidate into the dataset (a rename: atomic, never over a file)."""
+        target = self.root / folder / name
+        target.parent.mkdir(exist_ok=True)
+        if target.exists():  # pragma: no cover - names are chosen free
+            raise InputFileError(target, "exists: refusing to replace a kept image")
+        os.replace(tmp, target)
+        return f"{folder}/{name}"
+
+
+def _images(folder: Path) -> list[Path]:
+    from ldvtool.calibration.dataset import IMAGE_EXTENSIONS
+
+    if not folder.is_dir():
+        return []
+    return [p for p in folder_files(folder) if p.suffix.lower() in IMAGE_EXTENSIONS]
+
+
+def _rejected(v: Verdict, kind: str, reason: str) -> Verdict:
+    v.kind, v.reason = kind, reason
+    return v
+
+
+def _covered(v: Verdict, near: tuple[str, float], z: float) -> Verdict:
+    return _rejected(
+        v,
+        "depth covered",
+        f"depth already covered: the spot is at z ~{z:.0f} mm, within {DEPTH_STEP_MM:g} mm of "
+        f"{near[0]} (z {near[1]:.0f} mm): move the board along the beam",
+    )
+
+
+# --- from the command's options to a session ---------------------------------------------------
+
+
+@dataclass
+class CaptureOptions:
+    """The options of ``ldvtool capture`` (see :func:`capture_dataset`).
+
+    Attributes
+    ----------
+    camera:
+        ``--camera``: device index, device path, URL, video file, folder, or ``simulate``.
+    source:
+        ``--source``: ``nidaqmx`` parks the galvo; any other source (``manual``) lets the user
+        aim the beam.
+    beams:
+        ``--beam``: the beams to capture (default: all of the rig's).
+    intrinsics_file:
+        ``--intrinsics``.
+    size, exposure, gain:
+        Camera settings to ask of the backend.
+    interactive:
+        A user is at the terminal.
+    seed:
+        Seed of the simulated camera.
+    """
+
+    camera: str
+    source: str = "manual"
+    beams: list[int] = field(default_factory=list)
+    intrinsics_file: Path | None = None
+    intrinsics_views: int = DEFAULT_INTRINSICS_VIEWS
+    size: tuple[int, int] | None = None
+    exposure: float | None = None
+    gain: float | None = None
+    resume: bool = False
+    interactive: bool = False
+    seed: int = 0
+
+
+def capture_dataset(
+    dataset: Path, calibration: Any, board: Board, options: CaptureOptions,
+    view: CaptureView | None = None, *, daq_driver: Any = None,
+) -> CaptureSummary:  # fmt: skip
+    """Capture a calibration dataset into ``dataset`` (see the module docstring).
+
+    Parameters
+    ----------
+    calibration:
+        The :class:`~ldvtool.io.calibration.Calibration` (``-c``): the nominal beams, their scan
+        voltages, the AO channels, maybe the camera.
+    view:
+        What the user sees (default: nothing; unattended), and the warnings (settings a camera
+        backend did not take).
+    daq_driver:
+        A :class:`~ldvtool.acquisition.daq.DaqDriver` for ``--source nidaqmx`` (default: the
+        real one).
+
+    Raises
+    ------
+    LdvError
+        A bad option or input (one line); the images kept so far stay, the galvo is released.
+    """
+    from ldvtool.acquisition.factory import source_kind
+    from ldvtool.acquisition.galvo import GalvoParker, ManualAim
+    from ldvtool.calibration.camera import load_intrinsics
+
+    rig = calibration.rig
+    cal_path = str(calibration.path) if calibration.path is not None else ""
+    beams = list(options.beams) or list(rig.ids)
+    camera, camera_from = None, ""
+    if options.intrinsics_file is not None:
+        camera, camera_from = load_intrinsics(options.intrinsics_file), str(options.intrinsics_file)
+    elif calibration.camera is not None and calibration.path is not None:
+        camera, camera_from = load_intrinsics(calibration.path), f"{cal_path} (camera section)"
+    aim: BeamAim
+    kind = "manual" if options.source == "manual" else source_kind(options.source)
+    if kind == "nidaqmx":
+        from ldvtool.io.daq_config import DaqConfig
+
+        config = DaqConfig.from_calibration(calibration.acquisition, rig, calibration.path)
+        aim = GalvoParker(config, daq_driver)
+    else:
+        aim = ManualAim()
+    if options.camera.strip().lower() == "simulate":
+        source = _simulated(camera, board, rig, aim, options)
+        interactive = False
+    else:
+        from ldvtool.calibration.capture_camera import open_camera
+
+        source = open_camera(
+            options.camera, size=options.size, exposure=options.exposure, gain=options.gain
+        )
+        interactive = options.interactive and source.live
+    plan = CapturePlan(
+        dataset,
+        board,
+        rig,
+        beams,
+        camera=camera,
+        camera_from=camera_from,
+        intrinsics_views=options.intrinsics_views,
+        resume=options.resume,
+        calibration=cal_path,
+        interactive=interactive,
+    )
+    session = CaptureSession(plan, source, aim, view)  # checks --beam before anything opens
+    with contextlib.ExitStack() as stack:
+        stack.callback(aim.release)  # also when the camera cannot be opened
+        source.open()
+        stack.callback(source.close)
+        for line in source.warnings:
+            session.view.warn(line)
+        return session.run()
+
+
+def _simulated(
+    camera: CameraModel | None, board: Board, rig: Rig, aim: BeamAim, options: CaptureOptions
+) -> CameraSource:
+    """``--camera simulate``: the rig's beams are the truth, the camera the intrinsics given
+    (else a default camera of ``--size``, 640x512 unless given), a scripted user who fumbles
+    every fourth frame."""
+    from ldvtool.calibration.capture_camera import ScriptedUser, SimulatedCamera
+    from ldvtool.calibration.render import default_camera
+
+    if camera is None:
+        camera = default_camera(options.size or (640, 512))
+    elif options.size is not None and tuple(options.size) != tuple(camera.image_size):
+        w, h = camera.image_size
+        raise OptionError(
+            f"--size {options.size[0]}x{options.size[1]}: the intrinsics are for {w}x{h}"
+        )
+    user = ScriptedUser(every=4, seed=options.seed)
+    return SimulatedCamera(camera, board, rig, lambda: aim.beam, user, seed=options.seed)
