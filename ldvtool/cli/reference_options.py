@@ -8,11 +8,45 @@ poses (``--tracker-poses``, ``--tracker``). The readers are :mod:`ldvtool.io.pos
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import typer
 
 from ldvtool.cli.options import file_option
+
+if TYPE_CHECKING:
+    from ldvtool.cli.common import Output
+
+#: ``--reference-format``'s values (:data:`ldvtool.io.poses.REFERENCE_FORMATS`).
+ReferenceFormat = Literal["auto", "twist", "tum", "pose-csv", "motive", "columns", "rosbag"]
+
+ReferenceFormatOption = Annotated[
+    ReferenceFormat,
+    typer.Option(
+        "--reference-format",
+        help="--reference: its format; auto tells it from the file (a twist table, ldvtool's "
+        "pose CSV, a TUM trajectory, a Motive CSV export, a ROS 2 bag); columns: a CSV whose "
+        "columns --reference-columns names.",
+    ),
+]
+ReferenceTopicOption = Annotated[
+    str | None,
+    typer.Option(
+        "--reference-topic",
+        metavar="TOPIC",
+        help="--reference: the bag's topic of the poses (PoseStamped, TransformStamped, "
+        "Odometry; /tf:CHILD for one child frame of /tf), or the Motive rigid body's name.",
+    ),
+]
+ReferenceColumnsOption = Annotated[
+    str | None,
+    typer.Option(
+        "--reference-columns",
+        metavar="SPEC",
+        help="--reference: a CSV's pose columns, as t=COL,xyz=COL:COL:COL,unit=m|cm|mm and "
+        "qxyzw=..., qwxyz=... (4 columns) or rotvec=... (rad); optional time_unit=s|ms|us|ns.",
+    ),
+]
 
 TrackerPosesOption = Annotated[
     Path | None,
@@ -32,3 +66,78 @@ TrackerOption = Annotated[
         "direction=0.6:-0.8:0.3, offset_s=0.012: seconds to add to its clock).",
     ),
 ]
+ReferenceFrameOption = Annotated[
+    Path | None,
+    file_option(
+        "--reference-frame",
+        "A pose reference's known T_R_W (YAML/JSON: rotation_matrix, quaternion_xyzw or "
+        "rotation_vector_rad, and translation_mm; or a saved --json): then only its clock "
+        "offset is estimated. Without it T_R_W is estimated with the offset.",
+    ),
+]
+
+
+def reference_how(
+    reference: Path | None,
+    reference_format: str,
+    topic: str | None,
+    columns: str | None,
+    frame: Path | None = None,
+) -> dict[str, Any]:
+    """The reading options of ``--reference`` for :func:`read_reference_option` (``frame``:
+    ``--reference-frame``); :class:`OptionError` for one given without ``--reference``, or a
+    bad ``--reference-columns``."""
+    from ldvtool.errors import OptionError
+    from ldvtool.io.poses import ColumnSpec
+
+    given = {
+        "--reference-format": reference_format != "auto",
+        "--reference-topic": topic is not None,
+        "--reference-columns": columns is not None,
+        "--reference-frame": frame is not None,
+    }
+    if reference is None and any(given.values()):
+        raise OptionError(f"{next(k for k, v in given.items() if v)} needs --reference")
+    return {
+        "format": reference_format,
+        "topic": topic,
+        "columns": None if columns is None else ColumnSpec.parse(columns),
+        "frame": frame,
+    }
+
+
+def read_reference_option(
+    out: Output,
+    path: Path,
+    how: dict[str, Any],
+    recording_metadata: dict[str, Any],
+    frame: Path | None = None,
+) -> tuple[Any, dict[str, Any]]:
+    """``--reference`` read (:func:`ldvtool.io.poses.read_reference`) with the options of
+    :func:`reference_how`: a bag's stamps counted from the recording's ``start_utc``; a line
+    on a pose reference (its rate, drops and gaps) printed; a twist table without a valid row
+    refused; the known ``T_R_W`` of ``--reference-frame`` (``frame``, or the one in ``how``)
+    put in (:func:`ldvtool.io.reference_frame.with_reference_frame`).
+
+    Returns the reference (a twist table or a tracker's reference) and its metadata (the
+    fit's ``window_s`` and ``polyorder`` for poses)."""
+    from ldvtool.cli.common import require_estimates
+    from ldvtool.io.poses import read_reference
+    from ldvtool.io.reference_frame import with_reference_frame
+    from ldvtool.io.rosbag import start_stamp_ns
+
+    epoch_ns = None
+    if recording_metadata.get("start_utc") is not None:
+        try:
+            epoch_ns = start_stamp_ns(recording_metadata)[0]
+        except ValueError:  # the recording's reader has warned of it
+            epoch_ns = None
+    options = dict(how)
+    frame = options.pop("frame", None) or frame
+    loaded = read_reference(path, **options, epoch_ns=epoch_ns)
+    value = with_reference_frame(loaded.value, frame)
+    if loaded.twists is None:
+        require_estimates(value, path)
+    else:
+        out.print(loaded.describe())
+    return value, loaded.metadata

@@ -12,6 +12,7 @@ from typing import Annotated, Any
 
 import typer
 
+from ldvtool.cli import reference_options as ro
 from ldvtool.cli.common import (
     CalibrationOption,
     JsonOption,
@@ -19,7 +20,6 @@ from ldvtool.cli.common import (
     QuietOption,
     fmt_vec,
     reference_smoothing,
-    require_estimates,
 )
 from ldvtool.cli.options import ForceOption, at_least, checked, output_option, positive
 
@@ -34,10 +34,14 @@ def refine(
         Path,
         typer.Option(
             "--reference",
-            help="Reference twist table of the same motion (for example from ldvtool track).",
-            dir_okay=False,
+            help="Reference of the same motion: a twist table (for example from ldvtool track) "
+            "or a tracker's poses (see --reference-format).",
         ),
     ],
+    reference_format: ro.ReferenceFormatOption = "auto",
+    reference_topic: ro.ReferenceTopicOption = None,
+    reference_columns: ro.ReferenceColumnsOption = None,
+    reference_frame: ro.ReferenceFrameOption = None,
     output: Annotated[
         Path | None, output_option("Write the refined calibration here (default: into -c).")
     ] = None,
@@ -119,7 +123,6 @@ def refine(
     from ldvtool.io.atomic import check_outputs
     from ldvtool.io.calibration import check_calibration_output, save_calibration
     from ldvtool.io.recording import RecordingReader
-    from ldvtool.io.results import read_twist_table
 
     out = Output(json_out, quiet)
     if not dry_run:  # -c itself is updated in place, atomically
@@ -131,8 +134,8 @@ def refine(
     reader = RecordingReader(recording, known_ids=rig.ids)
     print_warnings(reader.warnings)
     samples, meta = reader.read_all(), reader.metadata
-    ref, ref_meta = read_twist_table(reference)
-    require_estimates(ref, reference)
+    how = ro.reference_how(reference, reference_format, reference_topic, reference_columns)
+    ref, ref_meta = ro.read_reference_option(out, reference, how, meta, reference_frame)
     stated_s, stated_order = reference_smoothing(ref_meta, reference)
     window_s = window if window is not None else stated_s
     order = polyorder if polyorder is not None else stated_order

@@ -13,10 +13,10 @@ from ldvtool.cli.options import checked, positive
 RecordingArgument = Annotated[
     Path,
     typer.Argument(
-        help="Recording to solve (.csv or .h5), as written by simulate/measure.",
+        help="Recording to solve (.csv or .h5), as written by simulate/measure; or a ROS 2 "
+        "bag with the beam-sample topic, or UFF 58 time series of simultaneous LDVs (.uff).",
         metavar="RECORDING",
         show_default=False,
-        dir_okay=False,
     ),
 ]
 TwistOutputOption = Annotated[
@@ -50,10 +50,11 @@ ReferenceOption = Annotated[
     Path | None,
     typer.Option(
         "--reference",
-        help="Reference twist table of the same motion (for example from ldvtool track): "
-        "its clock offset is estimated by cross-correlating the beam values the two imply, "
-        "then it is compared like --truth on common times and drawn in --plot.",
-        dir_okay=False,
+        help="Reference of the same motion: a twist table in the rig's frame (for example "
+        "from ldvtool track), its clock offset estimated by cross-correlating the beam values "
+        "the two imply; or a tracker's poses (TUM, pose CSV, Motive CSV, ROS 2 bag: see "
+        "--reference-format), its frame T_R_W and clock offset estimated from the twists. "
+        "Then compared like --truth on common times and drawn in --plot.",
     ),
 ]
 MaxOffsetOption = Annotated[

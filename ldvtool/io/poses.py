@@ -50,6 +50,7 @@ from numpy.typing import NDArray
 
 from ldvtool.core.trajectory import (
     PoseTrajectory,
+    ReferenceTwists,
     SimulatedTracker,
     poses_from_parts,
     quaternion_problem,
@@ -426,7 +427,11 @@ def read_motive(path: Path, body: str | None = None) -> PoseTrajectory:
     with tables.open_csv(path) as fh:
         lines = fh.readlines()
     tables.check_text(path, lines, 1)
-    first = [f.strip() for f in lines[0].split(",")]
+    first = [f.strip() for f in lines[0].lstrip("\ufeff").split(",")] if lines else [""]
+    if first[0] != "Format Version":
+        raise InputFileError(
+            path, "line 1: not a Motive CSV export (it starts with 'Format Version,...')"
+        )
     settings = dict(zip(first[0::2], first[1::2], strict=False))
     rotation = settings.get("Rotation Type")
     if rotation is None:
@@ -660,6 +665,94 @@ def read_pose_trajectory(
     return read_bag_poses(p, topic, epoch_ns)
 
 
+# -- a reference of any kind -----------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class LoadedReference:
+    """A reference read by :func:`read_reference`.
+
+    Attributes
+    ----------
+    value:
+        A twist table in the rig's frame (:class:`~ldvtool.core.samples.TwistSeries`), or a
+        tracker's twists in its own frame (:class:`~ldvtool.core.frame_align.TrackerReference`)
+        for :func:`ldvtool.core.reference.align_reference` to align.
+    metadata:
+        The twist table's metadata; for poses, the fit's ``window_s`` and ``polyorder`` and
+        :meth:`~ldvtool.core.trajectory.ReferenceTwists.to_dict`'s figures, so that the
+        reference's filter is read alike for both.
+    twists:
+        For poses, the differentiated trajectory (rate, drops, gaps), else None.
+    """
+
+    value: Any
+    metadata: dict[str, Any]
+    twists: ReferenceTwists | None = None
+
+    def describe(self) -> str | None:
+        """One line on a pose reference (its format, rate, drops and gaps), or None."""
+        if self.twists is None:
+            return None
+        return f"{self.twists.source}: {self.twists.format} poses, {self.twists.summary()}"
+
+
+def read_reference(
+    path: str | os.PathLike[str],
+    format: str | None = None,
+    *,
+    topic: str | None = None,
+    columns: ColumnSpec | None = None,
+    epoch_ns: int | None = None,
+) -> LoadedReference:
+    """The reference ``--reference`` names, of any format (see :func:`reference_format`).
+
+    A twist table is read as it is (:func:`ldvtool.io.results.read_twist_table`); poses are
+    read (:func:`read_pose_trajectory`) and differentiated into their spatial twists in the
+    tracker's frame (:func:`ldvtool.core.trajectory.reference_twists`), handed over as a
+    ``TrackerReference`` whose ``T_R_W`` is to be estimated (a known one is put in by
+    :func:`ldvtool.io.reference_frame.with_reference_frame`).
+
+    Raises
+    ------
+    OptionError
+        ``topic`` or ``columns`` given for a twist table.
+    InputFileError
+        Any problem with the file; poses from which no twist can be estimated.
+    """
+    from ldvtool.core.frame_align import TrackerReference
+    from ldvtool.core.trajectory import reference_twists
+    from ldvtool.io.results import read_twist_table
+
+    p = Path(path)
+    fmt = reference_format(p, "columns" if columns is not None and not format else format)
+    if fmt == "twist":
+        given = [
+            name
+            for name, value in (
+                ("--reference-topic", topic),
+                ("--reference-columns", columns),
+            )
+            if value is not None
+        ]
+        if given:
+            raise OptionError(
+                f"{' and '.join(given)} need{'s' if len(given) == 1 else ''} a pose "
+                f"reference; {p} is a twist table (in the rig's frame already)"
+            )
+        table, meta = read_twist_table(p)
+        return LoadedReference(table, meta)
+    traj = read_pose_trajectory(p, fmt, topic=topic, columns=columns, epoch_ns=epoch_ns)
+    twists = reference_twists(traj)
+    if not twists.ok.any():
+        raise InputFileError(
+            p,
+            f"no twist can be estimated from its {len(traj)} poses: {twists.summary()} (a "
+            f"twist needs poses over a {twists.window_s:g} s window)",
+        )
+    meta = {**twists.to_dict(), "window_s": twists.window_s, "polyorder": twists.polyorder}
+    ref = TrackerReference(twists.series(), twists.window_s, twists.polyorder)
+    return LoadedReference(ref, meta, twists)
+
+
 # -- the simulated tracker's settings ----------------------------------------------------------
 #: The keys of :func:`parse_simulated_tracker` (``axis`` and ``direction`` as ``x:y:z``).
 TRACKER_KEYS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(SimulatedTracker))
@@ -753,8 +846,10 @@ __all__ = [
     "TIME_UNITS_S",
     "TRACKER_KEYS",
     "ColumnSpec",
+    "LoadedReference",
     "parse_simulated_tracker",
     "read_pose_trajectory",
+    "read_reference",
     "reference_format",
     "write_simulated_tracker",
 ]
