@@ -274,12 +274,17 @@ def _speed_offset(
     r = ref.ok & np.all(np.isfinite(ref.twist), axis=1)
     speed_e = np.linalg.norm(estimate.twist[e, :3], axis=1)[:, None]
     speed_r = np.linalg.norm(ref.twist[r, :3], axis=1)[:, None]
-    no_rotation = FrameError(
-        "the reference and the recording share no rotation (their angular speeds do not "
-        "correlate): without rotation neither the clock offset nor the translation of "
-        "T_R_W can be fixed; give a known T_R_W (--reference-frame)",
-        "rotation and translation",
-    )
+
+    def no_rotation(correlation: float) -> FrameError:
+        how = "" if math.isnan(correlation) else f" (correlation {correlation:.2f})"
+        return FrameError(
+            "the angular speeds of the reference and the recording do not vary together"
+            f"{how}: with no rotation, or a steady one, the clock offset cannot be found from "
+            "|w|, and without rotation the translation of T_R_W cannot be fixed; move the "
+            "marker about more axes, or give a known T_R_W (--reference-frame)",
+            "offset, rotation and translation",
+        )
+
     try:
         off = estimate_signal_offset(
             estimate.t_s[e], speed_e, ref.t_s[r], speed_r, max_offset_s,
@@ -287,10 +292,10 @@ def _speed_offset(
         )  # fmt: skip
     except ValueError as exc:
         if "does not change" in str(exc):
-            raise no_rotation from None
+            raise no_rotation(math.nan) from None
         raise AlignmentError(str(exc)) from None
     if not (off.correlation >= MIN_SPEED_CORRELATION):
-        raise no_rotation
+        raise no_rotation(off.correlation)
     return off
 
 
