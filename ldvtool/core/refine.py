@@ -49,7 +49,7 @@ RMS error of the twists on it is reported before and after.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -59,6 +59,7 @@ from ldvtool.core.calibration_error import PARAMS_PER_BEAM, perturbed_rig
 from ldvtool.core.model import Beam, Rig
 
 if TYPE_CHECKING:
+    from ldvtool.core.frame_align import TrackerReference
     from ldvtool.core.reference import TimeOffset
     from ldvtool.core.refine_prior import MotionReport
     from ldvtool.core.samples import BeamSamples, TwistSeries
@@ -68,6 +69,9 @@ FloatArray = NDArray[np.float64]
 #: When the clock offset is fitted, rows are kept only if the reference is defined this far (s)
 #: before and after them.
 TAU_MARGIN_S = 0.05
+#: A refinement that moves the lines by more than this many prior 1-sigmas (RMS) is warned of:
+#: the calibration's covariance is then too small for its actual error.
+PRIOR_TOO_SMALL = 2.0
 
 
 @dataclass
@@ -506,15 +510,20 @@ class ReferenceRefinement:
         fitted with the lines, with the fit's 1-sigma.
     window_s, polyorder:
         The filter the beams were smoothed with (``window_s`` 0: interpolated, unsmoothed).
+    prior_warnings:
+        The error model's warnings (beams whose prior is the stated default).
     """
 
     result: RefineResult
     offset: TimeOffset
     window_s: float
     polyorder: int
+    prior_warnings: list[str] = field(default_factory=list)
 
     def to_dict(self, warnings: list[str], written: str | None) -> dict[str, Any]:
         """The ``--json`` object of ``ldvtool refine``."""
+        from ldvtool.core.refine_prior import motion_entries, prior_entries
+
         res, off = self.result, self.offset
         return {
             "time_offset_s": off.offset_s,
@@ -533,9 +542,11 @@ class ReferenceRefinement:
                     "position_change_mm": float(res.position_change_mm[k]),
                     "theta": res.theta[k].tolist(),
                     "theta_sigma": res.theta_sigma[k].tolist(),
+                    **prior_entries(res, k),
                 }
                 for k, b in enumerate(res.rig.beams)
             ],
+            **motion_entries(res, off),
             "warnings": warnings,
             "written": written,
         }
@@ -544,7 +555,7 @@ class ReferenceRefinement:
 def refine_against_reference(
     rig: Rig,
     samples: BeamSamples,
-    reference: TwistSeries,
+    reference: TwistSeries | TrackerReference,
     *,
     mode: str,
     rate_hz: float,
@@ -552,15 +563,21 @@ def refine_against_reference(
     holdout_block_s: float = 1.0,
     window_s: float = 0.0,
     polyorder: int = 2,
+    use_prior: bool = True,
 ) -> ReferenceRefinement:
-    """Refine the beams' lines so that a recording matches a reference twist table.
+    """Refine the beams' lines so that a recording matches a reference twist table or a
+    tracker's twists.
 
     The reference is put on the recording's clock first
-    (:func:`ldvtool.core.reference.align_reference`, on the twists of the paper's pipeline);
+    (:func:`ldvtool.core.reference.align_reference`, on the twists of the paper's pipeline; for
+    a tracker whose frame is not given, :func:`ldvtool.core.refine_frame.tracker_start`, whose
+    ``T_R_W`` is only the fit's start);
     each beam's value at the reference's times inside the recording is then its samples through
     the reference's filter (:func:`smoothed_beam_values`, ``window_s`` > 0) or interpolated
     (:func:`ldvtool.core.pipeline.beam_values_at`), and :func:`refine_beams` fits the lines,
-    with the clock offset's residual.
+    with the clock offset's residual (and a tracker's ``T_R_W``, the beams' mean pose held at
+    the calibration's), with the calibration's covariance as a prior
+    (:func:`ldvtool.core.calibration_error.error_model`) unless ``use_prior`` is False.
 
     Parameters
     ----------
@@ -569,7 +586,10 @@ def refine_against_reference(
     samples:
         The recording (:class:`~ldvtool.core.samples.BeamSamples`, in time order).
     reference:
-        The reference (:class:`~ldvtool.core.samples.TwistSeries`), at any origin.
+        The reference: a twist table in the rig's frame
+        (:class:`~ldvtool.core.samples.TwistSeries`, at any origin), or a tracker's spatial
+        twists in its world frame (:class:`~ldvtool.core.frame_align.TrackerReference`, whose
+        own filter then smooths the beams: ``window_s`` and ``polyorder`` are not read).
     mode, rate_hz:
         The recording's timing (:func:`ldvtool.core.timing.acquisition_timing`); the gap
         interpolated across is the default 2.5 beam periods.
@@ -579,27 +599,43 @@ def refine_against_reference(
         Every third block of this length (s) is held out of the fit.
     window_s, polyorder:
         The reference's filter: a local polynomial fit of this degree over this window (s).
+    use_prior:
+        Fit with the calibration's covariance as a prior (MAP); False: the motion alone.
 
     Raises
     ------
+    ldvtool.core.calibration_error.CovarianceError
+        A beam's stored covariance is unusable (naming the beam).
     ldvtool.core.reference.AlignmentError
-        The reference does not overlap the recording, or its offset cannot be estimated.
+        The reference does not overlap the recording, or its offset cannot be estimated (for a
+        tracker: :class:`ldvtool.core.frame_align.FrameError`, the motion cannot fix its frame).
     UncoveredWindowError
         With ``window_s`` > 0: no reference time has every beam over a whole window.
     RefineError
         The fit cannot be done (see :func:`refine_beams`).
     """
+    from ldvtool.core.calibration_error import error_model
     from ldvtool.core.pipeline import beam_values_at, solve_samples
     from ldvtool.core.reference import TimeOffset, align_reference, at_origin
+    from ldvtool.core.refine_frame import fitted_frame, tracker_start
+    from ldvtool.core.samples import TwistSeries
     from ldvtool.core.timing import default_max_gap_s
 
     gap = default_max_gap_s(rig.n_beams, mode, rate_hz)
-    ref = at_origin(reference, rig.origin_mm)
-    # the cross-correlation gives the offset to a frame or so; the fit refines it together
-    # with the lines, so that a timing error is not absorbed into them
-    shifted, off = align_reference(
-        rig.matrix(), solve_samples(samples, rig, gap), ref, max_offset_s
-    )
+    model = error_model(rig) if use_prior else None
+    estimate = solve_samples(samples, rig, gap)
+    start = None
+    if isinstance(reference, TwistSeries):
+        # the cross-correlation gives the offset to a frame or so; the fit refines it together
+        # with the lines, so that a timing error is not absorbed into them
+        ref = at_origin(reference, rig.origin_mm)
+        shifted, off = align_reference(rig.matrix(), estimate, ref, max_offset_s)
+    else:
+        window_s, polyorder = reference.window_s, reference.polyorder
+        if reference.T_R_W is not None:  # a known frame: the offset only, then as above
+            shifted, off = align_reference(rig.matrix(), estimate, reference, max_offset_s)
+        else:
+            shifted, off, start = tracker_start(estimate, reference, max_offset_s, gap)
     inside = (shifted.t_s > samples.t_s[0]) & (shifted.t_s < samples.t_s[-1]) & shifted.ok
     t_ref = shifted.t_s[inside]
     cols = rig.rows_of(samples.beam)
@@ -622,12 +658,20 @@ def refine_against_reference(
         shifted.twist[inside][full],
         holdout_block_s,
         reference=(shifted.t_s[shifted.ok], shifted.twist[shifted.ok]),
+        prior=None if model is None else model.line_covariance,
+        frame_start=start,
     )
-    # the shifted reference is read at t + tau: the offset to add is the correlation's less tau
+    # the shifted reference is read at t + tau: the offset to add is the first one less tau
     offset = TimeOffset(
-        off.offset_s - res.time_offset_s, res.time_offset_sigma_s, off.correlation, off.segments
+        off.offset_s - res.time_offset_s,
+        res.time_offset_sigma_s,
+        off.correlation,
+        off.segments,
+        off.frame if start is None else fitted_frame(res, off),
     )
-    return ReferenceRefinement(res, offset, window_s, polyorder)
+    return ReferenceRefinement(
+        res, offset, window_s, polyorder, [] if model is None else model.warnings
+    )
 
 
 def line_sigmas(res: Any, k: int) -> tuple[float, float]:
@@ -652,11 +696,15 @@ def rms_by_dof(rms: ArrayLike) -> dict[str, float]:
 
 
 def refine_warnings(rig: Rig, res: Any, smoothing: str | None = None) -> list[str]:
-    """What the user should know before trusting the refined lines: DOFs whose held-out error
-    grew, and beams whose direction the motion determined less well than their chessboard fit
-    (its ``fit.direction_sigma_deg`` in the calibration file). ``smoothing`` says how the
-    beams' smoothing differs from the reference's, if it does (the likely cause then)."""
-    messages = []
+    """What the user should know before trusting the refined lines: a motion that left them as
+    calibrated or missed DOFs (:meth:`ldvtool.core.refine_prior.MotionReport.message`), DOFs
+    whose held-out error grew, lines moved far beyond their prior (:data:`PRIOR_TOO_SMALL`),
+    and beams whose direction the motion determined less well than their chessboard fit (its
+    ``fit.direction_sigma_deg`` in the calibration file). ``smoothing`` says how the beams'
+    smoothing differs from the reference's, if it does (the likely cause then)."""
+    motion = getattr(res, "motion", None)
+    said = motion.message() if motion is not None else None
+    messages = [said] if said else []
     names = ("wx", "wy", "wz", "vx", "vy", "vz")
     units = ("deg/s",) * 3 + ("mm/s",) * 3
     scale = np.array([*(np.degrees(1.0),) * 3, 1.0, 1.0, 1.0])
@@ -676,6 +724,16 @@ def refine_warnings(rig: Rig, res: Any, smoothing: str | None = None) -> list[st
                 else ": check that the reference and the recording are of the same motion"
             )
         )
+    prior_sigma = getattr(res, "prior_sigma", None)
+    moved = getattr(motion, "informative", False)
+    if prior_sigma is not None and moved:
+        q = float(np.sqrt(np.mean((res.theta / prior_sigma) ** 2)))
+        if q > PRIOR_TOO_SMALL:
+            messages.append(
+                f"the lines moved by {q:.3g} times their calibration 1-sigma (RMS over the "
+                "parameters): the calibration's covariance looks too small for its error, and "
+                "the prior holds the lines back; check it (or refine with the motion alone)"
+            )
     loose = []
     for k, beam in enumerate(rig.beams):
         fit = beam.extra.get("fit")

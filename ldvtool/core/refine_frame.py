@@ -31,12 +31,19 @@ about R's axes, and the translation ``p`` of ``T_R_W`` (mm), as in
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ldvtool.core.model import Rig
+from ldvtool.core.samples import TwistSeries
 from ldvtool.core.se3 import perpendicular_basis, so3_exp
+
+if TYPE_CHECKING:
+    from ldvtool.core.frame_align import FrameAlignment, TrackerReference
+    from ldvtool.core.reference import TimeOffset
+    from ldvtool.core.refine import RefineResult
 
 FloatArray = NDArray[np.float64]
 
@@ -109,34 +116,65 @@ class FrameParameters:
         return np.asarray(twists_in_rig(self.transform(x), np.eye(6), self.origin_mm).T)
 
 
-def frame_alignment(
-    frame: FrameParameters,
-    x: ArrayLike,
-    cov: ArrayLike,
-    offset_s: float,
-    offset_sigma_s: float,
-    residual_rms: ArrayLike,
-    rows: int,
-    correlation: float,
-) -> object:
-    """The fitted frame as a :class:`ldvtool.core.frame_align.FrameAlignment` (the same keys
-    in ``--json`` as ``replay``'s): ``T_R_W`` at ``x`` (6,), its (6, 6) covariance ``cov``
-    (rad, mm) and the offset (s) with its 1-sigma, in its (7, 7) covariance."""
-    from ldvtool.core.frame_align import FrameAlignment
+def tracker_start(
+    estimate: TwistSeries,
+    reference: TrackerReference,
+    max_offset_s: float | None,
+    max_gap_s: float,
+) -> tuple[TwistSeries, TimeOffset, FloatArray]:
+    """Where the fit against a tracker starts: ``T_R_W`` and the clock offset of a first
+    alignment with the calibrated beams (:func:`ldvtool.core.frame_align.align_frame`).
 
-    C6 = np.asarray(cov, dtype=np.float64).reshape(6, 6)
+    Returns the tracker's twists, still in W at W's origin, on the LDV's clock (its times plus
+    the offset), the offset, and the (4, 4) ``T_R_W`` (mm) to start from.
+
+    Raises
+    ------
+    ldvtool.core.frame_align.FrameError
+        The motion cannot fix a part of the frame.
+    ldvtool.core.reference.AlignmentError
+        The streams do not overlap, or too little.
+    """
+    from ldvtool.core.frame_align import align_frame
+    from ldvtool.core.reference import TimeOffset
+
+    fa = align_frame(estimate, reference, max_offset_s, max_gap_s, check_sigmas=False)
+    ref = reference.series
+    good = ref.ok & np.all(np.isfinite(ref.twist), axis=1)
+    shifted = TwistSeries(ref.t_s + fa.offset_s, ref.twist, ref.origin_mm, good)
+    return shifted, TimeOffset(fa.offset_s, fa.offset_sigma_s, fa.correlation, 0, fa), fa.T_R_W
+
+
+def fitted_frame(res: RefineResult, first: TimeOffset) -> FrameAlignment:
+    """The frame and offset fitted with the lines, as a
+    :class:`ldvtool.core.frame_align.FrameAlignment` (the same keys in ``--json`` as
+    ``replay``'s): ``T_R_W`` with the (6, 6) covariance of its rotation (rad, on the left,
+    about R's axes) and translation (mm), and the offset: the first alignment's less the
+    residual ``tau`` fitted with the lines.
+
+    Raises
+    ------
+    ldvtool.core.frame_align.FrameError
+        A part of the frame's 1-sigma exceeds the limits of
+        :func:`ldvtool.core.frame_align.align_frame` (the motion cannot fix it).
+    """
+    from ldvtool.core.frame_align import FrameAlignment, _check_sigmas
+
+    if res.T_R_W is None or res.frame_covariance is None:
+        raise ValueError("the refinement fitted no frame")
     C7 = np.zeros((7, 7))
-    C7[:6, :6] = C6
-    C7[6, 6] = offset_sigma_s**2
-    sig = np.sqrt(np.maximum(np.diag(C6), 0.0))
+    C7[:6, :6] = res.frame_covariance
+    C7[6, 6] = res.time_offset_sigma_s**2
+    _check_sigmas(res.T_R_W[:3, :3], C7)
+    sig = np.sqrt(np.maximum(np.diag(C7), 0.0))
     return FrameAlignment(
-        T_R_W=frame.transform(x),
+        T_R_W=res.T_R_W,
         rotation_sigma_rad=sig[:3],
-        translation_sigma_mm=sig[3:],
-        offset_s=float(offset_s),
-        offset_sigma_s=float(offset_sigma_s),
+        translation_sigma_mm=sig[3:6],
+        offset_s=float(first.offset_s - res.time_offset_s),
+        offset_sigma_s=float(sig[6]),
         covariance=C7,
-        residual_rms=np.asarray(residual_rms, dtype=np.float64),
-        rows=int(rows),
-        correlation=float(correlation),
+        residual_rms=np.asarray(res.rms_fit_after, dtype=np.float64),
+        rows=int(res.n_fit),
+        correlation=float(first.correlation),
     )

@@ -23,12 +23,17 @@ of the reference twist's component, times the RMS over the beams of the matching
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ldvtool.core.calibration_error import PARAMS_PER_BEAM
 from ldvtool.core.model import DOF_NAMES, Rig
+
+if TYPE_CHECKING:
+    from ldvtool.core.reference import TimeOffset
+    from ldvtool.core.refine import RefineResult
 
 FloatArray = NDArray[np.float64]
 
@@ -207,3 +212,38 @@ def motion_report(
     post = np.asarray(posterior_sigma, dtype=np.float64).reshape(prior_sigma.shape)
     gain = float(np.max(prior_sigma / np.maximum(post, 1e-300)))
     return MotionReport(excitation, missing, gain, gain >= MIN_GAIN)
+
+
+def prior_entries(res: RefineResult, k: int) -> dict[str, Any]:
+    """Beam ``k``'s prior and posterior in ``refine --json``: ``theta_prior_sigma`` (4,),
+    ``gain`` (4,: prior over posterior 1-sigma) and ``covariance`` (4, 4, rad and mm)."""
+    gain = res.gain
+    if res.prior_sigma is None or gain is None or res.theta_covariance is None:
+        return {}
+    return {
+        "theta_prior_sigma": res.prior_sigma[k].tolist(),
+        "gain": gain[k].tolist(),
+        "covariance": res.theta_covariance[k].tolist(),
+    }
+
+
+def motion_entries(res: RefineResult, offset: TimeOffset) -> dict[str, Any]:
+    """``refine --json``'s ``motion`` (what it excited, whether it moved the lines) and, against
+    a tracker, ``reference`` (its fitted frame and offset, under ``replay``'s keys)."""
+    out: dict[str, Any] = {}
+    m = res.motion
+    if m is not None:
+        out["motion"] = {
+            "prior": res.prior_sigma is not None,
+            "lines_moved": m.informative,
+            "largest_gain": None if np.isnan(m.largest_gain) else m.largest_gain,
+            "missing_dofs": list(m.missing),
+            "excitation_mm_s": dict(zip(DOF_NAMES, m.excitation_mm_s.tolist(), strict=True)),
+        }
+    if offset.frame is not None:
+        out["reference"] = {
+            "frame": offset.frame.to_dict(),
+            "offset_s": offset.offset_s,
+            "offset_sigma_s": offset.sigma_s,
+        }
+    return out

@@ -13,19 +13,19 @@ line parameters, zero for parameters without a prior; prior mean 0: the calibrat
 least-squares fit of :func:`ldvtool.core.refine.refine_beams`.
 
 Weights. ``U`` whitens the residuals by their covariance across the beams, estimated from the
-data: each further pass (up to :data:`MAX_PASSES`) whitens by the covariance of the residuals
-at the previous optimum, until the weighted residuals' covariance has eigenvalues within
-:data:`WHITE_ENOUGH` of each other. With a prior the first pass is whitened by the residuals of
-the calibration itself (the data then weigh no more than they can), without one the beams are
-weighed alike.
+data alone: the first fit (without the prior) weighs the beams alike, each further fit (up to
+:data:`MAX_PASSES`) whitens by the covariance of the residuals at the previous optimum, until
+the weighted residuals' covariance has eigenvalues within :data:`WHITE_ENOUGH` of each other.
+With a prior the MAP fit follows with that weighting: the residuals at the MAP optimum would hold
+whatever part of the lines' error the prior keeps from being fitted, and whitening by them would
+weigh the data the less, the more the prior is wrong.
 
 Correlation in time. Smoothed streams have residuals correlated over about the window: K rows
 are worth far fewer independent ones, and ``J^T J`` (``J`` the whitened Jacobian) overstates the
 data's information by about the long-run variance factor ``k``. The data weigh ``1 / k``
 against the prior, with ``k`` the mean over the parameters of ``S_pp / (J^T J)_pp``, ``S`` the
 long-run covariance of the scores (below): 1 for white residuals, the span of the correlation in
-rows for smoothed ones. It is estimated after each pass (the first from :func:`correlation_lags`
-of the calibration's residuals) until it changes by less than :data:`INFLATION_STABLE`.
+rows for smoothed ones, estimated at the fit on the data alone.
 
 Uncertainty. The covariance of the estimate is the sandwich ``H^-1 (S / k^2 + P0) H^-1`` with
 ``H = J^T J / k + P0``: the estimate's error is ``-H^-1 (J^T e / k + P0 p_true)``, whose scores
@@ -47,6 +47,7 @@ import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -58,9 +59,6 @@ MAX_PASSES = 4
 #: The weighting is final when the weighted residuals' covariance has eigenvalues within this
 #: ratio of each other.
 WHITE_ENOUGH = 1.2
-#: With a prior, the data's variance inflation is final when it changes by less than this ratio
-#: from one pass to the next (at most two passes more than :data:`MAX_PASSES`).
-INFLATION_STABLE = 1.25
 #: A residual this large (whitened) marks a row whose reference is not defined at ``p``.
 UNDEFINED = 1e3
 
@@ -262,61 +260,62 @@ def fit_with_prior(
     t = np.asarray(t_s, dtype=np.float64).reshape(-1)
     n, P = n_beams, len(sc)
     m = len(t) * n
-    zero = np.zeros(P)
     Ps: FloatArray | None = None
     rows = np.zeros((0, P))
-    white = np.eye(n)  # without a prior: the beams alike, to start with
-    k = 1.0
     if prior_precision is not None:
         Ps = np.asarray(prior_precision, dtype=np.float64) * np.outer(sc, sc)
         Ps = 0.5 * (Ps + Ps.T)
         ev, V = np.linalg.eigh(Ps)
         keep = ev > 1e-12 * max(float(ev.max()), 1e-300)
         rows = np.sqrt(ev[keep])[:, None] * V[:, keep].T  # rows^T rows = Ps
-        # the calibration's own residuals (noise and its error) set the first weighting and the
-        # first guess of the inflation, so that the data weigh no more than they can
-        first = _whitener(residual(zero, white).reshape(-1, n))
-        white = first if first is not None else white
-        r0 = residual(zero, white).reshape(-1, n)
-        r0 = np.where(np.abs(r0) < UNDEFINED, r0, 0.0)
-        k = max(1.0, float(correlation_lags(r0, t)))
 
     def objective(p: FloatArray, u: FloatArray, kk: float) -> FloatArray:
         r = residual(p, u) / math.sqrt(kk)
         return np.concatenate([r, rows @ (p / sc)]) if len(rows) else r
 
-    x0 = zero
-    nfev = 0
-    passes = MAX_PASSES + (2 if Ps is not None else 0)
-    for _ in range(passes):
+    def solve(x0: FloatArray, u: FloatArray, kk: float, with_prior: bool) -> Any:
         res = least_squares(
-            objective, x0, x_scale=sc, method="lm", max_nfev=max_evaluations, args=(white, k)
+            objective if with_prior else residual,
+            x0,
+            x_scale=sc,
+            method="lm",
+            max_nfev=max_evaluations,
+            args=(u, kk) if with_prior else (u,),
         )
-        nfev += int(res.nfev)
         if not res.success or res.status <= 0:
             raise FitError(f"the refinement did not converge ({res.message})")
+        return res
+
+    # the weighting from the data alone: with a prior, the residuals at its optimum would hold
+    # whatever part of the lines' error the prior keeps from being fitted, and whitening by them
+    # would weigh the data less the more the prior is wrong
+    white = np.eye(n)  # the beams alike, to start with
+    x0 = np.zeros(P)
+    nfev = 0
+    for _ in range(MAX_PASSES):
+        res = solve(x0, white, 1.0, False)
+        nfev += int(res.nfev)
         x0 = res.x
-        fun = res.fun[:m] * math.sqrt(k)
         # the residuals' covariance across the beams at this optimum: the noise of both
         # streams together (the beams' own, and the reference's seen through every beam)
-        rw = fun.reshape(-1, n)
+        rw = res.fun.reshape(-1, n)
         rw = rw[np.all(np.abs(rw) < UNDEFINED, axis=1)]
         cov_w = rw.T @ rw / max(len(rw), 1)
         ev = np.linalg.eigvalsh(cov_w)
         if not (np.all(np.isfinite(ev)) and ev[0] > 1e-12 * ev[-1]):
             break
-        if ev[-1] / ev[0] >= WHITE_ENOUGH:
-            # whiten by it from now on: L^-1 U, with L L^T the covariance of the residuals U r
-            L = np.linalg.cholesky(cov_w)
-            white = np.asarray(np.linalg.solve(L, white), dtype=np.float64)
-            continue
-        if Ps is None:
+        if ev[-1] / ev[0] < WHITE_ENOUGH:
             break  # already whitened
-        J = res.jac[:m] * math.sqrt(k) * sc
-        k_new = _inflation(J, fun, t, n, k * Ps)
-        if abs(math.log(k_new / k)) < math.log(INFLATION_STABLE):
-            break
-        k = k_new
+        # whiten by it from now on: L^-1 U, with L L^T the covariance of the residuals U r
+        L = np.linalg.cholesky(cov_w)
+        white = np.asarray(np.linalg.solve(L, white), dtype=np.float64)
+    k = 1.0
+    if Ps is not None:
+        # the data's inflation from the residuals of the data alone (regularised by the prior
+        # where the data leave a parameter free), then the MAP fit from the calibration
+        k = _inflation(res.jac * sc, res.fun, t, n, Ps)
+        res = solve(np.zeros(P), white, k, True)
+        nfev += int(res.nfev)
     # in the parameters' own scales, so that radians, millimetres and seconds compare
     J = res.jac[:m] * math.sqrt(k) * sc
     fun = res.fun[:m] * math.sqrt(k)
