@@ -14,8 +14,9 @@ camera's: x right, y down, z forward):
   the computation origin; ``world/rig/points``, ``world/rig/viewpoints``, ``world/rig/origin``
   (c) and ``world/camera`` (the camera's centre, and its pinhole when the calibration has
   intrinsics).
-- ``world/body``: the body's pose integrated from the twists (:data:`DRAW_STEP_S` means), as a
-  transform whose origin is c at the first estimate; ``world/path``: its recent path.
+- ``world/body``: the body's pose integrated from the twists (:data:`DRAW_STEP_S` means, by
+  :class:`ldvtool.core.se3.PoseIntegrator`), drawn every :data:`POSE_DRAW_S`, as a transform
+  whose origin is c at the first estimate; ``world/path``: its recent path.
 - ``twist/w_x_deg_s`` ... ``twist/v_z_mm_s``: each DOF against time, three lines per row (the
   estimate, minus and plus 1 sigma: the estimator's covariance where it gives one, else the
   sigma predicted from the rig and the beam noise).
@@ -25,9 +26,10 @@ camera's: x right, y down, z forward):
   output rates (1/s), the processing delay (p50, p99, ms) and the estimator's latency (ms).
 
 Decimation is of what is drawn only: the estimator sees every sample. The time line is ``time``
-(the samples' clock, s). The work of drawing is queued and done a piece at a time
+(the samples' clock, s). What is drawn is sent every :data:`FLUSH_S` of wall-clock time (as
+many sends a second at any data rate), queued and done a piece at a time
 (:attr:`RerunLog.budget_s` per block at most), so that a live loop's block delay does not jump
-when a second's worth of drawing falls due.
+when the drawing falls due.
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ from numpy.typing import NDArray
 
 from ldvtool.core.model import Rig
 from ldvtool.core.samples import BeamSamples, TwistSeries
+from ldvtool.core.se3 import PoseIntegrator
 from ldvtool.errors import LdvError, OptionError
 
 FloatArray = NDArray[np.float64]
@@ -58,8 +61,12 @@ VIZ_EXTRA = 'pip install "ldvtool[viz]"'
 APPLICATION_ID = "ldvtool"
 #: Width of the bins over which samples and twists are averaged for drawing, s (data time).
 DRAW_STEP_S = 2e-3
-#: Drawn points are sent to Rerun after this much data time, s.
-FLUSH_S = 0.1
+#: Drawn points are sent to Rerun every this much wall-clock time, s.
+FLUSH_S = 0.2
+#: Rows (samples, estimates) averaged into bins at a time.
+BIN_ROWS = 4096
+#: The body's pose is drawn at most once per this much data time, s.
+POSE_DRAW_S = 0.01
 #: Points kept in ``world/path``.
 PATH_POINTS = 500
 #: The port ``--rerun`` spawns the viewer on, and the default one of ``--rerun-addr``.
@@ -268,21 +275,26 @@ def log_camera(rec: Any, camera: Mapping[str, Any] | None) -> None:
 
 
 def _bin_means(
-    b: NDArray[np.int64], values: FloatArray, weights: FloatArray
-) -> tuple[NDArray[np.int64], FloatArray, FloatArray]:
-    """Weighted means of ``values`` (N, K) over the bins ``b`` (N,): the bins present (M,), the
-    means (M, K) (NaN where a bin's weights are all 0) and the weights' sums (M,)."""
-    keys, inverse = np.unique(b, return_inverse=True)
-    w = np.bincount(inverse, weights=weights, minlength=len(keys)).astype(np.float64)
-    sums = np.stack(
-        [np.bincount(inverse, weights=values[:, k] * weights, minlength=len(keys)) for k in
-         range(values.shape[1])],
-        axis=1,
-    )  # fmt: skip
-    with np.errstate(invalid="ignore", divide="ignore"):
-        means = sums / w[:, None]
-    means[w == 0] = np.nan
-    return keys, means, w
+    b: NDArray[np.int64], values: list[FloatArray], used: NDArray[np.bool_]
+) -> tuple[NDArray[np.int64], list[FloatArray], FloatArray]:
+    """Means over the bins ``b`` (N,, non-decreasing, as the times are) of each of ``values``
+    ((N,) or (N, K)) over the rows ``used`` (N,): the bins present (M,), the means ((M,) or
+    (M, K), NaN in a bin without a used row) and the rows used per bin (M,). The rows of a bin
+    are contiguous, so each sum is one ``np.add.reduceat`` (no sort, no pass per column);
+    ``values`` are zeroed in place where not used, so that a NaN there does not reach a sum."""
+    if np.any(b[1:] < b[:-1]):  # not in time order: sort it first
+        order = np.argsort(b, kind="stable")
+        b, used, values = b[order], used[order], [v[order] for v in values]
+    starts = np.flatnonzero(np.r_[True, b[1:] != b[:-1]])
+    n = np.add.reduceat(used.astype(np.float64), starts)
+    means = []
+    for v in values:
+        v[~used] = 0.0
+        with np.errstate(invalid="ignore", divide="ignore"):
+            m = np.add.reduceat(v, starts, axis=0) / (n[:, None] if v.ndim == 2 else n)
+        m[n == 0] = np.nan
+        means.append(m)
+    return b[starts], means, n
 
 
 class _Pending:
@@ -291,23 +303,26 @@ class _Pending:
     def __init__(self) -> None:
         self.parts: list[tuple[FloatArray, ...]] = []
         self.t_last = -math.inf
+        self.rows = 0
 
     def add(self, *columns: FloatArray) -> None:
         if len(columns[0]):
             self.parts.append(columns)
             self.t_last = float(columns[0][-1])
+            self.rows += len(columns[0])
 
     def take(self, step_s: float, final: bool) -> tuple[FloatArray, ...] | None:
         if not self.parts:
             return None
         cols = tuple(np.concatenate(c) for c in zip(*self.parts, strict=True))
-        self.parts = []
+        self.parts, self.rows = [], 0
         if final:
             return cols
         # the last bin may still grow: keep its rows for the next flush
         cut = int(np.searchsorted(cols[0], math.floor(cols[0][-1] / step_s) * step_s))
         if cut < len(cols[0]):
             self.parts.append(tuple(c[cut:] for c in cols))
+            self.rows = len(cols[0]) - cut
         return tuple(c[:cut] for c in cols) if cut else None
 
 
@@ -357,16 +372,19 @@ class RerunLog:
         self.budget_s, self.on_warning = budget_s, on_warning
         self.step_s, self.flush_s = draw_step_s, flush_s
         self.predicted: FloatArray | None = None
+        self._variance = np.zeros(6)
+        self._covariance = False
         self.predicted_from(beam_noise_mm_s)
         self.samples = self.invalid = self.estimates = self.not_estimated = 0
         #: Whether the twists logged have a 1-sigma band (a covariance or a predicted sigma).
         self.band = False
         self._rows = rig.rows_of
         self._samples, self._twists = _Pending(), _Pending()
+        self._binned_samples: list[tuple[FloatArray, FloatArray, FloatArray]] = []
+        self._binned_twists: list[tuple[FloatArray, FloatArray, FloatArray, FloatArray]] = []
         self._tasks: deque[Callable[[], None]] = deque()
         self._next_flush = -math.inf
-        self._pose = np.eye(4)
-        self._pose_last: tuple[float, FloatArray] | None = None
+        self._integrator = PoseIntegrator(draw_step_s)
         self._path: deque[FloatArray] = deque(maxlen=PATH_POINTS)
         self._stack: contextlib.ExitStack | None = None
         self._state: Any = None
@@ -379,6 +397,7 @@ class RerunLog:
         if beam_noise_mm_s is not None:
             noise = np.asarray(beam_noise_mm_s, dtype=np.float64)
             self.predicted = predicted_sigma(self.rig.matrix(), noise)
+            self._variance = self.predicted**2
 
     # -- the context -------------------------------------------------------------------------
 
@@ -435,6 +454,7 @@ class RerunLog:
         rows = self._rows(block.beam).astype(np.float64)
         v = np.where(block.valid, block.velocity_mm_s, 0.0)
         self._samples.add(block.t_s, rows, v, block.valid.astype(np.float64))
+        self._bin(final=False)
         self._tick()
 
     def write_twists(self, series: TwistSeries) -> None:
@@ -443,17 +463,15 @@ class RerunLog:
             return
         self.estimates += len(series)
         self.not_estimated += int(np.count_nonzero(~series.ok))
-        if series.covariance is not None:
-            var = np.diagonal(series.covariance, axis1=1, axis2=2)
-        elif self.predicted is not None:
-            var = np.broadcast_to(self.predicted**2, series.twist.shape)
-        else:
-            var = np.zeros(series.twist.shape)
-        self.band = series.covariance is not None or self.predicted is not None
-        ok = series.ok[:, None]
-        # rows not estimated weigh 0 in the means: their NaN must not reach the sums
-        X, var = np.where(ok, series.twist, 0.0), np.where(ok, var, 0.0)
-        self._twists.add(series.t_s, X, var, series.ok.astype(np.float64))
+        cov = series.covariance
+        if cov is not None:
+            var = np.diagonal(cov, axis1=1, axis2=2)
+            self._covariance = True
+        else:  # the predicted variance, or 0 (no band); not copied until drawn
+            var = np.broadcast_to(self._variance, series.twist.shape)
+        self.band = self._covariance or self.predicted is not None
+        self._twists.add(series.t_s, series.twist, series.ok.astype(np.float64), var)
+        self._bin(final=False)
         self._tick()
 
     write = write_twists
@@ -478,10 +496,12 @@ class RerunLog:
     # -- drawing -----------------------------------------------------------------------------
 
     def _tick(self) -> None:
-        t = max(self._samples.t_last, self._twists.t_last)
-        if t >= self._next_flush:
+        # by the wall clock: as many sends a second however fast the data come (a replay, an
+        # unpaced source); the bins themselves are of data time
+        now = time.perf_counter()
+        if now >= self._next_flush:
             self._flush(final=False)
-            self._next_flush = t + self.flush_s
+            self._next_flush = now + self.flush_s
         self._run(self.budget_s)
 
     def _run(self, budget_s: float | None) -> None:
@@ -495,13 +515,37 @@ class RerunLog:
             if time.perf_counter() - start >= budget_s:
                 break
 
+    def _bin(self, final: bool, now: bool = False) -> None:
+        """Average the bins that are complete (all with ``final``) once :data:`BIN_ROWS` rows
+        wait (or ``now``, before drawing), so that the cost is spread over the blocks as they
+        come, in pieces large enough for numpy's overhead per call not to count."""
+        now = now or final
+        if now or self._samples.rows >= BIN_ROWS:
+            samples = self._samples.take(self.step_s, final)
+            if samples is not None:
+                self._binned_samples.append(self._bin_samples(*samples))
+        if now or self._twists.rows >= BIN_ROWS:
+            twists = self._twists.take(self.step_s, final)
+            if twists is not None:
+                self._binned_twists.append(self._bin_twists(*twists))
+
     def _flush(self, final: bool) -> None:
-        samples = self._samples.take(self.step_s, final)
-        if samples is not None:
-            self._queue_samples(*samples)
-        twists = self._twists.take(self.step_s, final)
-        if twists is not None:
-            self._queue_twists(*twists)
+        self._bin(final=final, now=True)
+        if self._binned_samples:
+            t_bin, velocity, valid = (
+                np.concatenate(c) for c in zip(*self._binned_samples, strict=True)
+            )
+            self._binned_samples = []
+            self._tasks.append(
+                functools.partial(self._send, "beams/velocity_mm_s", t_bin, velocity)
+            )
+            self._tasks.append(functools.partial(self._send, "beams/valid_fraction", t_bin, valid))
+        if self._binned_twists:
+            t_bin, twist, sigma, w = (
+                np.concatenate(c) for c in zip(*self._binned_twists, strict=True)
+            )
+            self._binned_twists = []
+            self._queue_twists(t_bin, twist, sigma, w)
         t = max(self._samples.t_last, self._twists.t_last)
         if math.isfinite(t):
             counts: dict[str, float] = {
@@ -531,29 +575,46 @@ class RerunLog:
             columns=rr.Scalars.columns(scalars=values),
         )
 
-    def _queue_samples(
+    def _bin_samples(
         self, t: FloatArray, rows: FloatArray, v: FloatArray, ok: FloatArray
-    ) -> None:
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The bins' times (M,), s, mean valid velocity per beam (M, B), mm/s, and fraction
+        of valid samples per beam (M, B) (NaN: no such sample in the bin)."""
+        # one cell per bin and beam: counts, valid counts and valid sums by np.bincount
         n = self.rig.n_beams
         b = np.floor(t / self.step_s).astype(np.int64)
+        size = (int(b[-1] - b[0]) + 1) * n
         key = (b - b[0]) * n + rows.astype(np.int64)
-        cells, means, _ = _bin_means(key, v[:, None], ok)
-        _, valid_frac, _ = _bin_means(key, ok[:, None], np.ones_like(ok))
-        bins = np.unique(cells // n)
-        velocity = np.full((len(bins), n), np.nan)
-        valid = np.full((len(bins), n), np.nan)
-        where = np.searchsorted(bins, cells // n), cells % n
-        velocity[where] = means[:, 0]
-        valid[where] = valid_frac[:, 0]
-        t_bin = (bins + b[0] + 0.5) * self.step_s
-        self._tasks.append(lambda: self._send("beams/velocity_mm_s", t_bin, velocity))
-        self._tasks.append(lambda: self._send("beams/valid_fraction", t_bin, valid))
+        total = np.bincount(key, minlength=size).reshape(-1, n).astype(np.float64)
+        good = np.bincount(key, weights=ok, minlength=size).reshape(-1, n)
+        vsum = np.bincount(key, weights=v * ok, minlength=size).reshape(-1, n)
+        present = total.sum(axis=1) > 0
+        total, good, vsum = total[present], good[present], vsum[present]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            velocity = np.where(good > 0, vsum / good, np.nan)
+            valid = np.where(total > 0, good / total, np.nan)
+        return (b[0] + np.flatnonzero(present) + 0.5) * self.step_s, velocity, valid
 
-    def _queue_twists(self, t: FloatArray, X: FloatArray, var: FloatArray, ok: FloatArray) -> None:
+    def _bin_twists(
+        self, t: FloatArray, X: FloatArray, ok: FloatArray, var: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """The bins' times (M,), s (the mean time of their estimates), mean twists (M, 6)
+        and 1-sigma (M, 6), rad/s and mm/s, and estimates per bin (M,)."""
         b = np.floor(t / self.step_s).astype(np.int64)
-        _, means, w = _bin_means(b, np.column_stack([X, var, t]), ok)
-        t_bin = np.where(w > 0, means[:, 12], (np.unique(b) + 0.5) * self.step_s)
-        twist, sigma = means[:, :6], np.sqrt(means[:, 6:12])
+        # X, t and var are the concatenated copies of _Pending.take: zeroed in place
+        values = [X, t.copy()] + ([var] if self._covariance else [])
+        bins, means, w = _bin_means(b, values, ok > 0)
+        t_bin = np.where(w > 0, means[1], (bins + 0.5) * self.step_s)
+        twist = means[0]
+        if self._covariance:
+            sigma = np.sqrt(means[2])
+        else:
+            sigma = np.broadcast_to(np.sqrt(self._variance), twist.shape)
+        return t_bin, twist, sigma, w
+
+    def _queue_twists(
+        self, t_bin: FloatArray, twist: FloatArray, sigma: FloatArray, w: FloatArray
+    ) -> None:
         scale = np.array([180.0 / math.pi] * 3 + [1.0] * 3)
         for k, entity in enumerate(TWIST_ENTITIES):
             x, s = twist[:, k] * scale[k], sigma[:, k] * scale[k]
@@ -564,21 +625,18 @@ class RerunLog:
             self._queue_pose(t_bin[good], twist[good])
 
     def _queue_pose(self, t: FloatArray, X: FloatArray) -> None:
-        """Integrate the binned twists (:func:`ldvtool.core.se3.integrate_twists`, continuing
+        """Integrate the binned twists (:class:`ldvtool.core.se3.PoseIntegrator`, continuing
         from the last bin) and queue the body's transform and path."""
         import rerun as rr
 
-        from ldvtool.core.se3 import integrate_twists
-
-        if self._pose_last is not None:
-            t0, X0 = self._pose_last
-            G = integrate_twists(np.r_[t0, t], np.vstack([X0, X]), self._pose)[1:]
-        else:
-            G = integrate_twists(t, X, self._pose)
-        self._pose, self._pose_last = G[-1], (float(t[-1]), X[-1].copy())
+        t, G = self._integrator.add(TwistSeries(t, X, self.rig.origin_mm))
+        # drawn every POSE_DRAW_S at most, and at the end of the flush
+        cell = np.floor(t / POSE_DRAW_S)
+        pick = np.flatnonzero(np.r_[cell[1:] != cell[:-1], True])
+        t, G = t[pick], G[pick]
         # the pose is in the frame with origin c: the body frame starts at c and moves by p
         position = np.asarray(self.rig.origin_mm, dtype=np.float64) + G[:, :3, 3]
-        self._path.extend(position[:: max(1, len(position) // 20)])
+        self._path.extend(position)
         path = np.array(self._path)
 
         def send() -> None:
