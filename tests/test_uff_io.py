@@ -43,7 +43,6 @@ def test_twist_records_read_back_with_pyuff(tmp_path: Path, seed: int, rate: flo
                     series.origin_mm, series.ok[lo : lo + 100],
                 )
             )  # fmt: skip
-    assert "were not estimated" in w.warnings[0]
     sets = pyuff.UFF(str(path)).read_sets()
     assert [s["type"] for s in sets] == [58] * 6
     # ldvtool's order (wx, wy, wz, vx, vy, vz) -> UFF directions 4, 5, 6 (rotation), 1, 2, 3
@@ -53,13 +52,18 @@ def test_twist_records_read_back_with_pyuff(tmp_path: Path, seed: int, rate: flo
     assert [s["ordinate_len_unit_exp"] for s in sets] == [0, 0, 0, 1, 1, 1]
     assert {s["abscissa_axis_units_lab"] for s in sets} == {"s"}
     assert {s["func_type"] for s in sets} == {1}
-    want = np.where(series.ok[:, None], series.twist, 0.0) * [1, 1, 1, 1e-3, 1e-3, 1e-3]
+    have = np.flatnonzero(series.ok)
+    rows = slice(have[0], have[-1] + 1)
+    want = np.where(series.ok[:, None], series.twist, 0.0)[rows] * [1, 1, 1, 1e-3, 1e-3, 1e-3]
+    t_want = series.t_s[rows]
+    missing = int(np.count_nonzero(~series.ok[rows]))
     for k, s in enumerate(sets):
+        assert s["id3"].strip() == f"rows not estimated, written as 0: {missing}"
         np.testing.assert_allclose(s["data"], want[:, k], rtol=PRINTED, atol=1e-300)
         # the header's axis to its printed 6 digits, the exact one on the id line
-        np.testing.assert_allclose(s["x"], series.t_s, rtol=1e-5)
+        np.testing.assert_allclose(s["x"], t_want, rtol=1e-5)
         t0, dt = uff._record_axis(s)
-        np.testing.assert_allclose(t0 + dt * np.arange(len(series)), series.t_s, rtol=1e-14)
+        np.testing.assert_allclose(t0 + dt * np.arange(len(t_want)), t_want, rtol=1e-14)
         assert s["id4"].strip() == "start_utc=2026-01-02T03:04:05Z"
 
 

@@ -10,6 +10,7 @@ import typer
 
 from ldvtool.cli.common import JsonOption, Output, QuietOption, print_warnings
 from ldvtool.cli.estimator_options import estimator_options
+from ldvtool.cli.export_options import ExportRequest, export_options
 from ldvtool.cli.options import (
     ForceOption,
     MaxGapOption,
@@ -34,6 +35,7 @@ if TYPE_CHECKING:
     from ldvtool.core.estimators import EstimatorSpec
 
 
+@export_options(uff=False)
 @estimator_options(live=True)
 def measure(
     ctx: typer.Context,
@@ -135,6 +137,7 @@ def measure(
     rerun: RerunOption = False,
     rerun_addr: RerunAddrOption = None,
     rerun_save: RerunSaveOption = None,
+    export: ExportRequest,
     force: ForceOption = False,
     quiet: QuietOption = False,
     json_out: JsonOption = False,
@@ -152,6 +155,7 @@ def measure(
     """
     from ldvtool.acquisition.factory import SimOptions, open_source
     from ldvtool.acquisition.run import LiveEstimatorBuilder, assumed_beam_noise, measure_live
+    from ldvtool.cli.export_options import exports, live_bags
     from ldvtool.cli.live_view import LiveView
     from ldvtool.cli.measure_outputs import file_metadata, print_end
     from ldvtool.core.solver import condition_number
@@ -164,6 +168,7 @@ def measure(
     inputs = {"the calibration": cal_path, "--sim-calibration": sim_calibration}
     check_outputs({"--record": record, "--output": output}, force=force, inputs=inputs)
     viz = rerun_target(rerun, rerun_addr, rerun_save, force=force, inputs=inputs)
+    ex = exports(export, force=force, inputs=inputs)
     cal = load_calibration(cal_path)
     kappa = condition_number(cal.rig.matrix())
     if not math.isfinite(kappa):
@@ -201,6 +206,8 @@ def measure(
     builder = LiveEstimatorBuilder(spec, cal.rig, sigma, max_gap)
     out = Output(json_mode=json_out, quiet=quiet)
     logs = rerun_logs(viz, cal, sigma)
+    recording_md = lambda: file_metadata("ldvtool-recording", cal, source, builder.last)  # noqa: E731
+    bags = live_bags(ex, cal, sigma, recording_md)
     summary = measure_live(
         source,
         builder.initial(source, own_clock),
@@ -213,9 +220,9 @@ def measure(
         sigma_columns=spec.covariance,
         udp_out=udp_out,
         display=live_display(LiveView(enabled=not quiet), logs),
-        sinks=logs,
+        sinks=[*logs, *bags],
         duration_s=None if own_clock else duration,
         integrate_pose=not quiet,
         on_warning=lambda message: print_warnings([f"{source.name}: {message}"]),
     )
-    print_end(out, summary, record, output)
+    print_end(out, summary, record, output, bags)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -36,11 +37,15 @@ def file_metadata(kind: str, cal: Any, source: Any, estimator: Any) -> dict[str,
 
 
 def print_end(
-    out: Output, summary: MeasureSummary, record: Path | None, output: Path | None
+    out: Output,
+    summary: MeasureSummary,
+    record: Path | None,
+    output: Path | None,
+    bags: Sequence[Any] = (),
 ) -> None:
-    """Why the run stopped and what it wrote (or the ``--json`` summary); then, when no valid
-    sample arrived or no twist was estimated, the error that ends the command with status 1
-    (the files are kept)."""
+    """Why the run stopped and what it wrote (the files, a line per bag of ``bags``; or the
+    ``--json`` summary); then, when no valid sample arrived or no twist was estimated, the
+    error that ends the command with status 1 (the files are kept)."""
     from ldvtool.errors import SourceError
 
     if not out.json_mode:
@@ -48,6 +53,8 @@ def print_end(
         for label, path in (("samples", record), ("twists", output)):
             if path is not None and label in summary.rows_written:
                 out.print(f"{label}: {path} ({summary.rows_written[label]} rows)")
+        for bag in bags:
+            out.print(bag.summary())
     out.emit_json(summary.as_dict())
     if (nothing := summary.nothing_valid() or summary.no_twist()) is not None:
         raise SourceError(nothing)

@@ -755,7 +755,9 @@ class _ReplayBag:
     """The bag of a replay: the recording's samples as they are read, the twists as they are
     written, the pose when it is integrated (see :func:`replay_with_bag`)."""
 
-    def __init__(self, target: BagTarget, reader: Any, rig: Any, calibration_text: str) -> None:
+    def __init__(
+        self, target: BagTarget, reader: Any, rig: Any, calibration_text: str | None
+    ) -> None:
         self.target = target
         self.inner = reader
         self.rig = rig
@@ -831,7 +833,7 @@ def replay_with_bag(
     open_output: Any,
     write_pose: Any,
     rig: Any,
-    calibration_text: str,
+    calibration_text: str | None,
 ) -> tuple[Any, Any, Any, list[str]]:
     """``replay``'s recording, ``open_output`` and ``write_pose``, also writing the bag
     ``target`` (unchanged when it is None), and the warnings to show (a recording without
@@ -847,3 +849,95 @@ def replay_with_bag(
     require_rosbags()
     bag = _ReplayBag(target, reader, rig, calibration_text)
     return bag, bag.opener(open_output), bag.pose_writer(write_pose), bag.warnings
+
+
+class LiveBag:
+    """``measure --bag``: a sink of :func:`ldvtool.acquisition.run.measure_live` writing the
+    bag as the run goes (the blocks of samples, every estimated twist, the pose integrated
+    live by :class:`ldvtool.core.se3.PoseIntegrator`, one every millisecond of data at most).
+
+    The bag's start time is the UTC wall clock when it opens (just after the source starts);
+    its stamps are that plus the sample times. It appears when the run ends, also when it is
+    stopped by Ctrl-C or the source fails (with what came before, as the recorders keep
+    theirs); any other failure leaves none.
+
+    Parameters
+    ----------
+    target:
+        The ``--bag`` options.
+    rig:
+        The calibration's rig.
+    calibration_text:
+        The calibration file's text.
+    beam_noise_mm_s:
+        The beam noise the estimator assumes (the predicted covariance of estimates without
+        one), mm/s.
+    recording_metadata:
+        Called on opening: the recording's metadata (as ``--record`` writes them).
+    """
+
+    def __init__(
+        self,
+        target: BagTarget,
+        rig: Any,
+        calibration_text: str | None,
+        beam_noise_mm_s: Any,
+        recording_metadata: Any = dict,
+    ) -> None:
+        self.target = target
+        self.rig = rig
+        self.calibration_text = calibration_text
+        self.beam_noise_mm_s = beam_noise_mm_s
+        self.recording_metadata = recording_metadata
+        self.bag: BagWriter | None = None
+
+    def __enter__(self) -> LiveBag:
+        import time
+
+        from ldvtool.core.se3 import PoseIntegrator
+        from ldvtool.io.provenance import format_utc_ns
+
+        start_ns = time.time_ns()
+        metadata = {**self.recording_metadata(), "start_utc": format_utc_ns(start_ns)}
+        bag = BagWriter(
+            self.target.path,
+            origin_mm=self.rig.origin_mm,
+            calibration_text=self.calibration_text,
+            start_ns=start_ns,
+            predicted_covariance=predicted_covariance(self.rig, self.beam_noise_mm_s),
+            names=self.target.names,
+            storage=self.target.storage,
+            force=self.target.force,
+            recording_metadata=metadata,
+        )
+        self.bag = bag.__enter__()
+        self.pose = PoseIntegrator()
+        return self
+
+    def write_samples(self, block: Any) -> None:
+        assert self.bag is not None
+        self.bag.write_samples(block)
+
+    def write_twists(self, series: Any) -> None:
+        assert self.bag is not None
+        self.bag.write_twists(series)
+        t_s, poses = self.pose.add(series)
+        self.bag.write_poses(t_s, poses)
+
+    def __exit__(self, *exc_info: Any) -> None:
+        from ldvtool.errors import SourceError
+
+        if self.bag is None:
+            return
+        if exc_info[0] is not None and issubclass(exc_info[0], SourceError):
+            # the source failed: what it gave before is complete, and kept as the recorders
+            # keep theirs
+            self.bag.__exit__(None, None, None)
+        else:
+            self.bag.__exit__(*exc_info)
+
+    def summary(self) -> str:
+        """``bag: DIR (N samples, M twists, P poses)`` once written."""
+        counts = {} if self.bag is None else self.bag.counts
+        parts = ", ".join(f"{counts.get(k, 0)} {k}" for k in ("samples", "twists", "poses"))
+        return f"bag: {self.target.path} ({parts})"

@@ -10,8 +10,9 @@ abscissa = time in s, even spacing):
 - the twist (``replay -o twist.uff``): six records at node 1 (the computation origin c, axes
   of the calibration camera), response directions 1, 2, 3 (+X, +Y, +Z translation: vx, vy,
   vz in m/s, ordinate data type 11 = velocity, length exponent 1) and 4, 5, 6 (+X, +Y, +Z
-  rotation: wx, wy, wz in rad/s, length exponent 0); rows not estimated hold 0, as UFF has
-  no mark for a missing value (their count is a warning);
+  rotation: wx, wy, wz in rad/s, length exponent 0), from the first estimated row to the
+  last; rows not estimated between them hold 0, as UFF has no mark for a missing value
+  (their count is on the third id line);
 - the beam velocities (``replay --beams-uff beams.uff``): one record per beam, node = beam
   id, direction 3 (+Z: along the beam, positive away from the rig), m/s; every sample is
   written with its value (UFF has no validity flag).
@@ -71,6 +72,23 @@ def require_pyuff() -> Any:
     return pyuff
 
 
+def twist_kind(path: str | os.PathLike[str]) -> str:
+    """What a twist output is by its suffix: ``csv``, ``h5`` or ``uff`` (``pyuff`` then
+    installed); :class:`InputFileError` naming the types otherwise."""
+    from ldvtool.io.tables import file_kind
+
+    if Path(path).suffix.lower() == ".uff":
+        require_pyuff()
+        return "uff"
+    try:
+        return file_kind(path)
+    except InputFileError:
+        suffix = Path(path).suffix.lower()
+        raise InputFileError(
+            path, f"unknown file type {suffix!r}: use .csv, .h5, .hdf5 or .uff"
+        ) from None
+
+
 def _even_axis(path: Path, t_s: NDArray[np.float64]) -> tuple[float, float]:
     """The start and increment of even times (K,), s; :class:`LdvError` when they are not even
     (UFF 58's uneven abscissa keeps 6 significant digits of each time, too few for samples)."""
@@ -118,6 +136,7 @@ def _record(
     length_exp: int,
     description: str,
     start_utc: str | None,
+    note: str = "NONE",
 ) -> dict[str, Any]:
     """One UFF 58 time-response record (pyuff's dictionary)."""
     pyuff = require_pyuff()
@@ -126,7 +145,7 @@ def _record(
             binary=0,
             id1=f"ldvtool {name}"[:80],
             id2=description[:80],
-            id3="NONE",
+            id3=note[:80],
             id4=(f"start_utc={start_utc}" if start_utc else "NONE")[:80],
             id5=f"t0_s={t0_s!r} dt_s={dt_s!r}"[:80],
             func_type=1,
@@ -172,12 +191,19 @@ def twist_records(
     origin_mm: Any,
     start_utc: str | None = None,
 ) -> list[dict[str, Any]]:
-    """The six records of a :class:`~ldvtool.core.samples.TwistSeries` (see the module
-    docstring); rows not estimated hold 0 (UFF has no mark for a missing value)."""
+    """The six records of a :class:`~ldvtool.core.samples.TwistSeries` from its first to its
+    last estimated row (see the module docstring); rows not estimated between them hold 0 (UFF
+    has no mark for a missing value), their count on the third id line."""
     from ldvtool.core.model import DOF_COLUMNS
 
-    t0, dt = _even_axis(path, series.t_s)
-    twist = np.where(series.ok[:, None], series.twist, 0.0)
+    have = np.flatnonzero(series.ok)
+    if len(have) == 0:
+        raise LdvError(f"{path}: no estimated twist to write")
+    keep = slice(int(have[0]), int(have[-1]) + 1)
+    t0, dt = _even_axis(path, series.t_s[keep])
+    ok = series.ok[keep]
+    twist = np.where(ok[:, None], series.twist[keep], 0.0)
+    note = f"rows not estimated, written as 0: {int(np.count_nonzero(~ok))}"
     c = np.asarray(origin_mm, dtype=np.float64).reshape(3)
     where = f"at c = ({c[0]:.6g}, {c[1]:.6g}, {c[2]:.6g}) mm, camera axes"
     records = []
@@ -195,6 +221,7 @@ def twist_records(
                 length_exp=0 if rotation else 1,
                 description=f"twist {where}",
                 start_utc=start_utc,
+                note=note,
             )
         )
     return records
@@ -212,8 +239,6 @@ class UffTwistWriter:
         self.origin_mm = np.asarray(origin_mm, dtype=np.float64).reshape(3)
         self.start_utc = metadata.get("start_utc")
         self._parts: list[Any] = []
-        #: What the file cannot say: rows not estimated, written as 0.
-        self.warnings: list[str] = []
 
     def __enter__(self) -> UffTwistWriter:
         return self
@@ -230,12 +255,6 @@ class UffTwistWriter:
         series = concatenate_series(self._parts, self.origin_mm)
         if len(series) == 0:
             raise LdvError(f"{self.path}: no twist to write")
-        missing = int(np.count_nonzero(~series.ok))
-        if missing:
-            self.warnings.append(
-                f"{self.path}: {missing} of {len(series)} rows were not estimated; UFF has no "
-                "mark for a missing value, they hold 0"
-            )
         start = None if self.start_utc is None else str(self.start_utc)
         write_uff(
             self.path, twist_records(self.path, series, origin_mm=self.origin_mm, start_utc=start)
