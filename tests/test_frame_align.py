@@ -289,3 +289,20 @@ def test_replay_aligns_a_tracker_and_reports_the_frame():
     # the metrics compare the LDV with the tracker in the rig's frame: small against the motion
     assert res.metrics is not None and res.agreement is not None
     assert res.agreement.problems() == []
+
+
+def test_a_part_known_too_poorly_is_named_with_its_direction():
+    from ldvtool.core.frame_align import _check_sigmas
+
+    R = so3_exp([0.3, -0.2, 0.5])
+    cov = np.diag([1e-8, 1e-8, 1e-8, 0.01, 0.01, 0.01, 1e-10])
+    _check_sigmas(R, cov)  # 0.006 deg and 0.1 mm: fine
+    u = np.array([0.0, 0.6, 0.8])
+    cov[:3, :3] += math.radians(2.0) ** 2 * np.outer(u, u)
+    with pytest.raises(FrameError, match=r"rotation about \(\+0.00, \+0.60, \+0.80\)") as info:
+        _check_sigmas(R, cov)
+    assert info.value.part == "rotation" and "2 deg (1-sigma)" in str(info.value)
+    cov[3:6, 3:6] += 400.0 * np.outer([1.0, 0, 0], [1.0, 0, 0])
+    with pytest.raises(FrameError, match=r"\(1-sigma\); the translation along \(\+1.00") as info:
+        _check_sigmas(R, cov)
+    assert info.value.part == "rotation and translation"
