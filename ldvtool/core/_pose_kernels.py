@@ -262,3 +262,28 @@ def window_slopes(
         for e in range(6):
             out[k, e] = res[e] / h
         ok[k] = True
+
+
+@_njit
+def quaternions_of(R: Any, out: Any) -> None:
+    """``out`` (K, 4): unit quaternions (x, y, z, w) of the rotations ``R`` (K, 3, 3), by
+    Shepperd's method (the largest of the four denominators), sign left as it falls."""
+    for k in range(R.shape[0]):
+        m00, m01, m02 = R[k, 0, 0], R[k, 0, 1], R[k, 0, 2]
+        m10, m11, m12 = R[k, 1, 0], R[k, 1, 1], R[k, 1, 2]
+        m20, m21, m22 = R[k, 2, 0], R[k, 2, 1], R[k, 2, 2]
+        tr = m00 + m11 + m22
+        if tr >= m00 and tr >= m11 and tr >= m22:
+            s = 2.0 * math.sqrt(1.0 + tr)
+            x, y, z, w = (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s
+        elif m00 >= m11 and m00 >= m22:
+            s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+            x, y, z, w = 0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s
+        elif m11 >= m22:
+            s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+            x, y, z, w = (m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s
+        else:
+            s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+            x, y, z, w = (m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s
+        n = math.sqrt(x * x + y * y + z * z + w * w)
+        out[k, 0], out[k, 1], out[k, 2], out[k, 3] = x / n, y / n, z / n, w / n

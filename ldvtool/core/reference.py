@@ -122,24 +122,25 @@ def twist_from_poses(
     if idx.size == 0:
         return out, ok
     tt = t[idx]
-    TT = T[idx]
+    TT = T if len(idx) == len(T) else T[idx]  # a copy only when frames are missing
     half = window_s / 2
     # frames at exactly half a window (a window of a whole number of frame periods) belong to
     # it, whatever the rounding of their times
     edge = half * (1 + WINDOW_EDGE_TOL)
     lo = np.searchsorted(tt, t - edge, side="left")
     hi = np.searchsorted(tt, t + edge, side="right")
-    from ldvtool.core._pose_kernels import window_slopes
-    from ldvtool.core.se3 import rotation_to_quaternion
+    from ldvtool.core._pose_kernels import quaternions_of, window_slopes
 
     position = np.full(len(t), -1, dtype=np.int64)
     position[idx] = np.arange(len(idx))
     R = np.ascontiguousarray(TT[:, :3, :3])
+    q = np.empty((len(R), 4))
+    quaternions_of(R, q)
     window_slopes(
         t,
         position,
         np.ascontiguousarray(tt),
-        rotation_to_quaternion(R),
+        q,
         R,
         np.ascontiguousarray(TT[:, :3, 3]),
         lo.astype(np.int64),
@@ -397,7 +398,7 @@ def align_reference(
     ref_twist = shift_twist(reference.twist, reference.origin_mm, estimate.origin_mm)
     try:
         off = estimate_time_offset(
-            estimate.t_s, estimate.twist, reference.t_s, ref_twist, max_offset_s, A=A
+            estimate.t_s, estimate.twist, reference.t_s, ref_twist, A=A, max_offset_s=max_offset_s
         )
     except ValueError as exc:
         raise AlignmentError(str(exc)) from None
