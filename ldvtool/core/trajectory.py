@@ -313,8 +313,11 @@ def reference_twists(
         raise ValueError(f"frame {problem[0]}: {problem[1]}")
     period = nominal_period(trajectory.t_s)
     t, where = fill_dropped_frames(trajectory.t_s, period)
-    T = np.full((len(t), 4, 4), np.nan)
-    T[where] = trajectory.T_W_M
+    if len(t) == len(trajectory):
+        T = trajectory.T_W_M
+    else:
+        T = np.full((len(t), 4, 4), np.nan)
+        T[where] = trajectory.T_W_M
     have = np.all(np.isfinite(T.reshape(len(t), -1)), axis=1)
     twist, ok = twist_from_poses(t, T, np.zeros(3), window, order, gap)
     lost = int(len(trajectory) - np.count_nonzero(have))

@@ -359,14 +359,48 @@ def _lines_where(line_nos: Sequence[int]) -> list[str]:
     return [f"line {n}" for n in line_nos]
 
 
+class _DataLineNames(Sequence[str]):
+    """``line N`` of each data row of ``path`` (:func:`_data_lines`), found only when an error
+    needs one: a long file parsed in one pass is not scanned line by line for nothing."""
+
+    def __init__(self, path: Path, rows: int) -> None:
+        self.path = path
+        self.rows = rows
+        self._numbers: list[int] | None = None
+
+    def __len__(self) -> int:
+        return self.rows
+
+    def __getitem__(self, k: Any) -> Any:
+        if self._numbers is None:
+            self._numbers = _data_lines(self.path)[1]
+        return f"line {self._numbers[k]}"
+
+
 def read_tum(path: Path) -> PoseTrajectory:
-    """A TUM trajectory: ``t tx ty tz qx qy qz qw`` per line, metres."""
-    rows, line_nos, _ = _data_lines(path)
-    if not rows:
-        raise InputFileError(path, "no poses (expected lines 't tx ty tz qx qy qz qw')")
+    """A TUM trajectory: ``t tx ty tz qx qy qz qw`` per line, metres.
+
+    One pass of ``numpy.loadtxt`` over the file (strict UTF-8); when it fails, the file is read
+    line by line to name the first bad line."""
+    import warnings
+
     names = ("t", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
-    a = _Rows(path, rows, line_nos, 8, range(8), names, None).numbers()
-    where = _lines_where(line_nos)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # an empty file: an error of ours below
+            with open(path, encoding="utf-8-sig") as fh:
+                a = np.loadtxt(fh, comments="#", dtype=np.float64, ndmin=2)
+        if a.size and a.shape[1] != 8:
+            raise ValueError("fields")
+        where: Sequence[str] = _DataLineNames(path, len(a))
+    except (ValueError, UnicodeDecodeError):
+        rows, line_nos, _ = _data_lines(path)
+        a = _Rows(path, rows, line_nos, 8, range(8), names, None).numbers()
+        where = _lines_where(line_nos)
+    except OSError as exc:
+        raise InputFileError(path, f"cannot read: {exc.strerror or exc}") from None
+    if not a.size:
+        raise InputFileError(path, "no poses (expected lines 't tx ty tz qx qy qz qw')")
     return _trajectory(
         path, a[:, 0], a[:, 1:4] * 1000.0, a[:, 4:8], where,
         kind="quaternion", source=str(path), fmt="tum",
