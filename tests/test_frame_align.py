@@ -306,3 +306,21 @@ def test_a_part_known_too_poorly_is_named_with_its_direction():
     with pytest.raises(FrameError, match=r"\(1-sigma\); the translation along \(\+1.00") as info:
         _check_sigmas(R, cov)
     assert info.value.part == "rotation and translation"
+
+
+def test_dropped_frames_and_gaps_in_the_tracker_are_aligned_around():
+    from ldvtool.core.trajectory import PoseTrajectory
+
+    motion = make_motion("random", seed=13, origin_mm=C_MM, scale=2.0)
+    tracker = _tracker(13)
+    rng = np.random.default_rng(13)
+    traj = simulated_trajectory(motion, C_MM, 8.0, tracker, rng)
+    keep = rng.random(len(traj)) > 0.05  # 5 % of the frames dropped
+    keep &= ~((traj.t_s > 2.0) & (traj.t_s < 2.4)) & ~((traj.t_s > 5.0) & (traj.t_s < 5.5))
+    rt = reference_twists(PoseTrajectory(traj.t_s[keep], traj.T_W_M[keep]))
+    assert rt.dropped > 0 and len(rt.gaps_s) == 2
+    fa = align_frame(_rig_twists(motion, 13), TrackerReference(rt.series(), rt.window_s))
+    rot, trans = _errors(fa, tracker.T_R_W())
+    assert np.degrees(np.linalg.norm(rot)) < 0.05 and np.linalg.norm(trans) < 1.0
+    assert abs(fa.offset_s - tracker.offset_s) < 5e-4
+    assert np.all(np.abs(rot) < 4 * fa.rotation_sigma_rad)
