@@ -10,7 +10,9 @@ written as a TUM file of 864 000 lines (not timed). Then, in the same run:
 - ``differentiate``: :func:`ldvtool.core.trajectory.reference_twists` (the local cubic over
   0.2 s of ``track``, on SE(3), at every frame).
 
-The target is ``read + differentiate`` under 10 s; the ratios to the baseline are printed. The
+The target is ``read + differentiate`` under 10 s of wall clock; the ratios to the baseline are
+printed, of the wall-clock time and of the process's CPU time (which a machine loaded by other
+work inflates far less). The
 compiled loop is loaded (or compiled, the first time) before the timing, on a short trajectory,
 and that time is printed apart. ``--quick``: 10 minutes of poses instead of an hour.
 
@@ -22,11 +24,21 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
 TARGET_S = 10.0
+T = TypeVar("T")
+
+
+def _timed(work: Callable[[], T]) -> tuple[tuple[float, float], T]:
+    """((wall-clock s, CPU s of this process), result) of ``work()``."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    result = work()
+    return (time.perf_counter() - t0, time.process_time() - c0), result
 
 
 def main() -> int:
@@ -55,31 +67,28 @@ def main() -> int:
         write_pose(path, traj.t_s, traj.T_W_M)
         size_mb = path.stat().st_size / 1e6
 
-        t0 = time.perf_counter()
-        base = np.loadtxt(path, comments="#")
-        t_base = time.perf_counter() - t0
-
-        t0 = time.perf_counter()
-        got = read_pose_trajectory(path)
-        t_read = time.perf_counter() - t0
-
-        t0 = time.perf_counter()
-        ref = reference_twists(got)
-        t_diff = time.perf_counter() - t0
+        (t_base, c_base), base = _timed(lambda: np.loadtxt(path, comments="#"))
+        (t_read, c_read), got = _timed(lambda: read_pose_trajectory(path))
+        (t_diff, c_diff), ref = _timed(lambda: reference_twists(got))
 
     assert len(got) == len(base) == len(traj)
-    total = t_read + t_diff
+    total, cpu = t_read + t_diff, c_read + c_diff
     frames = len(got)
+    target = TARGET_S * minutes / 60.0
     print(f"{minutes:g} min of poses at {tracker.rate_hz:g} Hz: {frames} frames, {size_mb:.0f} MB")
     print(f"  compiled loop loaded (or compiled) in {warm:.2f} s, before the timing")
-    print(f"  numpy.loadtxt (baseline)      {t_base:6.2f} s")
-    print(f"  read (checked poses)          {t_read:6.2f} s  ratio {t_read / t_base:.2f}")
-    print(f"  differentiate (cubic, 0.2 s)  {t_diff:6.2f} s  ratio {t_diff / t_base:.2f}")
-    verdict = "ok" if total < TARGET_S * minutes / 60.0 else "over the target"
+    print("                                wall clock         CPU time (this process)")
+    print(f"  numpy.loadtxt (baseline)      {t_base:6.2f} s             {c_base:6.2f} s")
+    for name, t, c in (
+        ("read (checked poses)", t_read, c_read),
+        ("differentiate (cubic, 0.2 s)", t_diff, c_diff),
+        ("read + differentiate", total, cpu),
+    ):
+        print(f"  {name:<29} {t:6.2f} s ratio {t / t_base:.2f}  {c:6.2f} s ratio {c / c_base:.2f}")
+    verdict = "ok" if total < target else "over the target"
     print(
-        f"  read + differentiate          {total:6.2f} s  ratio {total / t_base:.2f}  "
-        f"({frames / total / 1e3:.0f} k frames/s; target {TARGET_S * minutes / 60.0:g} s: "
-        f"{verdict})"
+        f"  {frames / total / 1e3:.0f} k frames/s; target {target:g} s of wall clock: {verdict}"
+        + ("" if total < target or cpu >= target else f" (CPU time {cpu:.2f} s: a loaded machine)")
     )
     print(f"  twists estimated at {np.count_nonzero(ref.ok)} of {len(ref)} frames")
     return 0
