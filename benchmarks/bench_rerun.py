@@ -24,6 +24,7 @@ import contextlib
 import os
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -40,10 +41,24 @@ from ldvtool.io.examples import example_rig_path
 from ldvtool.io.recorder import open_sample_recorder, open_twist_recorder
 
 
-def run(blocks: list[Any], rig: Any, folder: Path, tag: str, view: bool, clock: Any) -> Any:
-    """One measurement through the real loop; returns the samples per second of the loop
-    (:func:`run_measurement`) and of the whole run (files and view opened and closed too), the
-    summary, the .rrd file's size and the time the view took to open and to close, s."""
+@dataclass
+class Run:
+    """What one measurement gave: samples per second over the loop (:func:`run_measurement`)
+    in wall-clock and in CPU time of the whole process (every thread: the recorder's flusher,
+    Rerun's encoder and writer), over the whole run (files and view opened and closed too),
+    the summary, the .rrd file's size and the view's opening and closing times, s."""
+
+    loop: float
+    loop_cpu: float
+    whole: float
+    summary: Any
+    rrd_bytes: int = 0
+    open_s: float = 0.0
+    close_s: float = 0.0
+
+
+def run(blocks: list[Any], rig: Any, folder: Path, tag: str, view: bool, clock: Any) -> Run:
+    """One measurement through the real loop, with or without the view."""
     from ldvtool.plots.rerun_view import RerunLog, RerunTarget
 
     est = make_estimator("interp", rig, mode="time-division", rate_hz=FAST_SLOT_RATE_HZ)
@@ -51,7 +66,6 @@ def run(blocks: list[Any], rig: Any, folder: Path, tag: str, view: bool, clock: 
     rrd = folder / f"view_{tag}.rrd"
     source = MemorySource(blocks, FAST_SLOT_RATE_HZ, rig.ids)
     t0 = time.perf_counter()
-    t_open = t_close = 0.0
     with (
         open_sample_recorder(folder / f"rec_{tag}.h5", md) as srec,
         open_twist_recorder(folder / f"tw_{tag}.h5", md) as trec,
@@ -61,8 +75,7 @@ def run(blocks: list[Any], rig: Any, folder: Path, tag: str, view: bool, clock: 
         log = RerunLog(RerunTarget(save=rrd), rig, beam_noise_mm_s=0.5)
         t_open = time.perf_counter()
         logs = [stack.enter_context(log)] if view else []
-        t_loop = time.perf_counter()
-        t_open = t_loop - t_open
+        t_loop, cpu_loop = time.perf_counter(), time.process_time()
         summary = run_measurement(
             source,
             est,
@@ -73,16 +86,21 @@ def run(blocks: list[Any], rig: Any, folder: Path, tag: str, view: bool, clock: 
             integrate_pose=False,
             clock=clock,
         )
-        t_close = time.perf_counter()
-        loop = t_close - t_loop
+        t_end, cpu_end = time.perf_counter(), time.process_time()
         stack.close()  # the .rrd file written, inside the time of the whole run
-        t_close = time.perf_counter() - t_close
+        t_closed = time.perf_counter()
         srec.flush()
         trec.flush()
-    wall = time.perf_counter() - t0
     n = summary.state.samples
-    size = rrd.stat().st_size if view else 0
-    return n / loop, n / wall, summary, size, (t_open, t_close)
+    return Run(
+        loop=n / (t_end - t_loop),
+        loop_cpu=n / (cpu_end - cpu_loop),
+        whole=n / (time.perf_counter() - t0),
+        summary=summary,
+        rrd_bytes=rrd.stat().st_size if view else 0,
+        open_s=t_loop - t_open if view else 0.0,
+        close_s=t_closed - t_end if view else 0.0,
+    )
 
 
 def main() -> int:
@@ -108,28 +126,31 @@ def main() -> int:
     )
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        rates: dict[bool, list[tuple[float, float]]] = {False: [], True: []}
-        size, once = 0, (0.0, 0.0)
+        runs: dict[bool, list[Run]] = {False: [], True: []}
         for rep in range(3):
             for view in (False, True):
-                loop, whole, _, b, o = run(
-                    blocks, rig, folder, f"t{rep}{view}", view, time.perf_counter
+                runs[view].append(
+                    run(blocks, rig, folder, f"t{rep}{view}", view, time.perf_counter)
                 )
-                rates[view].append((loop, whole))
-                size, once = max(size, b), o if view else once
-        off, on = np.max(rates[False], axis=0), np.max(rates[True], axis=0)
-        ratio = on / off
-        print("\n1. sustained throughput, unpaced (best of 3 each, alternating)")
-        print("                                     the loop     the whole run")
-        print(f"   without the view:              {off[0]:12,.0f} {off[1]:12,.0f} samples/s")
-        print(f"   with --rerun-save (.rrd file): {on[0]:12,.0f} {on[1]:12,.0f} samples/s")
+        # each side's best run by the loop's wall-clock rate
+        off, on = (max(runs[v], key=lambda r: r.loop) for v in (False, True))
+        cpu_off, cpu_on = (max(r.loop_cpu for r in runs[v]) for v in (False, True))
+        print("\n1. sustained throughput, unpaced (best of 3 each, alternating), samples/s")
+        print("                                  the loop    the whole run   CPU time of the loop")
+        for label, r, cpu in (
+            ("without the view", off, cpu_off),
+            ("with --rerun-save", on, cpu_on),
+        ):
+            print(f"   {label:28s} {r.loop:12,.0f} {r.whole:14,.0f} {cpu:16,.0f}")
+        ratios = (on.loop / off.loop, on.whole / off.whole, cpu_on / cpu_off)
         print(
-            f"   ratio with / without:          {ratio[0]:12.2f} {ratio[1]:12.2f}   "
-            f"target >= 0.8 (the loop): {'PASS' if ratio[0] >= 0.8 else 'FAIL'}"
+            f"   {'ratio with / without':28s} {ratios[0]:12.2f} {ratios[1]:14.2f} {ratios[2]:16.2f}"
+            f"   target >= 0.8 (the loop): {'PASS' if ratios[0] >= 0.8 else 'FAIL'}"
         )
         print(
-            f"   (the view: {size / 1e6:.1f} MB for {duration_s:g} s of data; opening it "
-            f"{once[0] * 1e3:.0f} ms, closing it {once[1] * 1e3:.0f} ms, once per run)"
+            f"   (the view: {on.rrd_bytes / 1e6:.1f} MB for {duration_s:g} s of data; opening it "
+            f"{on.open_s * 1e3:.0f} ms, closing it {on.close_s * 1e3:.0f} ms, once per run; CPU"
+            " time counts every thread of the process, Rerun's encoder and file writer too)"
         )
 
         print("\n2. processing delay per block at 1 kHz blocks (200 samples per block)")
@@ -141,7 +162,7 @@ def main() -> int:
         small = [sim_b.generate(k * 1e-3, (k + 1) * 1e-3) for k in range(nb)]
         for label, clock in (("wall", time.perf_counter), ("CPU of the loop", time.thread_time)):
             for view in (False, True):
-                summ = run(small, rig, folder, f"d{view}", view, clock)[2]
+                summ = run(small, rig, folder, f"d{view}", view, clock).summary
                 d = summ.delays_ms
                 p99 = float(np.percentile(d, 99))
                 verdict = f"   target p99 < 5 ms: {'PASS' if p99 < 5 else 'FAIL'}" if view else ""

@@ -379,6 +379,7 @@ def _fake_calibration_run() -> tuple[Any, Any]:
         beam_images=images,
         board=board,
         problems=lambda: [("beam_2/img_009.png", "no chessboard found")],
+        rig=lambda base=None: rig,
     )
     return run, rig
 
@@ -389,7 +390,7 @@ def test_log_calibration_marks_the_rejected_spots(tmp_path: Path) -> None:
 
     run, rig = _fake_calibration_run()
     path = tmp_path / "cal.rrd"
-    log_calibration(RerunTarget(save=path), run, rig)
+    log_calibration(RerunTarget(save=path), run, None)
     data = read_rrd(path)
     for bid in (1, 2):
         base = f"/calibration/beam_{bid}"
@@ -408,7 +409,9 @@ def test_log_calibration_marks_the_rejected_spots(tmp_path: Path) -> None:
             assert np.allclose(np.asarray(strip)[:, 2], 600.0 + 300.0 * k)
     (doc,) = data["/calibration/skipped_images"]["TextDocument:text"]
     assert doc == ["- beam_2/img_009.png: no chessboard found"]
-    assert "/world/camera/image" in data and "/world/rig/beams" in data
+    assert "/world/camera/image" in data
+    (strips,) = data["/world/rig/beams"]["LineStrips3D:strips"]
+    np.testing.assert_allclose(np.asarray(strips)[:, 0], rig.points_mm, atol=1e-3)
 
 
 def test_calibrate_rerun_options_are_checked_before_the_work(tmp_path: Path) -> None:

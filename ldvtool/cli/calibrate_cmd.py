@@ -148,6 +148,7 @@ def calibrate(
     print_run(out, run)
     for w in run.warnings:
         out.warn(w)
+    log_calibration(viz, run, base.rig if base else None)
     rig, rep, notes = rig_to_write(run, base.rig if base else None, output, partial=partial)
     for w in notes:
         out.warn(w)
@@ -175,7 +176,6 @@ def calibrate(
         from ldvtool.plots.calibration import plot_calibration_report
 
         plot_calibration_report(run, rig, report)
-    log_calibration(viz, run, rig)
     save_calibration(
         output,
         rig,

@@ -101,10 +101,10 @@ def replay_with_rerun(
     )
 
 
-def log_calibration(target: RerunTarget | None, run: Any, rig: Any) -> None:
+def log_calibration(target: RerunTarget | None, run: Any, base: Any) -> None:
     """``calibrate``'s 3-D view of the run (nothing when ``target`` is None)."""
     if target is None:
         return
     from ldvtool.plots.rerun_view import log_calibration as log_run
 
-    log_run(target, run, rig, on_warning=lambda message: print_warnings([message]))
+    log_run(target, run, base, on_warning=lambda message: print_warnings([message]))

@@ -654,7 +654,7 @@ class RerunLog:
 def log_calibration(
     target: RerunTarget,
     run: Any,
-    rig: Rig | None,
+    base: Rig | None = None,
     *,
     on_warning: Callable[[str], None] = lambda message: None,
 ) -> None:
@@ -667,17 +667,24 @@ def log_calibration(
     (the camera ray to each spot), ``calibration/boards/beam_<id>/<image>`` (each board's
     outline, labelled with the image and its corners' RMS, px; one step of the sequence time line
     ``image`` per beam image, so that stepping through it shows the boards one by one),
-    ``calibration/skipped_images`` (the images skipped and why) and the rig (:func:`log_rig`)
-    when ``rig`` is given.
+    ``calibration/skipped_images`` (the images skipped and why) and the rig of the beams
+    fitted (:func:`log_rig`; drawn before the rig is checked, so also when it cannot sense
+    6 DOF).
 
     Parameters
     ----------
     run:
         A :class:`~ldvtool.calibration.pipeline.CalibrationRun`.
-    rig:
-        The rig that is written, or None.
+    base:
+        The rig of the file the beams go to (its origin c is drawn), or None (c at the
+        camera's centre, as in a new file).
     """
     import rerun as rr
+
+    try:  # the rig of the beams fitted, drawn even when it cannot sense 6 DOF
+        rig = run.rig(base) if run.beams else None
+    except (ValueError, LdvError):
+        rig = None
 
     name = f"ldvtool calibrate {run.layout.root}"
     with recording_stream(target, name, on_warning) as rec:
