@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from ldvtool.cli.main import app
@@ -44,6 +46,17 @@ def make_filtered_reference(truth: Path, out: Path, window: float, lag_s: float)
     )
 
 
+def _refine_json(rec: Path, reference: Path, out: Path) -> dict:
+    """``ldvtool refine -c RIG ... -o out --json``, which must succeed: its JSON object."""
+    res = runner.invoke(
+        app,
+        ["refine", "-c", RIG, "--recording", str(rec), "--reference", str(reference),
+         "-o", str(out), "--json"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    return dict(json.loads(res.stdout))
+
+
 def test_refine_halves_the_held_out_error_and_writes_the_rig(tmp_path: Path) -> None:
     rec, truth, ref = tmp_path / "rec.h5", tmp_path / "truth.csv", tmp_path / "ref.csv"
     res = runner.invoke(
@@ -55,13 +68,7 @@ def test_refine_halves_the_held_out_error_and_writes_the_rig(tmp_path: Path) -> 
     assert res.exit_code == 0, res.output
     make_reference(truth, ref, 0.007)
     out = tmp_path / "refined.yaml"
-    res = runner.invoke(
-        app,
-        ["refine", "-c", RIG, "--recording", str(rec), "--reference", str(ref), "-o", str(out),
-         "--json"],
-    )  # fmt: skip
-    assert res.exit_code == 0, res.output
-    data = json.loads(res.stdout)
+    data = _refine_json(rec, ref, out)
     assert abs(data["time_offset_s"] - 0.007) < 0.002  # within one frame at 500 fps
     before = np.array(list(data["holdout_rms_before"].values()))
     after = np.array(list(data["holdout_rms_after"].values()))
@@ -69,7 +76,13 @@ def test_refine_halves_the_held_out_error_and_writes_the_rig(tmp_path: Path) -> 
     cal = load_calibration(out)
     assert cal.document["provenance"]["details"]["refined_against"] == str(ref)
     assert len(data["beams"]) == 6
-    assert data["warnings"] == []
+    # the example rig states no covariance: the prior is the stated default, smaller than the
+    # 0.2 deg and 1 mm simulated here, which the refinement says
+    default, too_small = data["warnings"]
+    assert default.startswith("beams 1, 2, 3, 4, 5, 6: no covariance in the calibration file")
+    assert "the calibration's covariance looks too small" in too_small
+    assert data["motion"]["prior"] and data["motion"]["lines_moved"]
+    assert all(min(b["gain"]) >= 1 for b in data["beams"])
     for beam, shown in zip(cal.rig.beams, data["beams"], strict=True):
         stats = beam.extra["refined"]
         assert stats["against"] == str(ref)
@@ -276,7 +289,8 @@ def test_replay_compares_like_with_like_through_the_references_filter(tmp_path: 
 
 
 def test_refine_refuses_windows_that_do_not_fit_and_worse_lines(tmp_path: Path) -> None:
-    """A window no reference time can hold is one error line; a refinement that makes the
+    """A window no reference time can hold is one error line; a motion that adds nothing to
+    the prior leaves the lines as calibrated; a refinement on the motion alone that makes the
     held-out error worse is reported, with the likely cause, and not written; a reference
     without a valid row and an output folder that does not exist are refused before any work."""
     rec, truth, ref = tmp_path / "rec.h5", tmp_path / "truth.csv", tmp_path / "ref.csv"
@@ -296,7 +310,12 @@ def test_refine_refuses_windows_that_do_not_fit_and_worse_lines(tmp_path: Path) 
         assert res.exit_code == 1, res.output
         assert res.stderr.startswith(f"error: --window {window} s: no reference time has every")
         assert res.stderr.count("\n") == 1
+    # with the calibration's covariance as a prior, the mismatched motion moves nothing
     res = runner.invoke(app, [*base, "--window", "2"])
+    assert res.exit_code == 0, res.output
+    assert "the lines are left as calibrated: nothing written" in res.stdout
+    assert rig.read_bytes() == before
+    res = runner.invoke(app, [*base, "--window", "2", "--no-prior"])
     assert res.exit_code == 1, res.output
     assert "the beams were smoothed over 2 s (--window), the reference over 0.2 s" in res.stderr
     assert "error: " + str(rig) + ": not written: the refined lines fit the held-out" in res.stderr
@@ -316,3 +335,35 @@ def test_refine_refuses_windows_that_do_not_fit_and_worse_lines(tmp_path: Path) 
     res = runner.invoke(app, [*base, "-o", str(tmp_path / "refined.txt")])
     assert res.exit_code == 1 and "give it a .yaml or .yml name" in res.stderr
     assert rig.read_bytes() == before
+
+
+@pytest.mark.slow
+def test_refine_against_tracker_poses_reports_its_frame_as_replay_does(tmp_path: Path) -> None:
+    """A tracker's TUM poses (240 Hz, its frame 40 deg and 2 m away, 12 ms behind) of a lively
+    motion with miscalibrated beams: refine fits T_R_W with the lines and reports it under
+    replay's keys; the refined calibration records it."""
+    rec, poses = tmp_path / "rec.h5", tmp_path / "poses.tum"
+    res = runner.invoke(
+        app,
+        ["simulate", "recording", "-c", RIG, "--pattern", "random", "--duration", "10",
+         "--noise", "1", "--beam-error-deg", "0.2", "--beam-error-mm", "1", "--seed", "2",
+         "-o", str(rec), "--tracker-poses", str(poses), "--json", "-q"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    out = tmp_path / "refined.yaml"
+    data = _refine_json(rec, poses, out)
+    frame = data["reference"]["frame"]
+    R = np.array(frame["rotation_matrix"])
+    assert np.allclose(R.T @ R, np.eye(3), atol=1e-9)
+    # the simulated tracker's frame: 40 deg about (1, -2, 0.5), 2 m along (0.6, -0.8, 0.3)
+    assert math.isclose(math.degrees(math.acos((np.trace(R) - 1) / 2)), 40.0, abs_tol=0.5)
+    assert math.isclose(float(np.linalg.norm(frame["translation_mm"])), 2000.0, abs_tol=15.0)
+    assert 0 < max(frame["rotation_sigma_rad"]) < math.radians(0.1)
+    assert 0 < max(frame["translation_sigma_mm"]) < 5
+    assert abs(data["reference"]["offset_s"] - 0.012) < 1e-3
+    assert data["reference"]["offset_sigma_s"] > 0
+    before = np.array(list(data["holdout_rms_before"].values()))
+    after = np.array(list(data["holdout_rms_after"].values()))
+    assert np.sum(after**2) < 0.25 * np.sum(before**2)
+    details = load_calibration(out).document["provenance"]["details"]
+    assert details["reference_frame"]["rotation_matrix"] == frame["rotation_matrix"]

@@ -86,7 +86,15 @@ def test_refine_against_a_tracker_finds_its_frame_and_halves_the_error() -> None
         return angle, float(np.linalg.norm(T[:3, 3] - T_true[:3, 3]))
 
     first = align_frame(solve_samples(s, rig, 0.01), ref, check_sigmas=False)
-    fit = refine_against_reference(rig, s, ref, mode="time-division", rate_hz=1500.0)
+    fit = refine_against_reference(
+        rig,
+        s,
+        ref,
+        mode="time-division",
+        rate_hz=1500.0,
+        window_s=tw.window_s,
+        polyorder=tw.polyorder,
+    )
     frame = fit.offset.frame
     assert frame is not None
     angle, shift = frame_error(frame.T_R_W)

@@ -8,83 +8,34 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated, Any
-
-import typer
 
 from ldvtool.cli import reference_options as ro
+from ldvtool.cli import refine_options as rf
 from ldvtool.cli.common import (
     CalibrationOption,
     JsonOption,
     Output,
     QuietOption,
-    fmt_vec,
     reference_smoothing,
 )
-from ldvtool.cli.options import ForceOption, at_least, checked, output_option, positive
+from ldvtool.cli.options import ForceOption
 
 
 def refine(
     calibration: CalibrationOption,
-    recording: Annotated[
-        Path,
-        typer.Option("--recording", help="The beams' recording (.csv or .h5).", dir_okay=False),
-    ],
-    reference: Annotated[
-        Path,
-        typer.Option(
-            "--reference",
-            help="Reference of the same motion: a twist table (for example from ldvtool track) "
-            "or a tracker's poses (see --reference-format).",
-        ),
-    ],
+    recording: rf.RecordingOption,
+    reference: rf.RefineReferenceOption,
     reference_format: ro.ReferenceFormatOption = "auto",
     reference_topic: ro.ReferenceTopicOption = None,
     reference_columns: ro.ReferenceColumnsOption = None,
     reference_frame: ro.ReferenceFrameOption = None,
-    output: Annotated[
-        Path | None, output_option("Write the refined calibration here (default: into -c).")
-    ] = None,
-    dry_run: Annotated[bool, typer.Option("--dry-run", help="Report only; write nothing.")] = False,
-    max_offset: Annotated[
-        float | None,
-        typer.Option(
-            "--max-offset",
-            help="Largest clock offset between the two streams, s (default: 1 s, or a fifth "
-            "of the streams' overlap when that is less).",
-            show_default=False,
-            callback=positive("s"),
-        ),
-    ] = None,
-    holdout_block: Annotated[
-        float,
-        typer.Option(
-            "--holdout-block",
-            help="Every third block of this length (s) is held out of the fit.",
-            callback=positive("s"),
-        ),
-    ] = 1.0,
-    window: Annotated[
-        float | None,
-        typer.Option(
-            "--window",
-            help="Smooth the beams over this window (s) with the reference's own filter before "
-            "solving (0: interpolate them, unsmoothed); default: the reference file's window_s "
-            "(written by ldvtool track), else 0.",
-            show_default=False,
-            callback=checked(lambda x: math.isfinite(x) and x >= 0, "a number of s >= 0"),
-        ),
-    ] = None,
-    polyorder: Annotated[
-        int | None,
-        typer.Option(
-            "--polyorder",
-            help="Degree of the reference's fit that --window matches; default: the "
-            "reference file's polyorder, else 2.",
-            show_default=False,
-            callback=at_least(1),
-        ),
-    ] = None,
+    output: rf.RefinedOutputOption = None,
+    dry_run: rf.DryRunOption = False,
+    max_offset: rf.MaxOffsetOption = None,
+    holdout_block: rf.HoldoutBlockOption = 1.0,
+    window: rf.WindowOption = None,
+    polyorder: rf.PolyorderOption = None,
+    prior: rf.PriorOption = True,
     force: ForceOption = False,
     json_out: JsonOption = False,
     quiet: QuietOption = False,
@@ -101,14 +52,21 @@ def refine(
     the chessboard calibration, the residuals whitened by their covariance across the beams (the
     noise of both streams together, estimated from the data over a few passes), with a residual
     clock offset fitted alongside so that a timing error is not absorbed into the lines.
-    Uncertainties allow for the residuals' correlation in time. Reports each line's change with
-    its uncertainty, the offset, and the twist errors against the reference before and after on
-    data held out of the fit (every third --holdout-block), with warnings for DOFs whose
-    held-out error grew and for lines the motion determines less well than the chessboard did.
-    Writes into the calibration file (or -o) unless --dry-run, or unless the held-out error
-    grew over the six DOFs (then nothing is written, exit 1).
+    With --prior (the default) it is a MAP fit: each beam's covariance from the calibration
+    file (a stated default, with a warning, where a beam has none) is the prior, so that what
+    the motion determines poorly stays near the chessboard's; a motion that adds too little
+    leaves the lines as calibrated and names the DOFs it missed. Against a tracker's poses the
+    frame T_R_W is fitted with the lines (from a first alignment), the beams' mean pose held at
+    the calibration's. Uncertainties (the posterior's) allow for the residuals' correlation in
+    time. Reports each line's change with its uncertainty and how much the motion added to the
+    prior, the offset (and T_R_W), and the twist errors against the reference before and after
+    on data held out of the fit (every third --holdout-block), with warnings for DOFs whose
+    held-out error grew. Writes into the calibration file (or -o) unless --dry-run, unless the
+    lines were left as calibrated, or unless the held-out error grew over the six DOFs (then
+    nothing is written, exit 1).
     """
     from ldvtool.cli.common import load_calibration_file, print_warnings
+    from ldvtool.core.calibration_error import CovarianceError
     from ldvtool.core.reference import AlignmentError
     from ldvtool.core.refine import (
         RefineError,
@@ -161,7 +119,10 @@ def refine(
             holdout_block_s=holdout_block,
             window_s=window_s,
             polyorder=order,
+            use_prior=prior,
         )
+    except CovarianceError as exc:
+        raise InputFileError(calibration, str(exc)) from None
     except AlignmentError as exc:
         raise InputFileError(reference, str(exc)) from None
     except UncoveredWindowError as exc:
@@ -170,19 +131,21 @@ def refine(
         why = f" (with --window {window_s:g} s)" if window is not None else ""
         raise RigError(f"{reference}{why}: {exc}") from None
     res = fit.result
-    _print(out, fit)
+    rf.print_refinement(out, fit)
     smoothing = None
     if window is not None and stated_s > 0 and not math.isclose(window_s, stated_s):
         smoothing = (
             f"the beams were smoothed over {window_s:g} s (--window), the reference over "
             f"{stated_s:g} s"
         )
-    warnings = refine_warnings(rig, res, smoothing)
+    warnings = fit.prior_warnings + refine_warnings(rig, res, smoothing)
     for message in warnings:
         out.warn(message)
     target = output if output is not None else Path(calibration)
     written = None
-    if not dry_run:
+    if not dry_run and res.motion is not None and not res.motion.informative:
+        out.print("the lines are left as calibrated: nothing written")
+    elif not dry_run:
         if (worse := worse_ratio(res)) > 1.0:
             raise RigError(
                 f"{target}: not written: the refined lines fit the held-out data worse than "
@@ -193,56 +156,10 @@ def refine(
             target,
             with_refinement_stats(res, str(reference)),
             cal.document,
-            details={
-                "refined_against": str(reference),
-                "recording": str(recording),
-                "time_offset_s": fit.offset.offset_s,
-                "window_s": window_s,
-                "polyorder": order,
-                "holdout_rms_before": res.rms_before,
-                "holdout_rms_after": res.rms_after,
-            },
+            details=rf.refinement_details(fit, reference, recording, window_s, order),
         )
         written = str(target)
         out.print(f"wrote {target}")
     else:
         out.print("dry run: nothing written")
     out.emit_json(fit.to_dict(warnings, written))
-
-
-def _print(out: Output, fit: Any) -> None:
-    from rich.table import Table
-
-    from ldvtool.core.refine import line_sigmas, rms_by_dof
-
-    res, off = fit.result, fit.offset
-
-    out.print(
-        f"time offset of the reference: {off.offset_s * 1e3:.3f} ms "
-        f"(+/- {off.sigma_s * 1e3:.3f} ms, correlation {off.correlation:.4f})"
-    )
-    tab = Table(title="Refined beams", title_justify="left")
-    for col in ("beam", "direction change (deg)", "+/- (deg)", "shift (mm)", "+/- (mm)"):
-        tab.add_column(col, justify="right")
-    for k, b in enumerate(res.rig.beams):
-        sd, sp = line_sigmas(res, k)
-        tab.add_row(
-            str(b.id),
-            f"{res.direction_change_deg[k]:.4f}",
-            f"{sd:.4f}",
-            f"{res.position_change_mm[k]:.3f}",
-            f"{sp:.3f}",
-        )
-    out.print(tab)
-    before = rms_by_dof(res.rms_before)
-    after = rms_by_dof(res.rms_after)
-    how = (
-        f"beams smoothed like it ({fit.window_s * 1e3:.3g} ms window, degree {fit.polyorder})"
-        if fit.window_s > 0
-        else "beams interpolated, unsmoothed"
-    )
-    out.print(
-        f"held-out twist RMS against the reference, {res.n_holdout} samples, {how}:\n"
-        f"  before {fmt_vec(list(before.values()), 3)}"
-        f"\n  after  {fmt_vec(list(after.values()), 3)} (deg/s x3, mm/s x3)"
-    )

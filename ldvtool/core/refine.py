@@ -588,8 +588,8 @@ def refine_against_reference(
     reference:
         The reference: a twist table in the rig's frame
         (:class:`~ldvtool.core.samples.TwistSeries`, at any origin), or a tracker's spatial
-        twists in its world frame (:class:`~ldvtool.core.frame_align.TrackerReference`, whose
-        own filter then smooths the beams: ``window_s`` and ``polyorder`` are not read).
+        twists in its world frame (:class:`~ldvtool.core.frame_align.TrackerReference`; give
+        its ``window_s`` and ``polyorder`` below, so that the beams are seen alike).
     mode, rate_hz:
         The recording's timing (:func:`ldvtool.core.timing.acquisition_timing`); the gap
         interpolated across is the default 2.5 beam periods.
@@ -631,7 +631,6 @@ def refine_against_reference(
         ref = at_origin(reference, rig.origin_mm)
         shifted, off = align_reference(rig.matrix(), estimate, ref, max_offset_s)
     else:
-        window_s, polyorder = reference.window_s, reference.polyorder
         if reference.T_R_W is not None:  # a known frame: the offset only, then as above
             shifted, off = align_reference(rig.matrix(), estimate, reference, max_offset_s)
         else:
@@ -753,8 +752,10 @@ def refine_warnings(rig: Rig, res: Any, smoothing: str | None = None) -> list[st
 
 
 def with_refinement_stats(res: RefineResult, reference: str) -> Rig:
-    """The refined rig with, per beam, a ``refined`` entry: its change and 1-sigma (``fit``
-    and ``covariance``, when present, stay those of the chessboard fit before refinement)."""
+    """The refined rig with, per beam, a ``refined`` entry: its change, 1-sigma and 4 x 4
+    covariance of ``(a1, a2, s1, s2)`` (rad, mm: the posterior's, which the next refinement and
+    the error model take as this beam's; ``fit`` and ``covariance``, when present, stay those of
+    the chessboard fit before refinement)."""
     beams = []
     for k, b in enumerate(res.rig.beams):
         sd, sp = line_sigmas(res, k)
@@ -765,5 +766,7 @@ def with_refinement_stats(res: RefineResult, reference: str) -> Rig:
             "direction_sigma_deg": sd,
             "position_sigma_mm": sp,
         }
+        if res.theta_covariance is not None:
+            stats["covariance"] = res.theta_covariance[k].tolist()
         beams.append(Beam(b.id, b.point_mm, b.direction, {**b.extra, "refined": stats}))
     return res.rig.with_beams(beams)
