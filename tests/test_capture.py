@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import math
+import time
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +36,7 @@ from ldvtool.calibration.capture_camera import (
     CameraSource,
     FrameFiles,
     Move,
+    OpenCVCamera,
     ScriptedUser,
     SimulatedCamera,
 )
@@ -415,3 +417,51 @@ def test_frame_files_source_reads_a_folder_in_order(tmp_path) -> None:
     assert [f.index for f in frames[:3]] == [0, 1, 2] and frames[3] is None  # type: ignore[union-attr]
     assert [int(f.image[0, 0]) for f in frames[:3]] == [0, 10, 20]  # type: ignore[union-attr]
     assert src.settings == {"width": 10, "height": 8} and not math.isnan(frames[0].t_s)  # type: ignore[union-attr]
+
+
+class _FastCapture:
+    """Stands in for ``cv2.VideoCapture``: ``n`` colour frames, faster than they are judged; it
+    takes a frame size but not an exposure."""
+
+    def __init__(self, n: int) -> None:
+        self.n, self.k = n, 0
+        self.props: dict[int, float] = {cv2.CAP_PROP_FPS: 200.0}
+
+    def isOpened(self) -> bool:
+        return True
+
+    def getBackendName(self) -> str:
+        return "FAKE"
+
+    def set(self, prop: int, value: float) -> bool:
+        if prop in (cv2.CAP_PROP_FRAME_WIDTH, cv2.CAP_PROP_FRAME_HEIGHT):
+            self.props[prop] = value
+        return True
+
+    def get(self, prop: int) -> float:
+        return self.props.get(prop, 0.0)
+
+    def read(self) -> tuple[bool, Any]:
+        if self.k >= self.n:
+            return False, None
+        self.k += 1
+        time.sleep(0.001)
+        return True, np.full((6, 8, 3), self.k % 256, np.uint8)
+
+    def release(self) -> None:
+        pass
+
+
+def test_live_camera_judges_the_newest_frame_and_skips_the_rest() -> None:
+    src = OpenCVCamera("0", size=(8, 6), exposure=-5, opener=lambda target: (_FastCapture(300), ""))
+    src.open()
+    got = []
+    while (frame := src.read()) is not None:
+        got.append(frame.index)
+        time.sleep(0.01)  # judging takes longer than a frame
+    src.close()
+    assert got == sorted(set(got)) and len(got) + src.skipped == 300
+    assert src.skipped > len(got)  # skipped, not queued
+    assert src.settings["width"] == 8 and src.backend == "FAKE"
+    (line,) = src.warnings
+    assert "did not take exposure -5" in line

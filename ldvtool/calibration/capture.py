@@ -1252,8 +1252,7 @@ class CaptureOptions:
     camera:
         ``--camera``: device index, device path, URL, video file, folder, or ``simulate``.
     source:
-        ``--source``: ``nidaqmx`` parks the galvo; any other source (``manual``) lets the user
-        aim the beam.
+        ``--source``: ``nidaqmx`` parks the galvo; ``manual`` lets the user aim the beam.
     beams:
         ``--beam``: the beams to capture (default: all of the rig's).
     intrinsics_file:
@@ -1302,7 +1301,6 @@ def capture_dataset(
     LdvError
         A bad option or input (one line); the images kept so far stay, the galvo is released.
     """
-    from ldvtool.acquisition.factory import source_kind
     from ldvtool.acquisition.galvo import GalvoParker, ManualAim
     from ldvtool.calibration.camera import load_intrinsics
 
@@ -1315,8 +1313,7 @@ def capture_dataset(
     elif calibration.camera is not None and calibration.path is not None:
         camera, camera_from = load_intrinsics(calibration.path), f"{cal_path} (camera section)"
     aim: BeamAim
-    kind = "manual" if options.source == "manual" else source_kind(options.source)
-    if kind == "nidaqmx":
+    if options.source == "nidaqmx":
         from ldvtool.io.daq_config import DaqConfig
 
         config = DaqConfig.from_calibration(calibration.acquisition, rig, calibration.path)

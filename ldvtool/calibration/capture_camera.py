@@ -131,6 +131,9 @@ class OpenCVCamera(CameraSource):
         (width, height) to ask for, px, or None for the camera's own.
     exposure, gain:
         Values for ``CAP_PROP_EXPOSURE`` and ``CAP_PROP_GAIN`` (the backend's units), or None.
+    opener:
+        Opens the device: ``(capture, what the backends said)`` for a target (default:
+        :func:`ldvtool.calibration.track.open_video`; the tests give a stand-in).
     """
 
     live = True
@@ -142,8 +145,10 @@ class OpenCVCamera(CameraSource):
         size: tuple[int, int] | None = None,
         exposure: float | None = None,
         gain: float | None = None,
+        opener: Callable[[int | str], tuple[Any, str]] | None = None,
     ) -> None:
         super().__init__(spec)
+        self.opener = opener
         self.size = size
         self.exposure = exposure
         self.gain = gain
@@ -163,7 +168,7 @@ class OpenCVCamera(CameraSource):
         from ldvtool.calibration.track import open_video
 
         target = _camera_target(self.spec)
-        cap, said = open_video(target)
+        cap, said = (self.opener or open_video)(target)
         # OpenCV's own log lines: "[ WARN:0@0.02] global cap_v4l.cpp:915 open VIDEOIO(...): ..."
         said = re.sub(r"\[\s*WARN:[^\]]*\]\s*(global\s+\S+\s+)?", "", said)
         if not cap.isOpened():

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import typer
 
@@ -49,7 +49,9 @@ def capture(
     square: SquareOption,
     beam: Annotated[
         list[int] | None,
-        typer.Option("--beam", help="A beam to capture (repeat; default: every beam of -c)."),
+        typer.Option(
+            "--beam", help="A beam to capture (repeat; default: every beam of -c).", metavar="ID"
+        ),
     ] = None,
     intrinsics: Annotated[
         Path | None,
@@ -68,12 +70,11 @@ def capture(
         ),
     ] = 12,
     source: Annotated[
-        str,
+        Literal["manual", "nidaqmx"],
         typer.Option(
             "--source",
             help="nidaqmx: park the galvo at each beam's scan voltages (-c's AO channels); "
             "manual: you aim the beam and confirm.",
-            metavar="manual|nidaqmx",
         ),
     ] = "manual",
     size: Annotated[str | None, size_option("Frame size to ask of the camera, px.")] = None,
