@@ -465,3 +465,48 @@ def test_live_camera_judges_the_newest_frame_and_skips_the_rest() -> None:
     assert src.settings["width"] == 8 and src.backend == "FAKE"
     (line,) = src.warnings
     assert "did not take exposure -5" in line
+
+
+def test_advice_says_where_to_put_the_board_next(cal) -> None:
+    from ldvtool.calibration.capture import BeamStage, IntrinsicsStage, Look
+
+    beam = cal.rig.beams[0]
+    st = BeamStage(beam.id, beam.point_mm, beam.direction)
+    assert "hold the board across beam 1" in st.advice()
+    st.add("beam_1/img_000.png", beam.point_at_z(1300.0))
+    # the board is at 1300 mm now: the next depth is 60 mm further, ~60 mm along the beam
+    text = st.advice(Look(depth_mm=1300.0))
+    assert "move the board ~60 mm further along the beam (away from the camera)" in text
+    assert "to z ~1360 mm; 4 more image(s) needed" in text
+    st.add("x.png", beam.point_at_z(1360.0))
+    assert st.span_mm < MIN_SPAN_MM and st.next_depth_mm() == pytest.approx(1420.0)
+    assert "back along the beam (towards the camera)" in st.advice(Look(depth_mm=1700.0))
+    st.add("x.png", beam.point_at_z(1500.0))
+    assert st.next_depth_mm() == pytest.approx(1430.0)  # the middle of a gap of 140 mm
+    for z in (1430.0, 1560.0):
+        st.add("y.png", beam.point_at_z(z))
+    assert st.done and st.advice() == "beam 1 is complete"
+    assert st.covering(1550.0, DEPTH_STEP_MM) == ("y.png", pytest.approx(1560.0))
+    intr = IntrinsicsStage(3)
+    assert "new place" in intr.advice()
+
+
+def test_terminal_panel_shows_progress_verdict_and_next_step(captured) -> None:
+    import io
+
+    from rich.console import Console
+
+    from ldvtool.calibration.capture import Verdict
+    from ldvtool.cli.capture_view import TerminalView
+    from ldvtool.cli.common import Output
+
+    _, session, *_ = captured
+    session.stage = session.beams[0]
+    view = TerminalView(Output(), live=True, preview=False)
+    view.times = [0.0, 0.1, 0.2]
+    v = Verdict(12, 1.2, "beam 1", kind="blurred", reason="blurred: the board's edges ...")
+    buf = io.StringIO()
+    Console(file=buf, width=140).print(view._panel(session, v))
+    text = buf.getvalue()
+    assert "5/5 images, span" in text and "blurred: the board's edges" in text
+    assert "beam 1 is complete" in text and "(10.0/s)" in text
