@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from ldvtool.core.frame_align import (
+    FRAMES_PER_WINDOW,
     FrameError,
     TrackerReference,
     align_frame,
@@ -91,7 +92,9 @@ def test_frame_and_offset_recovered_within_their_sigmas(seed, rate_hz, offset_s,
     assert not fa.given
     # the residual is the noise's: rig's (smoothed) and the tracker's, far below the motion
     assert np.all(fa.residual_rms[:3] < 0.02) and np.all(fa.residual_rms[3:] < 3.0)
-    assert fa.rows > 0.9 * (8.0 - abs(offset_s)) * rate_hz
+    # the frames kept: FRAMES_PER_WINDOW per fitting window, or all of a slower tracker's
+    per_s = min(rate_hz, FRAMES_PER_WINDOW / ref.window_s)
+    assert 0.85 * (8.0 - abs(offset_s)) * per_s < fa.rows <= 8.5 * per_s
 
 
 def test_noise_free_alignment_is_exact():

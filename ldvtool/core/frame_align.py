@@ -79,6 +79,8 @@ MIN_SPEED_CORRELATION = 0.5
 OFFSET_MARGIN_S = 0.02
 #: The fit needs the streams to overlap over this many of the reference's fitting windows.
 MIN_WINDOWS = 10
+#: Reference frames per fitting window kept for the fit (a faster tracker's are thinned out).
+FRAMES_PER_WINDOW = 12
 #: Passes of the fit, each whitening the residuals by their covariance at the one before.
 PASSES = 2
 
@@ -391,6 +393,12 @@ def _fit_rows(
             a, b = t_ok[run[0]], t_ok[run[-1]]
             keep[run] = (t_ok[run] >= a + OFFSET_MARGIN_S) & (t_ok[run] <= b - OFFSET_MARGIN_S)
     t_ref = t_ok[keep]
+    if len(t_ref) > 1:
+        # both streams are smoothed over the window: FRAMES_PER_WINDOW frames a window hold
+        # all they say (far above the filter's bandwidth); more add rows, not information
+        step = float(np.median(np.diff(t_ref)))
+        every = max(1, int(reference.window_s / (step * FRAMES_PER_WINDOW)))
+        t_ref = t_ref[::every]
     query = TwistSeries(t_ref + offset_s, np.zeros((len(t_ref), 6)), estimate.origin_mm)
     seen = through_filter(estimate, query, reference.window_s, reference.polyorder, max_gap_s)
     # through_filter keeps the query times inside the recording, in order
@@ -459,7 +467,7 @@ def align_frame(
     reference: TrackerReference,
     max_offset_s: float | None = None,
     max_gap_s: float | None = None,
-    check_sigmas: bool = True,
+    check_frame: bool = True,
 ) -> FrameAlignment:
     """``T_R_W`` and the clock offset of a tracker's twists (see the module docstring).
 
@@ -476,10 +484,11 @@ def align_frame(
     max_gap_s:
         Longest gap in the rig's twists bridged by the filter, s; default 2.5 times their
         median step.
-    check_sigmas:
-        Refuse a part of the frame whose 1-sigma exceeds the limits (False: the start of
-        ``refine``'s joint fit, where a miscalibrated rig inflates the residual; the joint fit
-        checks the frame it ends with).
+    check_frame:
+        Refuse a frame the motion does not fix (the angular velocity's spread not above the
+        residual, or a part's 1-sigma beyond the limits); False: the start of ``refine``'s joint
+        fit, where a miscalibrated rig inflates the residual (the joint fit checks the frame it
+        ends with).
 
     Raises
     ------
@@ -527,7 +536,8 @@ def align_frame(
     else:
         R0 = wahba_rotation(XW[:, :3], y[:, :3])
         p0 = translation_from_twists(R0, XW, y, c)
-        _check_spread(R0, XW, prob.model(R0, p0, 0.0)[0] - y)
+        if check_frame:
+            _check_spread(R0, XW, prob.model(R0, p0, 0.0)[0] - y)
     free = np.array([6]) if given else np.arange(7)
     # x: a small rotation applied on the left of R0 (rad), p (mm), tau (s)
     x = np.zeros(7)
@@ -553,10 +563,9 @@ def align_frame(
     cov = np.zeros((7, 7))
     cov[np.ix_(free, free)] = inv @ long_run_scores(Jw, fw, t_ref, 6) @ inv
     resid = prob.model(R, p, tau)[0] - y
-    if not given:
+    if not given and check_frame:
         _check_spread(R, XW, resid)
-        if check_sigmas:
-            _check_sigmas(R, cov)
+        _check_sigmas(R, cov)
     sig = np.sqrt(np.maximum(np.diag(cov), 0.0))
     return FrameAlignment(
         T_R_W=_as_T(R, p),
