@@ -22,6 +22,7 @@ from ldvtool.core.simulate import AcquisitionConfig, Simulator
 from ldvtool.core.solver import predicted_sigma
 from ldvtool.io.calibration import load_calibration
 from ldvtool.io.examples import example_rig_path
+from ldvtool.plots.rerun_view import DRAW_STEP_S
 from tests.conftest import well_conditioned_rig
 
 runner = CliRunner()
@@ -113,12 +114,12 @@ def test_rrd_holds_the_rig_the_twists_their_band_the_pose_and_the_counters(
     names = ["w_x_deg_s", "w_y_deg_s", "w_z_deg_s", "v_x_mm_s", "v_y_mm_s", "v_z_mm_s"]
     for k, name in enumerate(names):
         t, v = series(data, f"/twist/{name}")
-        assert v.shape[1] == 3 and len(t) > 100
+        assert v.shape[1] == 3 and len(t) >= 0.45 / DRAW_STEP_S
         good = np.isfinite(v[:, 0])
         assert good.mean() > 0.9
         np.testing.assert_allclose(v[good, 2] - v[good, 0], sigma[k], rtol=1e-6)
         np.testing.assert_allclose(v[good, 0] - v[good, 1], sigma[k], rtol=1e-6)
-        # the mean of ~40 estimates per bin is within a few of its sigma of the truth
+        # the mean of ~100 estimates per bin is within a few of its sigma of the truth
         assert np.median(np.abs(v[good, 0] - expected[k])) < 2 * sigma[k]
         assert np.all(np.diff(t) > 0)
 
@@ -168,7 +169,7 @@ def test_drawing_is_decimated_and_the_band_comes_from_the_covariance(tmp_path: P
 
     spec = EstimatorSpec("kalman", 0.5, 0.5, "ca", math.inf, covariance=True)
     est = build_estimator(spec, rig, "time-division", 20_000.0, np.full(6, 0.5), None)
-    from ldvtool.plots.rerun_view import DRAW_STEP_S, RerunLog, RerunTarget
+    from ldvtool.plots.rerun_view import RerunLog, RerunTarget
 
     path = tmp_path / "k.rrd"
     with RerunLog(RerunTarget(save=path), rig) as log:
@@ -298,7 +299,6 @@ def test_bad_rerun_options_are_one_line(args: list[str], message: str) -> None:
 def test_replay_rerun_save_holds_the_replayed_twists(tmp_path: Path) -> None:
     rerun_needed()
     from ldvtool.io.results import read_twist_table
-    from ldvtool.plots.rerun_view import DRAW_STEP_S
 
     rec, tw, view = tmp_path / "rec.csv", tmp_path / "tw.csv", tmp_path / "r.rrd"
     res = runner.invoke(

@@ -59,8 +59,9 @@ FloatArray = NDArray[np.float64]
 VIZ_EXTRA = 'pip install "ldvtool[viz]"'
 #: The application id of every recording ldvtool logs.
 APPLICATION_ID = "ldvtool"
-#: Width of the bins over which samples and twists are averaged for drawing, s (data time).
-DRAW_STEP_S = 2e-3
+#: Width of the bins over which samples and twists are averaged for drawing, s (data time):
+#: 200 points a second per line.
+DRAW_STEP_S = 5e-3
 #: Drawn points are sent to Rerun every this much wall-clock time, s.
 FLUSH_S = 0.2
 #: Rows (samples, estimates) averaged into bins at a time.
@@ -373,7 +374,8 @@ class RerunLog:
         self.step_s, self.flush_s = draw_step_s, flush_s
         self.predicted: FloatArray | None = None
         self._variance = np.zeros(6)
-        self._covariance = False
+        #: Whether the band is the estimates' covariance (None until the first twists).
+        self._covariance: bool | None = None
         self.predicted_from(beam_noise_mm_s)
         self.samples = self.invalid = self.estimates = self.not_estimated = 0
         #: Whether the twists logged have a 1-sigma band (a covariance or a predicted sigma).
@@ -464,12 +466,17 @@ class RerunLog:
         self.estimates += len(series)
         self.not_estimated += int(np.count_nonzero(~series.ok))
         cov = series.covariance
-        if cov is not None:
-            var = np.diagonal(cov, axis1=1, axis2=2)
-            self._covariance = True
-        else:  # the predicted variance, or 0 (no band); not copied until drawn
-            var = np.broadcast_to(self._variance, series.twist.shape)
-        self.band = self._covariance or self.predicted is not None
+        if self._covariance is None:  # the first twists tell whether a covariance comes
+            self._covariance = cov is not None
+        if self._covariance:
+            var = (
+                np.diagonal(cov, axis1=1, axis2=2)
+                if cov is not None
+                else np.broadcast_to(self._variance, series.twist.shape)
+            )
+        else:  # the predicted sigma (or none) is drawn: no column to keep
+            var = np.empty((len(series), 0))
+        self.band = bool(self._covariance) or self.predicted is not None
         self._twists.add(series.t_s, series.twist, series.ok.astype(np.float64), var)
         self._bin(final=False)
         self._tick()
@@ -695,33 +702,34 @@ def log_calibration(
         else:
             log_camera(rec, camera)
         for k, (bid, bc) in enumerate(run.beams.items()):
-            f, base = bc.fit, f"calibration/beam_{bid}"
+            f, entity = bc.fit, f"calibration/beam_{bid}"
             colour = AXIS_COLOURS[k % 3]
             z1 = float(f.z_range_mm[1]) * 1.1
             ends = np.array([f.point_at_z(0.0), f.point_at_z(z1)])
-            rec.log(f"{base}/line", rr.LineStrips3D([ends], labels=[f"beam {bid}"],
-                                                     colors=[colour]), static=True)  # fmt: skip
+            line = rr.LineStrips3D([ends], labels=[f"beam {bid}"], colors=[colour])
+            rec.log(f"{entity}/line", line, static=True)
             pts = np.asarray(bc.points_mm, dtype=np.float64)
             names = [f"{Path(p).parent.name}/{Path(p).name}" for p in bc.images]
             used = np.asarray(f.inliers, dtype=bool)
-            rec.log(f"{base}/spots", rr.Points3D(pts[used], colors=[colour], radii=2.0,
-                                                 labels=[names[i] for i in np.flatnonzero(used)]),
-                    static=True)  # fmt: skip
+            labels = [names[i] for i in np.flatnonzero(used)]
+            spots = rr.Points3D(pts[used], colors=[colour], radii=2.0, labels=labels)
+            rec.log(f"{entity}/spots", spots, static=True)
             rejected = np.flatnonzero(~used)
             rec.log(
-                f"{base}/rejected",
+                f"{entity}/rejected",
                 rr.Points3D(
                     pts[rejected],
                     colors=[(255, 0, 0)],
                     radii=5.0,
-                    labels=[f"rejected: {names[i]} ({f.distances_mm[i]:.2f} mm off)"
-                            for i in rejected],
+                    labels=[
+                        f"rejected: {names[i]} ({f.distances_mm[i]:.2f} mm off)" for i in rejected
+                    ],
                 ),
                 static=True,
-            )  # fmt: skip
+            )
             rays = np.stack([np.zeros_like(pts), pts], axis=1)
-            rec.log(f"{base}/rays", rr.LineStrips3D(list(rays), colors=[(*colour, 80)], radii=0.3),
-                    static=True)  # fmt: skip
+            rays_strips = rr.LineStrips3D(list(rays), colors=[(*colour, 80)], radii=0.3)
+            rec.log(f"{entity}/rays", rays_strips, static=True)
         outline = run.board.outline_mm(1.0)
         for step, r in enumerate(run.beam_images):
             if r.pose is None:
