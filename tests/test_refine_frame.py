@@ -85,7 +85,7 @@ def test_refine_against_a_tracker_finds_its_frame_and_halves_the_error() -> None
         angle = math.degrees(float(np.linalg.norm(so3_log(T[:3, :3] @ T_true[:3, :3].T))))
         return angle, float(np.linalg.norm(T[:3, 3] - T_true[:3, 3]))
 
-    first = align_frame(solve_samples(s, rig, 0.01), ref, check_sigmas=False)
+    first = align_frame(solve_samples(s, rig, 0.01), ref, check_frame=False)
     fit = refine_against_reference(
         rig,
         s,

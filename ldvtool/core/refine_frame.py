@@ -138,7 +138,7 @@ def tracker_start(
     from ldvtool.core.frame_align import align_frame
     from ldvtool.core.reference import TimeOffset
 
-    fa = align_frame(estimate, reference, max_offset_s, max_gap_s, check_sigmas=False)
+    fa = align_frame(estimate, reference, max_offset_s, max_gap_s, check_frame=False)
     ref = reference.series
     good = ref.ok & np.all(np.isfinite(ref.twist), axis=1)
     shifted = TwistSeries(ref.t_s + fa.offset_s, ref.twist, ref.origin_mm, good)
