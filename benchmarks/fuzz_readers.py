@@ -3,12 +3,12 @@
 Valid files of every format the tool reads are written from seeded synthetic data: the
 calibration file, ``camera.yaml`` in its three forms (ldvtool's, OpenCV FileStorage in YAML
 and in XML, ROS camera_info), recordings (CSV and HDF5) and twist tables (CSV and HDF5; the
-``--truth`` and ``--reference`` files are twist tables). Each is mutated many times by byte
+``--truth`` file is a twist table), and a tracker's poses (``--reference``: TUM, ldvtool's pose
+CSV, a Motive CSV export, a CSV of named columns). Each is mutated many times by byte
 flips, truncation, inserted and deleted bytes, encoding changes (UTF-16, Latin-1, a byte-order
 mark, a stray 0xff, CRLF line ends), type changes (a number made a word, a list made a number,
 a dataset stored as strings, a group where a dataset should be) and key typos, and read back
-with the reader the commands use. Poses are not fuzzed: ldvtool writes them (``.tum``,
-``.csv``) but reads none. Every outcome is counted:
+with the reader the commands use. Every outcome is counted:
 
 - ``valid``: the reader returned a result;
 - ``error``: it raised :class:`ldvtool.errors.LdvError` with one line that names the file
@@ -107,7 +107,44 @@ def _seed_files(folder: Path) -> dict[str, Path]:
         table = folder / f"twist.{ext}"
         write_twist_table(table, sim.truth, {"source": "fuzz"})
         files[f"twist-{ext}"] = table
+    _seed_poses(folder, motion, rig.origin_mm, files)
     return files
+
+
+def _seed_poses(folder: Path, motion: Any, origin_mm: Any, files: dict[str, Path]) -> None:
+    """A tracker's poses (0.3 s at 240 Hz) as TUM, ldvtool's pose CSV, a Motive CSV export
+    and a CSV of named columns."""
+    from ldvtool.core.se3 import rotation_to_quaternion
+    from ldvtool.core.trajectory import SimulatedTracker, simulated_trajectory
+    from ldvtool.io.results import write_pose
+
+    rng = np.random.default_rng(3)
+    traj = simulated_trajectory(motion, origin_mm, 0.3, SimulatedTracker(), rng)
+    for name, ext in (("tum", "tum"), ("pose-csv", "csv")):
+        files[name] = folder / f"poses.{ext}"
+        write_pose(files[name], traj.t_s, traj.T_W_M, {"source": "fuzz"})
+    q = rotation_to_quaternion(traj.T_W_M[:, :3, :3])
+    p_m = traj.T_W_M[:, :3, 3] / 1000.0
+    rows = [f"{k},{t:.6f}," + ",".join(f"{v:.6f}" for v in (*q[k], *p_m[k])) + ",0.0001"
+            for k, t in enumerate(traj.t_s)]  # fmt: skip
+    files["motive"] = folder / "take.csv"
+    files["motive"].write_text(
+        "Format Version,1.23,Take Name,Take 1,Rotation Type,Quaternion,Length Units,Meters\n\n"
+        ",Type" + ",Rigid Body" * 8 + "\n,Name" + ",board" * 8 + "\n,ID" + ",1" * 8 + "\n"
+        ",," + "Rotation," * 4 + "Position," * 3 + "Mean Marker Error\n"
+        "Frame,Time (Seconds),X,Y,Z,W,X,Y,Z,\n" + "\n".join(rows) + "\n",
+        encoding="utf-8",
+    )
+    files["pose-columns"] = folder / "robot.csv"
+    files["pose-columns"].write_text(
+        "stamp,px,py,pz,qw,qx,qy,qz\n"
+        + "".join(
+            f"{t * 1e3:.4f},{p[0]:.7f},{p[1]:.7f},{p[2]:.7f},{r[3]:.9f},{r[0]:.9f},{r[1]:.9f},"
+            f"{r[2]:.9f}\n"
+            for t, p, r in zip(traj.t_s, p_m, q, strict=True)
+        ),
+        encoding="utf-8",
+    )
 
 
 def _write_filestorage_xml(path: Path, K: np.ndarray, dist: np.ndarray) -> None:
@@ -136,7 +173,20 @@ def _readers() -> dict[str, Reader]:
     def recording(p: Path) -> Any:
         return read_recording(p)
 
+    def poses(fmt: str, **how: Any) -> Reader:
+        from ldvtool.io.poses import ColumnSpec, read_reference
+
+        if fmt == "columns":
+            how["columns"] = ColumnSpec.parse(
+                "t=stamp,xyz=px:py:pz,unit=m,qwxyz=qw:qx:qy:qz,time_unit=ms"
+            )
+        return lambda p: read_reference(p, fmt, **how)
+
     return {
+        "tum": poses("tum"),
+        "pose-csv": poses("pose-csv"),
+        "motive": poses("motive"),
+        "pose-columns": poses("columns"),
         "calibration": load_calibration,
         "camera": load_intrinsics,
         "camera-opencv": load_intrinsics,

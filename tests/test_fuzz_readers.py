@@ -34,6 +34,10 @@ FORMATS = [
     "recording-h5",
     "twist-csv",
     "twist-h5",
+    "tum",
+    "pose-csv",
+    "motive",
+    "pose-columns",
 ]
 
 
