@@ -20,7 +20,9 @@ are best of a few runs where stated.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import shutil
 import tempfile
 import time
 from collections.abc import Iterator
@@ -67,21 +69,29 @@ class MemorySource(Source):
 
 
 def run_pipeline(
-    source: Source, rig, rate_hz: float, folder: Path, ext: str, tag: str, clock=time.perf_counter
+    source: Source,
+    rig,
+    rate_hz: float,
+    folder: Path,
+    ext: str,
+    tag: str,
+    clock=time.perf_counter,
+    bag: bool = False,
 ):
-    """One measurement through the real loop; returns (samples/s, summary)."""
+    """One measurement through the real loop; returns (samples/s, summary). ``bag``: also
+    write a ROS 2 bag (MCAP) as ``measure --bag`` does."""
     est = make_estimator("interp", rig, mode="time-division", rate_hz=rate_hz)
     md = {"mode": "time-division", "slot_rate_hz": rate_hz}
-    with (
-        open_sample_recorder(folder / f"rec_{tag}.{ext}", md) as srec,
-        open_twist_recorder(folder / f"tw_{tag}.{ext}", md) as trec,
-        source,
-    ):
+    with contextlib.ExitStack() as stack:
+        srec = stack.enter_context(open_sample_recorder(folder / f"rec_{tag}.{ext}", md))
+        trec = stack.enter_context(open_twist_recorder(folder / f"tw_{tag}.{ext}", md))
+        stack.enter_context(source)
+        sinks = [stack.enter_context(live_bag(folder / f"bag_{tag}", rig))] if bag else []
         t0 = time.perf_counter()
         summary = run_measurement(
             source,
             est,
-            Outputs(srec, trec),
+            Outputs(srec, trec, sinks=sinks),
             rig_ids=list(rig.ids),
             kappa=condition_number(rig.matrix()),
             integrate_pose=False,  # display off: the pose is a live-view item
@@ -89,8 +99,41 @@ def run_pipeline(
         )
         srec.flush()
         trec.flush()
+        stack.close()  # the bag is written and renamed into place
         wall = time.perf_counter() - t0
     return summary.state.samples / wall, summary
+
+
+def live_bag(path: Path, rig):
+    """The sink of ``measure --bag`` (io.rosbag.LiveBag); needs the ros extra."""
+    from ldvtool.io.rosbag import BagTarget, LiveBag
+
+    return LiveBag(BagTarget(path), rig, "calibration text", 0.5)
+
+
+def bag_ratio(blocks, rig, folder: Path, reps: int) -> None:
+    """3. the same with ``--bag``: runs with and without alternated, best of ``reps`` each."""
+    try:
+        import rosbags  # noqa: F401
+    except ImportError:
+        print('\n3. --bag: skipped (rosbags not installed: pip install "ldvtool[ros]")')
+        return
+    plain, bagged = [], []
+    for rep in range(reps):
+        src = MemorySource(blocks, FAST_SLOT_RATE_HZ, rig.ids)
+        plain.append(run_pipeline(src, rig, FAST_SLOT_RATE_HZ, folder, "h5", f"p{rep}")[0])
+        src = MemorySource(blocks, FAST_SLOT_RATE_HZ, rig.ids)
+        r, _ = run_pipeline(src, rig, FAST_SLOT_RATE_HZ, folder, "h5", f"b{rep}", bag=True)
+        bagged.append(r)
+        size = sum(f.stat().st_size for f in (folder / f"bag_b{rep}").iterdir())
+        shutil.rmtree(folder / f"bag_b{rep}")
+    print(f"\n3. with a live ROS 2 bag (--bag, MCAP), alternated, best of {reps}")
+    print(f"   without --bag:                                   {max(plain):12,.0f} samples/s")
+    print(
+        f"   with --bag:                                      {max(bagged):12,.0f} samples/s"
+        f"   ({size / 1e6:,.0f} MB of bag)"
+    )
+    print(f"   ratio with / without:                            {max(bagged) / max(plain):12.2f}")
 
 
 def main() -> int:
@@ -179,6 +222,7 @@ def main() -> int:
             "csv",
         )
         print(f"   same with CSV files (text formatting bound):     {r_csv:12,.0f} samples/s")
+        bag_ratio(blocks, rig, folder, 3)
 
         print("\n2. processing delay per block at 1 kHz blocks (block in -> twists written)")
         for rate in (1500.0, FAST_SLOT_RATE_HZ):
@@ -190,22 +234,18 @@ def main() -> int:
                 ("wall", time.perf_counter),
                 ("CPU of the loop", time.thread_time),
             ):
-                _, summ = run_pipeline(
-                    MemorySource(small, rate, rig.ids),
-                    rig,
-                    rate,
-                    folder,
-                    "h5",
-                    f"d{int(rate)}",
-                    clock=clock,
-                )
-                d = summ.delays_ms
-                p99 = float(np.percentile(d, 99))
-                print(
-                    f"   {rate:9,.0f} slots/s ({len(small[1]):3d} samples/block, {nb} blocks), "
-                    f"{label:15s}: p50 {np.percentile(d, 50):.3f} ms  p99 {p99:.3f} ms  "
-                    f"max {d.max():.2f} ms   target p99 < 5 ms: {'PASS' if p99 < 5 else 'FAIL'}"
-                )
+                for bag in (False, True) if rate == FAST_SLOT_RATE_HZ else (False,):
+                    src = MemorySource(small, rate, rig.ids)
+                    tag = f"d{int(rate)}{label[:3]}{'bag' if bag else ''}"
+                    _, summ = run_pipeline(src, rig, rate, folder, "h5", tag, clock=clock, bag=bag)
+                    d = summ.delays_ms
+                    p99 = float(np.percentile(d, 99))
+                    print(
+                        f"   {rate:9,.0f} slots/s ({len(small[1]):3d} samples/block, {nb} "
+                        f"blocks), {label:15s}{' --bag' if bag else '      '}: p50 "
+                        f"{np.percentile(d, 50):.3f} ms  p99 {p99:.3f} ms  max {d.max():.2f} ms"
+                        f"   target p99 < 5 ms: {'PASS' if p99 < 5 else 'FAIL'}"
+                    )
         load = os.getloadavg()
         print(
             f"\n(load average during the run: {load[0]:.1f} / {load[1]:.1f} on "

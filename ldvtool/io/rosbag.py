@@ -53,11 +53,11 @@ def typestore() -> Any:
 
 
 def _bag_errors() -> tuple[type[BaseException], ...]:
-    """What ``rosbags`` raises on a damaged or unreadable bag."""
-    from rosbags.highlevel import AnyReaderError
-    from rosbags.rosbag2 import ReaderError
-
-    return (AnyReaderError, ReaderError, OSError, ValueError, KeyError, EOFError, AssertionError)
+    """What reading a damaged bag raises: ``rosbags``' own errors, and anything its parsers
+    hit on bytes that are not what they should be (sizes that overflow, memory for a length
+    read from garbage, short structs, bad compressed data); all of them mean "this bag cannot
+    be read", and become one error naming it."""
+    return (Exception,)
 
 
 def _one_line(exc: BaseException) -> str:
@@ -851,6 +851,28 @@ def replay_with_bag(
     return bag, bag.opener(open_output), bag.pose_writer(write_pose), bag.warnings
 
 
+#: A live bag writes what it was given once it holds this many rows or this much data time.
+LIVE_BATCH_ROWS = 1 << 13
+LIVE_BATCH_S = 0.02
+
+
+def _joined_series(parts: list[Any]) -> Any:
+    """Consecutive :class:`~ldvtool.core.samples.TwistSeries` as one (with the covariance
+    when every part has one)."""
+    from ldvtool.core.samples import TwistSeries
+
+    if len(parts) == 1:
+        return parts[0]
+    covs = [p.covariance for p in parts]
+    return TwistSeries(
+        np.concatenate([p.t_s for p in parts]),
+        np.concatenate([p.twist for p in parts]),
+        parts[0].origin_mm,
+        np.concatenate([p.ok for p in parts]),
+        None if any(c is None for c in covs) else np.concatenate(covs),
+    )
+
+
 class LiveBag:
     """``measure --bag``: a sink of :func:`ldvtool.acquisition.run.measure_live` writing the
     bag as the run goes (the blocks of samples, every estimated twist, the pose integrated
@@ -912,23 +934,53 @@ class LiveBag:
         )
         self.bag = bag.__enter__()
         self.pose = PoseIntegrator()
+        self._samples: list[Any] = []
+        self._twists: list[Any] = []
+        self._pending = 0
+        self._since: float | None = None
         return self
 
     def write_samples(self, block: Any) -> None:
-        assert self.bag is not None
-        self.bag.write_samples(block)
+        self._samples.append(block)
+        self._pending += len(block)
+        self._flush_when_due(block.t_s)
 
     def write_twists(self, series: Any) -> None:
+        self._twists.append(series)
+        self._pending += len(series)
+        self._flush_when_due(series.t_s)
+
+    def _flush_when_due(self, t_s: NDArray[np.float64]) -> None:
+        if not len(t_s):
+            return
+        if self._since is None:
+            self._since = float(t_s[0])
+        if self._pending >= LIVE_BATCH_ROWS or float(t_s[-1]) - self._since >= LIVE_BATCH_S:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write what was given since the last flush (one samples message, the twists and
+        their poses): the blocks of a live source are batched, so that the cost of each call
+        is shared by many of them."""
+        from ldvtool.core.samples import BeamSamples
+
         assert self.bag is not None
-        self.bag.write_twists(series)
-        t_s, poses = self.pose.add(series)
-        self.bag.write_poses(t_s, poses)
+        if self._samples:
+            self.bag.write_samples(BeamSamples.concatenate(self._samples))
+        if self._twists:
+            series = _joined_series(self._twists)
+            self.bag.write_twists(series)
+            t_s, poses = self.pose.add(series)
+            self.bag.write_poses(t_s, poses)
+        self._samples, self._twists, self._pending, self._since = [], [], 0, None
 
     def __exit__(self, *exc_info: Any) -> None:
         from ldvtool.errors import SourceError
 
         if self.bag is None:
             return
+        if exc_info[0] is None or issubclass(exc_info[0], SourceError):
+            self.flush()
         if exc_info[0] is not None and issubclass(exc_info[0], SourceError):
             # the source failed: what it gave before is complete, and kept as the recorders
             # keep theirs

@@ -11,8 +11,9 @@ frame ids are fixed, so here
   of K messages is one array filled column by column; the tests compare it byte for byte with
   ``rosbags``' own serialisation;
 - :func:`bulk_writer` stores such a block in the bag's storage with a few calls: in MCAP, the
-  K message records appended to the open chunk as one byte string and the chunk's message index
-  written from arrays (:class:`_BulkMcap` extends ``rosbags``' MCAP writer); in SQLite 3 one
+  K message records kept as one array beside the open chunk, and the chunk (its data LZ4
+  compressed, its message index computed from the arrays) written by a thread of its own
+  (:class:`BackgroundFile`; ``_BulkMcap`` extends ``rosbags``' MCAP writer); in SQLite 3 one
   ``executemany``. When the installed ``rosbags`` does not have the internals relied on, every
   message goes through ``rosbags.rosbag2.Writer.write`` instead (slower, same bag).
 """
@@ -41,6 +42,11 @@ _MCAP_FORMATS = ("u1", "<u8", "<u2", "<u4", "<u8", "<u8")
 _MCAP_OFFSETS = (0, 1, 9, 11, 15, 23)
 #: The MCAP writer closes a chunk once it holds this many bytes (as ``rosbags`` does).
 MCAP_CHUNK_BYTES = 1 << 20
+#: How the MCAP chunks are compressed (LZ4 frames; ``lz4`` comes with ``rosbags``): the twists'
+#: covariances repeat, and a chunk shrinks about sevenfold at several hundred MB/s.
+CHUNK_COMPRESSION = "lz4"
+#: Buffers that may wait for :class:`BackgroundFile`'s thread (about 1 MiB each).
+BACKGROUND_QUEUE = 64
 #: CDR little-endian encapsulation header.
 CDR_HEADER = b"\x00\x01\x00\x00"
 
@@ -166,6 +172,68 @@ def _count(writer: Any, connection: Any, stamps_ns: NDArray[np.int64]) -> None:
     writer.max_timestamp = max(writer.max_timestamp, int(stamps_ns.max()))
 
 
+class BackgroundFile:
+    """A binary file written by a thread of its own, so that a live measurement does not wait
+    for the disk (nor for the compression of what it writes): :meth:`write` queues a buffer
+    (kept, not copied: the writers here never change a buffer they wrote) and :meth:`submit`
+    a function of the file, both returning at once; :meth:`tell` and :meth:`close` wait for
+    what is queued. At most :data:`BACKGROUND_QUEUE` items wait (then the caller waits too).
+    An error of the thread is raised by the next call."""
+
+    def __init__(self, fh: Any) -> None:
+        import queue
+        import threading
+
+        self._fh = fh
+        self._queue: queue.Queue[Any] = queue.Queue(maxsize=BACKGROUND_QUEUE)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="bag writer", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            item = self._queue.get()
+            try:
+                if item is None:
+                    return
+                if self._error is None:
+                    if callable(item):
+                        item(self._fh)
+                    else:
+                        self._fh.write(item)
+            except BaseException as exc:  # raised on the writer's thread by _check
+                self._error = exc
+            finally:
+                self._queue.task_done()
+
+    def _check(self) -> None:
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise error
+
+    def write(self, data: Any) -> int:
+        self._check()
+        self._queue.put(data)
+        return memoryview(data).nbytes
+
+    def submit(self, job: Any) -> None:
+        """Run ``job(file)`` on the writer's thread, after what was queued before."""
+        self._check()
+        self._queue.put(job)
+
+    def tell(self) -> int:
+        self._queue.join()
+        self._check()
+        return int(self._fh.tell())
+
+    def close(self) -> None:
+        if self._thread.is_alive():
+            self._queue.put(None)
+            self._thread.join()
+        self._fh.close()
+        self._check()
+
+
 def _bulk_mcap_class() -> type[Any]:
     """``rosbags``' MCAP storage writer, extended to store blocks of messages (see the module
     docstring).
@@ -176,11 +244,16 @@ def _bulk_mcap_class() -> type[Any]:
     by the blocks, and its message index is computed from the blocks' times."""
     from io import BytesIO
 
+    from lz4.frame import compress as lz4_compress
     from rosbags.rosbag2 import storage_mcap as sm
 
     class _BulkMcap(sm.McapWriter):  # type: ignore[misc, name-defined]
         _blocks: list[tuple[int, NDArray[np.int64], NDArray[Any]]]
         _block_bytes = 0
+
+        def __init__(self, path: Any, compression: Any) -> None:
+            super().__init__(path, compression)
+            self.bio = BackgroundFile(self.bio)  # type: ignore[assignment]
 
         def write_many(self, cid: int, stamps_ns: NDArray[np.int64], records: NDArray[Any]) -> None:
             n = len(records)
@@ -202,36 +275,19 @@ def _bulk_mcap_class() -> type[Any]:
                 self.close_chunk()
 
         def close_chunk(self) -> None:
-            # rosbags' close_chunk, with the blocks appended to the chunk's data
+            # rosbags' close_chunk, with the blocks appended to the chunk's data, the chunk
+            # compressed with LZ4, and both done on the file's thread
             chunk = self.chunk
             blocks = getattr(self, "_blocks", [])
             self._blocks, self._block_bytes = [], 0
-            own = chunk.bio.getbuffer()
+            own = bytes(chunk.bio.getbuffer())
             size = len(own) + sum(r.nbytes for _, _, r in blocks)
-            parts: list[Any] = [own, *(r for _, _, r in blocks)]
-            if self.compression:
-                parts = [self.compressor(b"".join(bytes(p) for p in parts))]
-            stored = sum(memoryview(p).nbytes for p in parts)
-            rec = BytesIO()
-            sm.write_uint64(rec, chunk.message_start_time)
-            sm.write_uint64(rec, chunk.message_end_time)
-            sm.write_uint64(rec, size)
-            sm.write_uint32(rec, 0)
-            sm.write_string(rec, self.compression)
-            sm.write_uint64(rec, stored)
-            chunk_start = self.bio.tell()
-            self.bio.write(b"\x06")
-            sm.write_uint64(self.bio, rec.tell() + stored)
-            self.bio.write(rec.getbuffer())
-            for p in parts:
-                self.bio.write(p)
-            del own
-            chunk_end = self.bio.tell()
+            # the message index: offsets in the chunk's uncompressed data
             index: dict[int, list[NDArray[Any]]] = {}
             for cid, entries in chunk.msgs.items():
                 if entries:
                     index.setdefault(cid, []).append(np.asarray(entries, "<u8").reshape(-1, 2))
-            offset = len(chunk.bio.getbuffer())
+            offset = len(own)
             for cid, stamps, records in blocks:
                 table = np.empty((len(records), 2), dtype="<u8")
                 table[:, 0] = stamps
@@ -239,30 +295,57 @@ def _bulk_mcap_class() -> type[Any]:
                 table[:, 1] = np.uint64(offset) + np.arange(len(records), dtype=np.uint64) * step
                 index.setdefault(cid, []).append(table)
                 offset += records.nbytes
+            times = (chunk.message_start_time, chunk.message_end_time)
+            parts = [own, *(r for _, _, r in blocks)]
+            self.bio.submit(  # type: ignore[attr-defined]
+                lambda fh: self._store_chunk(fh, parts, size, times, index)
+            )
+            self.chunk = sm.PendingChunk(2**63 - 1, 0, BytesIO(), sm.defaultdict(list))
+
+        def _store_chunk(
+            self,
+            fh: Any,
+            parts: list[Any],
+            size: int,
+            times: tuple[int, int],
+            index: dict[int, list[NDArray[Any]]],
+        ) -> None:
+            """Write a chunk record, its message indexes, and keep its chunk index."""
+            data = lz4_compress(b"".join(parts))
+            rec = BytesIO()
+            sm.write_uint64(rec, times[0])
+            sm.write_uint64(rec, times[1])
+            sm.write_uint64(rec, size)
+            sm.write_uint32(rec, 0)
+            sm.write_string(rec, CHUNK_COMPRESSION)
+            sm.write_uint64(rec, len(data))
+            rec.write(data)
+            chunk_start = fh.tell()
+            sm.write_record(fh, 0x06, rec)
+            chunk_end = fh.tell()
             offsets: list[tuple[int, int]] = []
             for cid, tables in index.items():
-                offsets.append((cid, self.bio.tell()))
+                offsets.append((cid, fh.tell()))
                 table = np.concatenate(tables)
                 rec = BytesIO()
                 sm.write_uint16(rec, cid)
                 sm.write_uint32(rec, table.nbytes)
                 rec.write(table.tobytes())
-                sm.write_record(self.bio, 0x07, rec)
+                sm.write_record(fh, 0x07, rec)
             rec = BytesIO()
-            sm.write_uint64(rec, chunk.message_start_time)
-            sm.write_uint64(rec, chunk.message_end_time)
+            sm.write_uint64(rec, times[0])
+            sm.write_uint64(rec, times[1])
             sm.write_uint64(rec, chunk_start)
             sm.write_uint64(rec, chunk_end - chunk_start)
             sm.write_uint32(rec, len(offsets) * 10)
             for cid, at in offsets:
                 sm.write_uint16(rec, cid)
                 sm.write_uint64(rec, at)
-            sm.write_uint64(rec, self.bio.tell() - chunk_end)
-            sm.write_string(rec, self.compression)
-            sm.write_uint64(rec, stored)
+            sm.write_uint64(rec, fh.tell() - chunk_end)
+            sm.write_string(rec, CHUNK_COMPRESSION)
+            sm.write_uint64(rec, len(data))
             sm.write_uint64(rec, size)
             self.chunks.append(rec)
-            self.chunk = sm.PendingChunk(2**63 - 1, 0, BytesIO(), sm.defaultdict(list))
 
         def close(self, version: int, metadata: str) -> None:
             if getattr(self, "_blocks", None):
