@@ -397,7 +397,7 @@ def _fit_rows(
         # both streams are smoothed over the window: FRAMES_PER_WINDOW frames a window hold
         # all they say (far above the filter's bandwidth); more add rows, not information
         step = float(np.median(np.diff(t_ref)))
-        every = max(1, int(reference.window_s / (step * FRAMES_PER_WINDOW)))
+        every = max(1, math.floor(reference.window_s / (step * FRAMES_PER_WINDOW) + 1e-6))
         t_ref = t_ref[::every]
     query = TwistSeries(t_ref + offset_s, np.zeros((len(t_ref), 6)), estimate.origin_mm)
     seen = through_filter(estimate, query, reference.window_s, reference.polyorder, max_gap_s)
