@@ -22,7 +22,9 @@ at the same instant: the tracker's sample at its time ``s`` belongs to the LDV's
 4. **All together** (rotation, translation, offset) by nonlinear least squares (scipy's
    ``least_squares``), the residuals whitened by their 6 x 6 covariance at the previous
    optimum (two passes); the reference is read at ``t - offset`` from a cubic spline through
-   its rows, the rig's twists stay where they are.
+   its rows, the rig's twists stay where they are. The fit takes :data:`FRAMES_PER_WINDOW`
+   of the tracker's frames per fitting window (every fourth at 240 Hz with a 0.2 s window):
+   both streams are smoothed over the window, so more frames add rows, not information.
 
 Like with like: the tracker's twists come from a local polynomial fit over a window (a low-pass
 filter), so the rig's twists are seen through the same filter at the tracker's frame times
