@@ -12,7 +12,8 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import typer
 
-from ldvtool.cli.options import F, option_group
+from ldvtool.cli.option_group import F, option_group
+from ldvtool.cli.options import positive
 from ldvtool.errors import OptionError
 
 if TYPE_CHECKING:
@@ -72,6 +73,17 @@ GateOption = Annotated[
 
 #: The outlier test threshold of kalman and smoother when --gate is not given, sigmas.
 DEFAULT_GATE = 5.0
+MaxGapOption = Annotated[
+    float | None,
+    typer.Option(
+        "--max-gap",
+        help="Longest gap between two valid samples of a beam that is interpolated across, s "
+        "(default 2.5 beam periods).",
+        callback=positive("s"),
+    ),
+]
+
+
 CovarianceOption = Annotated[
     bool,
     typer.Option(

@@ -88,7 +88,7 @@ def export_options(*, uff: bool) -> Callable[[F], F]:
     """Give a command ``--bag``, ``--bag-storage``, ``--bag-name`` and, with ``uff``,
     ``--beams-uff`` and ``--uff-beams``, as one parameter ``export`` (an
     :class:`ExportRequest`; see :func:`ldvtool.cli.options.option_group`)."""
-    from ldvtool.cli.options import option_group
+    from ldvtool.cli.option_group import option_group
 
     def build(
         bag: Path | None,

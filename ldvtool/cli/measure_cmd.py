@@ -9,11 +9,10 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from ldvtool.cli.common import JsonOption, Output, QuietOption, print_warnings
-from ldvtool.cli.estimator_options import estimator_options
+from ldvtool.cli.estimator_options import MaxGapOption, estimator_options
 from ldvtool.cli.export_options import ExportRequest, export_options
 from ldvtool.cli.options import (
     ForceOption,
-    MaxGapOption,
     Motion,
     checked,
     given_options,

@@ -14,13 +14,11 @@ checks them and completes them in a shell. The entry point
 
 from __future__ import annotations
 
-import functools
-import inspect
 import math
 import re
 from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any, Literal, TypeVar
+from typing import Annotated, Any, Literal
 
 import typer
 
@@ -238,17 +236,6 @@ def radius_option(help: str) -> Any:
     return typer.Option("--radius", help=help, callback=positive("mm"))
 
 
-MaxGapOption = Annotated[
-    float | None,
-    typer.Option(
-        "--max-gap",
-        help="Longest gap between two valid samples of a beam that is interpolated across, s "
-        "(default 2.5 beam periods).",
-        callback=positive("s"),
-    ),
-]
-
-
 def given_options(ctx: typer.Context, names: tuple[str, ...]) -> list[str]:
     """The options among ``names`` (parameter names) given on the command line or by an
     environment variable, not left at their default: their first names, in the command's order."""
@@ -258,47 +245,3 @@ def given_options(ctx: typer.Context, names: tuple[str, ...]) -> list[str]:
         if p.name in names
         and getattr(ctx.get_parameter_source(p.name), "name", "") in ("COMMANDLINE", "ENVIRONMENT")
     ]
-
-
-F = TypeVar("F", bound=Callable[..., Any])
-
-
-def option_group(
-    target: str, parameters: tuple[tuple[str, Any, Any], ...], build: Callable[..., Any]
-) -> Callable[[F], F]:
-    """A decorator that gives a command a group of options declared once.
-
-    ``parameters`` are ``(name, Annotated type, default)`` of the options. The command declares
-    a parameter ``target`` where they are to stand in its ``--help``: typer sees them there
-    instead, and the command is called with ``target`` = ``build(**their values)``. Every
-    parameter becomes keyword-only (typer passes them all by name).
-    """
-
-    def decorate(command: F) -> F:
-        # the annotations are strings (``from __future__ import annotations``); evaluate those of
-        # the options typer reads, as inspect.signature(eval_str=True) would, but not target's,
-        # whose type the command module may import only for type checking
-        signature = inspect.signature(command)
-        added = [
-            inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=d, annotation=a)
-            for name, a, d in parameters
-        ]
-        params: list[inspect.Parameter] = []
-        for p in signature.parameters.values():
-            a = p.annotation
-            a = eval(a, command.__globals__) if isinstance(a, str) and p.name != target else a
-            keyword = p.replace(kind=inspect.Parameter.KEYWORD_ONLY, annotation=a)
-            params.extend(added if p.name == target else [keyword])
-        if target not in signature.parameters:
-            raise TypeError(f"{command.__name__} has no parameter {target!r} for its options")
-
-        @functools.wraps(command)
-        def wrapper(**kwargs: Any) -> Any:
-            kwargs[target] = build(**{name: kwargs.pop(name) for name, _, _ in parameters})
-            return command(**kwargs)
-
-        setattr(wrapper, "__signature__", signature.replace(parameters=params))  # noqa: B010
-        wrapper.__annotations__ = {p.name: p.annotation for p in params}
-        return wrapper  # type: ignore[return-value]
-
-    return decorate

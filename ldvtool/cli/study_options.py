@@ -7,7 +7,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ldvtool.cli.common import JsonOption, Output, QuietOption
-from ldvtool.cli.options import F, ForceOption, SigmaNoiseOption, StudyPlotOption, option_group
+from ldvtool.cli.option_group import F, option_group
+from ldvtool.cli.options import ForceOption, SigmaNoiseOption, StudyPlotOption
 
 
 @dataclass(frozen=True)
