@@ -225,7 +225,7 @@ def test_blockwise_drift_and_row_variance_match_the_whole() -> None:
     t = np.arange(0, 6, 1 / 400)
     X = motion.twist(t)
     X[100:130] = np.nan  # a gap, bridged as the metrics bridge it
-    acc = DriftAccumulator(model, at_s=4.0)
+    acc = DriftAccumulator(model, at_s=4.0, step_s=None)  # each step its own: exact
     for lo in range(0, len(t), 777):
         acc.update(t[lo : lo + 777], X[lo : lo + 777])
     from ldvtool.core.metrics import fill_missing
@@ -243,3 +243,18 @@ def test_blockwise_drift_and_row_variance_match_the_whole() -> None:
     np.testing.assert_allclose(
         calibration_variance(model, X[ok]), np.einsum("kaa->ka", full), rtol=1e-10
     )
+
+
+def test_windowed_drift_is_the_per_row_drift() -> None:
+    from ldvtool.core.calibration_error import DriftAccumulator
+
+    rig = load_rig(example_rig_path())
+    model = error_model(rig, frame_rotation_sigma_deg=0.02)
+    motion = make_motion("random", seed=6, origin_mm=rig.origin_mm, scale=3.0)
+    t = np.arange(0, 3, 1 / 20_000)  # 100 rows per 5 ms window
+    X = motion.twist(t)
+    acc = DriftAccumulator(model)
+    for lo in range(0, len(t), 5000):
+        acc.update(t[lo : lo + 5000], X[lo : lo + 5000])
+    exact = drift_jacobian(model, t, X)
+    np.testing.assert_allclose(acc.jacobian(), exact, rtol=0, atol=1e-3 * np.abs(exact).max())

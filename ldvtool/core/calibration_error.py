@@ -524,26 +524,65 @@ def adjoint(G: ArrayLike) -> FloatArray:
     return out
 
 
+#: The drift's Jacobian sums the rows' steps over windows of this length (s), each taken at the
+#: pose in its middle (on a lively motion, 100 deg/s and 500 mm/s, the drift is within 0.1 %
+#: of the per-row sum), and a 100 kHz recording needs a pose per window, not per row.
+DRIFT_STEP_S = 0.005
+
+
+def _transposed(X: ArrayLike) -> FloatArray:
+    """(6, K) contiguous ``X.T`` of (K, 6) twists (no copy for a column-major block)."""
+    return np.ascontiguousarray(np.asarray(X, dtype=np.float64).reshape(-1, 6).T)
+
+
+def _drift_terms(
+    t0: float, x0: FloatArray, t: FloatArray, X: FloatArray, G0: FloatArray, step_s: float | None
+) -> tuple[FloatArray, FloatArray]:
+    """``H = sum_w Ad(G_w^-1) (x) S_w`` (6, 6, 6) over the trapezoid steps from the row
+    (``t0``, ``x0``) through the rows (K,), (K, 6) (summed ``S_w = sum dt_k Xbar_k`` over
+    windows of ``step_s``; None: each step its own), with ``G_w`` the pose at the middle of
+    window w, and the pose at the end (4, 4), the poses integrated from ``G0`` at ``t0`` with
+    each window's twist held constant."""
+    from ldvtool.core._calibration_kernels import window_steps
+    from ldvtool.core.se3 import integrate_twists, invert, se3_exp
+
+    inc = window_steps(
+        float(t0), np.ascontiguousarray(x0, dtype=np.float64), np.ascontiguousarray(t),
+        _transposed(X), step_s or 0.0,
+    )  # fmt: skip
+    n = len(inc)
+    # window w's twist inc[w] held over a unit of "time", with zero-length steps between
+    times = np.repeat(np.arange(n + 1, dtype=np.float64), 2)[1:-1]
+    G = integrate_twists(times, np.repeat(inc, 2, axis=0), G0)
+    mid = se3_exp(0.5 * inc) @ G[0::2]
+    Ad = adjoint(invert(mid)).reshape(n, 36)
+    return (Ad.T @ inc).reshape(6, 6, 6), G[-1]
+
+
+def _drift_from(model: ErrorModel, H: FloatArray, G: FloatArray) -> FloatArray:
+    """(6, P) the drift's Jacobian from :func:`_drift_terms`: ``Ad(G_K) H . T``, its translation
+    rows turned into the difference of the translations."""
+    from ldvtool.core.se3 import hat
+
+    L = adjoint(G) @ np.einsum("abe,bpe->ap", H, model.tensor())
+    out = L.copy()
+    out[3:] = L[3:] - hat(G[:3, 3]) @ L[:3]
+    return np.asarray(out, dtype=np.float64)
+
+
 def drift_jacobian(model: ErrorModel, t_s: ArrayLike, twist: ArrayLike) -> FloatArray:
     """(6, P) first-order pose drift at the last time per unit of each parameter.
 
     The drift is that of :func:`ldvtool.core.metrics.compare`: rows 0-2 the rotation vector
     of ``G_est G^-1`` (rad), rows 3-5 the difference of the translations (mm), for the twists
-    (K, 6) at times (K,) integrated from the identity at ``t_s[0]``.
+    (K, 6) at times (K,) integrated from the identity at ``t_s[0]``. Linearising the trapezoid
+    steps ``G_k = exp(dt_k Xbar_k^) G_k-1`` gives ``eps_K = Ad(G_K) sum_k Ad(G_k-1/2^-1) dt_k
+    M(Xbar_k) theta`` to second order in each step, ``G_k-1/2`` the pose in its middle.
     """
-    from ldvtool.core.se3 import hat, integrate_twists, invert
-
     t = np.asarray(t_s, dtype=np.float64).reshape(-1)
     X = np.asarray(twist, dtype=np.float64).reshape(-1, 6)
-    G = integrate_twists(t, X)
-    Xbar = 0.5 * (X[1:] + X[:-1])
-    dt = np.diff(t)
-    # eps_K = Ad(G_K) sum_k dt_k Ad(G_k^-1) M(Xbar_k) theta
-    H = np.einsum("k,kab,ke->abe", dt, adjoint(invert(G[1:])), Xbar, optimize=True)
-    L = adjoint(G[-1]) @ np.einsum("abe,bpe->ap", H, model.tensor())
-    out = L.copy()
-    out[3:] = L[3:] - hat(G[-1][:3, 3]) @ L[:3]
-    return np.asarray(out, dtype=np.float64)
+    H, G = _drift_terms(t[0], X[0], t[1:], X[1:], np.eye(4), None)
+    return _drift_from(model, H, G)
 
 
 def drift_sigma(model: ErrorModel, t_s: ArrayLike, twist: ArrayLike) -> FloatArray:
@@ -594,20 +633,39 @@ def sigma_dict(sigma: Sequence[float]) -> dict[str, float]:
 
 def calibration_variance(model: ErrorModel, twist: ArrayLike) -> FloatArray:
     """(K, 6) the diagonal of :func:`calibration_covariance` for (K, 6) twists, without
-    forming the (K, 6, 6) stack (what ``replay --covariance`` writes per row); NaN rows give
-    NaN."""
-    X = np.asarray(twist, dtype=np.float64).reshape(-1, 6)
-    n = model.rig.n_beams
+    forming the (K, 6, 6) stack (what ``replay --covariance`` writes per row; a transposed
+    view of a (6, K) array, each DOF's values contiguous); NaN rows give NaN. Each DOF's
+    variance is a quadratic form of the twist, ``X^T W_a X`` (:func:`variance_forms`),
+    evaluated row by row in a compiled loop."""
+    from ldvtool.core._calibration_kernels import quadratic_forms
+
+    return np.asarray(quadratic_forms(_transposed(twist), variance_forms(model)).T)
+
+
+def calibration_sigma_columns(
+    model: ErrorModel, twist: ArrayLike, ok: ArrayLike, noise_sigma: ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """The calibration's 1-sigma (6, K) of each row's twist (K, 6) and the total's (6, K) with
+    the noise's 1-sigma ``noise_sigma`` (K, 6) (rad/s, mm/s; NaN where the noise's is), NaN
+    where ``ok`` (K,) is False: the twist table's ``sigma_cal_*`` and ``sigma_total_*``
+    columns, one row of each per DOF, float32."""
+    from ldvtool.core._calibration_kernels import sigma_columns
+
+    okb = np.ascontiguousarray(np.asarray(ok, dtype=np.bool_).reshape(-1))
+    W = variance_forms(model)
+    cal, total = sigma_columns(_transposed(twist), W, okb, _transposed(noise_sigma))
+    return np.asarray(cal), np.asarray(total)
+
+
+def variance_forms(model: ErrorModel) -> FloatArray:
+    """(6, 6, 6) ``W_a`` with ``Cov_cal(X)_aa = X^T W_a X``: ``sum_i p_ia^2 Q_i`` and the frame
+    rotation's part."""
     pinv = model.pinv()
-    Q = model.beam_forms()  # (N, 6, 6)
-    # q[k, i] = X_k^T Q_i X_k, as one matrix product and a sum
-    QX = (X @ Q.transpose(1, 0, 2).reshape(6, 6 * n)).reshape(-1, n, 6)
-    q = np.einsum("kne,ke->kn", QX, X)
-    var = q @ (pinv.T**2)
+    W = np.einsum("an,nef->aef", pinv**2, model.beam_forms())
     if model.has_frame:
-        Mf = np.einsum("ace,ke->kac", _FRAME_TENSOR, X)
-        var += np.einsum("kac,cd,kad->ka", Mf, model.frame_covariance, Mf)
-    return np.asarray(var, dtype=np.float64)
+        T = _FRAME_TENSOR
+        W = W + np.einsum("ace,cd,adf->aef", T, model.frame_covariance, T)
+    return np.asarray(W, dtype=np.float64)
 
 
 class DriftAccumulator:
@@ -624,11 +682,17 @@ class DriftAccumulator:
         The error model.
     at_s:
         Also keep the drift this long after the first row (s), as the metrics take it.
+    step_s:
+        Steps are summed over windows of this length (s) (see :data:`DRIFT_STEP_S`; None:
+        each row's step is its own, as :func:`drift_jacobian` takes them).
     """
 
-    def __init__(self, model: ErrorModel, at_s: float | None = None) -> None:
+    def __init__(
+        self, model: ErrorModel, at_s: float | None = None, step_s: float | None = DRIFT_STEP_S
+    ) -> None:
         self.model = model
         self.at_s = at_s
+        self.step_s = step_s
         self._H = np.zeros((6, 6, 6))
         self._G = np.eye(4)
         self._last: tuple[float, FloatArray] | None = None
@@ -636,15 +700,15 @@ class DriftAccumulator:
         self._snapshot: tuple[float, FloatArray, FloatArray] | None = None
 
     def update(self, t_s: ArrayLike, twist: ArrayLike, ok: ArrayLike | None = None) -> None:
-        """Add rows (K,) times, (K, 6) twists, (K,) ``ok`` (default: finite rows)."""
+        """Add rows (K,) times, (K, 6) twists, (K,) ``ok``: the rows to use, all finite
+        (default: the finite rows)."""
         from ldvtool.core.metrics import fill_missing
-        from ldvtool.core.se3 import integrate_twists, invert
 
         t = np.asarray(t_s, dtype=np.float64).reshape(-1)
         X = np.asarray(twist, dtype=np.float64).reshape(-1, 6)
-        good = np.all(np.isfinite(X), axis=1)
-        if ok is not None:
-            good &= np.asarray(ok, dtype=bool).reshape(-1)
+        good = np.asarray(np.isfinite(X).all(axis=1) if ok is None else ok, dtype=np.bool_).reshape(
+            -1
+        )
         if self._last is None:
             have = np.flatnonzero(good)
             if len(have) == 0:
@@ -656,35 +720,28 @@ class DriftAccumulator:
         if len(t) == 0:
             return
         X = fill_missing(t, np.where(good[:, None], X, np.nan)) if not good.all() else X
-        tt = np.concatenate([[self._last[0]], t])
-        XX = np.vstack([self._last[1], X])
+        last = (float(t[-1]), X[-1].copy())
+        t0, x0 = self._last
         if self.at_s is not None and self._snapshot is None:
             assert self._t0 is not None
-            cut = int(np.searchsorted(tt, self._t0 + self.at_s, side="right"))
-            if cut < len(tt):
-                self._add(tt[:cut], XX[:cut], integrate_twists, invert)
-                self._snapshot = (float(tt[cut - 1]), self._H.copy(), self._G.copy())
-                tt, XX = tt[cut - 1 :], XX[cut - 1 :]
-        self._add(tt, XX, integrate_twists, invert)
-        self._last = (float(t[-1]), X[-1].copy())
+            cut = int(np.searchsorted(t, self._t0 + self.at_s, side="right"))
+            if cut < len(t):
+                self._add(t0, x0, t[:cut], X[:cut])
+                if cut > 0:
+                    t0, x0 = float(t[cut - 1]), X[cut - 1]
+                self._snapshot = (t0, self._H.copy(), self._G.copy())
+                t, X = t[cut:], X[cut:]
+        self._add(t0, x0, t, X)
+        self._last = last
 
-    def _add(self, tt: FloatArray, XX: FloatArray, integrate: Any, invert: Any) -> None:
-        if len(tt) < 2:
+    def _add(self, t0: float, x0: FloatArray, t: FloatArray, X: FloatArray) -> None:
+        if len(t) == 0:
             return
-        G = integrate(tt, XX, self._G)
-        Xbar = 0.5 * (XX[1:] + XX[:-1])
-        self._H += np.einsum(
-            "k,kab,ke->abe", np.diff(tt), adjoint(invert(G[1:])), Xbar, optimize=True
-        )
-        self._G = G[-1]
+        H, self._G = _drift_terms(t0, x0, t, X, self._G, self.step_s)
+        self._H += H
 
     def _jacobian(self, H: FloatArray, G: FloatArray) -> FloatArray:
-        from ldvtool.core.se3 import hat
-
-        L = adjoint(G) @ np.einsum("abe,bpe->ap", H, self.model.tensor())
-        out = L.copy()
-        out[3:] = L[3:] - hat(G[:3, 3]) @ L[:3]
-        return np.asarray(out, dtype=np.float64)
+        return _drift_from(self.model, H, G)
 
     def _sigma(self, H: FloatArray, G: FloatArray) -> FloatArray:
         L = self._jacobian(H, G)
@@ -839,17 +896,16 @@ class ReplayTracker:
     def update(self, t_s: ArrayLike, twist: ArrayLike, ok: ArrayLike, cov: Any = None) -> None:
         """Add a block: (K,) times, (K, 6) twists, (K,) ``ok``, optional (K, 6, 6) noise
         covariance (NaN rows are left out of the noise's mean)."""
+        from ldvtool.core._calibration_kernels import row_moments
+
         X = np.asarray(twist, dtype=np.float64).reshape(-1, 6)
-        good = np.asarray(ok, dtype=bool).reshape(-1) & np.all(np.isfinite(X), axis=1)
-        Xg = X[good]
-        self._S += Xg.T @ Xg
-        self._rows += len(Xg)
-        d = np.broadcast_to(self._ls, Xg.shape)
-        if cov is not None:
-            d = np.einsum("kaa->ka", np.asarray(cov)[good])
-            d = np.where(np.all(np.isfinite(d), axis=1)[:, None], d, self._ls)
-        self._noise += d.sum(axis=0)
-        self._noise_rows += len(Xg)
+        c = np.zeros((0, 6, 6)) if cov is None else np.asarray(cov, dtype=np.float64)
+        okb = np.asarray(ok, dtype=np.bool_).reshape(-1)
+        good, S, noise, n = row_moments(_transposed(X), okb, c, self._ls)
+        self._S += S
+        self._rows += n
+        self._noise += noise
+        self._noise_rows += n
         self.drift.update(t_s, X, good)
 
     def finish(self) -> ReplayCalibration:

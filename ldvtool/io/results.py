@@ -63,6 +63,11 @@ class TwistTableWriter(tables.AtomicTableWriter):
     sigma_columns:
         Add the 1-sigma of each DOF (:data:`~ldvtool.io.tables.TWIST_SIGMAS`, from the
         diagonal of the series' covariance; empty/NaN where an estimate has none).
+    calibration:
+        With ``sigma_columns``: the calibration error model
+        (:class:`~ldvtool.core.calibration_error.ErrorModel`); each row also gets the
+        calibration's 1-sigma and the total's (:data:`~ldvtool.io.tables.TWIST_CAL_SIGMAS`,
+        :data:`~ldvtool.io.tables.TWIST_TOTAL_SIGMAS`), the sigma columns being the noise's.
     """
 
     def __init__(
@@ -72,9 +77,11 @@ class TwistTableWriter(tables.AtomicTableWriter):
         metadata: dict[str, Any] | None = None,
         extras: bool = True,
         sigma_columns: bool = False,
+        calibration: Any = None,
     ) -> None:
         self.path = Path(path)
         self.sigma_columns = sigma_columns
+        self.calibration = calibration if sigma_columns else None
         self.kind = tables.file_kind(self.path)
         self.metadata = {
             "format": TWIST_FORMAT,
@@ -82,7 +89,11 @@ class TwistTableWriter(tables.AtomicTableWriter):
             **(metadata or {}),
         }
         self.extras = extras
-        self.layout = tables.layout(tables.twist_columns(flags=extras, sigmas=sigma_columns))
+        self.layout = tables.layout(
+            tables.twist_columns(
+                flags=extras, sigmas=sigma_columns, calibration=self.calibration is not None
+            )
+        )
         self.rows = 0
         self._header_done = False
         self._datasets: list[Any] = []
@@ -113,7 +124,9 @@ class TwistTableWriter(tables.AtomicTableWriter):
             self._header_done = True
         if n == 0:
             return
-        columns = tables.twist_table_columns(series, flags=self.extras, sigmas=self.sigma_columns)
+        columns = tables.twist_table_columns(
+            series, flags=self.extras, sigmas=self.sigma_columns, calibration=self.calibration
+        )
         if self.kind == "csv":
             fmt = [c.fmt for c in self.layout]
             for lo in range(0, n, CSV_BLOCK_ROWS):

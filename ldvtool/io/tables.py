@@ -100,7 +100,8 @@ class Column:
 
 def layout(names: Sequence[str], *, live: bool = False) -> tuple[Column, ...]:
     """The stored form of the columns ``names``: 0/1 flags (``valid``, ``ok``) as ``u1``, ids
-    and counts (``beam``, ``beams_used``) as integers, everything else as ``f8``.
+    and counts (``beam``, ``beams_used``) as integers, the calibration's 1-sigma columns
+    (:data:`TWIST_CAL_SIGMAS`, :data:`TWIST_TOTAL_SIGMAS`) as ``f4``, everything else as ``f8``.
 
     ``live`` selects the recorder's form (:data:`SHORTEST_FLOAT`, 64-bit integers) instead of
     the batch writers' (:data:`EXACT_FLOAT`, :data:`SIGMA_FLOAT` for 1-sigma columns, 32-bit
@@ -116,7 +117,10 @@ def layout(names: Sequence[str], *, live: bool = False) -> tuple[Column, ...]:
             columns.append(Column(name, "f8", SHORTEST_FLOAT))
         else:
             sigma = name.startswith("sigma_")
-            columns.append(Column(name, "f8", SIGMA_FLOAT if sigma else EXACT_FLOAT))
+            # the calibration's parts are 32-bit: 7 digits, more than the 6 the CSV writes
+            single = name in TWIST_CAL_SIGMAS or name in TWIST_TOTAL_SIGMAS
+            dtype = "f4" if single else "f8"
+            columns.append(Column(name, dtype, SIGMA_FLOAT if sigma else EXACT_FLOAT))
     return tuple(columns)
 
 
@@ -155,12 +159,13 @@ def twist_table_columns(
     *,
     flags: bool,
     sigmas: bool = False,
-    calibration_variance: NDArray[np.float64] | None = None,
+    calibration: Any = None,
 ) -> list[NDArray[Any]]:
     """The columns of :func:`twist_columns` for ``series``, one (K,) array each: the twist is
     NaN where ``ok`` is False, ``beams_used`` (the series' ``n_used``) -1
-    when unknown; with ``sigmas`` and ``calibration_variance`` ((K, 6), the calibration's part
-    of each row's variance), the calibration's 1-sigma and the total's after the noise's."""
+    when unknown; with ``sigmas`` and ``calibration`` (the calibration's error model,
+    :class:`~ldvtool.core.calibration_error.ErrorModel`), the calibration's 1-sigma of each
+    row's twist and the total's after the noise's."""
     twist = series.twist
     if not np.all(series.ok):
         twist = np.where(series.ok[:, None], twist, np.nan)
@@ -173,11 +178,11 @@ def twist_table_columns(
     if sigmas:
         noise = twist_sigmas(series)
         columns += list(noise.T)
-        if calibration_variance is not None:
-            cal = np.where(series.ok[:, None], calibration_variance, np.nan)
-            with np.errstate(invalid="ignore"):
-                columns += list(np.sqrt(cal).T)
-                columns += list(np.sqrt(noise**2 + cal).T)
+        if calibration is not None:
+            from ldvtool.core.calibration_error import calibration_sigma_columns
+
+            cal, total = calibration_sigma_columns(calibration, series.twist, series.ok, noise)
+            columns += [*cal, *total]
     return columns
 
 
