@@ -2,7 +2,8 @@
 
 Valid files of every format the tool reads are written from seeded synthetic data: the
 calibration file, ``camera.yaml`` in its three forms (ldvtool's, OpenCV FileStorage in YAML
-and in XML, ROS camera_info), recordings (CSV and HDF5) and twist tables (CSV and HDF5; the
+and in XML, ROS camera_info), recordings (CSV and HDF5; with their extras installed, a bare
+MCAP file of a ROS 2 bag and UFF 58 records) and twist tables (CSV and HDF5; the
 ``--truth`` file is a twist table), and a tracker's poses (``--reference``: TUM, ldvtool's pose
 CSV, a Motive CSV export, a CSV of named columns). Each is mutated many times by byte
 flips, truncation, inserted and deleted bytes, encoding changes (UTF-16, Latin-1, a byte-order
@@ -108,6 +109,7 @@ def _seed_files(folder: Path) -> dict[str, Path]:
         write_twist_table(table, sim.truth, {"source": "fuzz"})
         files[f"twist-{ext}"] = table
     _seed_poses(folder, motion, rig.origin_mm, files)
+    _seed_imported(folder, files, sim.samples)
     return files
 
 
@@ -145,6 +147,31 @@ def _seed_poses(folder: Path, motion: Any, origin_mm: Any, files: dict[str, Path
         ),
         encoding="utf-8",
     )
+
+
+def _seed_imported(folder: Path, files: dict[str, Path], samples: Any) -> None:
+    """Recordings in other tools' formats, when their extras are installed: a bare MCAP file
+    of a bag as ``replay --bag`` writes it, and UFF 58 records of each beam of a simultaneous
+    measurement (as ``--beams-uff`` writes them)."""
+    import importlib.util
+
+    if importlib.util.find_spec("rosbags") is not None:
+        from ldvtool.io.rosbag import BagWriter
+
+        with BagWriter(folder / "bag", origin_mm=[0, 0, 0], calibration_text="x", start_ns=0) as b:
+            for lo in range(0, len(samples), 16):
+                b.write_samples(samples.slice(lo, lo + 16))
+        files["recording-mcap"] = folder / "recording.mcap"
+        (folder / "bag" / "bag.mcap").rename(files["recording-mcap"])
+    if importlib.util.find_spec("pyuff") is not None:
+        from ldvtool.core.samples import BeamSamples
+        from ldvtool.io.uff import beam_records, write_uff
+
+        n, ids = 60, [1, 2, 3, 4, 5, 6]
+        t = np.repeat(np.arange(n) / 2000.0, len(ids))
+        both = BeamSamples(t, np.tile(ids, n), np.resize(samples.velocity_mm_s, t.size))
+        files["recording-uff"] = folder / "recording.uff"
+        write_uff(files["recording-uff"], beam_records(files["recording-uff"], both, ids))
 
 
 def _write_filestorage_xml(path: Path, K: np.ndarray, dist: np.ndarray) -> None:
@@ -196,6 +223,8 @@ def _readers() -> dict[str, Reader]:
         "recording-h5": recording,
         "twist-csv": read_twist_table,
         "twist-h5": read_twist_table,
+        "recording-mcap": recording,
+        "recording-uff": recording,
     }
 
 

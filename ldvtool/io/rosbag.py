@@ -688,6 +688,17 @@ class BagSamples:
             self.metadata.setdefault("start_utc", format_utc_ns(start_ns))
 
     def _check(self, msg: Any) -> None:
+        fields = ("t_s", "beam", "velocity_m_s", "valid", "start.sec", "start.nanosec")
+        for field in fields:
+            value = msg
+            for part in field.split("."):
+                value = getattr(value, part, None)
+            if value is None:
+                raise InputFileError(
+                    self.path,
+                    f"topic {self.topic}: its {SAMPLES_MSGTYPE} messages have no field {field} "
+                    "(the bag's definition of the type is not ldvtool's)",
+                )
         lengths = {len(msg.t_s), len(msg.beam), len(msg.velocity_m_s), len(msg.valid)}
         if len(lengths) != 1:
             raise InputFileError(
