@@ -309,6 +309,9 @@ class BoardPose:
         RMS error of the other IPPE solution, px.
     corners_used:
         (cols * rows,) False for corners left out as outliers (for example under the spot).
+    covariance:
+        (6, 6) covariance of ``(rvec, t_cam_board_mm)`` (rad, mm) from the corners used, their
+        errors taken as independent with the variance of their residuals; None when unknown.
     """
 
     R_cam_board: FloatArray
@@ -317,6 +320,7 @@ class BoardPose:
     ambiguous: bool
     alternative_rms_px: float
     corners_used: NDArray[np.bool_]
+    covariance: FloatArray | None = None
 
     @property
     def rvec(self) -> FloatArray:
@@ -405,7 +409,27 @@ def board_pose(corners_px: ArrayLike, board: Board, camera: CameraModel) -> Boar
         bool(ambiguous),
         float(alt),
         used,
+        _pose_covariance(obj[used], e[used], camera, r, t),
     )
+
+
+def _pose_covariance(
+    obj: FloatArray, errors_px: FloatArray, camera: CameraModel, rvec: Any, tvec: Any
+) -> FloatArray | None:
+    """(6, 6) covariance of (rvec, tvec) from (N, 3) corners whose reprojection errors are
+    ``errors_px`` (N,): ``s^2 (J^T J)^-1``, ``s^2 = sum e^2 / (2 N - 6)``."""
+    import cv2
+
+    n = len(obj)
+    if n < 4:
+        return None
+    _, jac = cv2.projectPoints(obj, rvec, tvec, camera.matrix, camera.distortion)
+    J = np.asarray(jac, dtype=np.float64)[:, :6]
+    s2 = float(errors_px @ errors_px) / max(1, 2 * n - 6)
+    try:
+        return np.asarray(s2 * np.linalg.inv(J.T @ J), dtype=np.float64)
+    except np.linalg.LinAlgError:
+        return None
 
 
 def _same_pose(r1: Any, t1: Any, r2: Any, t2: Any) -> bool:

@@ -192,6 +192,9 @@ class ImageResult:
         (2,) spot centre, px.
     point_mm:
         (3,) the spot's 3-D point (Eq. 15), mm, camera frame.
+    point_covariance_mm2:
+        (3, 3) its covariance, mm^2, from the spot centre's and the board pose's
+        (:func:`spot_point_covariance`); None when either is unknown.
     notes:
         Warnings that do not make the image unusable (ambiguous pose, corners left out).
     """
@@ -206,6 +209,7 @@ class ImageResult:
     spot: dict[str, Any] | None = None
     spot_px: FloatArray | None = None
     point_mm: FloatArray | None = None
+    point_covariance_mm2: FloatArray | None = None
     notes: list[str] = field(default_factory=list)
 
     @property
@@ -329,7 +333,44 @@ def analyse_beam_image(path: str, beam: int, board: Board, camera: CameraModel) 
         res.problem = "the spot's ray does not meet the board plane in front of the camera"
         return res
     res.point_mm = point
+    res.point_covariance_mm2 = spot_point_covariance(spot.pixel, spot.covariance_px2, pose, camera)
     return res
+
+
+def spot_point_covariance(
+    pixel: FloatArray,
+    pixel_covariance_px2: FloatArray | None,
+    pose: BoardPose,
+    camera: CameraModel,
+) -> FloatArray | None:
+    """(3, 3) covariance (mm^2, camera frame) of the point where the ray of ``pixel`` (2,) meets
+    the board: the spot centre's (2, 2) covariance (px^2) and the pose's (6, 6) one
+    (:attr:`BoardPose.covariance`), independent, propagated to first order (numerical
+    Jacobian). None when either covariance is unknown."""
+    import cv2
+
+    if pixel_covariance_px2 is None or pose.covariance is None:
+        return None
+    x0 = np.concatenate([np.asarray(pixel, dtype=np.float64), pose.rvec, pose.t_cam_board_mm])
+
+    def point(x: FloatArray) -> FloatArray:
+        R, _ = cv2.Rodrigues(x[2:5])
+        ray = pixel_rays(x[:2].reshape(1, 2), camera)[0]
+        return intersect_rays_with_board(ray, np.asarray(R), x[5:8])
+
+    steps = np.array([1e-3, 1e-3, 1e-6, 1e-6, 1e-6, 1e-3, 1e-3, 1e-3])
+    J = np.zeros((3, 8))
+    for k, h in enumerate(steps):
+        dx = np.zeros(8)
+        dx[k] = h
+        J[:, k] = (point(x0 + dx) - point(x0 - dx)) / (2 * h)
+    C = np.zeros((8, 8))
+    C[:2, :2] = pixel_covariance_px2
+    C[2:, 2:] = pose.covariance
+    out = J @ C @ J.T
+    if not np.all(np.isfinite(out)):
+        return None
+    return np.asarray(0.5 * (out + out.T), dtype=np.float64)
 
 
 _THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")

@@ -199,13 +199,8 @@ def line_covariance(
     K = P.shape[0]
     if K < 3:
         return np.full((6, 6), np.nan)
-    c = P.mean(axis=0)
-    # the line's point nearest the centroid
-    c = o + ((c - o) @ d) * d
-    e1, e2 = perpendicular_basis(d)
-    q = P - c
-    t = q @ d
-    r1, r2 = q @ e1, q @ e2
+    c, e1, e2, t, r = _line_frame(P, o, d)
+    r1, r2 = r[:, 0], r[:, 1]
     dof = max(1, 2 * (K - 2))
     var = float((r1 @ r1 + r2 @ r2) / dof)
     # per axis: r = a + b t  ->  cov([a, b]) = var * inv(G)
@@ -216,6 +211,84 @@ def line_covariance(
     C4 = np.zeros((4, 4))  # parameters (a1, a2, b1, b2)
     C4[np.ix_([0, 2], [0, 2])] = var * Ginv
     C4[np.ix_([1, 3], [1, 3])] = var * Ginv
+    return _stored_covariance(c, d, e1, e2, C4)
+
+
+def _line_frame(
+    P: FloatArray, o: FloatArray, d: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The line's point nearest the centroid of (K, 3) points ``P``, its perpendicular axes
+    ``e1, e2``, the points' positions t (K,) along it and their offsets (K, 2) along e1, e2."""
+    c = o + ((P.mean(axis=0) - o) @ d) * d
+    e1, e2 = perpendicular_basis(d)
+    q = P - c
+    return c, e1, e2, q @ d, np.column_stack([q @ e1, q @ e2])
+
+
+def line_covariance_propagated(
+    points_mm: ArrayLike,
+    point_covariances_mm2: ArrayLike,
+    line_point_mm: ArrayLike,
+    direction: ArrayLike,
+) -> tuple[FloatArray, float]:
+    """Covariance (6, 6) of a line's ``(origin at z = 0 [mm], unit direction)`` fitted by (total)
+    least squares to points of known covariances, and the factor it was inflated by.
+
+    The fit is, in the line's frame, two straight-line regressions of the offsets along e1 and
+    e2 on the position t along the line, ``(a, b) = G^-1 sum_k x_k r_k`` with ``x_k = (1, t_k)``;
+    each point's error enters through its offsets, of covariance ``S_k = E^T C_k E``
+    (E = [e1 e2]), so to first order ``Cov(theta) = sum_k (G^-1 x_k)(G^-1 x_k)^T (x) S_k`` (the
+    two axes correlated where the points' errors are). Where the points scatter about the line
+    more than their covariances allow (``chi^2 = sum_k r_k^T S_k^-1 r_k`` above the 95 %
+    quantile of chi-square with 2 (K - 2) degrees of freedom), the covariance is multiplied by
+    ``chi^2 / (2 (K - 2))`` (the returned factor, else 1). NaN for fewer than three points.
+
+    Parameters
+    ----------
+    points_mm:
+        (K, 3) the points used in the fit, mm.
+    point_covariances_mm2:
+        (K, 3, 3) their covariances, mm^2.
+    line_point_mm, direction:
+        (3,) the fitted line.
+    """
+    from scipy.stats import chi2 as chi2_dist
+
+    P = as_points(points_mm)
+    Ck = np.asarray(point_covariances_mm2, dtype=np.float64).reshape(-1, 3, 3)
+    d = _orient(as_vector3(direction, "direction"))
+    o = as_vector3(line_point_mm, "line_point_mm")
+    K = P.shape[0]
+    if K < 3 or Ck.shape[0] != K:
+        return np.full((6, 6), np.nan), math.nan
+    c, e1, e2, t, r = _line_frame(P, o, d)
+    X = np.column_stack([np.ones(K), t])
+    G = X.T @ X
+    if np.linalg.cond(G) > 1e12:
+        return np.full((6, 6), np.nan), math.nan
+    W = X @ np.linalg.inv(G)  # (K, 2): row k is (G^-1 x_k)^T
+    E = np.column_stack([e1, e2])
+    S = np.einsum("ai,kab,bj->kij", E, Ck, E)  # (K, 2, 2)
+    C4 = np.zeros((4, 4))  # parameters (a1, a2, b1, b2)
+    for i in (0, 1):
+        for j in (0, 1):  # the block of (a_i, b_i) with (a_j, b_j)
+            C4[np.ix_([i, 2 + i], [j, 2 + j])] = np.einsum("k,kp,kq->pq", S[:, i, j], W, W)
+    dof = 2 * (K - 2)
+    try:
+        chi2 = float(np.einsum("ki,kij,kj->", r, np.linalg.inv(S), r))
+    except np.linalg.LinAlgError:
+        chi2 = math.nan
+    factor = 1.0
+    if math.isfinite(chi2) and chi2 > float(chi2_dist.ppf(0.95, dof)):
+        factor = chi2 / dof
+    return _stored_covariance(c, d, e1, e2, factor * C4), factor
+
+
+def _stored_covariance(
+    c: FloatArray, d: FloatArray, e1: FloatArray, e2: FloatArray, C4: FloatArray
+) -> FloatArray:
+    """(6, 6) covariance of the stored ``(z = 0 point, direction)`` from the (4, 4) one of
+    ``(a1, a2, b1, b2)``: offsets of the point ``c`` and slopes of ``d`` along ``e1, e2``."""
 
     def stored(theta: FloatArray) -> FloatArray:
         p = c + theta[0] * e1 + theta[1] * e2
@@ -230,6 +303,13 @@ def line_covariance(
         step[k] = h[k]
         J[:, k] = (stored(step) - stored(-step)) / (2 * h[k])
     return np.asarray(J @ C4 @ J.T, dtype=np.float64)
+
+
+def with_covariance(fit: LineFit, covariance: FloatArray) -> LineFit:
+    """``fit`` with another (6, 6) covariance (and the direction's 1-sigma that follows)."""
+    from dataclasses import replace
+
+    return replace(fit, covariance=covariance, direction_sigma_deg=_direction_sigma_deg(covariance))
 
 
 def _direction_sigma_deg(cov: FloatArray) -> float:

@@ -35,7 +35,14 @@ from ldvtool.calibration.dataset import (
     run_jobs,
     scan_dataset,
 )
-from ldvtool.calibration.geometry import LineFit, angle_between_deg, fit_line_paper, fit_line_robust
+from ldvtool.calibration.geometry import (
+    LineFit,
+    angle_between_deg,
+    fit_line_paper,
+    fit_line_robust,
+    line_covariance_propagated,
+    with_covariance,
+)
 from ldvtool.core.model import Beam, Rig
 from ldvtool.errors import InputFileError, LdvError, OptionError
 
@@ -280,6 +287,14 @@ class CalibrationRun:
             beams.append(Beam(bid, bc.fit.point_mm, bc.fit.direction, extra))
         origin = base.origin_mm if base is not None else np.zeros(3)
         return Rig(tuple(beams), origin)
+
+
+def _propagated(fit: LineFit, P: FloatArray, covs: FloatArray) -> LineFit:
+    """``fit`` with the covariance propagated from its points' (:func:`line_covariance_propagated`;
+    to first order the paper's fit has the same for lines near the camera's axis)."""
+    keep = fit.inliers
+    cov, _ = line_covariance_propagated(P[keep], covs[keep], fit.point_mm, fit.direction)
+    return with_covariance(fit, cov) if np.all(np.isfinite(cov)) else fit
 
 
 def summarise_problems(problems: list[tuple[str, str]]) -> str:
@@ -675,6 +690,10 @@ def calibrate_dataset(
                 _beam_error(folder, bid, "the paper's fit needs spots at more than one depth")
             )
             continue
+        covs = [r.point_covariance_mm2 for r in usable]
+        if all(c is not None for c in covs):
+            robust = _propagated(robust, P, np.array(covs))
+            paper = None if paper is None else _propagated(paper, P, np.array(covs))
         bc = BeamCalibration(bid, names, P, robust, paper, fit)
         run.beams[bid] = bc
         chosen = bc.fit

@@ -203,6 +203,86 @@ def _board_window(
     return slice(r0, r1), slice(c0, c1)
 
 
+def _board_albedo(
+    bu: FloatArray,
+    bv: FloatArray,
+    gu: FloatArray,
+    gv: FloatArray,
+    front: NDArray[np.bool_],
+    board: Board,
+    st: RenderSettings,
+) -> tuple[FloatArray, FloatArray]:
+    """The board's albedo at samples of board coordinates ``(bu, bv)`` (mm) whose footprints
+    are ``(gu, gv)`` (mm, :func:`sample_footprint`), and the fraction of each sample on the
+    board (0 where ``front`` is False): the checker, the white margin, edges box-averaged."""
+    sq = board.square_mm
+    checker, in_squares = printed_pattern(bu, bv, gu, gv, board)  # +1 on black squares
+    half_amp = 0.5 * (st.white - st.black)
+    pattern = 0.5 * (st.white + st.black) - half_amp * checker
+    m = st.margin_squares * sq
+    on_board = box_inside(bu, gu, -sq - m, board.cols * sq + m) * box_inside(
+        bv, gv, -sq - m, board.rows * sq + m
+    )
+    on_board = np.where(front, on_board, 0.0)
+    return in_squares * pattern + (1.0 - in_squares) * st.margin_white, on_board
+
+
+#: Sub-samples per pixel side over which the laser spot's light is integrated.
+SPOT_SUBSAMPLES = 4
+
+
+def _spot_light(
+    camera: CameraModel,
+    board: Board,
+    st: RenderSettings,
+    R: FloatArray,
+    t: FloatArray,
+    box: tuple[int, int, int, int],
+    beam: Beam,
+    hit: FloatArray,
+    background: FloatArray,
+    rng: np.random.Generator,
+) -> FloatArray:
+    """Albedo x the beam's irradiance (relative to the ambient one) x speckle, blurred by the
+    optics and integrated over each pixel of the window ``box`` (rows r0:r1, cols c0:c1), on
+    :data:`SPOT_SUBSAMPLES`^2 sub-samples per pixel. A pixel integrates the blurred product,
+    which differs from its mean albedo times the irradiance at its centre, blurred on the pixel
+    grid, where a spot of a few pixels meets an edge of the print (the spot's light on the
+    white side is many times what saturates, so its blurred tail sets the black side's
+    pixels)."""
+    import cv2
+
+    r0, r1, c0, c1 = box
+    k = SPOT_SUBSAMPLES
+    off = (np.arange(k) + 0.5) / k - 0.5
+    gx = (np.arange(c0, c1)[:, None] + off[None, :]).ravel()
+    gy = (np.arange(r0, r1)[:, None] + off[None, :]).ravel()
+    GX, GY = np.meshgrid(gx, gy)
+    pts = np.stack([GX, GY], axis=-1).reshape(-1, 1, 2)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-13)
+    xy = np.asarray(
+        cv2.undistortPoints(pts, camera.matrix, camera.distortion, criteria=crit), dtype=np.float64
+    ).reshape((*GX.shape, 2))
+    s, front = _plane_depth(xy[..., 0], xy[..., 1], R[:, 2], t)
+    P = np.stack([s * xy[..., 0], s * xy[..., 1], s], axis=-1)
+    Q = (P - t) @ R  # board coordinates, mm
+    gu, gv = sample_footprint(Q[..., 0], Q[..., 1])
+    pattern, on_board = _board_albedo(Q[..., 0], Q[..., 1], gu, gv, front, board, st)
+    bg = np.repeat(np.repeat(background, k, axis=0), k, axis=1)
+    albedo = on_board * pattern + (1.0 - on_board) * bg
+    D = P - hit
+    along = D @ beam.direction
+    r2 = np.sum(D * D, axis=-1) - along**2
+    light = on_board * albedo * st.spot_power * np.exp(-2.0 * r2 / st.spot_radius_mm**2)
+    if st.speckle > 0:
+        speck = rng.gamma(1.0 / st.speckle**2, st.speckle**2, (r1 - r0, c1 - c0))
+        speck = np.asarray(cv2.GaussianBlur(speck, (0, 0), 0.5), dtype=np.float64)
+        light = light * np.repeat(np.repeat(speck, k, axis=0), k, axis=1)
+    if st.blur_px > 0:
+        light = cv2.GaussianBlur(light, (0, 0), k * st.blur_px, borderType=cv2.BORDER_CONSTANT)
+    return np.asarray(light.reshape(r1 - r0, k, c1 - c0, k).mean(axis=(1, 3)), dtype=np.float64)
+
+
 def render_view(
     camera: CameraModel, board: Board, view: View, settings: RenderSettings | None = None
 ) -> tuple[NDArray[np.uint8], list[dict[str, Any]]]:
@@ -234,17 +314,8 @@ def render_view(
     gu, gv = sample_footprint(bu, bv)
     gu = np.where(front, gu, np.inf)
     gv = np.where(front, gv, np.inf)
-    sq = board.square_mm
-    checker, in_squares = printed_pattern(bu, bv, gu, gv, board)  # +1 on black squares
-    half_amp = 0.5 * (st.white - st.black)
-    pattern = 0.5 * (st.white + st.black) - half_amp * checker
-    m = st.margin_squares * sq
-    on_board = box_inside(bu, gu, -sq - m, board.cols * sq + m) * box_inside(
-        bv, gv, -sq - m, board.rows * sq + m
-    )
-    on_board = np.where(front, on_board, 0.0)
-    pattern = in_squares * pattern + (1.0 - in_squares) * st.margin_white
-    del bu, bv, gu, gv, checker, in_squares
+    pattern, on_board = _board_albedo(bu, bv, gu, gv, front, board, st)
+    del bu, bv, gu, gv
     # a textured background behind the board
     ph = rng.uniform(0, 2 * np.pi, 2)
     # (sin(a + p) = sin a cos p + cos a sin p, with sin a and cos a computed once per camera)
@@ -253,14 +324,13 @@ def render_view(
         + 0.25 * (maps.sin_a * math.cos(ph[0]) + maps.cos_a * math.sin(ph[0]))
         + 0.1 * (maps.sin_b * math.cos(ph[1]) + maps.cos_b * math.sin(ph[1]))
     )
-    albedo = bg
+    albedo = bg.copy() if view.beams else bg  # the spots' pixels need the background too
     albedo[roi] = on_board * pattern + (1.0 - on_board) * bg[roi]
-    in_board = np.zeros_like(bg)
-    in_board[roi] = on_board
     a = rng.normal(0, st.ambient_variation / 2, 2)
     irr = 1.0 + a[0] * maps.x / 0.5 + a[1] * maps.y / 0.5
     spots = []
     h, w = maps.x.shape
+    spot_light = np.zeros_like(irr)  # albedo x laser irradiance, blurred, per pixel
     for beam in view.beams:
         lz = beam.direction
         denom_b = float(n @ lz)
@@ -280,17 +350,12 @@ def render_view(
         if r0 >= r1 or c0 >= c1:
             continue
         win = (slice(r0, r1), slice(c0, c1))
-        s_win, _ = _plane_depth(maps.x[win], maps.y[win], n, t)
-        P = np.stack([s_win * maps.x[win], s_win * maps.y[win], s_win], axis=-1) - hit
-        along = P @ lz
-        r2 = np.sum(P * P, axis=-1) - along**2
-        prof = st.spot_power * np.exp(-2.0 * r2 / st.spot_radius_mm**2)
-        speck = rng.gamma(1.0 / st.speckle**2, st.speckle**2, prof.shape) if st.speckle > 0 else 1.0
-        speck = cv2.GaussianBlur(np.asarray(speck, dtype=np.float64), (0, 0), 0.5)
-        irr[win] = irr[win] + prof * speck * in_board[win]
+        box = (r0, r1, c0, c1)
+        spot_light[win] += _spot_light(camera, board, st, R, t, box, beam, hit, bg[win], rng)
     img = st.gain_dn * albedo * irr
     if st.blur_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), st.blur_px)
+    img += st.gain_dn * spot_light
     var = st.read_noise_dn**2 + st.shot_noise_dn_per_dn * np.maximum(img, 0)
     img = img + rng.normal(0, 1, img.shape) * np.sqrt(var)
     out = np.clip(np.rint(img), 0, 255).astype(np.uint8)
@@ -340,13 +405,18 @@ def beam_poses(
     *,
     max_tilt_deg: float = 25.0,
     settings: RenderSettings | None = None,
+    places: str = "anywhere",
 ) -> list[tuple[FloatArray, FloatArray]]:
     """Board poses (R, t) with ``beam``'s spot on the board, at the given depths (mm).
 
-    The spot lands anywhere on the printed squares (black, white, edges, corners), the board
-    is tilted at random and entirely in view. Raises :class:`OptionError` when the beam cannot
-    be seen at some depth.
+    The spot lands where ``places`` says (:data:`SPOT_PLACES`): ``anywhere`` on the printed
+    squares (black, white, edges, corners), only inside ``squares`` (a quarter square or more
+    from their edges), or on ``edges`` (within a tenth of a square of an edge between inner
+    corners, a third of them at a corner). The board is tilted at random and entirely in
+    view. Raises :class:`OptionError` when the beam cannot be seen at some depth.
     """
+    if places not in SPOT_PLACES:
+        raise OptionError(f"spot places must be one of {', '.join(SPOT_PLACES)}, got {places!r}")
     st = settings or RenderSettings()
     out = []
     sq = board.square_mm
@@ -356,9 +426,8 @@ def beam_poses(
             R = random_orientation(rng, max_tilt_deg, 15.0)
             if float(R[:, 2] @ beam.direction) < 0.5:
                 continue
-            u = rng.uniform(-0.5 * sq, (board.cols - 0.5) * sq)
-            v = rng.uniform(-0.5 * sq, (board.rows - 0.5) * sq)
-            t = hit - R @ np.array([u, v, 0.0])
+            u, v = _spot_place(rng, board, places)
+            t = hit - R @ np.array([u * sq, v * sq, 0.0])
             if _fits_in_image(camera, board, R, t, 8.0, st):
                 out.append((R, t))
                 break
@@ -368,6 +437,26 @@ def beam_poses(
                 "cannot be placed around it): choose other depths or another rig"
             )
     return out
+
+
+#: Where :func:`beam_poses` puts the spots.
+SPOT_PLACES = ("anywhere", "squares", "edges")
+
+
+def _spot_place(rng: np.random.Generator, board: Board, places: str) -> tuple[float, float]:
+    """Board coordinates (in squares) of a spot placed as :func:`beam_poses` says."""
+    if places == "anywhere":
+        return rng.uniform(-0.5, board.cols - 0.5), rng.uniform(-0.5, board.rows - 0.5)
+    if places == "squares":
+        u = rng.integers(0, board.cols + 1) - 0.5 + rng.uniform(-0.25, 0.25)
+        return float(u), float(rng.integers(0, board.rows + 1) - 0.5 + rng.uniform(-0.25, 0.25))
+    on_line = [rng.integers(0, board.cols - 1) + rng.uniform(-0.1, 0.1)]
+    on_line.append(rng.integers(0, board.rows - 1) + rng.uniform(-0.1, 0.1))
+    across = [rng.uniform(0.0, board.cols - 1), rng.uniform(0.0, board.rows - 1)]
+    kind = rng.integers(0, 3)  # 0: a vertical edge, 1: a horizontal one, 2: a corner
+    u = on_line[0] if kind != 1 else across[0]
+    v = on_line[1] if kind != 0 else across[1]
+    return float(u), float(v)
 
 
 def intrinsic_poses(
@@ -432,6 +521,8 @@ class DatasetSpec:
         Seed of everything random.
     settings:
         Appearance.
+    spot_places:
+        Where the spots land on the board (see :func:`beam_poses`).
     """
 
     rig: Rig
@@ -444,6 +535,7 @@ class DatasetSpec:
     camera_file: bool = False
     seed: int = 0
     settings: RenderSettings = field(default_factory=RenderSettings)
+    spot_places: str = "anywhere"
 
 
 def _render_job(args: tuple[CameraModel, Board, View, RenderSettings, str]) -> list[dict[str, Any]]:
@@ -561,7 +653,9 @@ def write_dataset(
         jitter = rng.uniform(-0.25, 0.25, n) / max(n - 1, 1)
         depths = spec.depth_mm + spec.depth_range_mm * (base + jitter)
         for k, (R, t) in enumerate(
-            beam_poses(spec.camera, spec.board, beam, depths, rng, settings=st)
+            beam_poses(
+                spec.camera, spec.board, beam, depths, rng, settings=st, places=spec.spot_places
+            )
         ):
             rel = f"beam_{beam.id}/img_{k:03d}.png"
             jobs.append((rel, View(R, t, (beam,), int(rng.integers(2**31)))))

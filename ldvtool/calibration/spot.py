@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -48,6 +49,16 @@ COARSE_STRIDE_ABOVE_PX = 40000
 STANDOUT_RATIO = 2.5
 #: Candidate blur widths (px) of the background model.
 BLUR_CANDIDATES_PX = (0.5, 0.8, 1.1, 1.5, 2.0)
+#: The spot fit trusts the board's white margin this far beyond the printed squares (squares).
+MARGIN_SQUARES = 0.25
+#: The spot fit's black and white levels stay within this fraction of their difference of the
+#: background model's (a broad faint spot would otherwise trade against them).
+LEVEL_SLACK = 0.15
+#: The spot fit's model errors, taken as noise: a misregistration of this many px of the
+#: model image (pattern and spot) ...
+MODEL_EDGE_PX = 0.02
+#: ... and this relative error of the spot's light (speckle).
+MODEL_SPECKLE = 0.1
 
 
 class SpotError(ValueError):
@@ -77,6 +88,8 @@ class Spot:
         comparison only.
     blur_px:
         Blur width of the background model that fitted best, px.
+    covariance_px2:
+        (2, 2) covariance of the centre, px^2 (``sigma_px`` is the root of half its trace).
     """
 
     pixel: FloatArray
@@ -87,6 +100,7 @@ class Spot:
     significance: float
     centroid_px: FloatArray
     blur_px: float
+    covariance_px2: FloatArray | None = None
 
     def to_dict(self) -> dict[str, object]:
         return {
@@ -369,7 +383,7 @@ def find_spot(
     lev_b = (
         float(np.median(bg0[sgn < -0.9])) if np.any(sgn < -0.9) else float(coef[0] - abs(coef[1]))
     )
-    pixel, sigma_px, radius, blur_fit = _fit_spot(
+    pixel, cov_px2, radius, blur_fit = _fit_spot(
         (wx0, wy0, wx1, wy1),
         obs.reshape(WY.shape),
         camera,
@@ -387,13 +401,14 @@ def find_spot(
         raise SpotError("the spot fit did not converge (centre left its window)")
     return Spot(
         pixel=pixel,
-        sigma_px=sigma_px,
+        sigma_px=math.sqrt(max(0.0, 0.5 * float(np.trace(cov_px2)))),
         radius_px=radius,
         peak_dn=float(obs.max()),
         saturated_px=int(sat.sum()),
         significance=peak,
         centroid_px=np.asarray(centroid, dtype=np.float64),
         blur_px=float(blur_fit),
+        covariance_px2=cov_px2,
     )
 
 
@@ -414,13 +429,13 @@ def _fit_spot(
     start: FloatArray,
     r_blob: float,
     blur0: float,
-) -> tuple[FloatArray, float, float, float]:
+) -> tuple[FloatArray, FloatArray, float, float]:
     """Fit ``min(blur(h (1 + A g)), saturation)`` in the window ``box`` (x0, y0, x1, y1).
 
     h is the board's sharp pattern (two levels), g an elliptical Gaussian; the product is
     blurred (Gaussian, width fitted) after the spot's light is reflected by the pattern and
-    before the sensor clips, as in a camera. Returns centre (2,), its sigma, the radius and the
-    blur, px.
+    before the sensor clips, as in a camera. Returns centre (2,), its (2, 2) covariance (px^2),
+    the radius and the blur, px.
     """
     import cv2
     from scipy.optimize import least_squares
@@ -437,6 +452,13 @@ def _fit_spot(
     # the print averaged over each sample (a camera integrates over its pixels)
     checker, in_squares = printed_pattern(u, v, *sample_footprint(u, v), board)
     whiteness = 0.5 * (1.0 + white_sign * (in_squares * checker + (1.0 - in_squares) * white_sign))
+    # the margin's width is not known: pixels farther out than MARGIN_SQUARES may be off the
+    # board, and are left out of the fit
+    sq, m = board.square_mm, MARGIN_SQUARES * board.square_mm
+    pu, pv = (c.reshape(ny, ss, nx, ss).mean(axis=(1, 3))[pad:-pad, pad:-pad] for c in (u, v))
+    on_print = (pu >= -sq - m) & (pu <= board.cols * sq + m)
+    on_print &= (pv >= -sq - m) & (pv <= board.rows * sq + m)
+    wsig = np.where(on_print, wsig, np.inf)
     lb = max(levels[0], 0.0)
     lw = max(levels[1], lb + 1.0)
     a0 = max(float(obs.max()) / max(lw, 1.0), 1.0)
@@ -455,15 +477,18 @@ def _fit_spot(
         ]
     )
     s_max = 3.0 * max(r_blob, 1.0) + 3.0
+    # the Gaussian is no wider than the blob the detection found (its pixels many sigmas above
+    # the noise): a wider one is a faint halo that explains the model's errors at edges
+    r_max = 1.5 * max(r_blob, 1.0) + 2.0
     lo = [
         start[0] - s_max,
         start[1] - s_max,
         -3.0,
-        -math.log(s_max),
+        -math.log(r_max),
         -5.0,
-        -math.log(s_max),
-        0.0,
-        1.0,
+        -math.log(r_max),
+        max(0.0, lb - LEVEL_SLACK * (lw - lb)),
+        lw - LEVEL_SLACK * (lw - lb),
         math.log(0.2),
     ]
     hi = [
@@ -473,45 +498,64 @@ def _fit_spot(
         math.log(1 / 0.3),
         5.0,
         math.log(1 / 0.3),
-        saturation,
-        2.0 * saturation,
+        lb + LEVEL_SLACK * (lw - lb),
+        lw + LEVEL_SLACK * (lw - lb),
         math.log(4.0),
     ]
     p0 = np.clip(p0, np.array(lo) + 1e-6, np.array(hi) - 1e-6)
 
-    def model(p: FloatArray) -> FloatArray:
+    def unclipped(p: FloatArray, spot: bool = True) -> FloatArray:
+        """The image before the sensor clips (the background alone without ``spot``)."""
         cx, cy, la, l11, l21, l22, lvb, lvw, lbl = p
-        dx = GX - cx
-        dy = GY - cy
-        q1 = math.exp(l11) * dx + l21 * dy
-        q2 = math.exp(l22) * dy
-        g = np.exp(-0.5 * (q1 * q1 + q2 * q2))
         h = lvb + (lvw - lvb) * whiteness
-        radiance = h * (1.0 + math.exp(la) * g)
-        blurred = cv2.GaussianBlur(radiance, (0, 0), ss * math.exp(lbl))
-        img = blurred.reshape(ny, ss, nx, ss).mean(axis=(1, 3))[pad:-pad, pad:-pad]
-        return np.asarray(np.minimum(img, saturation))
+        if spot:
+            dx = GX - cx
+            dy = GY - cy
+            q1 = math.exp(l11) * dx + l21 * dy
+            q2 = math.exp(l22) * dy
+            h = h * (1.0 + math.exp(la) * np.exp(-0.5 * (q1 * q1 + q2 * q2)))
+        blurred = cv2.GaussianBlur(h, (0, 0), ss * math.exp(lbl))
+        return np.asarray(blurred.reshape(ny, ss, nx, ss).mean(axis=(1, 3))[pad:-pad, pad:-pad])
+
+    def model(p: FloatArray) -> FloatArray:
+        return np.asarray(np.minimum(unclipped(p), saturation))
+
+    weights = wsig
 
     def resid(p: FloatArray) -> FloatArray:
-        return np.asarray(((model(p) - obs) / wsig).ravel())
+        return np.asarray(((model(p) - obs) / weights).ravel())
 
-    res = least_squares(
-        resid,
-        p0,
-        bounds=(lo, hi),
-        loss="soft_l1",
-        f_scale=3.0,
-        x_scale="jac",
-        max_nfev=300,
-        tr_solver="lsmr",
-    )
+    def solve(start: FloatArray) -> Any:
+        return least_squares(
+            resid,
+            start,
+            bounds=(lo, hi),
+            loss="soft_l1",
+            f_scale=3.0,
+            x_scale="jac",
+            max_nfev=300,
+            tr_solver="lsmr",
+        )
+
+    res = solve(p0)
+    if MODEL_EDGE_PX > 0 or MODEL_SPECKLE > 0:
+        # the model's own errors, as noise: a pixel whose value moves fast with the pattern's
+        # and the spot's positions (an edge lit by the spot, the rim of the saturated core)
+        # depends on the blur's exact shape, and the spot's light carries speckle
+        full = np.minimum(unclipped(res.x), saturation)
+        gy_, gx_ = np.gradient(full)
+        spot_dn = full - np.minimum(unclipped(res.x, spot=False), saturation)
+        weights = np.sqrt(
+            wsig**2 + (MODEL_EDGE_PX**2) * (gx_**2 + gy_**2) + (MODEL_SPECKLE * spot_dn) ** 2
+        )
+        res = solve(np.clip(res.x, np.array(lo) + 1e-9, np.array(hi) - 1e-9))
     p = res.x
     J = res.jac
-    dof = max(1, obs.size - len(p))
+    dof = max(1, int(np.isfinite(weights).sum()) - len(p))
     s2 = 2.0 * float(res.cost) / dof
     cov = np.linalg.pinv(J.T @ J) * s2
-    sigma = math.sqrt(max(0.0, 0.5 * (cov[0, 0] + cov[1, 1])))
     if res.status <= 0:
         raise SpotError("the spot fit did not converge")
     radius = math.exp(-0.5 * (p[3] + p[5]))
-    return np.array([p[0], p[1]], dtype=np.float64), sigma, radius, math.exp(p[8])
+    cov_px2 = np.asarray(0.5 * (cov[:2, :2] + cov[:2, :2].T), dtype=np.float64)
+    return np.array([p[0], p[1]], dtype=np.float64), cov_px2, radius, math.exp(p[8])
