@@ -18,6 +18,7 @@ from typer.testing import CliRunner
 from ldvtool.cli.main import app
 from ldvtool.core.estimators import make_estimator
 from ldvtool.core.motion import make_motion
+from ldvtool.core.se3 import quaternion_to_rotation
 from ldvtool.core.simulate import AcquisitionConfig, Simulator
 from ldvtool.core.solver import predicted_sigma
 from ldvtool.io.calibration import load_calibration
@@ -145,19 +146,19 @@ def test_rrd_holds_the_rig_the_twists_their_band_the_pose_and_the_counters(
     cols = data["/world/body"]
     t = np.asarray(cols["time"])
     p = np.asarray(cols["Transform3D:translation"], dtype=np.float64).reshape(-1, 3)
-    R = np.asarray(cols["Transform3D:mat3x3"], dtype=np.float64).reshape(-1, 3, 3)
+    q = np.asarray(cols["Transform3D:quaternion"], dtype=np.float64).reshape(-1, 4)
     order = np.argsort(t)
-    t, p, R = t[order], p[order], R[order]
+    t, p, q = t[order], p[order], q[order]
+    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-6)
     span = t[-1] - t[0]
     moved = p[-1] - p[0]
     if motion == "translate-z":
         np.testing.assert_allclose(moved, [0, 0, 150.0 * span], atol=0.05 * 150 * span)
     else:
         np.testing.assert_allclose(moved, 0.0, atol=0.5)
-    # Rerun stores mat3x3 column-major: the transpose of the row-major matrix logged
-    angle = math.degrees(
-        math.atan2(R[-1].T[1, 0], R[-1].T[0, 0]) - math.atan2(R[0].T[1, 0], R[0].T[0, 0])
-    )
+    # (x, y, z, w): a turn about z is (0, 0, sin(a/2), cos(a/2))
+    R = quaternion_to_rotation(q)
+    angle = math.degrees(math.atan2(R[-1][1, 0], R[-1][0, 0]) - math.atan2(R[0][1, 0], R[0][0, 0]))
     assert angle == pytest.approx(90.0 * span if motion == "rotate-z" else 0.0, abs=1.0)
 
 

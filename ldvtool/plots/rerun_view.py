@@ -50,7 +50,7 @@ from numpy.typing import NDArray
 
 from ldvtool.core.model import Rig
 from ldvtool.core.samples import BeamSamples, TwistSeries
-from ldvtool.core.se3 import PoseIntegrator
+from ldvtool.core.se3 import PoseIntegrator, rotation_to_quaternion
 from ldvtool.errors import LdvError, OptionError
 
 FloatArray = NDArray[np.float64]
@@ -64,6 +64,8 @@ APPLICATION_ID = "ldvtool"
 DRAW_STEP_S = 5e-3
 #: Drawn points are sent to Rerun every this much wall-clock time, s.
 FLUSH_S = 0.2
+#: The counters are logged every this much wall-clock time, s (and at the end).
+COUNTERS_S = 1.0
 #: Rows (samples, estimates) averaged into bins at a time.
 BIN_ROWS = 4096
 #: The body's pose is drawn at most once per this much data time, s.
@@ -302,17 +304,17 @@ class _Pending:
     """Rows waiting to be drawn; :meth:`take` returns those of the bins that are complete."""
 
     def __init__(self) -> None:
-        self.parts: list[tuple[FloatArray, ...]] = []
+        self.parts: list[tuple[NDArray[Any], ...]] = []
         self.t_last = -math.inf
         self.rows = 0
 
-    def add(self, *columns: FloatArray) -> None:
+    def add(self, *columns: NDArray[Any]) -> None:
         if len(columns[0]):
             self.parts.append(columns)
             self.t_last = float(columns[0][-1])
             self.rows += len(columns[0])
 
-    def take(self, step_s: float, final: bool) -> tuple[FloatArray, ...] | None:
+    def take(self, step_s: float, final: bool) -> tuple[NDArray[Any], ...] | None:
         if not self.parts:
             return None
         cols = tuple(np.concatenate(c) for c in zip(*self.parts, strict=True))
@@ -385,7 +387,7 @@ class RerunLog:
         self._binned_samples: list[tuple[FloatArray, FloatArray, FloatArray]] = []
         self._binned_twists: list[tuple[FloatArray, FloatArray, FloatArray, FloatArray]] = []
         self._tasks: deque[Callable[[], None]] = deque()
-        self._next_flush = -math.inf
+        self._next_flush = self._next_counters = -math.inf
         self._integrator = PoseIntegrator(draw_step_s)
         self._path: deque[FloatArray] = deque(maxlen=PATH_POINTS)
         self._stack: contextlib.ExitStack | None = None
@@ -410,6 +412,7 @@ class RerunLog:
             self.rec = stack.enter_context(
                 recording_stream(self.target, self.name, self.on_warning)
             )
+            self.rec.send_blueprint(_live_blueprint())
             log_rig(self.rec, self.rig, self.camera)
             for k, entity in enumerate(TWIST_ENTITIES):
                 colour = AXIS_COLOURS[k % 3]
@@ -453,9 +456,7 @@ class RerunLog:
             return
         self.samples += n
         self.invalid += n - int(np.count_nonzero(block.valid))
-        rows = self._rows(block.beam).astype(np.float64)
-        v = np.where(block.valid, block.velocity_mm_s, 0.0)
-        self._samples.add(block.t_s, rows, v, block.valid.astype(np.float64))
+        self._samples.add(block.t_s, block.beam, block.velocity_mm_s, block.valid)
         self._bin(final=False)
         self._tick()
 
@@ -477,7 +478,7 @@ class RerunLog:
         else:  # the predicted sigma (or none) is drawn: no column to keep
             var = np.empty((len(series), 0))
         self.band = bool(self._covariance) or self.predicted is not None
-        self._twists.add(series.t_s, series.twist, series.ok.astype(np.float64), var)
+        self._twists.add(series.t_s, series.twist, series.ok, var)
         self._bin(final=False)
         self._tick()
 
@@ -554,7 +555,9 @@ class RerunLog:
             self._binned_twists = []
             self._queue_twists(t_bin, twist, sigma, w)
         t = max(self._samples.t_last, self._twists.t_last)
-        if math.isfinite(t):
+        now = time.perf_counter()
+        if math.isfinite(t) and (final or now >= self._next_counters):
+            self._next_counters = now + COUNTERS_S
             counts: dict[str, float] = {
                 "samples": self.samples,
                 "invalid_samples": self.invalid,
@@ -583,18 +586,20 @@ class RerunLog:
         )
 
     def _bin_samples(
-        self, t: FloatArray, rows: FloatArray, v: FloatArray, ok: FloatArray
+        self, t: FloatArray, beam: NDArray[Any], v: FloatArray, ok: NDArray[np.bool_]
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """The bins' times (M,), s, mean valid velocity per beam (M, B), mm/s, and fraction
-        of valid samples per beam (M, B) (NaN: no such sample in the bin)."""
+        of valid samples per beam (M, B) (NaN: no such sample in the bin), of the samples'
+        times (N,), s, beam ids (N,), velocities (N,), mm/s, and validity (N,)."""
         # one cell per bin and beam: counts, valid counts and valid sums by np.bincount
         n = self.rig.n_beams
         b = np.floor(t / self.step_s).astype(np.int64)
         size = (int(b[-1] - b[0]) + 1) * n
-        key = (b - b[0]) * n + rows.astype(np.int64)
+        key = (b - b[0]) * n + self._rows(beam)
         total = np.bincount(key, minlength=size).reshape(-1, n).astype(np.float64)
-        good = np.bincount(key, weights=ok, minlength=size).reshape(-1, n)
-        vsum = np.bincount(key, weights=v * ok, minlength=size).reshape(-1, n)
+        key_ok = key[ok]
+        good = np.bincount(key_ok, minlength=size).reshape(-1, n).astype(np.float64)
+        vsum = np.bincount(key_ok, weights=v[ok], minlength=size).reshape(-1, n)
         present = total.sum(axis=1) > 0
         total, good, vsum = total[present], good[present], vsum[present]
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -603,14 +608,14 @@ class RerunLog:
         return (b[0] + np.flatnonzero(present) + 0.5) * self.step_s, velocity, valid
 
     def _bin_twists(
-        self, t: FloatArray, X: FloatArray, ok: FloatArray, var: FloatArray
+        self, t: FloatArray, X: FloatArray, ok: NDArray[np.bool_], var: FloatArray
     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """The bins' times (M,), s (the mean time of their estimates), mean twists (M, 6)
         and 1-sigma (M, 6), rad/s and mm/s, and estimates per bin (M,)."""
         b = np.floor(t / self.step_s).astype(np.int64)
         # X, t and var are the concatenated copies of _Pending.take: zeroed in place
         values = [X, t.copy()] + ([var] if self._covariance else [])
-        bins, means, w = _bin_means(b, values, ok > 0)
+        bins, means, w = _bin_means(b, values, ok)
         t_bin = np.where(w > 0, means[1], (bins + 0.5) * self.step_s)
         twist = means[0]
         if self._covariance:
@@ -646,16 +651,54 @@ class RerunLog:
         self._path.extend(position)
         path = np.array(self._path)
 
+        # as quaternions (x, y, z, w): Rerun encodes them ten times faster than 3 x 3 matrices
+        quaternion = rotation_to_quaternion(G[:, :3, :3])
+
         def send() -> None:
             self.rec.send_columns(
                 "world/body",
                 indexes=[rr.TimeColumn("time", duration=t)],
-                columns=rr.Transform3D.columns(translation=position, mat3x3=G[:, :3, :3]),
+                columns=rr.Transform3D.columns(translation=position, quaternion=quaternion),
             )
             self.rec.set_time("time", duration=float(t[-1]))
             self.rec.log("world/path", rr.LineStrips3D([path], colors=[(200, 120, 0)]))
 
         self._tasks.append(send)
+
+
+def _live_blueprint() -> Any:
+    """The viewer's layout of a run: the 3-D view beside the six DOF, the beams, the counters."""
+    import rerun.blueprint as rrb
+
+    dofs = [rrb.TimeSeriesView(origin=f"/twist/{e}", name=e) for e in TWIST_ENTITIES]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="/world", name="rig and body (mm)"),
+            rrb.Vertical(
+                rrb.Grid(*dofs, grid_columns=3),
+                rrb.Horizontal(
+                    rrb.TimeSeriesView(origin="/beams/velocity_mm_s", name="beams (mm/s)"),
+                    rrb.TimeSeriesView(origin="/beams/valid_fraction", name="valid fraction"),
+                ),
+                rrb.TimeSeriesView(origin="/counters", name="counters"),
+                row_shares=[3, 2, 1],
+            ),
+            column_shares=[2, 3],
+        )
+    )
+
+
+def _calibration_blueprint() -> Any:
+    """The viewer's layout of a calibration: the 3-D view beside the images skipped."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="/", name="beams, spots, rays, boards (camera frame, mm)"),
+            rrb.TextDocumentView(origin="/calibration/skipped_images", name="images skipped"),
+            column_shares=[4, 1],
+        )
+    )
 
 
 def log_calibration(
@@ -695,7 +738,8 @@ def log_calibration(
 
     name = f"ldvtool calibrate {run.layout.root}"
     with recording_stream(target, name, on_warning) as rec:
-        rec.log("world", rr.ViewCoordinates.RDF, static=True)
+        rec.send_blueprint(_calibration_blueprint())
+        rec.log("/", rr.ViewCoordinates.RDF, static=True)
         camera = {"matrix": run.camera.matrix, "image_size": run.camera.image_size}
         if rig is not None:
             log_rig(rec, rig, camera)
