@@ -33,13 +33,14 @@ import numpy as np  # noqa: E402
 
 from ldvtool.acquisition.galvo import ManualAim  # noqa: E402
 from ldvtool.calibration.board import Board  # noqa: E402
-from ldvtool.calibration.capture import BeamStage, CapturePlan, CaptureSession  # noqa: E402
+from ldvtool.calibration.capture import BeamStage  # noqa: E402
 from ldvtool.calibration.capture_camera import (  # noqa: E402
     CameraSource,
     Frame,
     OpenCVCamera,
     _tilted,
 )
+from ldvtool.calibration.capture_session import CapturePlan, CaptureSession  # noqa: E402
 from ldvtool.calibration.dataset import analyse_beam_image  # noqa: E402
 from ldvtool.calibration.render import View, default_camera, render_view  # noqa: E402
 from ldvtool.io.calibration import load_calibration  # noqa: E402

@@ -105,7 +105,7 @@ def capture(
     folder, or without a terminal, it runs unattended. Then: ldvtool calibrate DATASET.
     """
     from ldvtool.calibration.board import parse_board
-    from ldvtool.calibration.capture import CaptureOptions, capture_dataset
+    from ldvtool.calibration.capture_session import CaptureOptions, capture_dataset
     from ldvtool.cli.capture_view import TerminalView, display_available
     from ldvtool.cli.common import load_calibration_file
     from ldvtool.cli.parsing import parse_image_size
@@ -137,7 +137,7 @@ def capture(
 
 
 def _report(out: Output, summary: object, board: str) -> None:
-    from ldvtool.calibration.capture import CaptureSummary
+    from ldvtool.calibration.capture_session import CaptureSummary
 
     assert isinstance(summary, CaptureSummary)
     rejected = ", ".join(

@@ -12,8 +12,9 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
-from ldvtool.calibration.capture import CaptureSession, CaptureView, Verdict
+from ldvtool.calibration.capture import Verdict
 from ldvtool.calibration.capture_camera import Frame
+from ldvtool.calibration.capture_session import CaptureSession, CaptureView
 from ldvtool.cli.common import Output
 
 #: Frames judged per second are shown over this many last frames.
