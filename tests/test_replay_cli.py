@@ -291,7 +291,8 @@ def test_replay_without_output_prints_the_metrics_and_needs_something_to_do(tmp_
     res = runner.invoke(app, ["replay", str(rec), "-c", RIG])
     assert res.exit_code == 1
     assert res.stderr == (
-        "error: nothing to do: give -o, --pose-out, --truth, --reference, --plot or --json\n"
+        "error: nothing to do: give -o, --pose-out, --truth, --reference, --plot, --rerun, "
+        "--bag, --beams-uff or --json\n"
     )
     res = runner.invoke(app, ["replay", str(rec), "-c", RIG, "--json"])
     assert res.exit_code == 0 and json.loads(res.stdout)["samples"] == 3000

@@ -17,9 +17,24 @@ from ldvtool.cli.common import (
     reference_smoothing,
     require_estimates,
 )
-from ldvtool.cli.estimator_options import estimator_options
-from ldvtool.cli.options import ForceOption, MaxGapOption
+from ldvtool.cli.estimator_options import MaxGapOption, estimator_options
+from ldvtool.cli.export_options import (
+    ExportRequest,
+    export_options,
+    exports,
+    import_options,
+    replay_exports,
+)
+from ldvtool.cli.options import ForceOption
 from ldvtool.cli.progress import progress_callback
+from ldvtool.cli.reference_options import (
+    ReferenceColumnsOption,
+    ReferenceFormatOption,
+    ReferenceFrameOption,
+    ReferenceTopicOption,
+    read_reference_option,
+    reference_how,
+)
 from ldvtool.cli.replay_options import (
     ChunkRowsOption,
     DriftAfterOption,
@@ -39,11 +54,20 @@ from ldvtool.cli.replay_outputs import (
     print_report,
     twist_writer,
 )
+from ldvtool.cli.rig_report import replay_error_model
+from ldvtool.cli.viz_options import (
+    RerunAddrOption,
+    RerunOption,
+    RerunSaveOption,
+    replay_with_rerun,
+    rerun_target,
+)
 
 if TYPE_CHECKING:
     from ldvtool.core.estimators import EstimatorSpec
 
 
+@export_options(uff=True)
 @estimator_options(live=False)
 def replay(
     recording: RecordingArgument,
@@ -53,6 +77,10 @@ def replay(
     pose_out: PoseOutOption = None,
     truth: TruthOption = None,
     reference: ReferenceOption = None,
+    reference_format: ReferenceFormatOption = "auto",
+    reference_topic: ReferenceTopicOption = None,
+    reference_columns: ReferenceColumnsOption = None,
+    reference_frame: ReferenceFrameOption = None,
     max_offset: MaxOffsetOption = None,
     like_reference: LikeReferenceOption = False,
     plot: PlotOption = None,
@@ -60,6 +88,10 @@ def replay(
     drift_after: DriftAfterOption = 10.0,
     chunk_rows: ChunkRowsOption = 1 << 18,
     spec: EstimatorSpec,
+    rerun: RerunOption = False,
+    rerun_addr: RerunAddrOption = None,
+    rerun_save: RerunSaveOption = None,
+    export: ExportRequest,
     force: ForceOption = False,
     json_out: JsonOption = False,
     quiet: QuietOption = False,
@@ -89,25 +121,36 @@ def replay(
         raise OptionError("give --truth or --reference, not both")
     if like_reference and reference is None:
         raise OptionError("--like-reference needs --reference")
+    how = reference_how(
+        reference, reference_format, reference_topic, reference_columns, reference_frame
+    )
+    inputs = {"the recording": recording, "the calibration": calibration}
+    viz = rerun_target(rerun, rerun_addr, rerun_save, force=force, inputs=inputs)
+    ex = exports(export, force=force, inputs=inputs)
     check_replay_outputs(
         recording,
         calibration,
         {"--output": output, "--pose-out": pose_out, "--plot": plot},
         {"--truth": truth, "--reference": reference},
         force=force,
-        json_out=json_out,
+        json_out=json_out or viz is not None or ex.asked,
     )
     cal = load_calibration_file(Path(calibration))
-    table, ref_filter = _comparison_table(truth if truth is not None else reference, like_reference)
-    reader = RecordingReader(recording, known_ids=cal.rig.ids, chunk_rows=chunk_rows)
+    reader = RecordingReader(recording, cal.rig.ids, chunk_rows, import_options(export))
     print_warnings(reader.warnings)
+    table, ref_filter = _comparison_table(out, truth, reference, like_reference, how, reader)
+    model = replay_error_model(out, cal, spec.covariance, truth or reference)
+    writer = twist_writer(output, recording, calibration, cal.rig, spec.covariance, model)
+    source, open_output = replay_with_rerun(viz, reader, writer, cal, recording)
+    poses = pose_writer(pose_out, cal.rig)
+    source, open_output, poses, finish = replay_exports(ex, source, open_output, poses, cal)
     with progress_callback(out, "replaying", "samples") as progress:
         try:
             res = replay_recording(
-                reader,
+                source,
                 cal.rig,
                 spec,
-                open_output=twist_writer(output, recording, calibration, cal.rig, spec.covariance),
+                open_output=open_output,
                 acquisition=cal.acquisition,
                 max_gap_s=max_gap,
                 truth=table if truth is not None else None,
@@ -115,9 +158,10 @@ def replay(
                 max_offset_s=max_offset,
                 reference_filter=ref_filter,
                 drift_after_s=drift_after,
-                write_pose=pose_writer(pose_out, cal.rig),
+                write_pose=poses,
                 draw=figure(plot, str(recording)),
                 on_progress=None if progress is None else lambda n: progress(n, reader.n_rows),
+                calibration=model,
             )
         except TimingError as exc:
             raise RecordingError(recording, f"{exc}: give --max-gap") from None
@@ -127,6 +171,7 @@ def replay(
             ) from None
         except ReplayError as exc:
             raise RecordingError(recording, str(exc)) from None
+    finish()
     print_warnings(f"{recording}: {w}" for w in res.warnings)
     print_report(
         out, res, spec, recording, output, pose_out, plot, max_gap is None, truth or reference
@@ -134,16 +179,28 @@ def replay(
     out.emit_json(res.to_dict(recording, output, pose_out, plot))
 
 
-def _comparison_table(path: Path | None, like_reference: bool) -> tuple[Any, Any]:
-    """The truth or reference twist table, and with ``--like-reference`` its fitting window
-    (s) and degree from its metadata (None without)."""
-    if path is None:
-        return None, None
+def _comparison_table(
+    out: Output,
+    truth: Path | None,
+    reference: Path | None,
+    like_reference: bool,
+    how: Any,
+    reader: Any,
+) -> tuple[Any, Any]:
+    """The truth (a twist table) or the reference (a twist table or a tracker's poses), and
+    with ``--like-reference`` its fitting window (s) and degree (None without)."""
     from ldvtool.errors import InputFileError
     from ldvtool.io.results import read_twist_table
 
-    table, meta = read_twist_table(path)
-    require_estimates(table, path)
+    if truth is not None:
+        path = truth
+        table, meta = read_twist_table(truth)
+        require_estimates(table, truth)
+    elif reference is not None:
+        path = reference
+        table, meta = read_reference_option(out, reference, how, reader.metadata)
+    else:
+        return None, None
     if not like_reference:
         return table, None
     window_s, order = reference_smoothing(meta, path)

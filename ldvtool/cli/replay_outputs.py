@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ldvtool.cli.common import Output, fmt_vec
+from ldvtool.cli.rig_report import print_replay_calibration
 
 if TYPE_CHECKING:
     from ldvtool.core.estimators import EstimatorSpec
@@ -32,27 +33,34 @@ def check_replay_outputs(
     them (``outputs`` and ``comparisons``: option name to path)."""
     from ldvtool.errors import OptionError
     from ldvtool.io.atomic import check_outputs
-    from ldvtool.io.tables import file_kind
+    from ldvtool.io.uff import twist_kind
 
     if not json_out and all(p is None for p in (*outputs.values(), *comparisons.values())):
         raise OptionError(
-            "nothing to do: give -o, --pose-out, --truth, --reference, --plot or --json"
+            "nothing to do: give -o, --pose-out, --truth, --reference, --plot, --rerun, --bag, "
+            "--beams-uff or --json"
         )
     for name, suffixes in (("--pose-out", (".tum", ".csv")), ("--plot", (".png", ".pdf"))):
         p = outputs[name]
         if p is not None and p.suffix.lower() not in suffixes:
             raise OptionError(f"{name} must end in {' or '.join(suffixes)}, got {p}")
     if outputs["--output"] is not None:
-        file_kind(outputs["--output"])
+        twist_kind(outputs["--output"])
     inputs = {"the recording": recording, "the calibration": calibration, **comparisons}
     check_outputs(outputs, force=force, inputs=inputs)
 
 
 def twist_writer(
-    output: Path | None, recording: Path, calibration: Path, rig: Any, sigmas: bool
+    output: Path | None,
+    recording: Path,
+    calibration: Path,
+    rig: Any,
+    sigmas: bool,
+    error_model: Any = None,
 ) -> Any:
     """``open_output`` of :func:`~ldvtool.core.replay.replay_recording`: the twist table (None
-    without ``output``)."""
+    without ``output``; with ``sigmas`` and the calibration's ``error_model``, its 1-sigma
+    columns are the noise's, the calibration's and the total's)."""
     if output is None:
         return None
     from ldvtool.io.provenance import provenance_entry
@@ -61,7 +69,13 @@ def twist_writer(
     def open_output(meta: dict[str, Any]) -> Any:
         meta = {"recording": str(recording), "calibration": str(calibration), **meta}
         meta["provenance"] = provenance_entry()
-        return TwistTableWriter(output, rig.origin_mm, meta, sigma_columns=sigmas)
+        if output.suffix.lower() == ".uff":
+            from ldvtool.io.uff import UffTwistWriter
+
+            return UffTwistWriter(output, rig.origin_mm, meta)
+        return TwistTableWriter(
+            output, rig.origin_mm, meta, sigma_columns=sigmas, calibration=error_model
+        )
 
     return open_output
 
@@ -109,6 +123,8 @@ def _print_offset(out: Output, off: Any) -> None:
         f"reference clock offset: {off.offset_s * 1e3:+.3f} ms "
         f"({spread}, correlation {off.correlation:.4f}); added to the reference's times"
     )
+    for line in [] if off.frame is None else off.frame.summary_lines():
+        out.print(line)
 
 
 def _warn_silences(out: Output, stretches: list[Any], gap: float, default: bool) -> None:
@@ -157,6 +173,7 @@ def print_report(
         )
     if res.metrics is not None:
         _print_metrics(out, res.metrics, res.label)
+    print_replay_calibration(out, res)
     finite = math.isfinite(res.latency_s)
     out.print(
         f"replayed {recording}: {res.samples} samples -> {res.twists} twists "
