@@ -165,6 +165,10 @@ def test_motive_errors_are_one_line(tmp_path: Path) -> None:
     path.write_text(motive_text(traj).replace("Rotation Type,Quaternion", "Rotation Type,XYZ"))
     with pytest.raises(InputFileError, match="Rotation Type XYZ: only quaternions"):
         read_pose_trajectory(path, topic="board")
+    tum = tmp_path / "poses.tum"
+    write_pose(tum, traj.t_s, traj.T_W_M)
+    with pytest.raises(InputFileError, match="line 1: not a Motive CSV export"):
+        read_pose_trajectory(tum, "motive")
     path.write_text(motive_text(traj).replace("Length Units,Meters", "Length Units,Furlongs"))
     with pytest.raises(InputFileError, match="Furlongs' is not a known unit"):
         read_pose_trajectory(path, topic="board")
@@ -443,3 +447,101 @@ def test_simulate_writes_tracker_poses_on_the_recordings_motion(tmp_path: Path) 
     assert rel.max() < 0.02, rel
     again = runner.invoke(app, args)
     assert again.exit_code == 1 and "exists; give --force" in again.stderr
+
+
+# -- replay and refine --reference with a tracker's poses ------------------------------------
+def _cli(args: list[str]):
+    from typer.testing import CliRunner
+
+    from ldvtool.cli.main import app
+
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def tracked_recording(tmp_path_factory):
+    """A recording of a lively motion with the true beams, and a tracker's poses of it in the
+    default frame and clock (SimulatedTracker())."""
+    from ldvtool.io.examples import example_rig_path
+
+    folder = tmp_path_factory.mktemp("tracked")
+    rec, poses = folder / "rec.h5", folder / "mocap.tum"
+    args = ["simulate", "recording", "-o", rec, "--pattern", "random", "--duration", "8"]
+    res = _cli([*args, "--noise", "0.5", "--tracker-poses", poses, "-q"])
+    assert res.exit_code == 0, res.output
+    return rec, poses, example_rig_path()
+
+
+def test_replay_aligns_a_pose_reference_to_the_rig(tracked_recording) -> None:
+    import json
+
+    rec, poses, rig = tracked_recording
+    res = _cli(["replay", rec, "-c", rig, "--reference", poses, "--json"])
+    assert res.exit_code == 0, res.output
+    assert "mocap.tum: tum poses, 19" in res.stderr  # the frames, at 240 Hz
+    ref = json.loads(res.stdout)["reference"]
+    truth = SimulatedTracker()
+    assert ref["offset_s"] == pytest.approx(truth.offset_s, abs=5e-4)
+    assert ref["frame"]["given"] is False
+    R = np.asarray(ref["frame"]["rotation_matrix"])
+    dR = so3_log(R.T @ truth.T_R_W()[:3, :3])
+    assert math.degrees(np.linalg.norm(dR)) < 0.05
+    np.testing.assert_allclose(ref["frame"]["translation_mm"], truth.T_R_W()[:3, 3], atol=1.0)
+
+
+def test_reference_option_errors(tracked_recording, tmp_path: Path) -> None:
+    import json
+
+    from ldvtool.io.reference_frame import reference_frame_document
+
+    rec, poses, rig = tracked_recording
+    truth_table = tmp_path / "twist.csv"
+    truth_table.write_text(
+        "t_s,wx_rad_s,wy_rad_s,wz_rad_s,vx_mm_s,vy_mm_s,vz_mm_s\n0,0,0,0,0,0,0\n1,0,0,0,0,0,0\n"
+    )
+    out = tmp_path / "tw.csv"
+    far = tmp_path / "far.tum"
+    traj = read_pose_trajectory(poses)
+    write_pose(far, traj.t_s - 100.0, traj.T_W_M)
+    frame = tmp_path / "frame.json"
+    frame.write_text(json.dumps(reference_frame_document(SimulatedTracker().T_R_W())))
+    cases = [
+        (["--reference-topic", "/x"], "error: --reference-topic needs --reference"),
+        (["--reference-frame", frame], "error: --reference-frame needs --reference"),
+        (["--reference", truth_table, "--reference-frame", frame],
+         "--reference-frame needs a tracker's poses"),
+        (["--reference", truth_table, "--reference-topic", "/x"],
+         "--reference-topic needs a pose reference; "),
+        (["--reference", poses, "--reference-columns", "t=a,xyz=b:c:d,unit=m"],
+         "give one of qxyzw=, qwxyz= or rotvec="),
+        (["--reference", poses, "--reference-format", "motive"], "not a Motive CSV export"),
+        (["--reference", far], "does not overlap the recording in time"),
+    ]  # fmt: skip
+    for extra, message in cases:
+        res = _cli(["replay", rec, "-c", rig, "-o", out, *extra])
+        assert res.exit_code == 1, res.output
+        errors = [ln for ln in res.stderr.splitlines() if ln.startswith("error:")]
+        assert len(errors) == 1 and message in errors[0], res.stderr
+        assert not out.exists()
+    res = _cli(["refine", "-c", rig, "--recording", rec, "--reference", far, "--dry-run"])
+    assert res.exit_code == 1 and "does not overlap the recording" in res.stderr, res.output
+
+
+def test_replay_with_the_known_frame_estimates_only_the_offset(
+    tracked_recording, tmp_path: Path
+) -> None:
+    import json
+
+    from ldvtool.io.reference_frame import reference_frame_document
+
+    rec, poses, rig = tracked_recording
+    truth = SimulatedTracker()
+    frame = tmp_path / "frame.json"
+    frame.write_text(json.dumps(reference_frame_document(truth.T_R_W())))
+    args = ["replay", rec, "-c", rig, "--reference", poses, "--reference-frame", frame]
+    res = _cli([*args, "--json"])
+    assert res.exit_code == 0, res.output
+    ref = json.loads(res.stdout)["reference"]
+    assert ref["frame"]["given"] is True
+    assert ref["offset_s"] == pytest.approx(truth.offset_s, abs=5e-4)
+    np.testing.assert_allclose(ref["frame"]["translation_mm"], truth.T_R_W()[:3, 3], atol=1e-9)
