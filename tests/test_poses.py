@@ -545,3 +545,23 @@ def test_replay_with_the_known_frame_estimates_only_the_offset(
     assert ref["frame"]["given"] is True
     assert ref["offset_s"] == pytest.approx(truth.offset_s, abs=5e-4)
     np.testing.assert_allclose(ref["frame"]["translation_mm"], truth.T_R_W()[:3, 3], atol=1e-9)
+
+
+def test_a_bags_stamps_count_from_the_recordings_start(tmp_path: Path) -> None:
+    from ldvtool.cli.common import Output
+    from ldvtool.cli.reference_options import read_reference_option, reference_how
+    from ldvtool.io.provenance import format_utc_ns
+
+    _, _, traj = tracker_case(11)
+    traj = PoseTrajectory(traj.t_s[:300] - traj.t_s[0] + 0.5, traj.T_W_M[:300])
+    bag = tmp_path / "mocap"
+    write_pose_bag(bag, traj)
+    how = reference_how(bag, "auto", "/tf:board", None)
+    ref, meta = read_reference_option(
+        Output(quiet=True), bag, how, {"start_utc": format_utc_ns(START_NS)}
+    )
+    np.testing.assert_allclose(ref.series.t_s, traj.t_s, atol=1e-9)
+    assert meta["format"] == "rosbag" and meta["window_s"] == pytest.approx(0.2)
+    # without a start, the stamps stay the bag's (ns since 1970)
+    ref, _ = read_reference_option(Output(quiet=True), bag, how, {})
+    assert ref.series.t_s[0] == pytest.approx(START_NS * 1e-9 + 0.5, abs=1e-6)
