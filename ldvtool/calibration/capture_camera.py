@@ -280,6 +280,10 @@ class Move:
     depth_mm: float = math.nan
 
 
+#: Where the scripted user holds the board for a beam (z, mm): spread first, then between.
+DEPTHS_MM = (1300.0, 1500.0, 1700.0, 1400.0, 1600.0, 1350.0, 1450.0, 1550.0, 1650.0, 1250.0, 1750.0)
+
+
 class ScriptedUser:
     """A user who holds the board for the simulated camera.
 
@@ -293,7 +297,7 @@ class ScriptedUser:
 
     def __init__(
         self,
-        depths_mm: tuple[float, ...] = (1250.0, 1350.0, 1450.0, 1550.0, 1650.0, 1750.0),
+        depths_mm: tuple[float, ...] = DEPTHS_MM,
         *,
         script: dict[int | None, list[Move]] | None = None,
         bad: tuple[str, ...] = ("blurred", "no board", "same depth"),
