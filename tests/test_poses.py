@@ -341,6 +341,9 @@ def write_pose_bag(path: Path, traj: PoseTrajectory) -> None:
             ),
             "odom": writer.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=store),
             "tf": writer.add_connection("/tf", "tf2_msgs/msg/TFMessage", typestore=store),
+            "transform": writer.add_connection(
+                "/mocap/transform", "geometry_msgs/msg/TransformStamped", typestore=store
+            ),
         }  # fmt: skip
         for k in range(len(traj)):
             ns = START_NS + round(traj.t_s[k] * 1e9)
@@ -381,11 +384,12 @@ def write_pose_bag(path: Path, traj: PoseTrajectory) -> None:
                     )
                 )
             msgs["tf"] = T["tf2_msgs/msg/TFMessage"](transforms=transforms)
+            msgs["transform"] = transforms[0]
             for key, msg in msgs.items():
                 writer.write(conns[key], ns, store.serialize_cdr(msg, conns[key].msgtype))
 
 
-@pytest.mark.parametrize("topic", ["/mocap/pose", "/odom", "/tf:board"])
+@pytest.mark.parametrize("topic", ["/mocap/pose", "/odom", "/tf:board", "/mocap/transform"])
 def test_bag_poses(tmp_path: Path, topic: str) -> None:
     _, _, traj = tracker_case(9)
     traj = PoseTrajectory(traj.t_s[:200] - traj.t_s[0], traj.T_W_M[:200])
@@ -402,7 +406,7 @@ def test_bag_errors(tmp_path: Path) -> None:
     traj = PoseTrajectory(traj.t_s[:20] - traj.t_s[0], traj.T_W_M[:20])
     bag = tmp_path / "mocap"
     write_pose_bag(bag, traj)
-    with pytest.raises(InputFileError, match="no topic /pose; its topics are /mocap/pose"):
+    with pytest.raises(InputFileError, match="no topic /pose; its topics are /mocap/pose \\("):
         read_pose_trajectory(bag, topic="/pose")
     with pytest.raises(InputFileError, match="give --reference-topic /tf:CHILD"):
         read_pose_trajectory(bag, topic="/tf")
