@@ -188,13 +188,25 @@ def test_a_missing_extra_is_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyP
 def test_measure_writes_a_bag_live(tmp_path: Path) -> None:
     from ldvtool.io import rosbag
 
-    bag = tmp_path / "live"
+    bag, rec = tmp_path / "live", tmp_path / "rec.csv"
     res = runner.invoke(
         app,
-        ["measure", "--duration", "0.5", "--fast", "-q", "--bag", str(bag),
-         "--bag-storage", "sqlite3", "--bag-name", "twist=/rig/twist"],
+        ["measure", "--duration", "0.5", "--fast", "-q", "--bag", str(bag), "--record",
+         str(rec), "--bag-storage", "sqlite3", "--bag-name", "twist=/rig/twist"],
     )  # fmt: skip
     assert res.exit_code == 0, res.output
+    # the recording states the start the bag's stamps count from: replayed into a bag of its
+    # own, it gives the same stamps (bags of the same run line up)
+    again = tmp_path / "again"
+    res = runner.invoke(app, ["replay", str(rec), "-c", RIG, "--bag", str(again)])
+    assert res.exit_code == 0, res.output
+    assert "start_utc" not in res.output  # no warning: the recording states it
+    stamps = []
+    for b, topic in ((bag, "/rig/twist"), (again, "/ldvtool/twist")):
+        with rosbag.open_bag(b) as reader:
+            conns = rosbag.require_topic(b, reader, topic)
+            stamps.append([t for t, _ in rosbag.read_messages(b, reader, conns)])
+    assert stamps[0] == stamps[1] and len(stamps[0]) > 100
     with rosbag.open_bag(bag) as reader:
         topics = rosbag.bag_topics(reader)
         assert topics["/rig/twist"] == "geometry_msgs/msg/TwistWithCovarianceStamped"

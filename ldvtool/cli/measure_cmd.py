@@ -156,7 +156,7 @@ def measure(
     from ldvtool.acquisition.run import LiveEstimatorBuilder, assumed_beam_noise, measure_live
     from ldvtool.cli.export_options import exports, live_bags
     from ldvtool.cli.live_view import LiveView
-    from ldvtool.cli.measure_outputs import file_metadata, print_end
+    from ldvtool.cli.measure_outputs import RunStart, file_metadata, print_end
     from ldvtool.core.solver import condition_number
     from ldvtool.errors import RigError
     from ldvtool.io.atomic import check_outputs
@@ -205,7 +205,8 @@ def measure(
     builder = LiveEstimatorBuilder(spec, cal.rig, sigma, max_gap)
     out = Output(json_mode=json_out, quiet=quiet)
     logs = rerun_logs(viz, cal, sigma)
-    recording_md = lambda: file_metadata("ldvtool-recording", cal, source, builder.last)  # noqa: E731
+    start = RunStart(own_clock)
+    recording_md = lambda: file_metadata("ldvtool-recording", cal, source, builder.last, start)  # noqa: E731
     bags = live_bags(ex, cal, sigma, recording_md)
     summary = measure_live(
         source,
@@ -215,7 +216,7 @@ def measure(
         kappa=kappa,
         record=record,
         output=output,
-        file_metadata=lambda kind: file_metadata(kind, cal, source, builder.last),
+        file_metadata=lambda kind: file_metadata(kind, cal, source, builder.last, start),
         sigma_columns=spec.covariance,
         udp_out=udp_out,
         display=live_display(LiveView(enabled=not quiet), logs),

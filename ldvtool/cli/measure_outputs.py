@@ -12,8 +12,31 @@ if TYPE_CHECKING:
     from ldvtool.acquisition.run import MeasureSummary
 
 
-def file_metadata(kind: str, cal: Any, source: Any, estimator: Any) -> dict[str, Any]:
-    """The metadata of the recording (``kind`` ``ldvtool-recording``) or of the twist file."""
+class RunStart:
+    """The UTC time of ``t_s`` = 0 of a run, for its files' ``start_utc``: taken once, when the
+    first file opens (just before the source's first block), for a source with its own clock
+    (``sim``, ``nidaqmx``: its times count from its start); None for one whose times come from
+    elsewhere (``stdin``, ``udp``)."""
+
+    def __init__(self, own_clock: bool) -> None:
+        self.own_clock = own_clock
+        self._utc: str | None = None
+
+    def utc(self) -> str | None:
+        from ldvtool.io.provenance import format_utc_ns
+
+        if self.own_clock and self._utc is None:
+            import time
+
+            self._utc = format_utc_ns(time.time_ns())
+        return self._utc
+
+
+def file_metadata(
+    kind: str, cal: Any, source: Any, estimator: Any, start: RunStart | None = None
+) -> dict[str, Any]:
+    """The metadata of the recording (``kind`` ``ldvtool-recording``) or of the twist file
+    (with ``start``'s ``start_utc``)."""
     from ldvtool.cli.common import json_safe
     from ldvtool.io.provenance import provenance_entry
 
@@ -32,6 +55,8 @@ def file_metadata(kind: str, cal: Any, source: Any, estimator: Any) -> dict[str,
         md[key] = float(source.rate_hz)
     if kind != "ldvtool-recording":
         md.update(estimator.metadata())
+    if start is not None and (utc := start.utc()) is not None:
+        md["start_utc"] = utc
     md["provenance"] = provenance_entry()
     return dict(json_safe(md))
 

@@ -889,8 +889,9 @@ class LiveBag:
     bag as the run goes (the blocks of samples, every estimated twist, the pose integrated
     live by :class:`ldvtool.core.se3.PoseIntegrator`, one every millisecond of data at most).
 
-    The bag's start time is the UTC wall clock when it opens (just after the source starts);
-    its stamps are that plus the sample times. It appears when the run ends, also when it is
+    The bag's start time is the recording metadata's ``start_utc`` (``measure`` states it for a
+    source with its own clock: when the files open), else the UTC wall clock when the bag
+    opens; its stamps are that plus the sample times. It appears when the run ends, also when it is
     stopped by Ctrl-C or the source fails (with what came before, as the recorders keep
     theirs); any other failure leaves none.
 
@@ -928,10 +929,14 @@ class LiveBag:
         import time
 
         from ldvtool.core.se3 import PoseIntegrator
-        from ldvtool.io.provenance import format_utc_ns
+        from ldvtool.io.provenance import format_utc_ns, parse_utc_ns
 
-        start_ns = time.time_ns()
-        metadata = {**self.recording_metadata(), "start_utc": format_utc_ns(start_ns)}
+        metadata = dict(self.recording_metadata())
+        if "start_utc" in metadata:
+            start_ns = parse_utc_ns(str(metadata["start_utc"]))
+        else:
+            start_ns = time.time_ns()
+            metadata["start_utc"] = format_utc_ns(start_ns)
         bag = BagWriter(
             self.target.path,
             origin_mm=self.rig.origin_mm,
