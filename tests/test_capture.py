@@ -9,6 +9,7 @@ wrong or missing parking shows up as a wrong or missing spot.
 from __future__ import annotations
 
 import copy
+import json
 import math
 import time
 from pathlib import Path
@@ -335,8 +336,11 @@ def test_unattended_folder_of_images_judges_every_frame(tmp_path) -> None:
          "--square", "30", "--json"],
     )  # fmt: skip
     assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout)
+    assert summary["ended"] == "camera ended" and summary["beams"][0]["id"] == 3
     log = yaml.safe_load((out / LOG_NAME).read_text())
     n = len(list(frames.iterdir()))
+    assert summary["frames_judged"] == n
     kept = log["beams"][3]["images"]
     assert len(kept) + sum(r["count"] for r in log["rejected"]) == n
     assert all(r["reason"] for r in log["rejected"])
@@ -517,3 +521,50 @@ def test_terminal_panel_shows_progress_verdict_and_next_step(captured) -> None:
     text = buf.getvalue()
     assert "/5 images" in text and "blurred: the board's edges" in text
     assert "beam 1 is complete" in text and "(10.0/s)" in text
+
+
+class _Keys:
+    """A user at the keys: ``keys`` pressed one per frame, answers to the aiming prompt."""
+
+    def __init__(self, keys: list[str | None], confirm: bool = True) -> None:
+        from ldvtool.calibration.capture_session import CaptureView
+
+        self.view = CaptureView()
+        self.keys = list(keys)
+        self.asked: list[int] = []
+        self.view.poll = lambda: self.keys.pop(0) if self.keys else None  # type: ignore[method-assign]
+
+        def confirm_aim(session: Any, beam: int) -> bool:
+            self.asked.append(beam)
+            return confirm
+
+        self.view.confirm_aim = confirm_aim  # type: ignore[method-assign]
+
+
+def test_keys_quit_skip_and_keep_anyway(cal, tmp_path) -> None:
+    from ldvtool.acquisition.galvo import ManualAim
+
+    # q before the first frame: nothing judged, the log written, resumable
+    session, _, sim = _session(cal, tmp_path / "a", [1, 2])
+    user = _Keys(["q"])
+    session.view = user.view
+    summary = session.run()
+    assert summary.ended == "quit" and summary.frames == 0 and not sim.shown
+    assert yaml.safe_load((tmp_path / "a" / LOG_NAME).read_text())["runs"][0]["ended_utc"]
+    # a manual aim at the terminal is confirmed before each beam; n skips beam 1
+    session, _, sim = _session(cal, tmp_path / "b", [1, 2])
+    session.aim = ManualAim()
+    sim.pointing = lambda: session.aim.beam
+    session.plan.interactive = True
+    user = _Keys(["n", None, None, "q"])
+    session.view = user.view
+    summary = session.run()
+    assert user.asked == [1, 2] and summary.ended == "quit"
+    assert [b for _, b, _ in sim.shown] == [2, 2]
+    # a frame at a covered depth is kept with k (when it passes every other check)
+    script: dict[int | None, list[Move]] = {3: [Move("good", 1300.0), Move("same depth", 1300.0)]}
+    session, _, sim = _session(cal, tmp_path / "c", [3], script)
+    user = _Keys([None, "k", "q"])
+    session.view = user.view
+    summary = session.run()
+    assert summary.kept == 2 and summary.rejected == {}

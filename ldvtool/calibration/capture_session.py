@@ -132,7 +132,8 @@ class CaptureSummary:
     Attributes
     ----------
     ended:
-        ``complete``, ``camera ended`` (the frames ran out), ``quit`` (the user stopped it).
+        ``complete``, ``camera ended`` (the frames ran out), ``quit`` (the user stopped it),
+        ``incomplete`` (a beam skipped with ``n``).
     """
 
     dataset: Path
@@ -478,8 +479,10 @@ class CaptureSession:
     def judge(
         self, st: IntrinsicsStage | BeamStage, frame: Frame, *, force: bool = False
     ) -> Verdict:
-        """Judge one frame for stage ``st``: the quick look, then, for a frame worth keeping
-        (or with ``force``, a key press), the full analysis; keep it or say why not."""
+        """Judge one frame for stage ``st``: the quick look, then, for a frame worth keeping,
+        the full analysis; keep it or say why not. ``force`` (a key press) keeps a frame that
+        passes every check of its quality even when it is not new (a view like a kept one, a
+        depth already covered)."""
         v = Verdict(frame.index, frame.t_s, st.name)
         gray = frame.image
         corners = quick_corners(gray, self.board)
@@ -525,7 +528,7 @@ class CaptureSession:
                 return _rejected(v, problem_kind(why), why)
             params = view_params(res.corners_px, self.board, self.size)
             dist, like = st.nearest(params)
-            if dist < MIN_VIEW_DISTANCE:
+            if dist < MIN_VIEW_DISTANCE and not force:
                 return _rejected(
                     v,
                     "not new",
@@ -580,7 +583,7 @@ class CaptureSession:
             z = float(res.point_mm[2])
             v.look.depth_mm = z
             near = st.covering(z, DEPTH_STEP_MM)
-            if near is not None:
+            if near is not None and not force:
                 return _covered(v, near, z)
             rel = self._keep(tmp, folder, name)
         st.add(rel, res.point_mm)

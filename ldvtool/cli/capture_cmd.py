@@ -152,13 +152,15 @@ def _report(out: Output, summary: object, board: str) -> None:
         out.print(f"beam {b.id}: {b.status()}" + ("" if b.done else " (not done)"))
     todo = summary.incomplete()
     if todo:
-        why = {"quit": "stopped", "camera ended": "the camera's frames ran out"}.get(
-            summary.ended, summary.ended
-        )
+        why = {
+            "quit": "stopped",
+            "camera ended": "the camera's frames ran out",
+            "incomplete": "beams skipped",
+        }.get(summary.ended, summary.ended)
         out.warn(
-            f"{summary.dataset}: capture {why} before "
+            f"{summary.dataset}: not complete ({why}): still to do "
             + "; ".join(todo)
-            + ": ldvtool capture --resume continues it"
+            + "; ldvtool capture --resume continues it"
         )
     else:
         out.print(

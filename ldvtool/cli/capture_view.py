@@ -1,7 +1,8 @@
 """What ``ldvtool capture`` shows: a rich live panel on a terminal (the stage, its targets and
 how far each is, the last frame's verdict, what to do next in words), plain lines off one, and
 the optional ``--preview`` window with the detections drawn. Key presses on the terminal (or
-in the window): ``k`` keep this frame if it passes, ``n`` next beam, ``q`` stop (resumable)."""
+in the window): ``k`` keep this frame even if it is not new, ``n`` next beam, ``q`` stop
+(resumable)."""
 
 from __future__ import annotations
 
@@ -91,7 +92,7 @@ class TerminalView(CaptureView):
             f"{session.frames} frames ({rate:.1f}/s), {session.kept} kept, "
             f"{session.source.skipped} skipped while judging",
         )
-        t.add_row("keys", "k keep this frame  n next beam  q stop (--resume continues)")
+        t.add_row("keys", "k keep this frame anyway  n next beam  q stop (--resume continues)")
         return Panel(t, title=f"ldvtool capture {session.root}")
 
     def _preview(self, frame: Frame, v: Verdict, pattern: tuple[int, int]) -> None:
