@@ -569,3 +569,12 @@ def test_a_bags_stamps_count_from_the_recordings_start(tmp_path: Path) -> None:
     # without a start, the stamps stay the bag's (ns since 1970)
     ref, _ = read_reference_option(Output(quiet=True), bag, how, {})
     assert ref.series.t_s[0] == pytest.approx(START_NS * 1e-9 + 0.5, abs=1e-6)
+
+
+def test_the_format_option_offers_the_formats_the_readers_know() -> None:
+    from typing import get_args
+
+    from ldvtool.cli.reference_options import ReferenceFormat
+    from ldvtool.io.poses import REFERENCE_FORMATS
+
+    assert get_args(ReferenceFormat) == REFERENCE_FORMATS
