@@ -291,8 +291,10 @@ def _bin_means(
     starts = np.flatnonzero(np.r_[True, b[1:] != b[:-1]])
     n = np.add.reduceat(used.astype(np.float64), starts)
     means = []
+    unused = None if used.all() else ~used
     for v in values:
-        v[~used] = 0.0
+        if unused is not None:
+            v[unused] = 0.0
         with np.errstate(invalid="ignore", divide="ignore"):
             m = np.add.reduceat(v, starts, axis=0) / (n[:, None] if v.ndim == 2 else n)
         m[n == 0] = np.nan
@@ -614,7 +616,7 @@ class RerunLog:
         and 1-sigma (M, 6), rad/s and mm/s, and estimates per bin (M,)."""
         b = np.floor(t / self.step_s).astype(np.int64)
         # X, t and var are the concatenated copies of _Pending.take: zeroed in place
-        values = [X, t.copy()] + ([var] if self._covariance else [])
+        values = [X, t if ok.all() else t.copy()] + ([var] if self._covariance else [])
         bins, means, w = _bin_means(b, values, ok)
         t_bin = np.where(w > 0, means[1], (bins + 0.5) * self.step_s)
         twist = means[0]
