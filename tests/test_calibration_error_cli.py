@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 
 from ldvtool.cli.main import app
 from ldvtool.core.calibration_error import error_model, expected_covariance, second_moment
+from ldvtool.core.model import DOF_COLUMNS
 from ldvtool.io.calibration import load_rig
 from ldvtool.io.examples import example_rig_path
 
@@ -149,3 +150,99 @@ def test_inspect_like_a_recording(tmp_path: Path) -> None:
         ["inspect", "-c", str(example_rig_path()), "--like", str(rec), "--motion-scale", "1,2"],
     )
     assert both.exit_code == 1 and "not both" in both.output
+
+
+def _table(path: Path) -> dict[str, np.ndarray]:
+    """The columns of a CSV twist table by name (empty fields NaN)."""
+    lines = [ln for ln in path.read_text().splitlines() if not ln.startswith("#")]
+    names = lines[0].split(",")
+    rows = [[float(x) if x else np.nan for x in ln.split(",")] for ln in lines[1:]]
+    data = np.array(rows).reshape(-1, len(names))
+    return {n: data[:, k] for k, n in enumerate(names)}
+
+
+def _simulate(tmp_path: Path, *extra: str) -> tuple[Path, Path]:
+    rec, truth = tmp_path / "rec.csv", tmp_path / "truth.csv"
+    args = ["simulate", "recording", "-o", str(rec), "--truth", str(truth), "-p", "random"]
+    res = runner.invoke(app, [*args, "-d", "4", "--seed", "2", *extra])
+    assert res.exit_code == 0, res.output
+    return rec, truth
+
+
+def test_replay_covariance_writes_the_noise_calibration_and_total_parts(tmp_path: Path) -> None:
+    from ldvtool.core.calibration_error import calibration_variance
+    from ldvtool.io.tables import TWIST_CAL_SIGMAS, TWIST_SIGMAS, TWIST_TOTAL_SIGMAS
+
+    rec, _ = _simulate(tmp_path, "--noise", "0.5")
+    out = tmp_path / "tw.csv"
+    args = ["replay", str(rec), "-c", str(example_rig_path()), "--covariance", "-o", str(out)]
+    res = runner.invoke(app, [*args, "--json"])
+    assert res.exit_code == 0, res.output
+    d = json.loads(res.stdout)["calibration_error"]
+    assert d["pose_drift_sigma"]["after_s"] == pytest.approx(4.0, abs=0.01)
+    assert all(x > 0 for x in d["pose_drift_sigma"]["rotation_deg"])
+    tab = _table(out)
+    ok = tab["ok"] == 1
+    noise = np.column_stack([tab[c] for c in TWIST_SIGMAS])[ok]
+    cal = np.column_stack([tab[c] for c in TWIST_CAL_SIGMAS])[ok]
+    total = np.column_stack([tab[c] for c in TWIST_TOTAL_SIGMAS])[ok]
+    np.testing.assert_allclose(total**2, noise**2 + cal**2, rtol=2e-5)
+    X = np.column_stack([tab[c] for c in DOF_COLUMNS])
+    model = error_model(load_rig(example_rig_path()))
+    np.testing.assert_allclose(cal, np.sqrt(calibration_variance(model, X[ok])), rtol=1e-5)
+    rms = np.sqrt(np.mean(cal**2, axis=0))
+    got = [d["calibration_sigma_rms"][k] for k in KEYS]
+    np.testing.assert_allclose(got, [*np.degrees(rms[:3]), *rms[3:]], rtol=1e-4)
+    # without --covariance the table keeps its seven columns and two flags
+    plain = tmp_path / "plain.csv"
+    res = runner.invoke(app, ["replay", str(rec), "-c", str(example_rig_path()), "-o", str(plain)])
+    assert res.exit_code == 0, res.output
+    assert not any(c.startswith("sigma") for c in _table(plain))
+
+
+def test_replay_truth_coverage_is_normal_when_the_calibration_is_exact(tmp_path: Path) -> None:
+    # a calibration known to a millionth of a degree: the noise alone sets the bounds
+    def edit(doc):
+        for b in doc["beams"]:
+            b["covariance"] = _covariance(1e-6, 1e-6)
+
+    rig = _rig_file(tmp_path, edit)
+    # simultaneous sampling: no beam is interpolated, the least squares' covariance is exact
+    rec, truth = _simulate(tmp_path, "--noise", "0.5", "-c", str(rig), "--mode", "simultaneous")
+    res = runner.invoke(
+        app, ["replay", str(rec), "-c", str(rig), "--truth", str(truth), "--covariance", "--json"]
+    )
+    assert res.exit_code == 0, res.output
+    cov = json.loads(res.stdout)["calibration_error"]["coverage"]
+    assert cov["rows"] > 900
+    for n, want in ((1, 0.683), (2, 0.954), (3, 0.997)):
+        for k in KEYS:
+            assert cov[f"within_{n}_sigma"][k] == pytest.approx(want, abs=0.04), (n, k)
+    human = runner.invoke(app, ["replay", str(rec), "-c", str(rig), "--truth", str(truth)])
+    assert "Rows within the predicted total's bounds" in human.output
+    assert "pose drift from the calibration alone" in human.output
+
+
+@pytest.mark.parametrize("where", ["current", "history"])
+def test_the_camera_frame_rotation_calibrate_recorded_is_counted(
+    tmp_path: Path, where: str
+) -> None:
+    def edit(doc):
+        record = {"tool": "ldvtool", "details": {"calibrate": {"frame_rotation_sigma_deg": 0.05}}}
+        if where == "current":
+            doc["provenance"] = record
+        else:
+            doc["provenance"] = {"tool": "ldvtool", "command": "refine", "history": [record]}
+
+    rig = _rig_file(tmp_path, edit)
+    res = runner.invoke(app, ["inspect", "-c", str(rig), "--json"])
+    assert res.exit_code == 0, res.output
+    budget = json.loads(res.stdout)["calibration_budget"]
+    assert "frame" in budget and budget["frame"]["wx_deg_s"] > 0
+    for k in KEYS:
+        assert sum(b[k] for b in budget.values()) == pytest.approx(1.0, abs=1e-12)
+    plain = json.loads(
+        runner.invoke(app, ["inspect", "-c", str(example_rig_path()), "--json"]).stdout
+    )
+    got = json.loads(res.stdout)["calibration_sigma"]
+    assert all(got[k] >= plain["calibration_sigma"][k] for k in KEYS)

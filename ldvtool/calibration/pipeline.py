@@ -178,6 +178,15 @@ class CalibrationRun:
     errors: list[LdvError] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
 
+    @property
+    def frame_rotation_sigma_deg(self) -> float | None:
+        """The camera frame's rotation 1-sigma (deg) implied by the principal point's, when the
+        intrinsics were calibrated here and it is known (else None)."""
+        if self.intrinsics is None:
+            return None
+        rot = frame_rotation_sigma_deg(self.intrinsics.std_devs, self.camera.matrix)
+        return rot if math.isfinite(rot) else None
+
     def problems(self) -> list[tuple[str, str]]:
         """(image name, problem) for every skipped image."""
         return [
@@ -238,7 +247,7 @@ class CalibrationRun:
                 ],
                 "rejected": intr.rejected,
                 "std_devs": intr.std_devs,
-                "frame_rotation_sigma_deg": frame_rotation_sigma_deg(intr.std_devs, cam.matrix),
+                "frame_rotation_sigma_deg": self.frame_rotation_sigma_deg,
             }
         for bid, bc in self.beams.items():
             entry = {"id": bid, "stored_fit": bc.chosen, "robust": bc.fit_dict(bc.robust)}

@@ -170,6 +170,8 @@ def calibrate(
             "fit": fit,
             "images_used": sum(bc.fit.n_used for bc in run.beams.values()),
             "images_skipped": len(run.problems()),
+            # the camera frame's rotation 1-sigma, for the calibration error model
+            "frame_rotation_sigma_deg": run.frame_rotation_sigma_deg,
         }
     }
     if report is not None:
