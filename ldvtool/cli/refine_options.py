@@ -23,8 +23,8 @@ RefineReferenceOption = Annotated[
     typer.Option(
         "--reference",
         help="Reference of the same motion: a twist table in the rig's frame (for example "
-        "from ldvtool track), or a tracker's poses (see --reference-format), whose frame T_R_W "
-        "is then fitted with the lines.",
+        "from ldvtool track), or a tracker's poses, whose frame T_R_W is then fitted with the "
+        "lines (its formats: --reference-format).",
     ),
 ]
 RefinedOutputOption = Annotated[
