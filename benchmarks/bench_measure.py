@@ -106,7 +106,7 @@ def run_pipeline(
 
 def live_bag(path: Path, rig):
     """The sink of ``measure --bag`` (io.rosbag.LiveBag); needs the ros extra."""
-    from ldvtool.io.rosbag import BagTarget, LiveBag
+    from ldvtool.io.rosbag_runs import BagTarget, LiveBag
 
     return LiveBag(BagTarget(path), rig, "calibration text", 0.5)
 

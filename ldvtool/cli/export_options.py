@@ -13,7 +13,7 @@ import typer
 
 if TYPE_CHECKING:
     from ldvtool.io.recording import ImportOptions
-    from ldvtool.io.rosbag import BagTarget
+    from ldvtool.io.rosbag_runs import BagTarget
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -135,7 +135,8 @@ def exports(
         raise OptionError("--bag-storage and --bag-name need --bag (or a bag to read)")
     target = None
     if bag is not None:
-        from ldvtool.io.rosbag import BagNames, BagTarget, check_bag_output, require_rosbags
+        from ldvtool.io.rosbag import BagNames, check_bag_output, require_rosbags
+        from ldvtool.io.rosbag_runs import BagTarget
 
         require_rosbags()
         for what, path in (inputs or {}).items():
@@ -192,7 +193,7 @@ def replay_exports(
     UFF file written too, and ``finish()`` to call after a successful replay (it writes the
     UFF file and prints the warnings)."""
     from ldvtool.cli.common import print_warnings
-    from ldvtool.io.rosbag import replay_with_bag
+    from ldvtool.io.rosbag_runs import replay_with_bag
 
     beams = None
     if ex.beams_uff is not None:
@@ -216,7 +217,7 @@ def live_bags(ex: Exports, cal: Any, beam_noise_mm_s: Any, metadata: Any) -> lis
     """``measure``'s sinks: the bag of the run (:class:`ldvtool.io.rosbag.LiveBag`), or none."""
     if ex.bag is None:
         return []
-    from ldvtool.io.rosbag import LiveBag
+    from ldvtool.io.rosbag_runs import LiveBag
 
     return [LiveBag(ex.bag, cal.rig, _calibration_text(cal), beam_noise_mm_s, metadata)]
 
