@@ -22,6 +22,7 @@ from ldvtool.io.poses import (
     ColumnSpec,
     parse_simulated_tracker,
     read_pose_trajectory,
+    read_reference,
     reference_format,
 )
 from ldvtool.io.results import write_pose
@@ -247,10 +248,19 @@ def test_bad_tum_rows_are_one_line_naming_the_line(
 def test_missing_columns_and_unknown_formats(tmp_path: Path) -> None:
     path = tmp_path / "p.csv"
     path.write_text("t_s,x_mm,y_mm,z_mm,qx,qy,qz\n0,0,0,0,0,0,0\n")
-    with pytest.raises(InputFileError, match="cannot tell the reference's format"):
+    with pytest.raises(InputFileError, match="lacks column\\(s\\) qw \\(its columns: t_s"):
         read_pose_trajectory(path)
     with pytest.raises(InputFileError, match="lacks column\\(s\\) qw \\(its columns: t_s"):
         read_pose_trajectory(path, "pose-csv")
+    # a .csv that is neither is read as the twist table a --reference was before
+    other = tmp_path / "other.csv"
+    other.write_text("time,a,b\n0,1,2\n")
+    assert reference_format(other) == "twist"
+    with pytest.raises(InputFileError, match="header lacks column\\(s\\) t_s, wx_rad_s"):
+        read_reference(other)
+    other = other.rename(tmp_path / "other.txt")
+    with pytest.raises(InputFileError, match="cannot tell the reference's format"):
+        read_reference(other)
     spec = ColumnSpec.parse("t=t_s,xyz=x_mm:y_mm:z_mm,unit=mm,qxyzw=qx:qy:qz:q_w")
     with pytest.raises(InputFileError, match="lacks column\\(s\\) q_w"):
         read_pose_trajectory(path, columns=spec)

@@ -227,6 +227,12 @@ def reference_format(path: str | os.PathLike[str], given: str | None = None) -> 
         fields = data[0].split()
         if len(fields) == 8 and all(_is_number(f) for f in fields):
             return "tum"
+        # a header short of some columns: the table it is closest to, whose reader names them
+        # (a .csv reference was a twist table before pose files were read)
+        if names & set(tables.POSE_CSV_COLUMNS[1:]):
+            return "pose-csv"
+        if p.suffix.lower() in tables.CSV_SUFFIXES:
+            return "twist"
     raise InputFileError(
         p,
         "cannot tell the reference's format (not a twist table, ldvtool pose CSV, TUM "
