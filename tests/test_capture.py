@@ -498,8 +498,18 @@ def test_advice_says_where_to_put_the_board_next(cal) -> None:
         st.add("y.png", beam.point_at_z(z))
     assert st.done and st.advice() == "beam 1 is complete"
     assert st.covering(1550.0, DEPTH_STEP_MM) == ("y.png", pytest.approx(1560.0))
-    intr = IntrinsicsStage(3)
+    intr = IntrinsicsStage(3, image_size=SIZE)
     assert "new place" in intr.advice()
+    grid = np.stack(np.meshgrid(np.arange(9) * 10.0, np.arange(6) * 10.0), -1).reshape(-1, 2)
+    corners = grid + np.array([40.0, 40.0])
+    params = view_params(corners, BOARD, SIZE)
+    intr.add("intrinsics/view_000.png", corners, params, BOARD)
+    assert "not new: the view is like intrinsics/view_000.png" in str(intr.not_new(corners, params))
+    # the same board moved by a few pixels is not new; moved into other cells of the image it is,
+    # although the pose measures barely differ
+    assert intr.not_new(corners + 3.0, view_params(corners + 3.0, BOARD, SIZE)) is not None
+    far = corners + np.array([250.0, 200.0])
+    assert intr.not_new(far, params) is None and intr.new_cells(far) >= 2
 
 
 def test_terminal_panel_shows_progress_verdict_and_next_step(captured) -> None:

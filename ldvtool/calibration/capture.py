@@ -22,7 +22,8 @@ Every frame gets a *quick look*, cheap enough for a live view (:func:`quick_look
   spot's depth is *depth already covered*;
 - for the intrinsics, the view's position, size and skew in the image (as ROS's
   camera_calibration measures them, :func:`view_params`): a view nearer than
-  :data:`MIN_VIEW_DISTANCE` (sum of the four differences) to a kept one is *not new*.
+  :data:`MIN_VIEW_DISTANCE` (sum of the four differences) to a kept one, whose corners cover
+  fewer than :data:`MIN_NEW_CELLS` new cells of the image, is *not new*.
 
 A frame that passes is written (atomically, into the hidden ``.capture/`` folder) and judged
 as ``calibrate`` will judge it, by the same functions (:func:`analyse_beam_image`: board,
@@ -71,8 +72,11 @@ RISE_10_90_SIGMAS = 2.563
 #: An intrinsics view this near a kept one (sum of the differences of :func:`view_params`) is
 #: not new (ROS camera_calibration's rule).
 MIN_VIEW_DISTANCE = 0.2
-#: The image is split into this many cells (columns, rows) for the corners' coverage.
+#: The image is split into this many cells (columns, rows) for the corners' coverage ...
 COVERAGE_GRID = (6, 5)
+#: ... and a view like a kept one is new all the same when its corners cover this many cells
+#: that no kept view's do.
+MIN_NEW_CELLS = 2
 #: A spot this near (mm, depth z) to a kept one covers no new depth.
 DEPTH_STEP_MM = 40.0
 #: The quick look's depth check uses this fraction of :data:`DEPTH_STEP_MM` (its depth is
@@ -374,6 +378,33 @@ class IntrinsicsStage:
             iy = np.clip((c[:, 1] / h * ny).astype(int), 0, ny - 1)
             cells[iy, ix] = True
         return cells
+
+    def new_cells(self, corners_px: FloatArray) -> int:
+        """Cells of :data:`COVERAGE_GRID` that the corners (N, 2) px would cover anew."""
+        if self.image_size is None:
+            return 0
+        nx, ny = COVERAGE_GRID
+        w, h = self.image_size
+        ix = np.clip((corners_px[:, 0] / w * nx).astype(int), 0, nx - 1)
+        iy = np.clip((corners_px[:, 1] / h * ny).astype(int), 0, ny - 1)
+        mine = np.zeros((ny, nx), dtype=bool)
+        mine[iy, ix] = True
+        return int((mine & ~self.coverage()).sum())
+
+    def not_new(self, corners_px: FloatArray, params: FloatArray) -> str | None:
+        """Why a view adds nothing (None when it does): it is within :data:`MIN_VIEW_DISTANCE`
+        of a kept view and covers fewer than :data:`MIN_NEW_CELLS` new cells of the image."""
+        dist, like = self.nearest(params)
+        if dist >= MIN_VIEW_DISTANCE:
+            return None
+        cells = self.new_cells(corners_px)
+        if cells >= MIN_NEW_CELLS:
+            return None
+        return (
+            f"not new: the view is like {like} (distance {dist:.2f}, at least "
+            f"{MIN_VIEW_DISTANCE:g}) and covers {cells} new cell(s) of the image (at least "
+            f"{MIN_NEW_CELLS}): move or tilt the board"
+        )
 
     def nearest(self, params: FloatArray) -> tuple[float, str | None]:
         if not self.params:

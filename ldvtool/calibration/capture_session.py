@@ -34,7 +34,6 @@ from ldvtool.calibration.capture import (
     MAX_EDGE_BLUR_PX,
     MAX_EDGE_BLUR_SQUARES,
     MIN_TILT_DEG,
-    MIN_VIEW_DISTANCE,
     QUICK_DEPTH_FRACTION,
     STAGING_NAME,
     BeamStage,
@@ -511,14 +510,9 @@ class CaptureSession:
         assert v.look.corners_px is not None and self.size is not None
         params = view_params(v.look.corners_px, self.board, self.size)
         v.look.params = params
-        dist, like = st.nearest(params)
-        if dist < MIN_VIEW_DISTANCE and not force:
-            return _rejected(
-                v,
-                "not new",
-                f"not new: the view is like {like} (distance {dist:.2f}, at least "
-                f"{MIN_VIEW_DISTANCE:g}): move or tilt the board",
-            )
+        why = st.not_new(v.look.corners_px, params)
+        if why is not None and not force:
+            return _rejected(v, "not new", why)
         name = self._next_name(self.root / "intrinsics", "view")
         with self._candidate(gray) as tmp:
             res = analyse_intrinsics_image(str(tmp), self.board)
@@ -527,14 +521,9 @@ class CaptureSession:
                 why = res.problem or "board not found"
                 return _rejected(v, problem_kind(why), why)
             params = view_params(res.corners_px, self.board, self.size)
-            dist, like = st.nearest(params)
-            if dist < MIN_VIEW_DISTANCE and not force:
-                return _rejected(
-                    v,
-                    "not new",
-                    f"not new: the view is like {like} (distance {dist:.2f}, at least "
-                    f"{MIN_VIEW_DISTANCE:g}): move or tilt the board",
-                )
+            why = st.not_new(res.corners_px, params)
+            if why is not None and not force:
+                return _rejected(v, "not new", why)
             rel = self._keep(tmp, "intrinsics", name)
         st.add(rel, res.corners_px, params, self.board)
         v.kept = rel
