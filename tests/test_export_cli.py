@@ -220,3 +220,30 @@ def test_measure_writes_a_bag_live(tmp_path: Path) -> None:
     # and it replays as a recording
     res = runner.invoke(app, ["replay", str(bag), "-c", RIG, "--json"])
     assert res.exit_code == 0, res.output
+
+
+def test_uneven_samples_for_uff_leave_no_output(tmp_path: Path) -> None:
+    """A recording with timing jitter cannot be UFF 58 time series: one error line, and
+    neither the bag nor the twist table of the same replay is left."""
+    from ldvtool.io.recording import read_recording, write_recording
+
+    samples, meta = read_recording(_recording(tmp_path))
+    samples.t_s = samples.t_s + 2e-4 * np.sin(7.0 * samples.t_s)  # a drifting clock
+    rec = tmp_path / "rec.csv"
+    write_recording(rec, samples, meta)
+    bag, table, beams = tmp_path / "b", tmp_path / "tw.csv", tmp_path / "beams.uff"
+    res = runner.invoke(
+        app,
+        ["replay", str(rec), "-c", RIG, "--bag", str(bag), "-o", str(table),
+         "--beams-uff", str(beams)],
+    )  # fmt: skip
+    assert res.exit_code == 1
+    assert "UFF 58 needs evenly spaced times" in _error_line(res.output)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rec.csv"]
+    # the twist as UFF: the same
+    res = runner.invoke(
+        app, ["replay", str(rec), "-c", RIG, "--bag", str(bag), "-o", str(tmp_path / "t.uff")]
+    )
+    assert res.exit_code == 1
+    assert "UFF 58 needs evenly spaced times" in _error_line(res.output)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rec.csv"]

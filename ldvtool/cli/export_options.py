@@ -153,12 +153,14 @@ def exports(
 
 
 def _reads_bag(inputs: Mapping[str, Any] | None) -> bool:
+    """Whether the command's recording is a bag (``--bag-name samples=...`` then reads it)."""
+    from ldvtool.errors import LdvError
     from ldvtool.io.recording import recording_kind
 
     path = (inputs or {}).get("the recording")
     try:
         return path is not None and recording_kind(path) == "bag"
-    except Exception:
+    except LdvError:  # not a recording type at all: the reader says so
         return False
 
 
@@ -188,29 +190,24 @@ def import_options(request: ExportRequest) -> ImportOptions:
 
 def replay_exports(
     ex: Exports, reader: Any, open_output: Any, write_pose: Any, cal: Any
-) -> tuple[Any, Any, Any, Any]:
+) -> tuple[Any, Any, Any]:
     """``replay``'s recording, ``open_output`` and ``write_pose`` with the bag and the beams'
-    UFF file written too, and ``finish()`` to call after a successful replay (it writes the
-    UFF file and prints the warnings)."""
+    UFF file written too (all of them only when the replay succeeds), the warnings printed."""
     from ldvtool.cli.common import print_warnings
     from ldvtool.io.rosbag_runs import replay_with_bag
 
-    beams = None
-    if ex.beams_uff is not None:
-        from ldvtool.io.uff import UffBeamsWriter
-
-        beams = reader = UffBeamsWriter(ex.beams_uff, reader, cal.rig.ids)
     text = _calibration_text(cal) if ex.bag is not None else None
     reader, open_output, write_pose, warnings = replay_with_bag(
         ex.bag, reader, open_output, write_pose, cal.rig, text
     )
     print_warnings(warnings)
+    if ex.beams_uff is not None:
+        from ldvtool.io.uff import UffBeamsWriter
 
-    def finish() -> None:
-        if beams is not None:
-            beams.close()
-
-    return reader, open_output, write_pose, finish
+        # outermost: the UFF file is written before the bag and the table are put in place
+        beams = UffBeamsWriter(ex.beams_uff, reader, cal.rig.ids)
+        reader, open_output = beams, beams.opener(open_output)
+    return reader, open_output, write_pose
 
 
 def live_bags(ex: Exports, cal: Any, beam_noise_mm_s: Any, metadata: Any) -> list[Any]:

@@ -143,7 +143,7 @@ def replay(
     writer = twist_writer(output, recording, calibration, cal.rig, spec.covariance, model)
     source, open_output = replay_with_rerun(viz, reader, writer, cal, recording)
     poses = pose_writer(pose_out, cal.rig)
-    source, open_output, poses, finish = replay_exports(ex, source, open_output, poses, cal)
+    source, open_output, poses = replay_exports(ex, source, open_output, poses, cal)
     with progress_callback(out, "replaying", "samples") as progress:
         try:
             res = replay_recording(
@@ -171,7 +171,6 @@ def replay(
             ) from None
         except ReplayError as exc:
             raise RecordingError(recording, str(exc)) from None
-    finish()
     print_warnings(f"{recording}: {w}" for w in res.warnings)
     print_report(
         out, res, spec, recording, output, pose_out, plot, max_gap is None, truth or reference

@@ -74,7 +74,8 @@ class _ReplayBag:
         @contextlib.contextmanager
         def open_both(meta: dict[str, Any]) -> Iterator[Any]:
             with contextlib.ExitStack() as stack:
-                inner = stack.enter_context(open_output(meta)) if open_output else None
+                # the bag is entered first so that it is put in place last: a table that
+                # fails as it is completed (a UFF file's uneven times) leaves no bag
                 self.bag = stack.enter_context(
                     BagWriter(
                         self.target.path,
@@ -90,6 +91,7 @@ class _ReplayBag:
                         recording_metadata=dict(self.inner.metadata),
                     )
                 )
+                inner = stack.enter_context(open_output(meta)) if open_output else None
                 for chunk in self.pending:
                     self.bag.write_samples(chunk)
                 self.pending = []

@@ -313,6 +313,20 @@ class UffBeamsWriter:
             self._parts.append(chunk)
             yield chunk
 
+    def opener(self, open_output: Any) -> Any:
+        """``open_output`` of :func:`ldvtool.core.replay.replay_recording` (None: no twist
+        table) that writes this file when the replay's block succeeds, before the other
+        outputs are put in place, so that an error here (uneven times) leaves none of them."""
+        import contextlib
+
+        @contextlib.contextmanager
+        def open_with_beams(meta: dict[str, Any]) -> Iterator[Any]:
+            with open_output(meta) if open_output else contextlib.nullcontext(_NoTable()) as w:
+                yield w
+                self.close()
+
+        return open_with_beams
+
     def close(self) -> None:
         """Write the file (after the replay succeeded)."""
         from ldvtool.core.samples import BeamSamples
@@ -323,6 +337,13 @@ class UffBeamsWriter:
             self.path, samples, self.beam_ids, None if start is None else str(start)
         )
         write_uff(self.path, records)
+
+
+class _NoTable:
+    """The twist writer of a replay that writes no twist table."""
+
+    def write(self, series: Any) -> None:
+        pass
 
 
 # -- reading ---------------------------------------------------------------------------------
