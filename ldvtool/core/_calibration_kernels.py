@@ -71,9 +71,9 @@ def quadratic_forms(XT: Any, W: Any) -> Any:
 
 
 @_njit
-def sigma_columns(XT: Any, W: Any, ok: Any, noiseT: Any) -> Any:
-    """(6, K) ``sqrt(X_k^T W_a X_k)`` and (6, K) ``sqrt(noise_ak^2 + X_k^T W_a X_k)`` for the
-    rows ``ok`` (NaN elsewhere), ``noiseT`` (6, K) the noise's 1-sigma: the calibration's and
+def sigma_columns(XT: Any, W: Any, ok: Any, noise: Any) -> Any:
+    """(6, K) ``sqrt(X_k^T W_a X_k)`` and (6, K) ``sqrt(noise_ka^2 + X_k^T W_a X_k)`` for the
+    rows ``ok`` (NaN elsewhere), ``noise`` (K, 6) the noise's 1-sigma: the calibration's and
     the total's 1-sigma columns of a twist table, in one pass, as float32 (a 1-sigma needs
     no more digits)."""
     K = XT.shape[1]
@@ -90,7 +90,7 @@ def sigma_columns(XT: Any, W: Any, ok: Any, noiseT: Any) -> Any:
         _products(XT, k, prod)
         for a in range(6):
             v = max(_form(C, a, prod), 0.0)
-            n = noiseT[a, k]
+            n = noise[k, a]
             cal[a, k] = np.sqrt(v)
             total[a, k] = np.sqrt(n * n + v)
     return cal, total

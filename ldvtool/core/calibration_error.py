@@ -653,7 +653,8 @@ def calibration_sigma_columns(
 
     okb = np.ascontiguousarray(np.asarray(ok, dtype=np.bool_).reshape(-1))
     W = variance_forms(model)
-    cal, total = sigma_columns(_transposed(twist), W, okb, _transposed(noise_sigma))
+    noise = np.asarray(noise_sigma, dtype=np.float64).reshape(-1, 6)
+    cal, total = sigma_columns(_transposed(twist), W, okb, noise)
     return np.asarray(cal), np.asarray(total)
 
 
