@@ -195,6 +195,33 @@ def test_drawing_is_decimated_and_the_band_comes_from_the_covariance(tmp_path: P
     assert log.estimates == n_est
 
 
+def test_a_fast_stream_is_thinned_for_drawing_and_counted_whole(tmp_path: Path) -> None:
+    """At more than drawn_per_s rows a second every k-th sample and estimate (k prime to the
+    beams, so that each beam is drawn) is averaged; the counters count every one."""
+    rerun_needed()
+    rig = well_conditioned_rig(np.random.default_rng(11))
+    blocks = _stream(rig, "translate-z", 11, dropout_hz=3.0)
+    (tmp_path / "all").mkdir()
+    (tmp_path / "thin").mkdir()
+    every, _ = _log(tmp_path / "all", rig, blocks, beam_noise_mm_s=0.5)
+    thin, log = _log(tmp_path / "thin", rig, blocks, beam_noise_mm_s=0.5, drawn_per_s=4000.0)
+    a, b = read_rrd(every), read_rrd(thin)
+    assert log._thin_samples.k == 5  # 20,000 samples/s / 4,000, prime to the 6 beams
+    for name, value in (("samples", sum(len(x) for x in blocks)), ("estimates", log.estimates)):
+        _, c = series(b, f"/counters/{name}")
+        assert c[-1, 0] == value
+    t_a, v_a = series(a, "/twist/v_z_mm_s")
+    t_b, v_b = series(b, "/twist/v_z_mm_s")
+    assert len(t_b) == len(t_a)
+    np.testing.assert_allclose(t_b, t_a, atol=DRAW_STEP_S)
+    # the mean of a fifth of a bin's estimates is within a few of its sigma of the mean of all
+    good = np.isfinite(v_a[:, 0]) & np.isfinite(v_b[:, 0])
+    sigma = v_a[good, 2] - v_a[good, 0]
+    assert np.median(np.abs(v_b[good, 0] - v_a[good, 0])) < sigma[0]
+    _, vel = series(b, "/beams/velocity_mm_s")
+    assert np.isfinite(vel).any(axis=0).all()  # every beam drawn
+
+
 def test_a_failed_run_leaves_no_file_and_an_existing_one_untouched(tmp_path: Path) -> None:
     rerun_needed()
     from ldvtool.plots.rerun_view import RerunLog, RerunTarget

@@ -66,6 +66,9 @@ DRAW_STEP_S = 5e-3
 FLUSH_S = 0.2
 #: The counters are logged every this much wall-clock time, s (and at the end).
 COUNTERS_S = 1.0
+#: At most this many samples, and as many estimates, a second are averaged for drawing (every
+#: k-th of a faster stream); the counters count them all.
+DRAWN_PER_S = 20_000
 #: Rows (samples, estimates) averaged into bins at a time.
 BIN_ROWS = 4096
 #: The body's pose is drawn at most once per this much data time, s.
@@ -331,6 +334,30 @@ class _Pending:
         return tuple(c[:cut] for c in cols) if cut else None
 
 
+class _Thinning:
+    """Every k-th row of a stream, continuing across its blocks, with k from the stream's rate
+    so that at most ``drawn_per_s`` rows a second are averaged for drawing; k is prime to
+    ``period`` (the beams), so that the beams of a time-division stream take turns."""
+
+    def __init__(self, drawn_per_s: float, period: int) -> None:
+        self.drawn_per_s, self.period = drawn_per_s, period
+        self.k, self.phase = 1, 0
+
+    def rows(self, t: FloatArray) -> slice:
+        """The rows of a block (times (N,), s) to draw."""
+        n = len(t)
+        span = float(t[-1] - t[0]) if n > 1 else 0.0
+        if span > 0:
+            k = max(1, int(n / span / self.drawn_per_s))
+            while math.gcd(k, self.period) != 1:
+                k += 1
+            if k != self.k:
+                self.k, self.phase = k, 0
+        start = self.phase
+        self.phase = (start - n) % self.k
+        return slice(start, None, self.k)
+
+
 class RerunLog:
     """Logs a stream of beam samples and twists (``measure``, ``replay``) to Rerun.
 
@@ -358,6 +385,8 @@ class RerunLog:
         per block, and all of it when more than a few flushes are waiting); None: all at once.
     on_warning:
         Called with a line for a viewer that cannot be reached.
+    draw_step_s, flush_s, drawn_per_s:
+        :data:`DRAW_STEP_S`, :data:`FLUSH_S`, :data:`DRAWN_PER_S`.
     """
 
     def __init__(
@@ -372,6 +401,7 @@ class RerunLog:
         on_warning: Callable[[str], None] = lambda message: None,
         draw_step_s: float = DRAW_STEP_S,
         flush_s: float = FLUSH_S,
+        drawn_per_s: float = DRAWN_PER_S,
     ) -> None:
         self.target, self.rig, self.name, self.camera = target, rig, name, camera
         self.budget_s, self.on_warning = budget_s, on_warning
@@ -386,6 +416,8 @@ class RerunLog:
         self.band = False
         self._rows = rig.rows_of
         self._samples, self._twists = _Pending(), _Pending()
+        self._thin_samples = _Thinning(drawn_per_s, rig.n_beams)
+        self._thin_twists = _Thinning(drawn_per_s, 1)
         self._binned_samples: list[tuple[FloatArray, FloatArray, FloatArray]] = []
         self._binned_twists: list[tuple[FloatArray, FloatArray, FloatArray, FloatArray]] = []
         self._tasks: deque[Callable[[], None]] = deque()
@@ -458,7 +490,10 @@ class RerunLog:
             return
         self.samples += n
         self.invalid += n - int(np.count_nonzero(block.valid))
-        self._samples.add(block.t_s, block.beam, block.velocity_mm_s, block.valid)
+        rows = self._thin_samples.rows(block.t_s)
+        self._samples.add(
+            block.t_s[rows], block.beam[rows], block.velocity_mm_s[rows], block.valid[rows]
+        )
         self._bin(final=False)
         self._tick()
 
@@ -480,7 +515,8 @@ class RerunLog:
         else:  # the predicted sigma (or none) is drawn: no column to keep
             var = np.empty((len(series), 0))
         self.band = bool(self._covariance) or self.predicted is not None
-        self._twists.add(series.t_s, series.twist, series.ok, var)
+        rows = self._thin_twists.rows(series.t_s)
+        self._twists.add(series.t_s[rows], series.twist[rows], series.ok[rows], var[rows])
         self._bin(final=False)
         self._tick()
 
