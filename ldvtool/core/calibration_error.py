@@ -237,21 +237,12 @@ def beam_line_covariance(beam: Beam, index: int = 0) -> tuple[FloatArray | None,
 
 @dataclass
 class ErrorModel:
-    """The calibration's uncertainty in the line parameters of a rig.
-
-    Attributes
-    ----------
-    rig:
-        The calibrated rig (N beams, computation origin c).
-    line_covariance:
-        (N, 4, 4) covariance of each beam's ``(a1, a2, s1, s2)``, rad^2 and mm^2.
-    sources:
-        (N,) where each came from (:data:`SOURCES`).
-    frame_covariance:
-        (3, 3) covariance of the camera frame's rotation vector, rad^2 (zeros when unknown).
-    warnings:
-        The beams that took the default, in one line.
-    """
+    """The calibration's uncertainty in the line parameters of a rig: the calibrated ``rig``
+    (N beams, computation origin c), ``line_covariance`` (N, 4, 4), the covariance of each
+    beam's ``(a1, a2, s1, s2)`` (rad^2, mm^2), ``sources`` (N,), where each came from
+    (:data:`SOURCES`), ``frame_covariance`` (3, 3), that of the camera frame's rotation vector
+    (rad^2; zeros when unknown), and ``warnings``: the beams that took the default, in one
+    line."""
 
     rig: Rig
     line_covariance: FloatArray
