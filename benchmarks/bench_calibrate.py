@@ -8,16 +8,21 @@ Figures measured, with their targets:
   given and (B) with them calibrated from the dataset's 12 chessboard views, raw and after
   removing the common rotation of the frame that a principal-point error causes;
 - the same with two deliberately wrong spot detections per beam (moved 8-20 px on the image);
+- spots across edges as good as spots inside squares (``--places-only``: just this): datasets
+  (camera known) whose spots all land on edges and corners of the print, and the same rig with
+  spots inside squares as the baseline, two wrong spots per beam, over ``--place-seeds`` seeds:
+  worst beam within 0.05 deg and 0.3 mm at z = 1500 mm for both;
 - 100 images of 1280x1024 calibrated in < 15 s with a process pool (``--speed-only``: just this).
 
 Prints measured figures and their ratio to the target (< 1 meets it). Run:
-``.venv/bin/python benchmarks/bench_calibrate.py [--seed N] [--workers N]``.
+``.venv/bin/python benchmarks/bench_calibrate.py [--seed N] [--workers N] [--place-seeds 5]``.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -35,6 +40,7 @@ from ldvtool.io.examples import example_rig_path
 DIR_TARGET_DEG = 0.05
 POS_TARGET_MM = 0.5
 SPEED_TARGET_S = 15.0
+PLACE_POS_TARGET_MM = 0.3
 Z_EVAL_MM = 1500.0
 
 
@@ -83,14 +89,101 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--speed-only", action="store_true", help="only the speed figure")
+    ap.add_argument("--places-only", action="store_true", help="only the spot-places figure")
+    ap.add_argument("--place-seeds", type=int, default=5, help="seeds of the spot-places figure")
+    ap.add_argument("--quick", action="store_true", help="two seeds for the spot-places figure")
     args = ap.parse_args()
+    if args.quick:
+        args.place_seeds = min(args.place_seeds, 2)
     rig = load_rig(example_rig_path())
     cam = default_camera((1280, 1024))
     board = Board(9, 6, 30.0)
     with tempfile.TemporaryDirectory() as tmp:
+        if args.places_only:
+            _places(Path(tmp), args, rig, cam, board)
+            return
         if not args.speed_only:
             _accuracy(Path(tmp), args, rig, cam, board)
+            _places(Path(tmp), args, rig, cam, board)
         _speed(Path(tmp), args, rig, cam, board)
+
+
+def _wrong_spots(rig, camera, seed: int):
+    """A ``spot_override`` that moves two spots per beam by 8-20 px on the image, and the names
+    of the images it moved, per beam."""
+    rng = np.random.default_rng(seed)
+    chosen = {b.id: set(rng.choice(8, 2, replace=False).tolist()) for b in rig.beams}
+    corrupted: dict[int, list[str]] = {b.id: [] for b in rig.beams}
+
+    def corrupt(r) -> None:
+        index = int(Path(r.path).stem.split("_")[1])
+        if r.point_mm is None or r.pose is None or index not in chosen[r.beam]:
+            return
+        phi = rng.uniform(0, 2 * np.pi)
+        px = r.spot_px + rng.uniform(8, 20) * np.array([np.cos(phi), np.sin(phi)])
+        ray = pixel_rays(px.reshape(1, 2), camera)[0]
+        r.point_mm = intersect_rays_with_board(ray, r.pose.R_cam_board, r.pose.t_cam_board_mm)
+        corrupted[r.beam].append(r.name)
+
+    return corrupt, corrupted
+
+
+def _spot_errors(run, folder: Path) -> np.ndarray:
+    import yaml
+
+    truth = yaml.safe_load((folder / "truth" / "images.yaml").read_text())["images"]
+    pixel = {i["file"]: np.array(i["spot_pixel"]) for i in truth if "spot_pixel" in i}
+    found = [r for r in run.beam_images if r.spot_px is not None]
+    return np.array([np.linalg.norm(r.spot_px - pixel[r.name]) for r in found])
+
+
+def _places(tmp: Path, args: argparse.Namespace, rig, cam, board) -> None:
+    """Spots on edges and corners against spots inside squares, two wrong spots per beam."""
+    worst: dict[str, list[tuple[float, float]]] = {"squares": [], "edges": []}
+    spots: dict[str, list[np.ndarray]] = {"squares": [], "edges": []}
+    t0 = time.perf_counter()
+    for seed in range(1, args.place_seeds + 1):
+        for places in ("squares", "edges"):
+            ds = tmp / f"places-{places}-{seed}"
+            spec = DatasetSpec(
+                rig,
+                cam,
+                board,
+                poses_per_beam=8,
+                intrinsic_views=0,
+                camera_file=True,
+                seed=seed,
+                spot_places=places,
+            )
+            write_dataset(ds, spec, workers=args.workers)
+            corrupt, _ = _wrong_spots(rig, cam, seed + 100)
+            run = calibrate_dataset(ds, board, workers=args.workers, spot_override=corrupt)
+            run.raise_for_errors()
+            ang, pos = _errors(run, rig)["robust"]
+            worst[places].append((float(ang.max()), float(pos.max())))
+            spots[places].append(_spot_errors(run, ds))
+            shutil.rmtree(ds)
+    print(
+        f"spots inside squares against spots on edges and corners, two wrong spots per beam, "
+        f"{args.place_seeds} seeds ({time.perf_counter() - t0:.0f} s):"
+    )
+    for places, rows in worst.items():
+        ang = np.array([a for a, _ in rows])
+        pos = np.array([p for _, p in rows])
+        e = np.concatenate(spots[places])
+        print(
+            f"  {places:7s}: spot centres RMS {math.sqrt(np.mean(e**2) / 2):.3f} px per axis, "
+            f"max {e.max():.3f} px; worst beam per seed "
+            + ", ".join(f"{a:.3f} deg/{p:.3f} mm" for a, p in rows)
+            + f"; worst {ang.max():.4f} deg (/target {ang.max() / DIR_TARGET_DEG:.2f}), "
+            f"{pos.max():.3f} mm (/target {pos.max() / PLACE_POS_TARGET_MM:.2f})"
+        )
+    edge = np.array(worst["edges"]).max(axis=0)
+    inner = np.array(worst["squares"]).max(axis=0)
+    print(
+        f"  edges / squares, worst beam: direction {edge[0] / inner[0]:.2f}, "
+        f"position {edge[1] / inner[1]:.2f}"
+    )
 
 
 def _accuracy(tmp: Path, args: argparse.Namespace, rig, cam, board) -> None:
@@ -147,20 +240,7 @@ def _accuracy(tmp: Path, args: argparse.Namespace, rig, cam, board) -> None:
         _errors(runb, rig, align=True),
     )
 
-    rng = np.random.default_rng(args.seed + 100)
-    chosen = {b.id: set(rng.choice(8, 2, replace=False).tolist()) for b in rig.beams}
-    corrupted: dict[int, list[str]] = {b.id: [] for b in rig.beams}
-
-    def corrupt(r) -> None:
-        index = int(Path(r.path).stem.split("_")[1])
-        if r.point_mm is None or r.pose is None or index not in chosen[r.beam]:
-            return
-        phi = rng.uniform(0, 2 * np.pi)
-        px = r.spot_px + rng.uniform(8, 20) * np.array([np.cos(phi), np.sin(phi)])
-        ray = pixel_rays(px.reshape(1, 2), run.camera)[0]
-        r.point_mm = intersect_rays_with_board(ray, r.pose.R_cam_board, r.pose.t_cam_board_mm)
-        corrupted[r.beam].append(r.name)
-
+    corrupt, corrupted = _wrong_spots(rig, run.camera, args.seed + 100)
     run2 = calibrate_dataset(
         ds, board, intrinsics_file=cam_true, workers=args.workers, spot_override=corrupt
     )

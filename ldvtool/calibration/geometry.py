@@ -239,9 +239,11 @@ def line_covariance_propagated(
     each point's error enters through its offsets, of covariance ``S_k = E^T C_k E``
     (E = [e1 e2]), so to first order ``Cov(theta) = sum_k (G^-1 x_k)(G^-1 x_k)^T (x) S_k`` (the
     two axes correlated where the points' errors are). Where the points scatter about the line
-    more than their covariances allow (``chi^2 = sum_k r_k^T S_k^-1 r_k`` above the 95 %
-    quantile of chi-square with 2 (K - 2) degrees of freedom), the covariance is multiplied by
-    ``chi^2 / (2 (K - 2))`` (the returned factor, else 1). NaN for fewer than three points.
+    more than their covariances allow, the covariance is multiplied by the ratio of the sum of
+    the squared offsets ``sum_k |r_k|^2`` to its expectation ``tr((I - H) S (I - H)^T)`` (the
+    returned factor, else 1): when the ratio exceeds the 95 % quantile of a chi-square of
+    Satterthwaite's degrees of freedom ``nu = tr(S_r)^2 / tr(S_r^2)`` over nu, S_r the
+    residuals' covariance. NaN for fewer than three points.
 
     Parameters
     ----------
@@ -270,17 +272,20 @@ def line_covariance_propagated(
     E = np.column_stack([e1, e2])
     S = np.einsum("ai,kab,bj->kij", E, Ck, E)  # (K, 2, 2)
     C4 = np.zeros((4, 4))  # parameters (a1, a2, b1, b2)
+    M = np.eye(K) - X @ W.T  # residuals r = M delta, per axis
+    Sr = np.zeros((2 * K, 2 * K))  # covariance of the residuals (axis 1 then axis 2)
     for i in (0, 1):
         for j in (0, 1):  # the block of (a_i, b_i) with (a_j, b_j)
             C4[np.ix_([i, 2 + i], [j, 2 + j])] = np.einsum("k,kp,kq->pq", S[:, i, j], W, W)
-    dof = 2 * (K - 2)
-    try:
-        chi2 = float(np.einsum("ki,kij,kj->", r, np.linalg.inv(S), r))
-    except np.linalg.LinAlgError:
-        chi2 = math.nan
+            Sr[i * K : (i + 1) * K, j * K : (j + 1) * K] = (M * S[:, i, j]) @ M.T
+    # the sum of squared offsets against its expectation; a weighted sum of chi-squares,
+    # tested as a scaled chi-square of Satterthwaite's degrees of freedom
+    expected = float(np.trace(Sr))
+    dof = expected**2 / max(float(np.sum(Sr * Sr)), 1e-300)
+    ratio = float(np.sum(r * r)) / expected if expected > 0 else math.nan
     factor = 1.0
-    if math.isfinite(chi2) and chi2 > float(chi2_dist.ppf(0.95, dof)):
-        factor = chi2 / dof
+    if math.isfinite(ratio) and ratio > float(chi2_dist.ppf(0.95, dof)) / dof:
+        factor = ratio
     return _stored_covariance(c, d, e1, e2, factor * C4), factor
 
 
