@@ -156,8 +156,11 @@ def test_full_capture_calibrates_within_calibrates_targets(captured, cal) -> Non
     assert not run.errors, run.errors
     # none of calibrate's warnings about a short span or an uncertain direction
     assert not [w for w in run.warnings if "cover only" in w or "uncertain" in w], run.warnings
+    judged = {b.id: b for b in summary.beams}
     for beam in cal.rig.beams:
         fit = run.beams[beam.id].fit
+        # the capture's running fit is calibrate's, to the last digit
+        assert judged[beam.id].sigma_deg == pytest.approx(fit.direction_sigma_deg, rel=1e-9)
         assert fit.span_mm >= MIN_SPAN_MM
         assert fit.direction_sigma_deg <= MAX_DIRECTION_SIGMA_DEG
         assert angle_between_deg(fit.direction, beam.direction) < 0.1

@@ -54,7 +54,7 @@ from ldvtool.calibration.dataset import (
     ImageResult,
 )
 from ldvtool.calibration.geometry import LineFit, fit_line_robust
-from ldvtool.calibration.pipeline import MAX_DIRECTION_SIGMA_DEG, MIN_SPAN_MM
+from ldvtool.calibration.pipeline import MAX_DIRECTION_SIGMA_DEG, MIN_SPAN_MM, propagated_fit
 from ldvtool.errors import InputFileError
 
 FloatArray = NDArray[np.float64]
@@ -461,10 +461,11 @@ class BeamStage:
         The beam id.
     nominal_point_mm, nominal_direction:
         (3,), (3,) the rig's line (mm, camera frame), used until two spots are kept.
-    files, points_mm, blur_px:
-        The kept images (relative), their spots' 3-D points (K, 3) mm and edge blur (px).
+    files, points_mm, covariances_mm2:
+        The kept images (relative), their spots' 3-D points (K, 3) mm and the points' (3, 3)
+        covariances, mm^2 (None where unknown).
     fit:
-        The running robust line fit (None under two spots).
+        The running line fit, as calibrate fits it (None under two spots).
     """
 
     id: int
@@ -472,6 +473,7 @@ class BeamStage:
     nominal_direction: FloatArray
     files: list[str] = field(default_factory=list)
     points_mm: list[FloatArray] = field(default_factory=list)
+    covariances_mm2: list[FloatArray | None] = field(default_factory=list)
     fit: LineFit | None = None
     skipped: bool = False
     aimed: dict[str, Any] = field(default_factory=dict)
@@ -528,14 +530,25 @@ class BeamStage:
         k = float(n @ (pose.t_cam_board_mm - o)) / den
         return float(o[2] + k * d[2])
 
-    def add(self, file: str, point_mm: FloatArray) -> None:
+    def add(
+        self, file: str, point_mm: FloatArray, covariance_mm2: FloatArray | None = None
+    ) -> None:
+        """Keep a spot: ``point_mm`` (3,) and its (3, 3) covariance (mm^2) when known; the line
+        is refitted as calibrate fits it (robust fit, covariance propagated from the points')."""
         self.files.append(file)
         self.points_mm.append(np.asarray(point_mm, dtype=np.float64))
-        if len(self.points_mm) >= 2:
-            try:
-                self.fit = fit_line_robust(np.array(self.points_mm))
-            except ValueError:
-                self.fit = None
+        self.covariances_mm2.append(covariance_mm2)
+        if len(self.points_mm) < 2:
+            return
+        P = np.array(self.points_mm)
+        try:
+            fit = fit_line_robust(P)
+        except ValueError:
+            self.fit = None
+            return
+        if all(c is not None for c in self.covariances_mm2):
+            fit = propagated_fit(fit, P, np.array(self.covariances_mm2))
+        self.fit = fit
 
     def status(self) -> str:
         sig = "-" if not math.isfinite(self.sigma_deg) else f"{self.sigma_deg:.3f}"

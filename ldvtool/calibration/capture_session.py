@@ -322,7 +322,7 @@ class CaptureSession:
                 for p in _images(root / f"beam_{bid}"):
                     res = analyse_beam_image(str(p), bid, board, self.camera)
                     if res.ok and res.point_mm is not None:
-                        st_b.add(f"beam_{bid}/{p.name}", res.point_mm)
+                        st_b.add(f"beam_{bid}/{p.name}", res.point_mm, res.point_covariance_mm2)
             self.beams.append(st_b)
 
     # -- running -----------------------------------------------------------------------------
@@ -575,7 +575,7 @@ class CaptureSession:
             if near is not None and not force:
                 return _covered(v, near, z)
             rel = self._keep(tmp, folder, name)
-        st.add(rel, res.point_mm)
+        st.add(rel, res.point_mm, res.point_covariance_mm2)
         v.kept = rel
         return v
 

@@ -298,9 +298,11 @@ class CalibrationRun:
         return Rig(tuple(beams), origin)
 
 
-def _propagated(fit: LineFit, P: FloatArray, covs: FloatArray) -> LineFit:
-    """``fit`` with the covariance propagated from its points' (:func:`line_covariance_propagated`;
-    to first order the paper's fit has the same for lines near the camera's axis)."""
+def propagated_fit(fit: LineFit, P: FloatArray, covs: FloatArray) -> LineFit:
+    """``fit`` of the (K, 3) points ``P`` (mm) with the covariance propagated from their (K, 3, 3)
+    covariances ``covs`` (mm^2) (:func:`line_covariance_propagated`; to first order the paper's
+    fit has the same for lines near the camera's axis): the fit calibrate stores, also used by
+    ``capture`` to tell when a beam is done."""
     keep = fit.inliers
     cov, _ = line_covariance_propagated(P[keep], covs[keep], fit.point_mm, fit.direction)
     return with_covariance(fit, cov) if np.all(np.isfinite(cov)) else fit
@@ -701,8 +703,8 @@ def calibrate_dataset(
             continue
         covs = [r.point_covariance_mm2 for r in usable]
         if all(c is not None for c in covs):
-            robust = _propagated(robust, P, np.array(covs))
-            paper = None if paper is None else _propagated(paper, P, np.array(covs))
+            robust = propagated_fit(robust, P, np.array(covs))
+            paper = None if paper is None else propagated_fit(paper, P, np.array(covs))
         bc = BeamCalibration(bid, names, P, robust, paper, fit)
         run.beams[bid] = bc
         chosen = bc.fit
