@@ -27,7 +27,8 @@ error summed over the DOFs in units of each DOF's noise 1-sigma, after over befo
 of ``tests/test_refine.py``), and how often the MAP fit left the lines as calibrated.
 
 Usage: ``python benchmarks/bench_refine_prior.py [--quick] [--runs N] [--prior honest|default]
-[--workers N]`` (default 24 runs per motion, about 4 min on 2 cores; --quick: 8).
+[--motions gentle,weak,rich] [--workers N]`` (default 12 runs per motion, about 12 min on a
+2-core machine shared with other work; --quick: 4).
 """
 
 from __future__ import annotations
@@ -131,13 +132,13 @@ def _job(args: tuple[int, str, str]) -> dict[str, object]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="8 runs per motion")
+    ap.add_argument("--quick", action="store_true", help="4 runs per motion")
     ap.add_argument("--runs", type=int, default=None)
     ap.add_argument("--prior", choices=["honest", "default"], default="honest")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--motions", default="gentle,weak,rich")
     a = ap.parse_args()
-    runs = a.runs or (8 if a.quick else 24)
+    runs = a.runs or (4 if a.quick else 12)
     print(f"refine with a prior ({a.prior}) against the motion alone, {runs} runs per motion")
     t0 = time.perf_counter()
     with ProcessPoolExecutor(a.workers) as pool:

@@ -43,6 +43,10 @@ near the chessboard's, and the covariance reported is the posterior's. The covar
 sandwich over the residuals' correlation in time (block-jackknife scores, Newey-West), honest
 within the Monte-Carlo of ``benchmarks/bench_refine_sigma.py``.
 
+Against a tracker (``frame_start``: the reference in the tracker's world frame W), ``T_R_W`` is
+fitted with the lines, the beams' mean pose held at the calibration's
+(:mod:`ldvtool.core.refine_frame`).
+
 Part of the reference is held out of the fit (every third block of ``holdout_block_s``), and the
 RMS error of the twists on it is reported before and after.
 """
