@@ -327,3 +327,33 @@ def test_dropped_frames_and_gaps_in_the_tracker_are_aligned_around():
     assert np.degrees(np.linalg.norm(rot)) < 0.05 and np.linalg.norm(trans) < 1.0
     assert abs(fa.offset_s - tracker.offset_s) < 5e-4
     assert np.all(np.abs(rot) < 4 * fa.rotation_sigma_rad)
+
+
+def test_like_reference_drift_is_not_spoiled_by_the_filter_s_missing_ends():
+    from ldvtool.core.estimators import EstimatorSpec
+    from ldvtool.core.replay import replay_recording
+    from ldvtool.core.simulate import AcquisitionConfig, simulate
+    from ldvtool.io.calibration import load_calibration
+    from ldvtool.io.examples import example_rig_path
+
+    rig = load_calibration(example_rig_path()).rig
+    motion = make_motion("random", seed=3, origin_mm=rig.origin_mm, scale=2.0)
+    cfg = AcquisitionConfig(mode="time-division", slot_rate_hz=1500.0, noise_mm_s=1.0)
+    sim = simulate(rig, motion, 6.0, cfg, seed=3)
+    ref = simulated_tracker(motion, 6.0, _tracker(3), 3)
+
+    class Reader:
+        def __init__(self) -> None:
+            self.metadata = {"mode": "time-division", "slot_rate_hz": 1500.0}
+
+        def chunks(self):
+            yield sim.samples
+
+    spec = EstimatorSpec("interp", None, 0.5, "ca", math.inf, False)
+    plain = replay_recording(Reader(), rig, spec, reference=ref).metrics
+    like = replay_recording(Reader(), rig, spec, reference=ref, reference_filter=(0.2, 3)).metrics
+    assert plain is not None and like is not None
+    # the rows the filter cannot give (its half window at each end) are left out, not zeros
+    assert like.n_missing > 0
+    assert like.drift_rotation_angle_deg < max(1.0, 3 * plain.drift_rotation_angle_deg)
+    assert like.drift_translation_norm_mm < max(3.0, 3 * plain.drift_translation_norm_mm)

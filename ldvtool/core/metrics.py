@@ -163,7 +163,9 @@ def compare(estimate: TwistSeries, truth: TwistSeries, drift_after_s: float = 10
         end = min(tt[0] + drift_after_s, tt[-1])
         k_end = int(np.searchsorted(tt, end, side="right"))
         tt = tt[:k_end]
-        G_est = integrate_twists(tt, fill_missing(tt, estimate.twist[lo : lo + k_end]))
+        # rows without an estimate are bridged like missing truth, whatever values they hold
+        est = np.where(have_est[lo : lo + k_end, None], estimate.twist[lo : lo + k_end], np.nan)
+        G_est = integrate_twists(tt, fill_missing(tt, est))
         G_true = integrate_twists(tt, fill_missing(tt, X_true[lo : lo + k_end]))
         D = G_est[-1] @ invert(G_true[-1])
         rot = so3_log(D[:3, :3])

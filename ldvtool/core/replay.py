@@ -421,7 +421,7 @@ def through_filter(
         max_gap_s,
     )
     ok = np.asarray(available.all(axis=1), dtype=bool)
-    return TwistSeries(t_q, np.where(ok[:, None], values, 0.0), series.origin_mm, ok)
+    return TwistSeries(t_q, np.where(ok[:, None], values, np.nan), series.origin_mm, ok)
 
 
 def _report(est: StreamingEstimator, spec: EstimatorSpec, sigma: FloatArray) -> dict[str, Any]:
