@@ -258,3 +258,30 @@ def test_windowed_drift_is_the_per_row_drift() -> None:
         acc.update(t[lo : lo + 5000], X[lo : lo + 5000])
     exact = drift_jacobian(model, t, X)
     np.testing.assert_allclose(acc.jacobian(), exact, rtol=0, atol=1e-3 * np.abs(exact).max())
+
+
+def test_direction_and_position_parts_of_each_beam() -> None:
+    from ldvtool.calibration.geometry import line_covariance
+
+    rig = load_rig(example_rig_path())
+    S = second_moment(0.5, 50.0)
+    default = expected_covariance(error_model(rig), S)
+    np.testing.assert_allclose(default.direction_part + default.position_part, 1.0, rtol=1e-12)
+    # a chessboard fit: the spots 900-1700 mm along each beam know its middle best
+    rng = np.random.default_rng(9)
+    beams = []
+    for b in rig.beams:
+        z = np.linspace(900.0, 1700.0, 5)
+        pts = b.point_mm + ((z - b.point_mm[2]) / b.direction[2])[:, None] * b.direction
+        cov = line_covariance(pts + rng.normal(0, 0.25, pts.shape), b.point_mm, b.direction)
+        beams.append(Beam(b.id, b.point_mm, b.direction, {"covariance": cov.tolist()}))
+    fitted = expected_covariance(error_model(rig.with_beams(beams)), S)
+    total = fitted.direction_part + fitted.position_part
+    assert np.all(np.abs(total - 1.0) < 0.05), total
+    assert np.all((fitted.direction_part > 0) & (fitted.position_part > 0))
+    # a beam whose position alone is 5 times worse is said to be off by its position
+    covs = np.array([np.diag([np.radians(0.01) ** 2] * 2 + [0.5**2] * 2)] * rig.n_beams)
+    covs[2, 2:, 2:] *= 25
+    worse = expected_covariance(error_model(_with_covariances(rig, covs)), S)
+    assert worse.position_part[2] > 2 * worse.direction_part[2]
+    assert set(worse.to_dict()["calibration_beam_parts"]) == {str(i) for i in rig.ids}

@@ -65,7 +65,8 @@ def calibration_error_report(
     recording ``like``; ``motion_scale`` as ``--motion-scale`` gives it: (W, V) or None) beside
     the noise's (``noise_sigma``, (6,) rad/s and mm/s), the budget
     per beam and the advice it gives; return the ``--json`` keys (``calibration_sigma``,
-    ``calibration_budget``, ``calibration_sources``, ``motion_scale``)."""
+    ``calibration_budget``, ``calibration_beam_parts``, ``calibration_sources``,
+    ``motion_scale``)."""
     import numpy as np
 
     from ldvtool.cli.calibration_error_options import DEFAULT_MOTION_SCALE
@@ -96,12 +97,17 @@ def calibration_error_report(
     table.add_row("noise + calibration", *sigma_cells(total, digits=4))
     out.print(table)
     budget = sigma_table("Share of each DOF's calibration variance, per beam (%)", "beam", False)
+    budget.add_column("from direction / position", justify="right")
     shares = expected.shares()
-    rows = [(str(bid), shares[i]) for i, bid in enumerate(expected.ids)]
+    rows = [
+        (str(bid), shares[i], f"{100 * expected.direction_part[i]:.0f} / "
+         f"{100 * expected.position_part[i]:.0f}")
+        for i, bid in enumerate(expected.ids)
+    ]  # fmt: skip
     if np.any(expected.frame_variance):
-        rows.append(("frame", expected.frame_variance / np.diag(expected.covariance)))
-    for name, share in rows:
-        budget.add_row(name, *[f"{100 * s:.1f}" for s in share])
+        rows.append(("frame", expected.frame_variance / np.diag(expected.covariance), ""))
+    for name, share, split in rows:
+        budget.add_row(name, *[f"{100 * s:.1f}" for s in share], split)
     out.print(budget)
     for line in budget_lines(expected):
         out.print(line)

@@ -436,12 +436,18 @@ class ExpectedError:
         (6,) the camera frame rotation's part (zeros when not counted).
     ids:
         (N,) the beam ids.
+    direction_part, position_part:
+        (N,) the fraction of each beam's part that its direction alone (a1, a2) and its position
+        alone (s1, s2) cause, about the point where their errors are uncorrelated (the same in
+        every DOF; the rest, small, is their correlation).
     """
 
     covariance: FloatArray
     beam_variance: FloatArray
     frame_variance: FloatArray
     ids: list[int]
+    direction_part: FloatArray = field(default_factory=lambda: np.zeros(0))
+    position_part: FloatArray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def sigma(self) -> FloatArray:
@@ -473,7 +479,15 @@ class ExpectedError:
         if np.any(self.frame_variance):
             total = np.diag(self.covariance)
             budget["frame"] = _by_key(self.frame_variance / total, degrees=False)
-        return {"calibration_sigma": _by_key(self.sigma), "calibration_budget": budget}
+        parts = {
+            str(bid): {"direction": float(d), "position": float(p)}
+            for bid, d, p in zip(self.ids, self.direction_part, self.position_part, strict=True)
+        }
+        return {
+            "calibration_sigma": _by_key(self.sigma),
+            "calibration_budget": budget,
+            "calibration_beam_parts": parts,
+        }
 
 
 def _by_key(values: ArrayLike, degrees: bool = True) -> dict[str, float]:
@@ -498,7 +512,33 @@ def expected_covariance(model: ErrorModel, moment: ArrayLike) -> ExpectedError:
         cov = cov + fc
         frame_var = np.diag(fc).copy()
     beam_var = np.einsum("naa->na", beam_cov)
-    return ExpectedError(cov, beam_var, frame_var, model.rig.ids)
+    direction, position = _line_parts(model, S, q)
+    return ExpectedError(cov, beam_var, frame_var, model.rig.ids, direction, position)
+
+
+def _line_parts(model: ErrorModel, S: FloatArray, q: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(N,) the fractions of each beam's ``E[X^T Q_i X]`` (``q``) from its direction alone and
+    from its position alone. The split depends on the point the line is tilted about: it is
+    taken about the point where the shift's and the tilt's errors are uncorrelated (the middle
+    of what the calibration saw, for a chessboard fit), ``o + t l`` with
+    ``t = -(cov(s1, a1) + cov(s2, a2)) / (var(a1) + var(a2))``."""
+    rig, C = model.rig, model.line_covariance
+    out = np.full((2, rig.n_beams), np.nan)
+    for i, b in enumerate(rig.beams):
+        va = C[i, 0, 0] + C[i, 1, 1]
+        t = -(C[i, 0, 2] + C[i, 1, 3]) / va if va > 0 else 0.0
+        J = np.eye(4)
+        J[2, 0] = J[3, 1] = t
+        Ct = J @ C[i] @ J.T  # the shifts at o + t l
+        p = b.point_mm + t * b.direction
+        G = np.zeros((4, 6))
+        for k, e in enumerate(perpendicular_basis(b.direction)):
+            G[k, :3], G[k, 3:] = np.cross(p - rig.origin_mm, e), e
+            G[2 + k, :3] = np.cross(e, b.direction)
+        for j, block in enumerate((slice(0, 2), slice(2, 4))):
+            Qb = G[block].T @ Ct[block, block] @ G[block]
+            out[j, i] = float(np.sum(Qb * S)) / q[i] if q[i] > 0 else np.nan
+    return out[0], out[1]
 
 
 def adjoint(G: ArrayLike) -> FloatArray:
@@ -609,12 +649,17 @@ def apply_parameters(model: ErrorModel, theta: ArrayLike) -> Rig:
 
 def budget_lines(expected: ExpectedError, threshold: float = 0.5) -> list[str]:
     """Advice from the budget: "take more images of beam 3" where one beam holds more than
-    ``threshold`` of some DOF's calibration variance."""
-    return [
-        f"beam {bid} holds most of the calibration error in {', '.join(dofs)}: take more "
-        f"calibration images of beam {bid}"
-        for bid, dofs in expected.dominant(threshold)
-    ]
+    ``threshold`` of some DOF's calibration variance, with what of its line causes it."""
+    lines = []
+    for bid, dofs in expected.dominant(threshold):
+        k = expected.ids.index(bid)
+        d, p = expected.direction_part[k], expected.position_part[k]
+        what = "its direction" if d > 2 * p else "its position" if p > 2 * d else "its line"
+        lines.append(
+            f"beam {bid} holds most of the calibration error in {', '.join(dofs)} ({what}): "
+            f"take more calibration images of beam {bid}"
+        )
+    return lines
 
 
 def sigma_dict(sigma: Sequence[float]) -> dict[str, float]:
