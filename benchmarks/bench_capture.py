@@ -83,18 +83,18 @@ def session_for(root: Path, cam: object, beam: object) -> tuple[CaptureSession, 
 
 def judge_all(
     frames: list[np.ndarray], cam: object, beam: object
-) -> tuple[float, float, int, dict[str, int]]:
-    """Seconds to judge the stream, of them the seconds of the frames that had the quick look
-    alone, how many had it alone, and the verdicts by kind."""
+) -> tuple[np.ndarray, np.ndarray, int, dict[str, int]]:
+    """Seconds (wall clock, CPU) to judge the stream, of them those of the frames that had the
+    quick look alone, how many had it alone, and the verdicts by kind."""
     with tempfile.TemporaryDirectory() as tmp:
         session, st = session_for(Path(tmp) / "ds", cam, beam)
         kinds: dict[str, int] = {}
-        total = quick = 0.0
+        total, quick = np.zeros(2), np.zeros(2)
         n_quick = 0
         for k, img in enumerate(frames):
-            t0 = time.perf_counter()
+            t0 = np.array([time.perf_counter(), time.process_time()])
             v = session.judge(st, Frame(k, k / LIVE_FPS, img))
-            dt = time.perf_counter() - t0
+            dt = np.array([time.perf_counter(), time.process_time()]) - t0
             total += dt
             if not v.full:
                 quick += dt
@@ -168,15 +168,20 @@ def main() -> None:
     full = n - quick_only
     per_full = baseline(frames, cam, beam, 4)
     print(f"frames {size[0]}x{size[1]}, one core: {n} frames, verdicts {kinds}")
-    print(f"  judged: {n / t:.1f} frames/s over the stream ({t:.2f} s, {full} judged in full)")
+    print(f"  (load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; wall clock, CPU)")
     print(
-        f"  the quick look alone: {quick_only / t_quick:.1f} frames/s "
-        f"({1e3 * t_quick / max(quick_only, 1):.0f} ms a frame; target >= 10), "
-        f"a frame judged in full {1e3 * (t - t_quick) / max(full, 1):.0f} ms"
+        f"  judged: {n / t[0]:.1f}, {n / t[1]:.1f} frames/s over the stream "
+        f"({t[0]:.2f}, {t[1]:.2f} s; {full} judged in full)"
     )
     print(
-        f"  baseline, the full analysis of every frame: {1 / per_full:.2f} frames/s "
-        f"({1e3 * per_full:.0f} ms a frame): capture judges the stream {n / t * per_full:.1f} x "
+        f"  the quick look alone: {quick_only / t_quick[0]:.1f}, {quick_only / t_quick[1]:.1f} "
+        f"frames/s ({1e3 * t_quick[0] / quick_only:.0f}, {1e3 * t_quick[1] / quick_only:.0f} ms a "
+        f"frame; target >= 10); a frame judged in full {1e3 * (t[0] - t_quick[0]) / full:.0f}, "
+        f"{1e3 * (t[1] - t_quick[1]) / full:.0f} ms"
+    )
+    print(
+        f"  baseline, the full analysis of every frame (wall clock): {1 / per_full:.2f} frames/s "
+        f"({1e3 * per_full:.0f} ms a frame): capture judges the stream {n / t[0] * per_full:.1f} x "
         "faster"
     )
     judged, skipped, elapsed = live(frames, cam, beam)
