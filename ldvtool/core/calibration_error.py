@@ -522,22 +522,18 @@ def _line_parts(model: ErrorModel, S: FloatArray, q: FloatArray) -> tuple[FloatA
     taken about the point where the shift's and the tilt's errors are uncorrelated (the middle
     of what the calibration saw, for a chessboard fit), ``o + t l`` with
     ``t = -(cov(s1, a1) + cov(s2, a2)) / (var(a1) + var(a2))``."""
-    rig, C = model.rig, model.line_covariance
-    out = np.full((2, rig.n_beams), np.nan)
-    for i, b in enumerate(rig.beams):
-        va = C[i, 0, 0] + C[i, 1, 1]
-        t = -(C[i, 0, 2] + C[i, 1, 3]) / va if va > 0 else 0.0
-        J = np.eye(4)
-        J[2, 0] = J[3, 1] = t
-        Ct = J @ C[i] @ J.T  # the shifts at o + t l
-        p = b.point_mm + t * b.direction
-        G = np.zeros((4, 6))
-        for k, e in enumerate(perpendicular_basis(b.direction)):
-            G[k, :3], G[k, 3:] = np.cross(p - rig.origin_mm, e), e
-            G[2 + k, :3] = np.cross(e, b.direction)
-        for j, block in enumerate((slice(0, 2), slice(2, 4))):
-            Qb = G[block].T @ Ct[block, block] @ G[block]
-            out[j, i] = float(np.sum(Qb * S)) / q[i] if q[i] > 0 else np.nan
+    C = model.line_covariance
+    va = C[:, 0, 0] + C[:, 1, 1]
+    t = np.where(va > 0, -(C[:, 0, 2] + C[:, 1, 3]) / np.where(va > 0, va, 1.0), 0.0)
+    J = np.broadcast_to(np.eye(4), C.shape).copy()
+    J[:, 2, 0] = J[:, 3, 1] = t
+    Ct = J @ C @ np.swapaxes(J, 1, 2)  # the shifts at o + t l
+    pivots = [b.moved_along(x) for b, x in zip(model.rig.beams, t, strict=True)]
+    G = row_gradients(model.rig.with_beams(pivots))
+    out = []
+    for block in (slice(0, 2), slice(2, 4)):
+        Qb = np.einsum("nke,nkl,nlf->nef", G[:, block], Ct[:, block, block], G[:, block])
+        out.append(np.einsum("nef,ef->n", Qb, S) / np.where(q > 0, q, np.nan))
     return out[0], out[1]
 
 
