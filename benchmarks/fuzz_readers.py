@@ -110,6 +110,14 @@ def _seed_files(folder: Path) -> dict[str, Path]:
         files[f"twist-{ext}"] = table
     _seed_poses(folder, motion, rig.origin_mm, files)
     _seed_imported(folder, files, sim.samples)
+    files["reference-frame"] = folder / "frame.yaml"
+    files["reference-frame"].write_text(
+        "format: ldvtool-reference-frame\nversion: 1\n"
+        "rotation_matrix: [[0.8105683, -0.2293473, -0.5388681], [0.0510725, 0.9443058, "
+        "-0.3250817], [0.5834129, 0.2359796, 0.7771377]]\ntranslation_mm: [1149.39, "
+        "-1532.52, 574.70]\n",
+        encoding="utf-8",
+    )
     return files
 
 
@@ -195,6 +203,7 @@ def _readers() -> dict[str, Reader]:
     from ldvtool.calibration.camera import load_intrinsics
     from ldvtool.io.calibration import load_calibration
     from ldvtool.io.recording import read_recording
+    from ldvtool.io.reference_frame import load_reference_frame
     from ldvtool.io.results import read_twist_table
 
     def recording(p: Path) -> Any:
@@ -225,6 +234,7 @@ def _readers() -> dict[str, Reader]:
         "twist-h5": read_twist_table,
         "recording-mcap": recording,
         "recording-uff": recording,
+        "reference-frame": load_reference_frame,
     }
 
 

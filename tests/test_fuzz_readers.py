@@ -38,6 +38,7 @@ FORMATS = [
     "pose-csv",
     "motive",
     "pose-columns",
+    "reference-frame",
     # recordings of other tools, when their extras are installed
     *(["recording-mcap"] if importlib.util.find_spec("rosbags") else []),
     *(["recording-uff"] if importlib.util.find_spec("pyuff") else []),
