@@ -581,3 +581,16 @@ def test_keys_quit_skip_and_keep_anyway(cal, tmp_path) -> None:
     session.view = user.view
     summary = session.run()
     assert summary.kept == 2 and summary.rejected == {}
+
+
+def test_live_camera_judges_no_frame_taken_before_the_galvo_moved() -> None:
+    from ldvtool.calibration.capture_camera import SETTLE_S
+
+    src = OpenCVCamera("0", opener=lambda target: (_FastCapture(400), ""))
+    src.open()
+    first = src.read()
+    src.settle()
+    after = src.read()
+    src.close()
+    assert first is not None and after is not None
+    assert after.t_s >= first.t_s + SETTLE_S and after.index > first.index + 1

@@ -37,6 +37,9 @@ GrayImage = NDArray[np.uint8]
 
 #: A live camera that gives no frame for this long is an error, s.
 FRAME_TIMEOUT_S = 5.0
+#: After the galvo moves, frames of a live camera taken within this time are not judged, s
+#: (the mirrors settle in milliseconds; the frame may have been exposed before they moved).
+SETTLE_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -87,6 +90,10 @@ class CameraSource:
 
     def close(self) -> None:
         """Release the device."""
+
+    def settle(self) -> None:
+        """The scene changed (the galvo moved to another beam): frames taken before now are
+        not to be judged."""
 
 
 class FrameFiles(CameraSource):
@@ -158,6 +165,8 @@ class OpenCVCamera(CameraSource):
         self._latest: Frame | None = None
         self._ended = False
         self._stop = False
+        self._start = time.monotonic()
+        self._not_before = -math.inf
 
     def open(self) -> None:
         import cv2
@@ -234,17 +243,23 @@ class OpenCVCamera(CameraSource):
             self._ended = True
             self._lock.notify()
 
+    def settle(self) -> None:
+        self._not_before = time.monotonic() - self._start + SETTLE_S
+
     def read(self) -> Frame | None:
-        with self._lock:
-            waited = self._lock.wait_for(
-                lambda: self._latest is not None or self._ended, FRAME_TIMEOUT_S
-            )
-            if not waited:
-                raise SourceError(
-                    f"--camera {self.spec}: no frame for {FRAME_TIMEOUT_S:g} s ({self.backend})"
+        while True:
+            with self._lock:
+                waited = self._lock.wait_for(
+                    lambda: self._latest is not None or self._ended, FRAME_TIMEOUT_S
                 )
-            frame, self._latest = self._latest, None
-        return frame
+                if not waited:
+                    raise SourceError(
+                        f"--camera {self.spec}: no frame for {FRAME_TIMEOUT_S:g} s ({self.backend})"
+                    )
+                frame, self._latest = self._latest, None
+            if frame is None or frame.t_s >= self._not_before:
+                return frame
+            self.skipped += 1  # taken before the galvo moved
 
     def close(self) -> None:
         self._stop = True

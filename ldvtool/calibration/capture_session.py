@@ -386,6 +386,7 @@ class CaptureSession:
         if not self.aim.driven and self.plan.interactive:
             if not self.view.confirm_aim(self, st.id):
                 return "quit"
+        self.source.settle()  # no frame taken before the beam moved is judged for it
         return self._run_stage(st)
 
     def _run_stage(self, st: IntrinsicsStage | BeamStage) -> str:
