@@ -594,3 +594,23 @@ def test_live_camera_judges_no_frame_taken_before_the_galvo_moved() -> None:
     src.close()
     assert first is not None and after is not None
     assert after.t_s >= first.t_s + SETTLE_S and after.index > first.index + 1
+
+
+@pytest.mark.slow
+def test_ctrl_c_on_the_command_line_is_one_line_and_keeps_the_images(tmp_path) -> None:
+    from test_calib_cli import interrupt_after_start
+
+    out = tmp_path / "ds"
+    _, err, status = interrupt_after_start(
+        ["capture", str(out), "-c", str(example_rig_path()), "--camera", "simulate",
+         "--intrinsics", str(EXAMPLE / "camera.yaml"), "--board", "9x6", "--square", "30", "-q"],
+        started=lambda: len(list((out / "beam_1").glob("img_*.png"))) >= 2,
+    )  # fmt: skip
+    assert status == 130, err
+    assert err.strip().splitlines() == ["error: interrupted"]
+    log = yaml.safe_load((out / LOG_NAME).read_text())
+    logged = sorted(img["file"] for img in log["beams"][1]["images"])
+    on_disk = sorted(f"beam_1/{p.name}" for p in (out / "beam_1").iterdir())
+    assert len(on_disk) >= 2 and logged == on_disk
+    assert all(cv2.imread(str(out / f)) is not None for f in on_disk)
+    assert log["runs"][0]["ended_utc"] and not (out / ".capture").exists()
