@@ -148,8 +148,8 @@ def calibrate(
     print_run(out, run)
     for w in run.warnings:
         out.warn(w)
-    log_calibration(viz, run, base.rig if base else None)
     rig, rep, notes = rig_to_write(run, base.rig if base else None, output, partial=partial)
+    log_calibration(viz, run, base.rig if base else None)
     for w in notes:
         out.warn(w)
     run.warnings.extend(notes)

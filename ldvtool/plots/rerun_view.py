@@ -756,8 +756,7 @@ def log_calibration(
     outline, labelled with the image and its corners' RMS, px; one step of the sequence time line
     ``image`` per beam image, so that stepping through it shows the boards one by one),
     ``calibration/skipped_images`` (the images skipped and why) and the rig of the beams
-    fitted (:func:`log_rig`; drawn before the rig is checked, so also when it cannot sense
-    6 DOF).
+    fitted (:func:`log_rig`, also when it cannot sense 6 DOF).
 
     Parameters
     ----------
