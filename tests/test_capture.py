@@ -614,3 +614,29 @@ def test_ctrl_c_on_the_command_line_is_one_line_and_keeps_the_images(tmp_path) -
     assert len(on_disk) >= 2 and logged == on_disk
     assert all(cv2.imread(str(out / f)) is not None for f in on_disk)
     assert log["runs"][0]["ended_utc"] and not (out / ".capture").exists()
+
+
+def test_live_stream_through_opencv_skips_and_logs_its_settings(tmp_path) -> None:
+    from ldvtool.calibration.render import View, intrinsic_poses, render_view
+
+    cam = default_camera(SIZE)
+    video = tmp_path / "views.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30, SIZE, False)
+    rng = np.random.default_rng(2)
+    for k, (R, t) in enumerate(intrinsic_poses(cam, BOARD, 6, rng)):
+        for _ in range(5):  # each view held for 5 frames
+            writer.write(render_view(cam, BOARD, View(R, t, (), k))[0])
+    writer.release()
+    out = tmp_path / "ds"
+    res = runner.invoke(
+        app,
+        ["capture", str(out), "-c", str(example_rig_path()), "--camera", f"file://{video}",
+         "--exposure", "7", "--board", "9x6", "--square", "30", "--intrinsics-views", "3",
+         "--json"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "did not take exposure 7" in res.stderr
+    summary = json.loads(res.stdout)
+    assert summary["frames_judged"] + summary["frames_skipped"] == 30
+    (run,) = yaml.safe_load((out / LOG_NAME).read_text())["runs"]
+    assert run["camera"]["backend"] == "FFMPEG" and run["camera"]["settings"]["width"] == SIZE[0]
