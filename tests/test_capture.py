@@ -336,7 +336,7 @@ def test_unattended_folder_of_images_judges_every_frame(tmp_path) -> None:
         app,
         ["capture", str(out), "-c", str(example_rig_path()), "--camera", str(frames),
          "--intrinsics", str(EXAMPLE / "camera.yaml"), "--beam", "3", "--board", "9x6",
-         "--square", "30", "--json"],
+         "--square", "30", "--json", "--seed", "3", "--intrinsics-views", "5"],
     )  # fmt: skip
     assert res.exit_code == 0, res.output
     summary = json.loads(res.stdout)
@@ -353,6 +353,9 @@ def test_unattended_folder_of_images_judges_every_frame(tmp_path) -> None:
             np.array_equal(a, cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)) for f in frames.iterdir()
         )
     assert "--resume continues it" in res.stderr  # three images do not make a beam
+    # options given where they are not read are warned of
+    assert "warning: --seed is not used: it seeds --camera simulate only" in res.stderr
+    assert "warning: --intrinsics-views is not used: the intrinsics come from" in res.stderr
     assert (out / "camera.yaml").is_file()
 
 
@@ -376,6 +379,9 @@ def test_bad_inputs_are_one_error_line_and_keep_the_images(cal, tmp_path) -> Non
     line = _one_error(_capture(tmp_path / "a", "-c", rig, "--camera", "7"))
     assert "--camera 7: cannot open the camera (OpenCV's backends tried:" in line
     assert not (tmp_path / "a").exists()
+    # a setting the simulated camera does not have
+    line = _one_error(_capture(tmp_path / "s", "-c", rig, "--camera", "simulate", "--exposure", 0))
+    assert line == "error: --exposure cannot be set for --camera simulate"
     # a beam the rig does not have
     line = _one_error(_capture(tmp_path / "b", "-c", rig, "--camera", "simulate", "--beam", "9"))
     assert "--beam 9: the rig" in line and "has no beam 9" in line

@@ -505,7 +505,8 @@ def open_camera(
             f"--camera {spec}: no such file or folder (nor a device index such as 0, a device "
             "such as /dev/video2, or a URL such as rtsp://host/stream)"
         )
-    given = [n for n, v in (("--size", size), ("--exposure", exposure), ("--gain", gain)) if v]
+    pairs = (("--size", size), ("--exposure", exposure), ("--gain", gain))
+    given = [n for n, v in pairs if v is not None]
     if given:
         raise OptionError(
             f"{', '.join(given)} cannot be set for --camera {spec} (a video file or a folder "

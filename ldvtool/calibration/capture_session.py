@@ -658,21 +658,23 @@ class CaptureOptions:
         Camera settings to ask of the backend.
     interactive:
         A user is at the terminal.
-    seed:
-        Seed of the simulated camera.
+    intrinsics_views, seed:
+        ``--intrinsics-views`` (default :data:`DEFAULT_INTRINSICS_VIEWS`) and the seed of the
+        simulated camera (default 0); None when not given, so that one given where it is not
+        read is a warning.
     """
 
     camera: str
     source: str = "manual"
     beams: list[int] = field(default_factory=list)
     intrinsics_file: Path | None = None
-    intrinsics_views: int = DEFAULT_INTRINSICS_VIEWS
+    intrinsics_views: int | None = None
     size: tuple[int, int] | None = None
     exposure: float | None = None
     gain: float | None = None
     resume: bool = False
     interactive: bool = False
-    seed: int = 0
+    seed: int | None = None
 
 
 def capture_dataset(
@@ -709,6 +711,12 @@ def capture_dataset(
         camera, camera_from = load_intrinsics(options.intrinsics_file), str(options.intrinsics_file)
     elif calibration.camera is not None and calibration.path is not None:
         camera, camera_from = load_intrinsics(calibration.path), f"{cal_path} (camera section)"
+    view = view or CaptureView()
+    simulate = options.camera.strip().lower() == "simulate"
+    if options.intrinsics_views is not None and camera is not None:
+        view.warn(f"--intrinsics-views is not used: the intrinsics come from {camera_from}")
+    if options.seed is not None and not simulate:
+        view.warn("--seed is not used: it seeds --camera simulate only")
     aim: BeamAim
     if options.source == "nidaqmx":
         from ldvtool.io.daq_config import DaqConfig
@@ -717,7 +725,7 @@ def capture_dataset(
         aim = GalvoParker(config, daq_driver)
     else:
         aim = ManualAim()
-    if options.camera.strip().lower() == "simulate":
+    if simulate:
         source = _simulated(camera, board, rig, aim, options)
         interactive = False
     else:
@@ -734,7 +742,7 @@ def capture_dataset(
         beams,
         camera=camera,
         camera_from=camera_from,
-        intrinsics_views=options.intrinsics_views,
+        intrinsics_views=options.intrinsics_views or DEFAULT_INTRINSICS_VIEWS,
         resume=options.resume,
         calibration=cal_path,
         interactive=interactive,
@@ -758,6 +766,10 @@ def _simulated(
     from ldvtool.calibration.capture_camera import ScriptedUser, SimulatedCamera
     from ldvtool.calibration.render import default_camera
 
+    pairs = (("--exposure", options.exposure), ("--gain", options.gain))
+    given = [n for n, v in pairs if v is not None]
+    if given:
+        raise OptionError(f"{', '.join(given)} cannot be set for --camera simulate")
     if camera is None:
         camera = default_camera(options.size or (640, 512))
     elif options.size is not None and tuple(options.size) != tuple(camera.image_size):
@@ -765,5 +777,6 @@ def _simulated(
         raise OptionError(
             f"--size {options.size[0]}x{options.size[1]}: the intrinsics are for {w}x{h}"
         )
-    user = ScriptedUser(every=4, seed=options.seed)
-    return SimulatedCamera(camera, board, rig, lambda: aim.beam, user, seed=options.seed)
+    seed = options.seed or 0
+    user = ScriptedUser(every=4, seed=seed)
+    return SimulatedCamera(camera, board, rig, lambda: aim.beam, user, seed=seed)

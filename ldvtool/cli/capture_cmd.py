@@ -14,6 +14,7 @@ from ldvtool.cli.options import (
     SquareOption,
     at_least,
     file_option,
+    given_options,
     positive,
     seed_option,
     size_option,
@@ -24,6 +25,7 @@ PREVIEW_HELP = "Show the frames with the detections in a window (where a display
 
 
 def capture(
+    ctx: typer.Context,
     dataset: Annotated[
         Path,
         typer.Argument(
@@ -116,18 +118,19 @@ def capture(
     if preview and not display_available():
         out.warn("--preview: no display (DISPLAY is not set): the capture runs without a window")
         preview = False
+    given = given_options(ctx, ("intrinsics_views", "seed"))
     options = CaptureOptions(
         camera=camera,
         source=source,
         beams=list(beam or []),
         intrinsics_file=intrinsics,
-        intrinsics_views=intrinsics_views,
+        intrinsics_views=intrinsics_views if "--intrinsics-views" in given else None,
         size=parse_image_size(size) if size is not None else None,
         exposure=exposure,
         gain=gain,
         resume=resume,
         interactive=sys.stdin.isatty() and sys.stderr.isatty(),
-        seed=seed,
+        seed=seed if "--seed" in given else None,
     )
     view = TerminalView(out, live=options.interactive, preview=preview)
     with view.running():
