@@ -106,7 +106,12 @@ class TerminalView(CaptureView):
             cv2.circle(img, (x, y), 12, (0, 0, 255), 2)
         text = f"kept {v.kept}" if v.kept else f"{v.kind}"
         cv2.putText(img, text, (10, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (0, 255, 255), 2)
-        cv2.imshow("ldvtool capture", img)
+        try:
+            cv2.imshow("ldvtool capture", img)
+        except cv2.error as exc:  # a display is named but cannot be opened, or no GUI backend
+            self.preview = False
+            self.out.warn(f"--preview: no window can be opened ({exc.err}); going on without")
+            return
         key = cv2.waitKey(1) & 0xFF
         if key in (ord("k"), ord(" "), ord("n"), ord("q")):
             self.keys.append("k" if key == ord(" ") else chr(key))
