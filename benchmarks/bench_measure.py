@@ -25,8 +25,9 @@ import os
 import shutil
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -77,23 +78,29 @@ def run_pipeline(
     tag: str,
     clock=time.perf_counter,
     bag: bool = False,
+    sinks: Sequence[Any] = (),
+    on_update: Any = None,
 ):
     """One measurement through the real loop; returns (samples/s, summary). ``bag``: also
-    write a ROS 2 bag (MCAP) as ``measure --bag`` does."""
+    write a ROS 2 bag (MCAP) as ``measure --bag`` does; ``sinks``: further outputs (context
+    managers, entered before the time starts and closed inside it), ``on_update``: called with
+    the live state after every block, as the display is."""
     est = make_estimator("interp", rig, mode="time-division", rate_hz=rate_hz)
     md = {"mode": "time-division", "slot_rate_hz": rate_hz}
     with contextlib.ExitStack() as stack:
         srec = stack.enter_context(open_sample_recorder(folder / f"rec_{tag}.{ext}", md))
         trec = stack.enter_context(open_twist_recorder(folder / f"tw_{tag}.{ext}", md))
         stack.enter_context(source)
-        sinks = [stack.enter_context(live_bag(folder / f"bag_{tag}", rig))] if bag else []
+        opened = [stack.enter_context(live_bag(folder / f"bag_{tag}", rig))] if bag else []
+        opened += [stack.enter_context(sink) for sink in sinks]
         t0 = time.perf_counter()
         summary = run_measurement(
             source,
             est,
-            Outputs(srec, trec, sinks=sinks),
+            Outputs(srec, trec, sinks=opened),
             rig_ids=list(rig.ids),
             kappa=condition_number(rig.matrix()),
+            on_update=on_update,
             integrate_pose=False,  # display off: the pose is a live-view item
             clock=clock,
         )
@@ -136,18 +143,30 @@ def bag_ratio(blocks, rig, folder: Path, reps: int) -> None:
     print(f"   ratio with / without:                            {max(bagged) / max(plain):12.2f}")
 
 
+def fast_data(duration_s: float, block_s: float) -> tuple[Any, Any, Any, Any, list[BeamSamples]]:
+    """The example rig, the random motion, the acquisition at :data:`FAST_SLOT_RATE_HZ`, its
+    simulator, and ``duration_s`` of its samples in blocks of ``block_s``."""
+    rig = load_calibration(example_rig_path()).rig
+    motion = make_motion("random", seed=1, origin_mm=rig.origin_mm)
+    cfg = AcquisitionConfig(slot_rate_hz=FAST_SLOT_RATE_HZ, noise_mm_s=0.5, dropout_rate_hz=1.0)
+    sim = Simulator(rig, motion, cfg, seed=2)
+    n_blocks = round(duration_s / block_s)
+    return (
+        rig,
+        motion,
+        cfg,
+        sim,
+        [sim.generate(k * block_s, (k + 1) * block_s) for k in range(n_blocks)],
+    )
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smaller sizes")
     args = parser.parse_args()
     duration_s = 5.0 if args.quick else 20.0
-    rig = load_calibration(example_rig_path()).rig
-    motion = make_motion("random", seed=1, origin_mm=rig.origin_mm)
-    cfg = AcquisitionConfig(slot_rate_hz=FAST_SLOT_RATE_HZ, noise_mm_s=0.5, dropout_rate_hz=1.0)
-    sim = Simulator(rig, motion, cfg, seed=2)
     block_s = 0.1
-    n_blocks = round(duration_s / block_s)
-    blocks = [sim.generate(k * block_s, (k + 1) * block_s) for k in range(n_blocks)]
+    rig, motion, cfg, sim, blocks = fast_data(duration_s, block_s)
     samples = BeamSamples.concatenate(blocks)
     n = len(samples)
     print(
@@ -246,12 +265,17 @@ def main() -> int:
                         f"{np.percentile(d, 50):.3f} ms  p99 {p99:.3f} ms  max {d.max():.2f} ms"
                         f"   target p99 < 5 ms: {'PASS' if p99 < 5 else 'FAIL'}"
                     )
-        load = os.getloadavg()
-        print(
-            f"\n(load average during the run: {load[0]:.1f} / {load[1]:.1f} on "
-            f"{os.cpu_count()} cores; wall-clock delays include time the loop waited for a CPU)"
-        )
+        print(load_note())
     return 0
+
+
+def load_note() -> str:
+    """The closing line of the delay figures: the machine's load during the run."""
+    load = os.getloadavg()
+    return (
+        f"\n(load average during the run: {load[0]:.1f} / {load[1]:.1f} on "
+        f"{os.cpu_count()} cores; wall-clock delays include time the loop waited for a CPU)"
+    )
 
 
 if __name__ == "__main__":

@@ -21,86 +21,60 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import os
 import tempfile
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from bench_measure import FAST_SLOT_RATE_HZ, MemorySource
+from bench_measure import FAST_SLOT_RATE_HZ, MemorySource, fast_data, load_note, run_pipeline
 
-from ldvtool.acquisition.run import Outputs, run_measurement
-from ldvtool.core.estimators import make_estimator
-from ldvtool.core.motion import make_motion
 from ldvtool.core.simulate import AcquisitionConfig, Simulator
-from ldvtool.core.solver import condition_number
-from ldvtool.io.calibration import load_calibration
-from ldvtool.io.examples import example_rig_path
-from ldvtool.io.recorder import open_sample_recorder, open_twist_recorder
 
 
 @dataclass
 class Run:
-    """What one measurement gave: samples per second over the loop (:func:`run_measurement`)
-    in wall-clock and in CPU time of the whole process (every thread: the recorder's flusher,
-    Rerun's encoder and writer), over the whole run (files and view opened and closed too),
-    the summary, the .rrd file's size and the view's opening and closing times, s."""
+    """What one measurement gave: samples per second of the loop in wall-clock time (its
+    :func:`run_measurement` and the outputs' closing, as ``bench_measure.run_pipeline`` times
+    it) and in CPU time of the whole process (every thread: the recorder's flusher, Rerun's
+    encoder and writer), and the summary."""
 
     loop: float
     loop_cpu: float
-    whole: float
     summary: Any
-    rrd_bytes: int = 0
-    open_s: float = 0.0
-    close_s: float = 0.0
+    #: The .rrd file's bytes and the view's opening time, s (zeros without it).
+    view: tuple[int, float] = (0, 0.0)
 
 
 def run(blocks: list[Any], rig: Any, folder: Path, tag: str, view: bool, clock: Any) -> Run:
-    """One measurement through the real loop, with or without the view."""
+    """One measurement through the real loop (``bench_measure.run_pipeline``), with or
+    without the view as ``measure --rerun-save`` wires it (a sink, and its counters updated
+    after every block)."""
     from ldvtool.plots.rerun_view import RerunLog, RerunTarget
 
-    est = make_estimator("interp", rig, mode="time-division", rate_hz=FAST_SLOT_RATE_HZ)
-    md = {"mode": "time-division", "slot_rate_hz": FAST_SLOT_RATE_HZ}
     rrd = folder / f"view_{tag}.rrd"
+    log = RerunLog(RerunTarget(save=rrd), rig, beam_noise_mm_s=0.5)
+    t_open = 0.0
+
+    @contextlib.contextmanager
+    def timed_open() -> Iterator[Any]:
+        nonlocal t_open
+        t0 = time.perf_counter()
+        with log as opened:
+            t_open = time.perf_counter() - t0
+            yield opened
+
     source = MemorySource(blocks, FAST_SLOT_RATE_HZ, rig.ids)
-    t0 = time.perf_counter()
-    with (
-        open_sample_recorder(folder / f"rec_{tag}.h5", md) as srec,
-        open_twist_recorder(folder / f"tw_{tag}.h5", md) as trec,
-        source,
-        contextlib.ExitStack() as stack,
-    ):
-        log = RerunLog(RerunTarget(save=rrd), rig, beam_noise_mm_s=0.5)
-        t_open = time.perf_counter()
-        logs = [stack.enter_context(log)] if view else []
-        t_loop, cpu_loop = time.perf_counter(), time.process_time()
-        summary = run_measurement(
-            source,
-            est,
-            Outputs(srec, trec, sinks=logs),
-            rig_ids=list(rig.ids),
-            kappa=condition_number(rig.matrix()),
-            on_update=logs[0].update if logs else None,
-            integrate_pose=False,
-            clock=clock,
-        )
-        t_end, cpu_end = time.perf_counter(), time.process_time()
-        stack.close()  # the .rrd file written, inside the time of the whole run
-        t_closed = time.perf_counter()
-        srec.flush()
-        trec.flush()
-    n = summary.state.samples
-    return Run(
-        loop=n / (t_end - t_loop),
-        loop_cpu=n / (cpu_end - cpu_loop),
-        whole=n / (time.perf_counter() - t0),
-        summary=summary,
-        rrd_bytes=rrd.stat().st_size if view else 0,
-        open_s=t_loop - t_open if view else 0.0,
-        close_s=t_closed - t_end if view else 0.0,
-    )
+    cpu0 = time.process_time()
+    rate, summary = run_pipeline(
+        source, rig, FAST_SLOT_RATE_HZ, folder, "h5", tag, clock=clock,
+        sinks=[timed_open()] if view else [], on_update=log.update if view else None,
+    )  # fmt: skip
+    cpu = time.process_time() - cpu0
+    size = rrd.stat().st_size if view else 0
+    return Run(rate, summary.state.samples / cpu, summary, (size, t_open))
 
 
 def main() -> int:
@@ -113,12 +87,8 @@ def main() -> int:
         print('rerun-sdk is not installed (pip install "ldvtool[viz]"): nothing measured')
         return 0
     duration_s = 5.0 if args.quick else 20.0
-    rig = load_calibration(example_rig_path()).rig
-    motion = make_motion("random", seed=1, origin_mm=rig.origin_mm)
-    cfg = AcquisitionConfig(slot_rate_hz=FAST_SLOT_RATE_HZ, noise_mm_s=0.5, dropout_rate_hz=1.0)
-    sim = Simulator(rig, motion, cfg, seed=2)
     block_s = 0.1
-    blocks = [sim.generate(k * block_s, (k + 1) * block_s) for k in range(round(duration_s / 0.1))]
+    rig, motion, _, _, blocks = fast_data(duration_s, block_s)
     n = sum(len(b) for b in blocks)
     print(
         f"data: {n:,} samples ({duration_s:g} s), time-division, 6 beams, "
@@ -136,21 +106,22 @@ def main() -> int:
         off, on = (max(runs[v], key=lambda r: r.loop) for v in (False, True))
         cpu_off, cpu_on = (max(r.loop_cpu for r in runs[v]) for v in (False, True))
         print("\n1. sustained throughput, unpaced (best of 3 each, alternating), samples/s")
-        print("                                  the loop    the whole run   CPU time of the loop")
+        print("                                 wall clock   CPU time of the process")
         for label, r, cpu in (
             ("without the view", off, cpu_off),
             ("with --rerun-save", on, cpu_on),
         ):
-            print(f"   {label:28s} {r.loop:12,.0f} {r.whole:14,.0f} {cpu:16,.0f}")
-        ratios = (on.loop / off.loop, on.whole / off.whole, cpu_on / cpu_off)
+            print(f"   {label:28s} {r.loop:12,.0f} {cpu:16,.0f}")
+        ratio, ratio_cpu = on.loop / off.loop, cpu_on / cpu_off
         print(
-            f"   {'ratio with / without':28s} {ratios[0]:12.2f} {ratios[1]:14.2f} {ratios[2]:16.2f}"
-            f"   target >= 0.8 (the loop): {'PASS' if ratios[0] >= 0.8 else 'FAIL'}"
+            f"   {'ratio with / without':28s} {ratio:12.2f} {ratio_cpu:16.2f}"
+            f"   target >= 0.8 (wall clock): {'PASS' if ratio >= 0.8 else 'FAIL'}"
         )
         print(
-            f"   (the view: {on.rrd_bytes / 1e6:.1f} MB for {duration_s:g} s of data; opening it "
-            f"{on.open_s * 1e3:.0f} ms, closing it {on.close_s * 1e3:.0f} ms, once per run; CPU"
-            " time counts every thread of the process, Rerun's encoder and file writer too)"
+            f"   (the view: {on.view[0] / 1e6:.1f} MB for {duration_s:g} s of data; opening it "
+            f"{on.view[1] * 1e3:.0f} ms, once per run, before the time starts; its closing, the "
+            "last drawing and the rename, is timed. CPU time counts every thread of the "
+            "process, Rerun's encoder and file writer too)"
         )
 
         print("\n2. processing delay per block at 1 kHz blocks (200 samples per block)")
@@ -171,11 +142,7 @@ def main() -> int:
                     f"p50 {np.percentile(d, 50):.3f} ms  p99 {p99:.3f} ms  max {d.max():.2f} ms"
                     f"{verdict}"
                 )
-    load = os.getloadavg()
-    print(
-        f"\n(load average during the run: {load[0]:.1f} / {load[1]:.1f} on "
-        f"{os.cpu_count()} cores; wall-clock delays include time the loop waited for a CPU)"
-    )
+    print(load_note())
     return 0
 
 
