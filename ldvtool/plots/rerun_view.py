@@ -77,6 +77,8 @@ POSE_DRAW_S = 0.01
 PATH_POINTS = 500
 #: The port ``--rerun`` spawns the viewer on, and the default one of ``--rerun-addr``.
 VIEWER_PORT = 9876
+#: How long the end of a run waits for the viewer to take the last data, s.
+VIEWER_TIMEOUT_S = 5.0
 #: The six DOF's entity names under ``twist/`` (w in deg/s, v in mm/s).
 TWIST_ENTITIES = (
     "w_x_deg_s", "w_y_deg_s", "w_z_deg_s", "v_x_mm_s", "v_y_mm_s", "v_z_mm_s",
@@ -197,18 +199,26 @@ def recording_stream(
                     "without the 3-D view"
                 )
         elif target.spawn:
+            url = f"rerun+http://127.0.0.1:{VIEWER_PORT}/proxy"
             try:
                 rr.spawn(port=VIEWER_PORT, connect=False, memory_limit="25%")
-                sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{VIEWER_PORT}/proxy"))
-            except Exception as exc:  # no viewer binary, no display: the run goes on
-                on_warning(f"--rerun: the viewer could not be started ({exc}); going on without it")
+                why = _listening(url)
+            except Exception as exc:  # no viewer binary: the run goes on
+                why = str(exc)
+            if why is None:
+                sinks.append(rr.GrpcSink(url))
+            else:  # a viewer that started and ended at once (no display) listens nowhere
+                on_warning(f"--rerun: the viewer could not be started ({why}); going on without it")
         rec = rr.RecordingStream(APPLICATION_ID)
         if sinks:
             rec.set_sinks(*sinks)
         rec.send_recording_name(name)
         try:
             yield rec
-            rec.flush()
+            try:
+                rec.flush(timeout_sec=VIEWER_TIMEOUT_S)
+            except RuntimeError as exc:  # the viewer went away: the file is flushed below
+                on_warning(f"the 3-D viewer did not take the last data ({exc})")
         finally:
             # the file is closed before atomic_path renames or removes it
             rec.disconnect()
@@ -883,6 +893,11 @@ class _Tee:
         if self.inner is not None:
             self.inner.write(series)
         self.log.write_twists(series)
+
+    def add_metadata(self, extra: Mapping[str, Any]) -> None:
+        """The metadata given at the end, to the table's writer (the log keeps none)."""
+        if self.inner is not None and hasattr(self.inner, "add_metadata"):
+            self.inner.add_metadata(extra)
 
 
 def replay_with_rerun(
