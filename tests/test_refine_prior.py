@@ -86,7 +86,7 @@ def test_a_barely_moved_board_leaves_the_lines_as_calibrated() -> None:
     assert np.allclose(res.rms_after, res.rms_before)
     message = refine_warnings(rig, res)[0]
     assert "the lines are left as calibrated" in message
-    assert "the motion hardly moved in" in message and "vx" in message
+    assert "the motion hardly moved in" in message
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -129,17 +129,21 @@ def test_a_rich_motion_still_halves_the_error(seed: int) -> None:
         assert after < 0.25 * before
 
 
-def test_missing_dofs_are_those_that_move_the_beams_least() -> None:
-    rig = load_rig(example_rig_path())
+def test_missing_dofs_are_those_the_motion_hardly_moved_in() -> None:
+    """Each DOF against the largest of its kind (rotations, translations), all of a kind when
+    none moved; the lines are left when no parameter's 1-sigma shrinks enough."""
     t = np.linspace(0, 1, 200)
     X = np.zeros((200, 6))
     X[:, 2] = 0.5 * np.sin(6 * t)  # rad/s about z
     X[:, 5] = 40.0 * np.cos(5 * t)  # mm/s along z
     X[:, 0] = 0.001  # hardly any rotation about x
-    rep = motion_report(rig, X, None, None)
+    rep = motion_report(X, None, None)
     assert rep.missing == ("wx", "wy", "vx", "vy") and rep.informative
-    sigma = np.full((rig.n_beams, 4), 1e-3)
-    prior = np.repeat(np.diag([1.1e-6, 1.1e-6, 1.1e-6, 1.1e-6])[None], rig.n_beams, axis=0)
-    rep = motion_report(rig, X, sigma, prior)
+    assert rep.relative[2] == 1 and rep.relative[5] == 1
+    sigma = np.full((6, 4), 1e-3)
+    prior = np.repeat(np.diag([1.1e-6, 1.1e-6, 1.1e-6, 1.1e-6])[None], 6, axis=0)
+    rep = motion_report(X, sigma, prior)
     assert not rep.informative and rep.largest_gain == pytest.approx(math.sqrt(1.1), rel=1e-9)
-    assert "wx, wy, vx, vy" in (rep.message() or "")
+    assert "the motion hardly moved in wx, wy, vx, vy (wx 0.0573 deg/s" in (rep.message() or "")
+    X[:, 3:] = 0.0  # no translation at all
+    assert motion_report(X, None, None).missing == ("wx", "wy", "vx", "vy", "vz")

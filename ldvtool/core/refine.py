@@ -421,7 +421,6 @@ def refine_beams(
     out = run(True)
     post = np.sqrt(np.maximum(np.diag(lines.covariance(out.cov[: lines.size, : lines.size])), 0))
     report = motion_report(
-        rig,
         X_fit @ fitted(out.x, True)[1].T,
         post.reshape(n, PARAMS_PER_BEAM),
         None if prior is None else blocks(lines.prior_covariance()),

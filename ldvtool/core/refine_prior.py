@@ -15,9 +15,10 @@ How much the motion added. Per line parameter, the prior's 1-sigma over the post
 A poorly informative motion. When no line parameter's 1-sigma shrinks by :data:`MIN_GAIN` or
 more, the motion adds too little to move the lines by more than noise: they are left as
 calibrated (the posterior is then the prior), and the report says which DOFs of the motion were
-missing. A DOF is missing when its share of the beam values is small: the RMS over the fit's rows
-of the reference twist's component, times the RMS over the beams of the matching column of
-``A(c)`` (the beam velocity it makes, mm/s), below :data:`MISSING_FRACTION` of the largest.
+missing. A DOF is missing when the motion hardly moved in it: its RMS over the fit's rows below
+:data:`MISSING_FRACTION` of the largest of its kind (rotations compared with rotations,
+translations with translations, so that no length is needed to compare them), or all of its kind
+below :data:`STILL` (no rotation, or no translation, at all).
 """
 
 from __future__ import annotations
@@ -39,10 +40,15 @@ FloatArray = NDArray[np.float64]
 
 #: The motion moves the lines only if it shrinks some line parameter's 1-sigma by this ratio.
 MIN_GAIN = 1.25
-#: A DOF whose beam velocities are below this fraction of the largest DOF's is missing.
+#: A DOF whose RMS is below this fraction of the largest of its kind is missing.
 MISSING_FRACTION = 0.1
+#: Rotations (rad/s) and translations (mm/s) whose RMS all stay below these are all missing.
+STILL = (1e-3, 0.1)
 #: Typical sizes of the line parameters for the optimiser: angles (rad), shifts (mm).
 LINE_SCALE = (1e-3, 1e-3, 1.0, 1.0)
+_DEG = 180.0 / np.pi
+_UNITS = np.array([_DEG] * 3 + [1.0] * 3)
+_RMS_KEYS = ("wx_deg_s", "wy_deg_s", "wz_deg_s", "vx_mm_s", "vy_mm_s", "vz_mm_s")
 
 
 @dataclass
@@ -134,9 +140,10 @@ class MotionReport:
 
     Attributes
     ----------
-    excitation_mm_s:
-        (6,) per DOF, the beam velocity it makes: the RMS of the twist's component over the
-        fit's rows times the RMS over the beams of the column of ``A(c)``, mm/s.
+    rms:
+        (6,) per DOF, the reference twist's RMS over the fit's rows, rad/s and mm/s.
+    relative:
+        (6,) each over the largest of its kind (rotations, translations).
     missing:
         The DOFs (``wx`` ... ``vz``) below :data:`MISSING_FRACTION` of the largest.
     largest_gain:
@@ -147,7 +154,8 @@ class MotionReport:
         lines are then left as calibrated.
     """
 
-    excitation_mm_s: FloatArray
+    rms: FloatArray
+    relative: FloatArray
     missing: tuple[str, ...]
     largest_gain: float
     informative: bool
@@ -155,13 +163,15 @@ class MotionReport:
     def message(self) -> str | None:
         """One line for the user when the motion left the lines alone or missed DOFs."""
         what = (
-            f"the motion hardly moved in {', '.join(self.missing)} (beam velocities "
+            f"the motion hardly moved in {', '.join(self.missing)} ("
             + ", ".join(
-                f"{DOF_NAMES[j]} {self.excitation_mm_s[j]:.3g}"
+                f"{DOF_NAMES[j]} {self.rms[j] * (_DEG if j < 3 else 1.0):.3g} "
+                + ("deg/s" if j < 3 else "mm/s")
                 for j in range(6)
                 if DOF_NAMES[j] in self.missing
             )
-            + f" mm/s against {float(np.max(self.excitation_mm_s)):.3g} mm/s for the largest)"
+            + f" RMS, against {self.rms[:3].max() * _DEG:.3g} deg/s and "
+            + f"{self.rms[3:].max():.3g} mm/s for the largest rotation and translation)"
             if self.missing
             else "every DOF moved, but too little or too briefly against the noise"
         )
@@ -181,14 +191,12 @@ class MotionReport:
 
 
 def motion_report(
-    rig: Rig, twist: ArrayLike, posterior_sigma: ArrayLike | None, prior: ArrayLike | None
+    twist: ArrayLike, posterior_sigma: ArrayLike | None, prior: ArrayLike | None
 ) -> MotionReport:
     """The :class:`MotionReport` of a fit.
 
     Parameters
     ----------
-    rig:
-        The calibration (its ``A(c)``).
     twist:
         (K, 6) the reference twists of the fit's rows, in the rig's frame at c (rad/s, mm/s).
     posterior_sigma:
@@ -199,19 +207,19 @@ def motion_report(
     X = np.asarray(twist, dtype=np.float64).reshape(-1, 6)
     X = X[np.all(np.isfinite(X), axis=1)]
     rms = np.sqrt(np.mean(X**2, axis=0)) if len(X) else np.zeros(6)
-    A = rig.matrix()
-    excitation = rms * np.sqrt(np.mean(A**2, axis=0))
-    top = float(excitation.max())
-    missing = tuple(
-        DOF_NAMES[j] for j in range(6) if not excitation[j] >= MISSING_FRACTION * top or top == 0
-    )
+    relative = np.zeros(6)
+    for part, still in ((slice(0, 3), STILL[0]), (slice(3, 6), STILL[1])):
+        top = float(rms[part].max())
+        if top > still:
+            relative[part] = rms[part] / top
+    missing = tuple(DOF_NAMES[j] for j in range(6) if not relative[j] >= MISSING_FRACTION)
     if prior is None or posterior_sigma is None:
-        return MotionReport(excitation, missing, float("nan"), True)
+        return MotionReport(rms, relative, missing, float("nan"), True)
     C = np.asarray(prior, dtype=np.float64).reshape(-1, 4, 4)
     prior_sigma = np.sqrt(np.einsum("nii->ni", C))
     post = np.asarray(posterior_sigma, dtype=np.float64).reshape(prior_sigma.shape)
     gain = float(np.max(prior_sigma / np.maximum(post, 1e-300)))
-    return MotionReport(excitation, missing, gain, gain >= MIN_GAIN)
+    return MotionReport(rms, relative, missing, gain, gain >= MIN_GAIN)
 
 
 def prior_entries(res: RefineResult, k: int) -> dict[str, Any]:
@@ -238,7 +246,8 @@ def motion_entries(res: RefineResult, offset: TimeOffset) -> dict[str, Any]:
             "lines_moved": m.informative,
             "largest_gain": None if np.isnan(m.largest_gain) else m.largest_gain,
             "missing_dofs": list(m.missing),
-            "excitation_mm_s": dict(zip(DOF_NAMES, m.excitation_mm_s.tolist(), strict=True)),
+            "rms": dict(zip(_RMS_KEYS, (m.rms * _UNITS).tolist(), strict=True)),
+            "relative": dict(zip(DOF_NAMES, m.relative.tolist(), strict=True)),
         }
     if offset.frame is not None:
         out["reference"] = {
