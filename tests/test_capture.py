@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -392,6 +393,8 @@ def test_bad_inputs_are_one_error_line_and_keep_the_images(cal, tmp_path) -> Non
         cv2.imwrite(str(small / f"f_{k}.png"), np.full((256, 320), 128, np.uint8))
     line = _one_error(_capture(tmp_path / "c", "-c", rig, "--camera", small, "--intrinsics", cam))
     assert "is 320x256 px but the intrinsics" in line and "are for 640x512" in line
+    # a folder's frames cannot be resized: no --size advised (it is refused for a folder)
+    assert line.endswith("give frames of 640x512 px or the intrinsics of this size"), line
     # a scan voltage outside the AO range
     doc = copy.deepcopy(cal.document)
     doc["beams"][2]["scan"] = [12.0, 0.2]
@@ -426,6 +429,17 @@ def test_capture_needs_a_daq_section_to_park_the_galvo(tmp_path) -> None:
     )  # fmt: skip
     assert "acquisition.daq: missing" in line
     assert not (tmp_path / "x").exists()
+
+
+def test_capture_without_nidaqmx_is_an_error_before_any_frame(cal, tmp_path, monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "nidaqmx", None)  # not installed
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(yaml.safe_dump(cal.document))
+    line = _one_error(
+        _capture(tmp_path / "x", "-c", rig, "--camera", "simulate", "--source", "nidaqmx")
+    )
+    assert "pip install 'ldvtool[nidaqmx]'" in line
+    assert not (tmp_path / "x").exists()  # not even the intrinsics views were captured
 
 
 def test_frame_files_source_reads_a_folder_in_order(tmp_path) -> None:

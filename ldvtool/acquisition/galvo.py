@@ -69,8 +69,8 @@ class GalvoParker(BeamAim):
     config:
         The DAQ configuration (time-division: AO channels, range, ``scan_v``).
     driver:
-        The driver (default: :class:`~ldvtool.acquisition.daq.NidaqmxDriver`, created at the
-        first :meth:`aim`).
+        The driver (default: :class:`~ldvtool.acquisition.daq.NidaqmxDriver`, created here, so
+        that a missing ``nidaqmx`` is an error before any frame is captured).
     """
 
     driven = True
@@ -83,7 +83,7 @@ class GalvoParker(BeamAim):
                 f"(this one is {config.mode})"
             )
         self.config = config
-        self._driver = driver
+        self._driver = driver if driver is not None else NidaqmxDriver()
         self._task: Any = None
         #: Every AO command written, (beam or None for the release, volts), in order.
         self.history: list[tuple[int | None, list[float]]] = []
@@ -96,8 +96,6 @@ class GalvoParker(BeamAim):
         return np.asarray(self.config.scan_v[ids.index(beam)], dtype=np.float64)
 
     def _open(self) -> Any:
-        if self._driver is None:
-            self._driver = NidaqmxDriver()
         cfg = self.config
         task = self._driver.new_task("ldvtool-galvo")
         self._task = task
@@ -113,13 +111,11 @@ class GalvoParker(BeamAim):
 
     def aim(self, beam: int) -> None:
         volts = self.volts_of(beam)
-        drv_errors = self._driver.errors if self._driver is not None else ()
         try:
             if self._task is None:
                 self._open()
-                drv_errors = self._driver.errors  # type: ignore[union-attr]
             self._write(volts)
-        except drv_errors as exc:
+        except self._driver.errors as exc:
             self.release()
             raise SourceError(
                 f"nidaqmx:{self.config.device}: cannot park the galvo at beam {beam}'s scan "

@@ -425,10 +425,15 @@ class CaptureSession:
                 if self.camera is not None
                 else "the frames before were"
             )
+            fix = (
+                f"use the camera at that size (--size {w}x{h}) or give its intrinsics"
+                if self.source.live
+                else f"give frames of {w}x{h} px"
+                + (" or the intrinsics of this size" if self.camera is not None else "")
+            )
             raise OptionError(
                 f"--camera {self.source.spec}: frame {frame.index} is {size[0]}x{size[1]} px but "
-                f"{what} {w}x{h}: use the camera at that size (--size {w}x{h}) or give its "
-                "intrinsics"
+                f"{what} {w}x{h}: {fix}"
             )
 
     def _record(self, v: Verdict) -> None:
