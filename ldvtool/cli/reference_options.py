@@ -75,6 +75,16 @@ ReferenceFrameOption = Annotated[
         "offset is estimated. Without it T_R_W is estimated with the offset.",
     ),
 ]
+ReferenceShiftOption = Annotated[
+    float | None,
+    typer.Option(
+        "--reference-shift",
+        metavar="S",
+        help="--reference: seconds added to its times before the alignment, for a clock on "
+        "another epoch (TUM stamps in Unix time: the error of a reference that does not "
+        "overlap the recording gives the value).",
+    ),
+]
 
 
 def reference_how(
@@ -83,10 +93,11 @@ def reference_how(
     topic: str | None,
     columns: str | None,
     frame: Path | None = None,
+    shift_s: float | None = None,
 ) -> dict[str, Any]:
     """The reading options of ``--reference`` for :func:`read_reference_option` (``frame``:
-    ``--reference-frame``); :class:`OptionError` for one given without ``--reference``, or a
-    bad ``--reference-columns``."""
+    ``--reference-frame``, ``shift_s``: ``--reference-shift``); :class:`OptionError` for one
+    given without ``--reference``, or a bad ``--reference-columns``."""
     from ldvtool.errors import OptionError
     from ldvtool.io.poses import ColumnSpec
 
@@ -95,6 +106,7 @@ def reference_how(
         "--reference-topic": topic is not None,
         "--reference-columns": columns is not None,
         "--reference-frame": frame is not None,
+        "--reference-shift": shift_s is not None,
     }
     if reference is None and any(given.values()):
         raise OptionError(f"{next(k for k, v in given.items() if v)} needs --reference")
@@ -103,7 +115,20 @@ def reference_how(
         "topic": topic,
         "columns": None if columns is None else ColumnSpec.parse(columns),
         "frame": frame,
+        "shift_s": shift_s,
     }
+
+
+def alignment_message(exc: Exception) -> str:
+    """The text of a reference's :class:`~ldvtool.core.reference.AlignmentError`, with the
+    ``--reference-shift`` that starts both together when the two do not overlap in time."""
+    shift_s = getattr(exc, "shift_s", None)
+    if shift_s is None:
+        return str(exc)
+    return (
+        f"{exc}; give --reference-shift {shift_s:.3f} to add that to its times so that both "
+        "start together (the alignment finds the rest, within --max-offset)"
+    )
 
 
 def read_reference_option(
@@ -117,11 +142,13 @@ def read_reference_option(
     :func:`reference_how`: a bag's stamps counted from the recording's ``start_utc``; a line
     on a pose reference (its rate, drops and gaps) printed; a twist table without a valid row
     refused; the known ``T_R_W`` of ``--reference-frame`` (``frame``, or the one in ``how``)
-    put in (:func:`ldvtool.io.reference_frame.with_reference_frame`).
+    put in (:func:`ldvtool.io.reference_frame.with_reference_frame`); the times shifted by
+    ``--reference-shift``.
 
     Returns the reference (a twist table or a tracker's reference) and its metadata (the
     fit's ``window_s`` and ``polyorder`` for poses)."""
     from ldvtool.cli.common import require_estimates
+    from ldvtool.core.reference import shifted_reference
     from ldvtool.io.poses import read_reference
     from ldvtool.io.reference_frame import with_reference_frame
     from ldvtool.io.rosbag import start_stamp_ns
@@ -134,8 +161,9 @@ def read_reference_option(
             epoch_ns = None
     options = dict(how)
     frame = options.pop("frame", None) or frame
+    shift_s = options.pop("shift_s", None) or 0.0
     loaded = read_reference(path, **options, epoch_ns=epoch_ns)
-    value = with_reference_frame(loaded.value, frame)
+    value = shifted_reference(with_reference_frame(loaded.value, frame), shift_s)
     if loaded.twists is None:
         require_estimates(value, path)
     else:

@@ -29,6 +29,7 @@ def refine(
     reference_topic: ro.ReferenceTopicOption = None,
     reference_columns: ro.ReferenceColumnsOption = None,
     reference_frame: ro.ReferenceFrameOption = None,
+    reference_shift: ro.ReferenceShiftOption = None,
     output: rf.RefinedOutputOption = None,
     dry_run: rf.DryRunOption = False,
     max_offset: rf.MaxOffsetOption = None,
@@ -92,7 +93,9 @@ def refine(
     reader = RecordingReader(recording, known_ids=rig.ids)
     print_warnings(reader.warnings)
     samples, meta = reader.read_all(), reader.metadata
-    how = ro.reference_how(reference, reference_format, reference_topic, reference_columns)
+    how = ro.reference_how(
+        reference, reference_format, reference_topic, reference_columns, shift_s=reference_shift
+    )
     ref, ref_meta = ro.read_reference_option(out, reference, how, meta, reference_frame)
     stated_s, stated_order = reference_smoothing(ref_meta, reference)
     window_s = window if window is not None else stated_s
@@ -124,7 +127,7 @@ def refine(
     except CovarianceError as exc:
         raise InputFileError(calibration, str(exc)) from None
     except AlignmentError as exc:
-        raise InputFileError(reference, str(exc)) from None
+        raise InputFileError(reference, ro.alignment_message(exc)) from None
     except UncoveredWindowError as exc:
         raise OptionError(f"--window {window_s:g} s: {exc}") from None
     except RefineError as exc:

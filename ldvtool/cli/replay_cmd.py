@@ -31,7 +31,9 @@ from ldvtool.cli.reference_options import (
     ReferenceColumnsOption,
     ReferenceFormatOption,
     ReferenceFrameOption,
+    ReferenceShiftOption,
     ReferenceTopicOption,
+    alignment_message,
     read_reference_option,
     reference_how,
 )
@@ -81,6 +83,7 @@ def replay(
     reference_topic: ReferenceTopicOption = None,
     reference_columns: ReferenceColumnsOption = None,
     reference_frame: ReferenceFrameOption = None,
+    reference_shift: ReferenceShiftOption = None,
     max_offset: MaxOffsetOption = None,
     like_reference: LikeReferenceOption = False,
     plot: PlotOption = None,
@@ -122,7 +125,12 @@ def replay(
     if like_reference and reference is None:
         raise OptionError("--like-reference needs --reference")
     how = reference_how(
-        reference, reference_format, reference_topic, reference_columns, reference_frame
+        reference,
+        reference_format,
+        reference_topic,
+        reference_columns,
+        reference_frame,
+        reference_shift,
     )
     inputs = {"the recording": recording, "the calibration": calibration}
     viz = rerun_target(rerun, rerun_addr, rerun_save, force=force, inputs=inputs)
@@ -140,7 +148,9 @@ def replay(
     print_warnings(reader.warnings)
     table, ref_filter = _comparison_table(out, truth, reference, like_reference, how, reader)
     model = replay_error_model(out, cal, spec.covariance, truth or reference)
-    writer = twist_writer(output, recording, calibration, cal.rig, spec.covariance, model)
+    writer = twist_writer(
+        output, recording, calibration, cal.rig, spec.covariance, model, reference is not None
+    )
     source, open_output = replay_with_rerun(viz, reader, writer, cal, recording)
     poses = pose_writer(pose_out, cal.rig)
     source, open_output, poses = replay_exports(ex, source, open_output, poses, cal)
@@ -167,7 +177,7 @@ def replay(
             raise RecordingError(recording, f"{exc}: give --max-gap") from None
         except AlignmentError as exc:
             raise RecordingError(
-                reference, f"{'' if exc.overlap else 'the reference '}{exc}"
+                reference, f"{'' if exc.overlap else 'the reference '}{alignment_message(exc)}"
             ) from None
         except ReplayError as exc:
             raise RecordingError(recording, str(exc)) from None

@@ -57,10 +57,12 @@ def twist_writer(
     rig: Any,
     sigmas: bool,
     error_model: Any = None,
+    reference: bool = False,
 ) -> Any:
     """``open_output`` of :func:`~ldvtool.core.replay.replay_recording`: the twist table (None
     without ``output``; with ``sigmas`` and the calibration's ``error_model``, its 1-sigma
-    columns are the noise's, the calibration's and the total's)."""
+    columns are the noise's, the calibration's and the total's; with a ``reference``, a CSV
+    keeps room in its header for the alignment given at the end)."""
     if output is None:
         return None
     from ldvtool.io.provenance import provenance_entry
@@ -74,20 +76,27 @@ def twist_writer(
 
             return UffTwistWriter(output, rig.origin_mm, meta)
         return TwistTableWriter(
-            output, rig.origin_mm, meta, sigma_columns=sigmas, calibration=error_model
+            output,
+            rig.origin_mm,
+            meta,
+            sigma_columns=sigmas,
+            calibration=error_model,
+            late_metadata=reference,
         )
 
     return open_output
 
 
 def pose_writer(path: Path | None, rig: Any) -> Any:
-    """``write_pose`` of :func:`~ldvtool.core.replay.replay_recording` (None without a path)."""
+    """``write_pose`` of :func:`~ldvtool.core.replay.replay_recording` (None without a path):
+    the file's metadata are the origin, the frame and those the replay adds (the reference's
+    alignment)."""
     if path is None:
         return None
     from ldvtool.io.results import write_pose
 
     md = {"origin_mm": rig.origin_mm.tolist(), "frame": "calibration axes, origin c"}
-    return lambda t_s, poses: write_pose(path, t_s, poses, md)
+    return lambda t_s, poses, extra: write_pose(path, t_s, poses, {**md, **extra})
 
 
 def figure(path: Path | None, title: str) -> Any:

@@ -63,6 +63,7 @@ from ldvtool.core.reference import (
     AlignmentError,
     TimeOffset,
     estimate_signal_offset,
+    no_overlap,
 )
 from ldvtool.core.samples import TwistSeries
 from ldvtool.core.se3 import hat, so3_exp
@@ -507,12 +508,7 @@ def align_frame(
     if len(ref) == 0 or len(estimate) == 0:
         raise AlignmentError("holds no twist", overlap=False)
     if ref.t_s[-1] < estimate.t_s[0] or ref.t_s[0] > estimate.t_s[-1]:
-        raise AlignmentError(
-            f"does not overlap the recording in time (the reference from {ref.t_s[0]:.3f} s "
-            f"to {ref.t_s[-1]:.3f} s, the recording from {estimate.t_s[0]:.3f} s to "
-            f"{estimate.t_s[-1]:.3f} s on their own clocks)",
-            overlap=False,
-        )
+        raise no_overlap(ref.t_s, estimate.t_s)
     c = np.asarray(estimate.origin_mm, dtype=np.float64)
     if max_gap_s is None:
         steps = np.diff(estimate.t_s)

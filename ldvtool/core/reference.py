@@ -32,7 +32,7 @@ reference twist table on the recording's clock this way (``replay --reference`` 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -327,13 +327,53 @@ def estimate_time_offset(
 class AlignmentError(ValueError):
     """A reference cannot be put on the recording's clock.
 
-    :attr:`overlap` is False when the two do not overlap in time at all; otherwise their
+    :attr:`overlap` is False when the two do not overlap in time at all (:attr:`shift_s` is
+    then the seconds to add to the reference's times to start both together); otherwise their
     overlap is too short for the offsets searched, or shows no motion to correlate.
     """
 
-    def __init__(self, message: str, overlap: bool = True) -> None:
+    def __init__(self, message: str, overlap: bool = True, shift_s: float | None = None) -> None:
         super().__init__(message)
         self.overlap = overlap
+        self.shift_s = shift_s
+
+
+#: A gap between a reference's times and the recording's beyond which the reference's clock is
+#: taken to count from another epoch (a day, s; Unix time is 1.7e9 s now).
+OTHER_EPOCH_S = 86400.0
+
+
+def no_overlap(reference_t_s: ArrayLike, estimate_t_s: ArrayLike) -> AlignmentError:
+    """The error for a reference whose times (L,) s do not overlap the recording's twists'
+    (K,) s: both spans on their own clocks, how far apart they are (the reference's clock on
+    another epoch when that exceeds :data:`OTHER_EPOCH_S`), and as
+    :attr:`AlignmentError.shift_s` the shift that would start the reference with the
+    recording."""
+    r0, r1 = float(np.min(reference_t_s)), float(np.max(reference_t_s))
+    e0, e1 = float(np.min(estimate_t_s)), float(np.max(estimate_t_s))
+    gap = r0 - e1 if r0 > e1 else e0 - r1
+    shift = e0 - r0
+    epoch = (
+        "; its clock counts from another epoch (Unix time?)" if abs(shift) > OTHER_EPOCH_S else ""
+    )
+    return AlignmentError(
+        f"does not overlap the recording in time: its times run from {r0:.3f} s to {r1:.3f} s, "
+        f"the recording's from {e0:.3f} s to {e1:.3f} s, {gap:.3f} s apart{epoch}",
+        overlap=False,
+        shift_s=shift,
+    )
+
+
+def shifted_reference(
+    reference: TwistSeries | TrackerReference, shift_s: float
+) -> TwistSeries | TrackerReference:
+    """``reference`` (a twist table's or a tracker's) with ``shift_s`` s added to its times
+    (``--reference-shift``: a tracker's clock on another epoch); itself for 0."""
+    if shift_s == 0:
+        return reference
+    if isinstance(reference, TwistSeries):
+        return replace(reference, t_s=reference.t_s + float(shift_s))
+    return replace(reference, series=replace(reference.series, t_s=reference.series.t_s + shift_s))
 
 
 def at_origin(series: TwistSeries, origin_mm: ArrayLike) -> TwistSeries:
@@ -394,7 +434,7 @@ def align_reference(
 
         return align_tracker(estimate, reference, max_offset_s)
     if reference.t_s[-1] < estimate.t_s[0] or reference.t_s[0] > estimate.t_s[-1]:
-        raise AlignmentError("does not overlap the recording in time", overlap=False)
+        raise no_overlap(reference.t_s, estimate.t_s)
     ref_twist = shift_twist(reference.twist, reference.origin_mm, estimate.origin_mm)
     try:
         off = estimate_time_offset(

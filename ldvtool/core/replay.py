@@ -63,7 +63,12 @@ class Recording(Protocol):
 
 
 class TwistWriter(Protocol):
-    """Where the twists go (:class:`ldvtool.io.results.TwistTableWriter`)."""
+    """Where the twists go (:class:`ldvtool.io.results.TwistTableWriter`).
+
+    A writer may also have ``add_metadata(extra: Mapping[str, Any])``: metadata known only once
+    every twist is written (the reference's alignment, :meth:`ReplayResult.reference_metadata`),
+    given before the writer's block ends.
+    """
 
     def write(self, series: TwistSeries) -> None: ...
 
@@ -207,16 +212,26 @@ class ReplayResult:
             d["agreement"] = self.agreement.to_dict()
         if self.calibration is not None:
             d["calibration_error"] = self.calibration.to_dict()
-        if self.offset is not None:
-            f = self.reference_filter
-            d["reference"] = {
-                "offset_s": self.offset.offset_s,
-                "offset_sigma_s": self.offset.sigma_s,
-                "correlation": self.offset.correlation,
-                "filter": None if f is None else {"window_s": f[0], "polyorder": f[1]},
-                "frame": None if self.offset.frame is None else self.offset.frame.to_dict(),
-            }
+        d.update(self.reference_metadata())
         return d
+
+    def reference_metadata(self) -> dict[str, Any]:
+        """``{"reference": ...}``: the reference's clock offset (s), its 1-sigma (s), the
+        correlation, the filter compared through and the tracker's frame
+        (:meth:`~ldvtool.core.frame_align.FrameAlignment.to_dict`, None for a twist table), as
+        ``--json`` and the outputs' metadata hold them (a number that is not finite as None);
+        empty without a reference."""
+        if self.offset is None:
+            return {}
+        f = self.reference_filter
+        reference = {
+            "offset_s": self.offset.offset_s,
+            "offset_sigma_s": self.offset.sigma_s,
+            "correlation": self.offset.correlation,
+            "filter": None if f is None else {"window_s": f[0], "polyorder": f[1]},
+            "frame": None if self.offset.frame is None else self.offset.frame.to_dict(),
+        }
+        return {"reference": _finite(reference)}
 
 
 def replay_recording(
@@ -232,7 +247,7 @@ def replay_recording(
     max_offset_s: float | None = None,
     reference_filter: tuple[float, int] | None = None,
     drift_after_s: float = 10.0,
-    write_pose: Callable[[FloatArray, FloatArray], None] | None = None,
+    write_pose: Callable[[FloatArray, FloatArray, dict[str, Any]], None] | None = None,
     draw: Callable[[ReplayFigure], None] | None = None,
     on_progress: Callable[[int], None] | None = None,
     calibration: ErrorModel | None = None,
@@ -251,7 +266,8 @@ def replay_recording(
         Called with the twist table's metadata (timing, gap, latency, method, estimator, beam
         noise), returns the writer as a context manager; everything below happens inside it,
         so that a writer that discards its file on an error leaves nothing behind. None: the
-        twists are not written (only counted, and kept for what follows).
+        twists are not written (only counted, and kept for what follows). With a reference,
+        a writer's ``add_metadata`` (if it has one) is given the alignment before it closes.
     acquisition:
         The calibration's ``acquisition`` section (timing when the recording states none).
     max_gap_s:
@@ -269,7 +285,9 @@ def replay_recording(
     drift_after_s:
         Time after the start at which the pose drift is taken, s.
     write_pose:
-        Called with the times (K,) and poses (K, 4, 4) integrated from the first solved row.
+        Called with the times (K,) and poses (K, 4, 4) integrated from the first solved row,
+        and the metadata the pose file adds (:meth:`ReplayResult.reference_metadata`: empty
+        without a reference).
     draw:
         Called with the :class:`ReplayFigure`.
     on_progress:
@@ -384,7 +402,21 @@ def replay_recording(
                 result, rig, target, reference is not None, max_offset_s, reference_filter,
                 drift_after_s, write_pose, draw, measured, calibration,
             )  # fmt: skip
+            add_metadata = getattr(writer, "add_metadata", None)
+            if add_metadata is not None and result.offset is not None:
+                add_metadata(result.reference_metadata())
     return result
+
+
+def _finite(value: Any) -> Any:
+    """``value`` (numbers, lists, mappings) with every float that is not finite as None."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_finite(v) for v in value]
+    return value
 
 
 def beam_noise(given: float | None, samples: BeamSamples, rig: Rig) -> FloatArray:
@@ -468,7 +500,7 @@ def _analyse(
     max_offset_s: float | None,
     reference_filter: tuple[float, int] | None,
     drift_after_s: float,
-    write_pose: Callable[[FloatArray, FloatArray], None] | None,
+    write_pose: Callable[[FloatArray, FloatArray, dict[str, Any]], None] | None,
     draw: Callable[[ReplayFigure], None] | None,
     noise_mm_s: FloatArray,
     calibration: ErrorModel | None = None,
@@ -497,7 +529,7 @@ def _analyse(
     # the pose starts at the first solved row
     lo, t_p, poses = _integrated(series)
     if write_pose is not None:
-        write_pose(t_p, poses)
+        write_pose(t_p, poses, result.reference_metadata())
     shown = series
     if compared is not None:
         shown = compared

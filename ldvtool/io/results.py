@@ -24,7 +24,7 @@ from __future__ import annotations
 import io
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +44,9 @@ H5_CHUNK_ROWS = 1 << 16
 WRITEBACK_BYTES = 64 << 20
 #: Rows formatted at a time in CSV.
 CSV_BLOCK_ROWS = 1 << 16
+#: Bytes a CSV twist table keeps in its header for metadata given at the end
+#: (:meth:`TwistTableWriter.add_metadata`; a reference's alignment takes about 900).
+LATE_METADATA_BYTES = 2048
 
 
 class TwistTableWriter(tables.AtomicTableWriter):
@@ -68,6 +71,10 @@ class TwistTableWriter(tables.AtomicTableWriter):
         (:class:`~ldvtool.core.calibration_error.ErrorModel`); each row also gets the
         calibration's 1-sigma and the total's (:data:`~ldvtool.io.tables.TWIST_CAL_SIGMAS`,
         :data:`~ldvtool.io.tables.TWIST_TOTAL_SIGMAS`), the sigma columns being the noise's.
+    late_metadata:
+        Metadata will be given at the end (:meth:`add_metadata`): a CSV keeps
+        :data:`LATE_METADATA_BYTES` for them in its header, a comment line of spaces until
+        then.
     """
 
     def __init__(
@@ -78,8 +85,12 @@ class TwistTableWriter(tables.AtomicTableWriter):
         extras: bool = True,
         sigma_columns: bool = False,
         calibration: Any = None,
+        late_metadata: bool = False,
     ) -> None:
         self.path = Path(path)
+        self.reserved = LATE_METADATA_BYTES if late_metadata else 0
+        self._late: dict[str, Any] = {}
+        self._reserved_at = 0
         self.sigma_columns = sigma_columns
         self.calibration = calibration if sigma_columns else None
         self.kind = tables.file_kind(self.path)
@@ -102,6 +113,7 @@ class TwistTableWriter(tables.AtomicTableWriter):
         return super().__enter__()  # type: ignore[no-any-return]
 
     def _open(self, tmp: Path) -> Any:
+        self._tmp = tmp
         if self.kind == "csv":
             fh: Any = open(tmp, "w", encoding="utf-8", newline="\n")
         else:
@@ -120,7 +132,11 @@ class TwistTableWriter(tables.AtomicTableWriter):
         """Append rows (those with ``ok`` False get empty, or NaN, twist values)."""
         n = len(series)
         if self.kind == "csv" and not self._header_done:
-            self._fh.write(tables.csv_head(self.metadata, (c.name for c in self.layout)))
+            head = tables.metadata_lines(self.metadata)
+            self._reserved_at = len(head.encode("utf-8"))
+            if self.reserved:
+                head += "#" + " " * (self.reserved - 2) + "\n"
+            self._fh.write(head + tables.csv_head({}, (c.name for c in self.layout)))
             self._header_done = True
         if n == 0:
             return
@@ -140,9 +156,28 @@ class TwistTableWriter(tables.AtomicTableWriter):
             self._writeback.wrote(sum(col.nbytes for col in columns))
         self.rows += n
 
+    def add_metadata(self, extra: Mapping[str, Any]) -> None:
+        """Metadata known only at the end (a reference's alignment), written when the file is
+        completed: HDF5 attributes; in CSV, ``# key: value`` lines in the space the header kept
+        (``late_metadata``), else (or when they do not fit) after the last row, where the
+        readers take them as well. Nothing is rewritten but those bytes."""
+        self.metadata.update(extra)
+        if self._header_done:
+            self._late.update(extra)
+
     def _finish(self) -> None:
         if self.kind == "csv" and not self._header_done:
             self.write(TwistSeries(np.zeros(0), np.zeros((0, 6))))
+        if self.kind == "csv" and self._late:
+            text = tables.metadata_lines(self._late).encode("utf-8")
+            if len(text) > self.reserved:
+                self._fh.write(text.decode("utf-8"))
+                return
+            # the lines over the comment line of spaces, padded to its length
+            self._fh.flush()
+            with open(self._tmp, "r+b") as fh:
+                fh.seek(self._reserved_at)
+                fh.write(text[:-1] + b" " * (self.reserved - len(text)) + b"\n")
 
     def _close(self) -> None:
         try:

@@ -541,6 +541,16 @@ class BagWriter:
             shutil.rmtree(self._staging, ignore_errors=True)
             self._staging = None
 
+    def add_metadata(self, extra: Mapping[str, Any]) -> None:
+        """Metadata known at the end (a replay's reference alignment): each key in
+        ``metadata.yaml``'s ``custom_data`` as ``ldvtool.KEY``, its value in JSON."""
+        import json
+
+        for key, value in extra.items():
+            self._writer.set_custom_data(
+                f"ldvtool.{key}", json.dumps(value, sort_keys=True, allow_nan=False)
+            )
+
     # messages
     def stamps_ns(self, t_s: NDArray[np.float64]) -> NDArray[np.int64]:
         """(K,) bag stamps of sample times: ``start_ns`` + ``t_s``, ns (rounded)."""

@@ -100,9 +100,11 @@ class _ReplayBag:
         return open_both
 
     def pose_writer(self, write_pose: Any) -> Any:
-        def write_both(t_s: NDArray[np.float64], poses: NDArray[np.float64]) -> None:
+        def write_both(
+            t_s: NDArray[np.float64], poses: NDArray[np.float64], extra: Mapping[str, Any]
+        ) -> None:
             if write_pose is not None:
-                write_pose(t_s, poses)
+                write_pose(t_s, poses, extra)
             if self.bag is not None:
                 self.bag.write_poses(t_s, poses)
 
@@ -118,6 +120,12 @@ class _Tee:
     def write(self, series: Any) -> None:
         for writer in self.writers:
             writer.write(series)
+
+    def add_metadata(self, extra: Mapping[str, Any]) -> None:
+        """The metadata given at the end, to every writer that keeps metadata."""
+        for writer in self.writers:
+            if hasattr(writer, "add_metadata"):
+                writer.add_metadata(extra)
 
 
 def replay_with_bag(
