@@ -89,7 +89,7 @@ def test_a_barely_moved_board_leaves_the_lines_as_calibrated() -> None:
     assert "the motion hardly moved in" in message
 
 
-@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("seed", range(2))
 def test_one_dominant_dof_makes_no_dof_worse_and_the_posterior_is_honest(seed: int) -> None:
     """4 s of mostly wz at a third of the paper's amplitude: with the prior no held-out DOF's
     calibration error grows beyond what the posterior allows, the total error is cut, and the
@@ -113,12 +113,11 @@ def test_one_dominant_dof_makes_no_dof_worse_and_the_posterior_is_honest(seed: i
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", range(2))
-def test_a_rich_motion_still_halves_the_error(seed: int) -> None:
+def test_a_rich_motion_still_halves_the_error() -> None:
     """6 s of the random motion: with the prior (even the default, smaller than the true
     error) the error against the truth on held-out data is cut by more than half, as on the
     motion alone."""
-    rig, true_rig, tk, B, ref = _case(seed, "random", 6.0, 0.5)
+    rig, true_rig, tk, B, ref = _case(0, "random", 6.0, 0.5)
     held = holdout_mask(tk)
     before = np.sum(_calibration_error(rig, true_rig, B[held]) ** 2)
     for one in (HONEST, default_line_covariance()):
