@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from typer.testing import CliRunner
 
 from ldvtool.cli.main import app
@@ -163,6 +164,19 @@ def test_refine_bad_inputs(tmp_path: Path) -> None:
     )
     assert res.exit_code == 1 and "does not overlap the recording" in res.stderr
     assert Path(RIG).read_bytes() == before
+    # a beam whose stored covariance is not one: one line naming the file and the beam
+    doc = yaml.safe_load(Path(RIG).read_text())
+    doc["beams"][1]["covariance"] = np.triu(np.ones((6, 6))).tolist()
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(yaml.safe_dump(doc, sort_keys=False))
+    kept = rig.read_bytes()
+    res = runner.invoke(
+        app, ["refine", "-c", str(rig), "--recording", str(rec), "--reference", str(truth)]
+    )
+    lines = res.stderr.strip().splitlines()
+    assert res.exit_code == 1 and len(lines) == 1, res.stderr
+    assert lines[0].startswith(f"error: {rig}") and "beams[1].covariance: beam 2:" in lines[0]
+    assert rig.read_bytes() == kept
 
 
 def test_replay_against_a_reference_finds_its_clock_offset(tmp_path: Path) -> None:
