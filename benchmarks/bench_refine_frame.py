@@ -22,10 +22,14 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 
 def one_run(seed: int) -> dict[str, float]:
@@ -34,11 +38,10 @@ def one_run(seed: int) -> dict[str, float]:
     from ldvtool.core.model import Beam
     from ldvtool.core.motion import make_motion
     from ldvtool.core.pipeline import solve_samples
-    from ldvtool.core.refine import holdout_mask, refine_against_reference, smoothed_beam_values
+    from ldvtool.core.refine import refine_against_reference
     from ldvtool.core.refine_frame import without_rigid_part
     from ldvtool.core.se3 import so3_log
     from ldvtool.core.simulate import AcquisitionConfig, simulate
-    from ldvtool.core.solver import predicted_sigma, pseudo_inverse
     from ldvtool.core.trajectory import SimulatedTracker, reference_twists, simulated_trajectory
     from ldvtool.io.calibration import load_rig
     from ldvtool.io.examples import example_rig_path
@@ -75,19 +78,9 @@ def one_run(seed: int) -> dict[str, float]:
     assert fr is not None
     r0, p0 = frame_error(first.T_R_W)
     r1, p1 = frame_error(fr.T_R_W)
-    t = np.arange(0.5, 9.5, 1 / 240)
-    cols = rig.rows_of(s.beam)
-    vals, avail = smoothed_beam_values(
-        t, s.t_s, cols, s.velocity_mm_s, s.valid, n, tw.window_s, tw.polyorder, 0.01
-    )
-    full = avail.all(axis=1)
-    held = holdout_mask(t[full])
-    B, X = vals[full][held], motion.twist(t[full][held])
-    sig = predicted_sigma(rig.matrix(), 1.0)
+    from test_refine_frame import held_out_error
 
-    def err(r) -> float:  # type: ignore[no-untyped-def]
-        return float(np.sqrt(np.mean(((B @ pseudo_inverse(r.matrix()).T - X) / sig) ** 2)))
-
+    err = held_out_error(rig, s, tw.window_s, tw.polyorder, motion, 10.0)
     return {
         "first_deg": math.degrees(float(np.linalg.norm(r0))),
         "first_mm": float(np.linalg.norm(p0)),

@@ -52,6 +52,26 @@ def test_a_common_rigid_motion_of_the_beams_is_the_rigid_basis(seed: int) -> Non
     assert np.allclose(T @ q, left)
 
 
+def held_out_error(rig, s, window_s: float, polyorder: int, motion, duration_s: float):
+    """A function of a rig: its twists' RMS error against the truth on the held-out rows of a
+    240 Hz grid (the beams through the reference's filter), in units of each DOF's noise
+    1-sigma for 1 mm/s of beam noise."""
+    t = np.arange(0.5, duration_s - 0.5, 1 / 240)
+    cols = rig.rows_of(s.beam)
+    vals, avail = smoothed_beam_values(
+        t, s.t_s, cols, s.velocity_mm_s, s.valid, rig.n_beams, window_s, polyorder, 0.01
+    )
+    full = avail.all(axis=1)
+    held = holdout_mask(t[full])
+    B, X = vals[full][held], motion.twist(t[full][held])
+    sig = predicted_sigma(rig.matrix(), 1.0)
+
+    def err(r) -> float:
+        return float(np.sqrt(np.mean(((B @ pseudo_inverse(r.matrix()).T - X) / sig) ** 2)))
+
+    return err
+
+
 def _honest(rig):
     """The rig with each beam's 1-sigma stated (0.2 deg and 1 mm per axis, as refine writes)."""
     stats = {"direction_sigma_deg": 0.2 * math.sqrt(2), "position_sigma_mm": math.sqrt(2)}
@@ -103,19 +123,7 @@ def test_refine_against_a_tracker_finds_its_frame_and_halves_the_error() -> None
     assert a0 > 5 * angle and s0 > 5 * shift  # the first alignment took the beams' error
     assert abs(fit.offset.offset_s - tracker.offset_s) < 5e-4
     # held out, against the truth (beams through the tracker's filter)
-    t = np.arange(0.5, 9.5, 1 / 240)
-    cols = rig.rows_of(s.beam)
-    vals, avail = smoothed_beam_values(
-        t, s.t_s, cols, s.velocity_mm_s, s.valid, n, tw.window_s, tw.polyorder, 0.01
-    )
-    full = avail.all(axis=1)
-    held = holdout_mask(t[full])
-    B, X = vals[full][held], motion.twist(t[full][held])
-    sig = predicted_sigma(rig.matrix(), 1.0)
-
-    def err(r) -> float:
-        return float(np.sqrt(np.mean(((B @ pseudo_inverse(r.matrix()).T - X) / sig) ** 2)))
-
+    err = held_out_error(rig, s, tw.window_s, tw.polyorder, motion, 10.0)
     assert err(fit.result.rig) <= 0.5 * err(rig), (err(fit.result.rig), err(rig))
     # --json: the fitted frame under replay's keys
     data = fit.to_dict([], None)["reference"]
