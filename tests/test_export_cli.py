@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -247,3 +248,37 @@ def test_uneven_samples_for_uff_leave_no_output(tmp_path: Path) -> None:
     assert res.exit_code == 1
     assert "UFF 58 needs evenly spaced times" in _error_line(res.output)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["rec.csv"]
+
+
+@pytest.mark.parametrize(
+    ("recording", "given", "message"),
+    [
+        ("rec.csv", {"uff_beams": "1,2"}, "--uff-beams needs a UFF recording (.uff) to read"),
+        ("run_bag", {"uff_beams": "1,2"}, "--uff-beams needs a UFF recording (.uff) to read"),
+        ("run_bag", {"storage": "sqlite3"}, "--bag-storage needs --bag"),
+        ("rec.csv", {"storage": "sqlite3"}, "--bag-storage needs --bag"),
+        ("rec.csv", {"names": ("samples=/s",)}, "--bag-name 'samples=/s' needs --bag"),
+        ("m.uff", {"names": ("samples=/s",)}, "--bag-name 'samples=/s' needs --bag"),
+        ("run_bag", {"names": ("twist=/t",)}, "--bag-name 'twist=/t' needs --bag (a bag read"),
+        ("run_bag", {"names": ("samples=/s",)}, None),
+        ("m.uff", {"uff_beams": "1,2"}, None),
+    ],
+)
+def test_import_options_not_read_are_refused(
+    tmp_path: Path, recording: str, given: dict[str, Any], message: str | None
+) -> None:
+    """--uff-beams reads a UFF recording only, --bag-storage writes a bag only, --bag-name
+    without --bag names a bag recording's sample topic only: each given where it is not read
+    is an error naming it, not ignored."""
+    from ldvtool.cli.export_options import ExportRequest, exports
+    from ldvtool.errors import OptionError
+
+    (tmp_path / "run_bag").mkdir()
+    rec = tmp_path / recording
+    request = ExportRequest(**given)
+    if message is None:
+        assert not exports(request, force=False, inputs={"the recording": rec}).asked
+        return
+    with pytest.raises(OptionError) as err:
+        exports(request, force=False, inputs={"the recording": rec})
+    assert str(err.value).startswith(message), err.value

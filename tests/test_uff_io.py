@@ -158,6 +158,24 @@ def test_unknown_data_set_type_is_named(tmp_path: Path, monkeypatch: Any) -> Non
         RecordingReader(path)
 
 
+@pytest.mark.parametrize("keep", [0.3, 0.55, 0.9])
+def test_a_file_cut_short_is_an_error_not_fewer_beams(tmp_path: Path, keep: float) -> None:
+    """pyuff reads the data sets before the cut and drops the one cut: ldvtool names it."""
+    rng = np.random.default_rng(4)
+    path = tmp_path / "beams.uff"
+    ids = [1, 2, 3, 4]
+    beams = uff.UffBeamsWriter(path, _Rec(_simultaneous(rng, 50, ids, 500.0)), ids)
+    list(beams.chunks())
+    beams.close()
+    text = path.read_text()
+    assert len(RecordingReader(path).read_all()) == 200  # whole: every record read
+    cut = tmp_path / "cut.uff"
+    cut.write_text(text[: int(len(text) * keep)])
+    n_closed = sum(1 for line in cut.read_text().splitlines() if line == "    -1") // 2
+    with pytest.raises(InputFileError, match=rf"cut\.uff: data set {n_closed + 1}: not closed"):
+        RecordingReader(cut)
+
+
 def test_uneven_times_are_refused_for_uff(tmp_path: Path) -> None:
     from ldvtool.errors import LdvError
 

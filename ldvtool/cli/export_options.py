@@ -131,8 +131,17 @@ def exports(
         request.beams_uff,
     )
 
-    if bag is None and (storage != "mcap" or names) and not _reads_bag(inputs):
-        raise OptionError("--bag-storage and --bag-name need --bag (or a bag to read)")
+    kind = _recording_kind(inputs)
+    if bag is None and storage != "mcap":
+        raise OptionError("--bag-storage needs --bag")
+    unread = [n for n in names if kind != "bag" or n.partition("=")[0].strip() != "samples"]
+    if bag is None and unread:
+        raise OptionError(
+            f"--bag-name {unread[0]!r} needs --bag"
+            + (" (a bag read as the recording takes samples=TOPIC only)" if kind == "bag" else "")
+        )
+    if request.uff_beams is not None and kind != "uff":
+        raise OptionError("--uff-beams needs a UFF recording (.uff) to read")
     target = None
     if bag is not None:
         from ldvtool.io.rosbag import BagNames, check_bag_output, require_rosbags
@@ -152,16 +161,17 @@ def exports(
     return Exports(target, beams_uff)
 
 
-def _reads_bag(inputs: Mapping[str, Any] | None) -> bool:
-    """Whether the command's recording is a bag (``--bag-name samples=...`` then reads it)."""
+def _recording_kind(inputs: Mapping[str, Any] | None) -> str | None:
+    """The kind of the command's recording (``bag``: ``--bag-name samples=...`` reads it;
+    ``uff``: ``--uff-beams`` does), None without one."""
     from ldvtool.errors import LdvError
     from ldvtool.io.recording import recording_kind
 
     path = (inputs or {}).get("the recording")
     try:
-        return path is not None and recording_kind(path) == "bag"
+        return None if path is None else recording_kind(path)
     except LdvError:  # not a recording type at all: the reader says so
-        return False
+        return None
 
 
 def import_options(request: ExportRequest) -> ImportOptions:

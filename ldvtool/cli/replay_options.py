@@ -25,7 +25,8 @@ TwistOutputOption = Annotated[
         "--output",
         "-o",
         help="Twist table to write (.csv or .h5): t_s, w (rad/s), "
-        "v (mm/s) at the calibration's origin, plus ok and beams_used.",
+        "v (mm/s) at the calibration's origin, plus ok and beams_used; or .uff: six UFF 58 "
+        'time series, m/s and rad/s (needs pip install "ldvtool[uff]").',
         dir_okay=False,
     ),
 ]

@@ -366,6 +366,15 @@ def read_uff_sets(path: Path) -> list[dict[str, Any]]:
         sets = [sets]
     if not sets:
         raise InputFileError(path, "not a UFF file: no data set found")
+    # pyuff drops a data set whose closing "    -1" line is missing (a file cut short); its
+    # delimiters are "    -1" at the end of a line (blanks after it allowed)
+    lines = path.read_bytes().splitlines()
+    marks = sum(1 for line in lines if line.rstrip(b" ").endswith(b"    -1"))
+    if marks % 2:
+        raise InputFileError(
+            path,
+            f"data set {len(sets) + 1}: not closed by a '    -1' line (the file is cut short?)",
+        )
     return list(sets)
 
 
