@@ -146,3 +146,22 @@ def test_missing_dofs_are_those_the_motion_hardly_moved_in() -> None:
     assert "the motion hardly moved in wx, wy, vx, vy (wx 0.0573 deg/s" in (rep.message() or "")
     X[:, 3:] = 0.0  # no translation at all
     assert motion_report(X, None, None).missing == ("wx", "wy", "vx", "vy", "vz")
+
+
+def test_the_fits_row_derivatives_are_the_error_models() -> None:
+    """The rows' derivatives the fit's Jacobian is built from are, at the calibration, those of
+    the calibration error model (one parametrisation), and away from it those of
+    perturbed_rig."""
+    from ldvtool.core.calibration_error import perturbed_rig, row_gradients
+    from ldvtool.core.refine import line_row_derivatives
+
+    rig = well_conditioned_rig(np.random.default_rng(4))
+    G = line_row_derivatives(rig, np.zeros(4 * rig.n_beams))
+    assert np.allclose(G, row_gradients(rig), rtol=1e-6, atol=1e-6)
+    theta = np.random.default_rng(5).normal(0, 1, (rig.n_beams, 4)) * [3e-3, 3e-3, 2.0, 2.0]
+    G = line_row_derivatives(rig, theta)
+    for j, h in enumerate((1e-6, 1e-6, 1e-3, 1e-3)):
+        step = np.zeros_like(theta)
+        step[:, j] = h
+        num = perturbed_rig(rig, theta + step).matrix() - perturbed_rig(rig, theta - step).matrix()
+        assert np.allclose(G[:, j], num / (2 * h), rtol=1e-5, atol=1e-5)

@@ -61,6 +61,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ldvtool.core.calibration_error import PARAMS_PER_BEAM, perturbed_rig
 from ldvtool.core.model import Beam, Rig
+from ldvtool.core.se3 import perpendicular_basis
 
 if TYPE_CHECKING:
     from ldvtool.core.frame_align import TrackerReference
@@ -73,9 +74,35 @@ FloatArray = NDArray[np.float64]
 #: When the clock offset is fitted, rows are kept only if the reference is defined this far (s)
 #: before and after them.
 TAU_MARGIN_S = 0.05
+#: Step of the central difference of the reference by its clock offset, s.
+TAU_STEP_S = 1e-5
 #: A refinement that moves the lines by more than this many prior 1-sigmas (RMS) is warned of:
 #: the calibration's covariance is then too small for its actual error.
 PRIOR_TOO_SMALL = 2.0
+
+
+def line_row_derivatives(rig: Rig, theta: ArrayLike) -> FloatArray:
+    """(N, 4, 6) the derivatives of the rows of ``perturbed_rig(rig, theta).matrix()`` (at
+    ``rig``'s origin) by each beam's four parameters at ``theta`` (4N,): by central differences
+    of each beam's own row (steps of 1e-7 rad and 1e-4 mm)."""
+    th = np.asarray(theta, dtype=np.float64).reshape(rig.n_beams, PARAMS_PER_BEAM)
+    c = rig.origin_mm
+    steps = (1e-7, 1e-7, 1e-4, 1e-4)
+    out = np.zeros((rig.n_beams, PARAMS_PER_BEAM, 6))
+    for i, b in enumerate(rig.beams):
+        e1, e2 = perpendicular_basis(b.direction)
+
+        def row(q: FloatArray, b: Beam = b, e1: FloatArray = e1, e2: FloatArray = e2) -> FloatArray:
+            d = b.direction + np.tan(q[0]) * e1 + np.tan(q[1]) * e2
+            d = d / np.linalg.norm(d)
+            o = b.point_mm + q[2] * e1 + q[3] * e2
+            return np.concatenate([np.cross(o - c, d), d])
+
+        for j, h in enumerate(steps):
+            dq = np.zeros(PARAMS_PER_BEAM)
+            dq[j] = h
+            out[i, j] = (row(th[i] + dq) - row(th[i] - dq)) / (2 * h)
+    return out
 
 
 @dataclass
@@ -328,7 +355,7 @@ def refine_beams(
         Too little data, a reference without enough motion to determine the lines, or no
         convergence.
     """
-    from ldvtool.core.refine_frame import FRAME_SCALE, FrameParameters
+    from ldvtool.core.refine_frame import FRAME_SCALE, FRAME_STEP, FrameParameters
     from ldvtool.core.refine_prior import LineParameters, blocks, motion_report
     from ldvtool.core.refine_stats import UNDEFINED, FitError, PriorFit, fit_with_prior
 
@@ -396,6 +423,39 @@ def refine_beams(
             r = (B_fit - target @ (r_.matrix() @ M).T) @ white.T
             return np.where(np.isfinite(r), r, UNDEFINED).ravel()
 
+        def jacobian(p: FloatArray, white: FloatArray) -> FloatArray:
+            """(K * N, P) of ``residual``: the lines' columns from the rows' derivatives, the
+            frame's and the offset's by central differences of ``M`` and of the reference."""
+            r_, M, tau = fitted(p, with_lines)
+            target = ref_at(t_fit, tau) if fit_tau else X_fit
+            bad = ~np.all(np.isfinite(target), axis=1)
+            target = np.where(bad[:, None], 0.0, target)
+            A = r_.matrix()
+            cols = []
+            if with_lines:
+                nl = lines.size
+                G = line_row_derivatives(rig, lines.theta(p[:nl]))  # (N, 4, 6)
+                T = target @ M.T
+                d = -np.einsum("kf,ijf->kij", T, G)  # (K, N, 4): row i's value by theta_ij
+                Jt = np.einsum("kij,mi->kmij", d, white).reshape(len(T) * n, n_par)
+                cols.append(Jt if lines.basis is None else Jt @ lines.basis)
+            if frame is not None:
+                nl = lines.size if with_lines else 0
+                for j in range(6):
+                    h = np.zeros(len(p))
+                    h[nl + j] = FRAME_STEP[j]
+                    dM = (fitted(p + h, with_lines)[1] - fitted(p - h, with_lines)[1]) / (
+                        2 * FRAME_STEP[j]
+                    )
+                    cols.append((-(target @ (A @ dM).T) @ white.T).reshape(-1, 1))
+            if fit_tau:
+                hi, lo = ref_at(t_fit, tau + TAU_STEP_S), ref_at(t_fit, tau - TAU_STEP_S)
+                dT = np.nan_to_num((hi - lo) / (2 * TAU_STEP_S))
+                cols.append((-(dT @ (A @ M).T) @ white.T).reshape(-1, 1))
+            J = np.hstack(cols)
+            J.reshape(len(target), n, -1)[bad] = 0.0
+            return J
+
         scale = np.concatenate(
             [
                 lines.scale if with_lines else np.zeros(0),
@@ -409,7 +469,7 @@ def refine_beams(
             if with_lines:
                 P0[: lines.size, : lines.size] = lines.precision
         try:
-            return fit_with_prior(residual, scale, t_fit, n, P0, max_evaluations)
+            return fit_with_prior(residual, scale, t_fit, n, P0, max_evaluations, jacobian)
         except FitError as exc:
             if str(exc) != "undetermined":
                 raise RefineError(str(exc)) from None

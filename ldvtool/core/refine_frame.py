@@ -49,6 +49,8 @@ FloatArray = NDArray[np.float64]
 
 #: Typical sizes of the frame's parameters for the optimiser: rotation (rad), translation (mm).
 FRAME_SCALE = np.array([1e-3, 1e-3, 1e-3, 1.0, 1.0, 1.0])
+#: Steps of the central differences of the frame's map by its parameters: rad, mm.
+FRAME_STEP = np.array([1e-7, 1e-7, 1e-7, 1e-4, 1e-4, 1e-4])
 
 
 def rigid_motion_basis(rig: Rig) -> FloatArray:

@@ -228,6 +228,7 @@ def fit_with_prior(
     n_beams: int,
     prior_precision: ArrayLike | None = None,
     max_evaluations: int = 2000,
+    jacobian: Callable[[FloatArray, FloatArray], FloatArray] | None = None,
 ) -> PriorFit:
     """Minimise ``|U r(p)|^2 / k + p^T P0 p`` from ``p = 0`` (module docstring).
 
@@ -248,6 +249,9 @@ def fit_with_prior(
         parameters without a prior); None: no prior (plain least squares).
     max_evaluations:
         Limit on the optimiser's function evaluations per pass.
+    jacobian:
+        ``jacobian(p, U)`` -> (K * N, P) the derivatives of ``residual`` (zero rows where it is
+        :data:`UNDEFINED`); None: by finite differences.
 
     Raises
     ------
@@ -273,10 +277,19 @@ def fit_with_prior(
         r = residual(p, u) / math.sqrt(kk)
         return np.concatenate([r, rows @ (p / sc)]) if len(rows) else r
 
+    def objective_jac(p: FloatArray, u: FloatArray, kk: float) -> FloatArray:
+        assert jacobian is not None
+        J = jacobian(p, u) / math.sqrt(kk)
+        return np.vstack([J, rows / sc]) if len(rows) else J
+
     def solve(x0: FloatArray, u: FloatArray, kk: float, with_prior: bool) -> Any:
+        jac: Any = "2-point"
+        if jacobian is not None:
+            jac = objective_jac if with_prior else jacobian
         res = least_squares(
             objective if with_prior else residual,
             x0,
+            jac=jac,
             x_scale=sc,
             method="lm",
             max_nfev=max_evaluations,
