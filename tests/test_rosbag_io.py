@@ -315,6 +315,28 @@ def test_bag_names_parse_and_refuse_unknown_keys() -> None:
         rosbag.BagNames.parse(["twist"])
 
 
+@pytest.mark.parametrize("at", [0.1, 0.2, 0.3, 0.45, 0.6, 0.7, 0.8])
+def test_a_damaged_chunk_is_an_error_not_other_samples(tmp_path: Path, at: float) -> None:
+    """40 bytes zeroed in the compressed chunks of a bag ldvtool wrote: reading its samples
+    is one error naming the bag and the topic (LZ4's checksum), never changed values."""
+    from ldvtool.io.recording import RecordingReader
+
+    rng = np.random.default_rng(5)
+    n = 3000
+    samples = BeamSamples(np.arange(n) / 1500.0, np.arange(n) % 6 + 1, rng.normal(size=n) * 30)
+    bag = tmp_path / "rec"
+    with rosbag.BagWriter(bag, origin_mm=[0, 0, 0], calibration_text=None, start_ns=START_NS) as w:
+        for lo in range(0, n, 128):
+            w.write_samples(samples.slice(lo, lo + 128))
+    mcap = next(bag.glob("*.mcap"))
+    data = bytearray(mcap.read_bytes())
+    k = int(len(data) * at)
+    data[k : k + 40] = bytes(40)
+    mcap.write_bytes(bytes(data))
+    with pytest.raises(InputFileError, match=r"rec: not a readable ROS 2 bag: the messages of "):
+        RecordingReader(bag).read_all()
+
+
 def test_a_bag_is_a_recording(tmp_path: Path) -> None:
     """The samples of a bag read back through the recording reader: the same rows as
     written (velocity through m/s and back), its metadata from metadata.yaml, the start time

@@ -174,7 +174,12 @@ def read_messages(
         except StopIteration:
             return
         except errors as exc:
-            raise InputFileError(path, f"cannot read the messages ({_one_line(exc)})") from None
+            topics = ", ".join(sorted({c.topic for c in connections}))
+            raise InputFileError(
+                path,
+                f"not a readable ROS 2 bag: the messages of {topics} cannot be read "
+                f"({_one_line(exc)})",
+            ) from None
         try:
             message = reader.deserialize(raw, connection.msgtype)
         except errors as exc:

@@ -311,7 +311,9 @@ def _bulk_mcap_class() -> type[Any]:
             index: dict[int, list[NDArray[Any]]],
         ) -> None:
             """Write a chunk record, its message indexes, and keep its chunk index."""
-            data = lz4_compress(b"".join(parts))
+            # with LZ4's content checksum: a damaged chunk is an error when read, not changed data
+            # (readers such as rosbags do not check the MCAP chunk's CRC)
+            data = lz4_compress(b"".join(parts), content_checksum=True)
             rec = BytesIO()
             sm.write_uint64(rec, times[0])
             sm.write_uint64(rec, times[1])
