@@ -95,7 +95,7 @@ def test_refine_warns_of_lines_it_pins_worse_and_of_larger_held_out_errors() -> 
     from types import SimpleNamespace
 
     from ldvtool.core.model import Beam
-    from ldvtool.core.refine import refine_warnings
+    from ldvtool.core.refine_report import refine_warnings
 
     rig = load_calibration(RIG).rig
     priors = [0.01, 0.05, None, 0.01, 0.05, 0.05]  # chessboard 1-sigma, deg (beam 3: none)

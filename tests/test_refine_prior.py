@@ -12,13 +12,9 @@ from test_refine import true_params
 from ldvtool.core.calibration_error import ErrorModel, default_line_covariance
 from ldvtool.core.motion import make_motion
 from ldvtool.core.reference import resample, tracked_twist
-from ldvtool.core.refine import (
-    holdout_mask,
-    refine_beams,
-    refine_warnings,
-    smoothed_beam_values,
-)
+from ldvtool.core.refine import holdout_mask, refine_beams, smoothed_beam_values
 from ldvtool.core.refine_prior import MIN_GAIN, motion_report
+from ldvtool.core.refine_report import refine_warnings
 from ldvtool.core.simulate import AcquisitionConfig, perturb_rig, simulate
 from ldvtool.core.solver import pseudo_inverse
 from ldvtool.io.calibration import load_rig

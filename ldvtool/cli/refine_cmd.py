@@ -69,14 +69,8 @@ def refine(
     from ldvtool.cli.common import load_calibration_file, print_warnings
     from ldvtool.core.calibration_error import CovarianceError
     from ldvtool.core.reference import AlignmentError
-    from ldvtool.core.refine import (
-        RefineError,
-        UncoveredWindowError,
-        refine_against_reference,
-        refine_warnings,
-        with_refinement_stats,
-        worse_ratio,
-    )
+    from ldvtool.core.refine import RefineError, UncoveredWindowError, refine_against_reference
+    from ldvtool.core.refine_report import refine_warnings, with_refinement_stats, worse_ratio
     from ldvtool.core.timing import TimingError, checked_timing
     from ldvtool.errors import InputFileError, OptionError, RecordingError, RigError
     from ldvtool.io.atomic import check_outputs

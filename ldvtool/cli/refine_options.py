@@ -86,7 +86,7 @@ def print_refinement(out: Output, fit: ReferenceRefinement) -> None:
     from rich.table import Table
 
     from ldvtool.cli.common import fmt_vec
-    from ldvtool.core.refine import line_sigmas, rms_by_dof
+    from ldvtool.core.refine_report import line_sigmas, rms_by_dof
 
     res, off = fit.result, fit.offset
     out.print(
