@@ -9,6 +9,7 @@ wrong or missing parking shows up as a wrong or missing spot.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import math
 import sys
@@ -420,6 +421,38 @@ def test_bad_inputs_are_one_error_line_and_keep_the_images(cal, tmp_path) -> Non
     # without --resume a capture folder is not touched either
     assert "give --resume" in _one_error(_capture(ds, "-c", rig, "--camera", "simulate"))
     assert {p: p.read_bytes() for p in ds.rglob("*") if p.is_file()} == before
+
+
+def test_resume_with_other_intrinsics_than_the_datasets_is_refused(tmp_path) -> None:
+    """calibrate reads DATASET/camera.yaml: a resumed capture does not judge new images with
+    other intrinsics, and touches nothing."""
+    from ldvtool.calibration.camera import load_intrinsics, write_opencv_intrinsics
+
+    rig, cam = example_rig_path(), EXAMPLE / "camera.yaml"
+    ds = tmp_path / "ds"
+    src = tmp_path / "frames"
+    src.mkdir()
+    for p in sorted((EXAMPLE / "beam_1").iterdir())[:2]:
+        (src / p.name).write_bytes(p.read_bytes())
+    res = _capture(ds, "-c", rig, "--camera", src, "--intrinsics", cam, "--beam", "1")
+    assert res.exit_code == 0, res.output
+    before = {p: p.read_bytes() for p in ds.rglob("*") if p.is_file()}
+    given = load_intrinsics(cam)
+    matrix = given.matrix.copy()
+    matrix[0, 0] += 2.0  # fx, px
+    other = dataclasses.replace(given, matrix=matrix)
+    other_file = tmp_path / "other.yaml"
+    write_opencv_intrinsics(other_file, other)
+    line = _one_error(
+        _capture(ds, "-c", rig, "--camera", src, "--intrinsics", other_file, "--resume")
+    )
+    assert line.startswith(f"error: {ds / 'camera.yaml'}: holds other intrinsics than {other_file}")
+    assert f"resume with --intrinsics {ds / 'camera.yaml'}" in line
+    assert {p: p.read_bytes() for p in ds.rglob("*") if p.is_file()} == before
+    # the same intrinsics (the file's own, or none given) resume
+    res = _capture(ds, "-c", rig, "--camera", src, "--intrinsics", ds / "camera.yaml", "--resume")
+    assert res.exit_code == 0, res.output
+    assert _capture(ds, "-c", rig, "--camera", src, "--resume").exit_code == 0
 
 
 def test_capture_needs_a_daq_section_to_park_the_galvo(tmp_path) -> None:

@@ -232,6 +232,7 @@ class CaptureSession:
 
     def _prepare(self) -> None:
         """Check the dataset folder, read what a resumed capture kept, start the log."""
+        from ldvtool.calibration.camera import load_intrinsics
         from ldvtool.io.provenance import provenance_entry, utc_now
 
         root = self.root
@@ -251,6 +252,15 @@ class CaptureSession:
                     root, f"has no {LOG_NAME}: not a capture that --resume can continue"
                 )
             doc = read_log(log_path, self.board)
+            cam_file = root / "camera.yaml"
+            if cam_file.is_file() and not _same_intrinsics(self.camera, load_intrinsics(cam_file)):
+                # calibrate reads camera.yaml: images judged with other intrinsics would not fit
+                raise InputFileError(
+                    cam_file,
+                    f"holds other intrinsics than {self.plan.camera_from or 'the ones given'}, "
+                    f"with which new images would be judged: resume with --intrinsics {cam_file}"
+                    ", or capture into a new folder",
+                )
         if not root.parent.is_dir():
             raise InputFileError(root, f"cannot write: folder {root.parent} does not exist")
         root.mkdir(exist_ok=True)
@@ -760,6 +770,21 @@ def capture_dataset(
         for line in source.warnings:
             session.view.warn(line)
         return session.run()
+
+
+def _same_intrinsics(a: CameraModel | None, b: CameraModel) -> bool:
+    """Whether two cameras have the same image size, matrix and distortion (to the digits a
+    camera file keeps)."""
+    if a is None:
+        return True
+    da, db = np.ravel(a.distortion), np.ravel(b.distortion)
+    n = max(da.size, db.size)
+    da, db = np.pad(da, (0, n - da.size)), np.pad(db, (0, n - db.size))
+    return (
+        tuple(a.image_size) == tuple(b.image_size)
+        and bool(np.allclose(a.matrix, b.matrix, rtol=1e-9, atol=1e-9))
+        and bool(np.allclose(da, db, rtol=1e-9, atol=1e-12))
+    )
 
 
 def _simulated(
