@@ -119,6 +119,19 @@ def test_an_error_in_the_replay_leaves_no_file(tmp_path):
     assert set(tmp_path.iterdir()) == before  # neither the outputs nor a staged file
 
 
+def test_a_truth_outside_the_recording_leaves_no_pose_file(recorded, tmp_path):
+    rec, _, truth = recorded
+    series, md = read_twist_table(truth)
+    far = tmp_path / "far.csv"
+    shifted = TwistSeries(series.t_s + 100.0, series.twist, series.origin_mm, series.ok)
+    results.write_twist_table(far, shifted, md, extras=False)
+    before = set(tmp_path.iterdir())
+    outs = ["-o", str(tmp_path / "twist.csv"), "--pose-out", str(tmp_path / "pose.csv")]
+    res = _replay(rec, "--truth", str(far), *outs, "--plot", str(tmp_path / "fig.png"))
+    assert res.exit_code == 1 and "does not overlap the recording" in res.output
+    assert set(tmp_path.iterdir()) == before
+
+
 @pytest.mark.parametrize("kind", ["csv", "h5"])
 @pytest.mark.parametrize("late", [True, False])
 def test_the_writer_adds_metadata_at_the_end(tmp_path, kind, late, monkeypatch):

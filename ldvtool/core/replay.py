@@ -528,8 +528,7 @@ def _analyse(
         result.agreement = check_agreement(rig.matrix(), list(rig.ids), series, target, noise_mm_s)
     # the pose starts at the first solved row
     lo, t_p, poses = _integrated(series)
-    if write_pose is not None:
-        write_pose(t_p, poses, result.reference_metadata())
+    integrated = (t_p, poses)
     shown = series
     if compared is not None:
         shown = compared
@@ -552,6 +551,9 @@ def _analyse(
         truth_tw = truth_at(target, t_p)
         if np.all(np.isfinite(truth_tw[0])):
             truth_pose = pose_components(integrate_twists(t_p, fill_missing(t_p, truth_tw)))
+    # the files last, so that an error above (a truth outside the recording) leaves none
+    if write_pose is not None:
+        write_pose(*integrated, result.reference_metadata())
     if draw is not None:
         draw(
             ReplayFigure(
