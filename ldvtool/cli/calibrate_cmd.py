@@ -8,12 +8,15 @@ from typing import Annotated, Any
 import typer
 
 from ldvtool.cli.calibrate_print import print_run, run_with_progress
-from ldvtool.cli.common import JsonOption, Output, QuietOption, fmt_vec
-from ldvtool.cli.options import ForceOption, LineFit, file_option, output_option, workers_option
+from ldvtool.cli.common import Output, fmt_vec
+from ldvtool.cli.options import LineFit, file_option, output_option, workers_option
+from ldvtool.cli.output_options import output_options
 from ldvtool.cli.rig_report import warn_near_degenerate
-from ldvtool.cli.viz_options import RerunAddrOption, RerunOption, RerunSaveOption
+from ldvtool.cli.viz_options import RerunRequest, rerun_options
 
 
+@output_options
+@rerun_options
 def calibrate(
     dataset: Annotated[
         Path,
@@ -24,6 +27,7 @@ def calibrate(
             show_default=False,
         ),
     ],
+    *,
     board: Annotated[
         str,
         typer.Option(
@@ -91,12 +95,8 @@ def calibrate(
     workers: Annotated[
         int | None, workers_option("Processes for image detection (default: all CPUs).")
     ] = None,
-    rerun: RerunOption = False,
-    rerun_addr: RerunAddrOption = None,
-    rerun_save: RerunSaveOption = None,
-    force: ForceOption = False,
-    json_out: JsonOption = False,
-    quiet: QuietOption = False,
+    view: RerunRequest,
+    out: Output,
 ) -> None:
     """Calibrate the camera and every beam's line (o_i, l_i) from chessboard images (Sec. 3.3).
 
@@ -117,12 +117,9 @@ def calibrate(
     from ldvtool.io.calibration import check_calibration_output, save_calibration
 
     b = parse_board(board, square)
-    out = Output(json_out, quiet)
     if camera_only:
-        viz_given = rerun or rerun_addr or rerun_save or None
-        _camera_only(
-            out, dataset, b, output, force, workers, intrinsics, camera_out, report, viz_given
-        )
+        viz_given = view.given or None
+        _camera_only(out, dataset, b, output, workers, intrinsics, camera_out, report, viz_given)
         return
     # the outputs are checked before the long work: a bad name fails at once
     check_calibration_output(output, "--output")
@@ -133,8 +130,8 @@ def calibrate(
         figure_path(report, "--report")
     outputs = {"--output": output, "--report": report, "--camera-out": camera_out}
     inputs = {"--intrinsics": intrinsics, **dataset_inputs(dataset)}
-    check_outputs(outputs, force=force, inputs=inputs)
-    viz = rerun_target(rerun, rerun_addr, rerun_save, force=force, inputs=inputs)
+    check_outputs(outputs, force=out.force, inputs=inputs)
+    viz = rerun_target(view, force=out.force, inputs=inputs)
     # an existing file (--force) is read first: a broken one is refused, not overwritten
     base = load_calibration_file(output, min_beams=1) if output.exists() else None
 
@@ -195,9 +192,8 @@ def calibrate(
 
 
 def _camera_only(
-    out: Output, dataset: Path, board: Any, output: Path, force: bool, workers: int | None,
-    *unused: object,
-) -> None:  # fmt: skip
+    out: Output, dataset: Path, board: Any, output: Path, workers: int | None, *unused: object
+) -> None:
     """``--camera-only``: the intrinsics alone, written to ``output``."""
     from ldvtool.calibration.camera import write_opencv_intrinsics
     from ldvtool.calibration.pipeline import dataset_inputs
@@ -211,7 +207,7 @@ def _camera_only(
             raise OptionError(f"{name} is not used with --camera-only (it writes -o alone)")
     _check_camera_name(output, "--output")
     dataset_files = dataset_inputs(dataset, camera_only=True)
-    check_outputs({"--output": output}, force=force, inputs=dataset_files)
+    check_outputs({"--output": output}, force=out.force, inputs=dataset_files)
     run = run_with_progress(out, dataset, board, None, "robust", workers, camera_only=True)
     print_run(out, run)
     write_opencv_intrinsics(output, run.camera, run.intrinsics)

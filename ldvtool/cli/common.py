@@ -118,12 +118,16 @@ class Output:
     """Where a command's human output and its JSON go.
 
     With ``--json`` the JSON object is the only thing on stdout and tables go to stderr;
-    ``--quiet`` drops tables and progress, keeping warnings and errors.
+    ``--quiet`` drops tables and progress, keeping warnings and errors; ``force``: ``--force``
+    was given (output files that exist may be replaced).
     """
 
-    def __init__(self, json_mode: bool = False, quiet: bool = False) -> None:
+    def __init__(
+        self, json_mode: bool = False, quiet: bool = False, *, force: bool = False
+    ) -> None:
         self.json_mode = json_mode
         self.quiet = quiet
+        self.force = force
         self.console = _console(stderr=json_mode)
         self.err = _console(stderr=True)
 

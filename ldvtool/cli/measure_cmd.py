@@ -8,11 +8,10 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from ldvtool.cli.common import JsonOption, Output, QuietOption, print_warnings
+from ldvtool.cli.common import Output, print_warnings
 from ldvtool.cli.estimator_options import MaxGapOption, estimator_options
 from ldvtool.cli.export_options import ExportRequest, export_options
 from ldvtool.cli.options import (
-    ForceOption,
     Motion,
     checked,
     given_options,
@@ -21,12 +20,12 @@ from ldvtool.cli.options import (
     pattern_option,
     positive,
 )
+from ldvtool.cli.output_options import output_options
 from ldvtool.cli.viz_options import (
-    RerunAddrOption,
-    RerunOption,
-    RerunSaveOption,
+    RerunRequest,
     live_display,
     rerun_logs,
+    rerun_options,
     rerun_target,
 )
 
@@ -34,7 +33,9 @@ if TYPE_CHECKING:
     from ldvtool.core.estimators import EstimatorSpec
 
 
+@output_options
 @export_options(uff=False)
+@rerun_options
 @estimator_options(live=True)
 def measure(
     ctx: typer.Context,
@@ -133,13 +134,9 @@ def measure(
             callback=checked(lambda x: x >= 0, "a number of s >= 0 (0 or inf: no timeout)"),
         ),
     ] = 5.0,
-    rerun: RerunOption = False,
-    rerun_addr: RerunAddrOption = None,
-    rerun_save: RerunSaveOption = None,
+    view: RerunRequest,
     export: ExportRequest,
-    force: ForceOption = False,
-    quiet: QuietOption = False,
-    json_out: JsonOption = False,
+    out: Output,
 ) -> None:
     """Measure live: acquire beam samples, solve the twist as they stream, show, record.
 
@@ -165,9 +162,9 @@ def measure(
 
     cal_path = Path(calibration) if calibration is not None else example_rig_path()
     inputs = {"the calibration": cal_path, "--sim-calibration": sim_calibration}
-    check_outputs({"--record": record, "--output": output}, force=force, inputs=inputs)
-    viz = rerun_target(rerun, rerun_addr, rerun_save, force=force, inputs=inputs)
-    ex = exports(export, force=force, inputs=inputs)
+    check_outputs({"--record": record, "--output": output}, force=out.force, inputs=inputs)
+    viz = rerun_target(view, force=out.force, inputs=inputs)
+    ex = exports(export, force=out.force, inputs=inputs)
     cal = load_calibration(cal_path)
     kappa = condition_number(cal.rig.matrix())
     if not math.isfinite(kappa):
@@ -203,7 +200,6 @@ def measure(
     # without a stated rate (or --max-gap) the first samples tell it, as replay finds it in a
     # file that states none, and they check the rate a line source states
     builder = LiveEstimatorBuilder(spec, cal.rig, sigma, max_gap)
-    out = Output(json_mode=json_out, quiet=quiet)
     logs = rerun_logs(viz, cal, sigma)
     start = RunStart(own_clock)
     recording_md = lambda: file_metadata("ldvtool-recording", cal, source, builder.last, start)  # noqa: E731
@@ -219,10 +215,10 @@ def measure(
         file_metadata=lambda kind: file_metadata(kind, cal, source, builder.last, start),
         sigma_columns=spec.covariance,
         udp_out=udp_out,
-        display=live_display(LiveView(enabled=not quiet), logs),
+        display=live_display(LiveView(enabled=not out.quiet), logs),
         sinks=[*logs, *bags],
         duration_s=None if own_clock else duration,
-        integrate_pose=not quiet,
+        integrate_pose=not out.quiet,
         on_warning=lambda message: print_warnings([f"{source.name}: {message}"]),
     )
     print_end(out, summary, record, output, bags)

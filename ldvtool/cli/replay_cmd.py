@@ -9,14 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ldvtool.cli.common import (
-    CalibrationOption,
-    JsonOption,
-    Output,
-    QuietOption,
-    reference_smoothing,
-    require_estimates,
-)
+from ldvtool.cli.common import CalibrationOption, Output, reference_smoothing, require_estimates
 from ldvtool.cli.estimator_options import MaxGapOption, estimator_options
 from ldvtool.cli.export_options import (
     ExportRequest,
@@ -25,7 +18,7 @@ from ldvtool.cli.export_options import (
     import_options,
     replay_exports,
 )
-from ldvtool.cli.options import ForceOption
+from ldvtool.cli.output_options import output_options
 from ldvtool.cli.progress import progress_callback
 from ldvtool.cli.reference_options import (
     ReferenceColumnsOption,
@@ -57,19 +50,15 @@ from ldvtool.cli.replay_outputs import (
     twist_writer,
 )
 from ldvtool.cli.rig_report import replay_error_model
-from ldvtool.cli.viz_options import (
-    RerunAddrOption,
-    RerunOption,
-    RerunSaveOption,
-    replay_with_rerun,
-    rerun_target,
-)
+from ldvtool.cli.viz_options import RerunRequest, replay_with_rerun, rerun_options, rerun_target
 
 if TYPE_CHECKING:
     from ldvtool.core.estimators import EstimatorSpec
 
 
+@output_options
 @export_options(uff=True)
+@rerun_options
 @estimator_options(live=False)
 def replay(
     recording: RecordingArgument,
@@ -91,13 +80,9 @@ def replay(
     drift_after: DriftAfterOption = 10.0,
     chunk_rows: ChunkRowsOption = 1 << 18,
     spec: EstimatorSpec,
-    rerun: RerunOption = False,
-    rerun_addr: RerunAddrOption = None,
-    rerun_save: RerunSaveOption = None,
+    view: RerunRequest,
     export: ExportRequest,
-    force: ForceOption = False,
-    json_out: JsonOption = False,
-    quiet: QuietOption = False,
+    out: Output,
 ) -> None:
     """Solve a recording offline, by default with the paper's pipeline (Sec. 3.5, Fig. 6).
 
@@ -117,7 +102,6 @@ def replay(
     from ldvtool.errors import OptionError, RecordingError
     from ldvtool.io.recording import RecordingReader
 
-    out = Output(json_out, quiet)
     if max_offset is not None and reference is None:
         raise OptionError("--max-offset needs --reference")
     if truth is not None and reference is not None:
@@ -133,15 +117,15 @@ def replay(
         reference_shift,
     )
     inputs = {"the recording": recording, "the calibration": calibration}
-    viz = rerun_target(rerun, rerun_addr, rerun_save, force=force, inputs=inputs)
-    ex = exports(export, force=force, inputs=inputs)
+    viz = rerun_target(view, force=out.force, inputs=inputs)
+    ex = exports(export, force=out.force, inputs=inputs)
     check_replay_outputs(
         recording,
         calibration,
         {"--output": output, "--pose-out": pose_out, "--plot": plot},
         {"--truth": truth, "--reference": reference},
-        force=force,
-        json_out=json_out or viz is not None or ex.asked,
+        force=out.force,
+        json_out=out.json_mode or viz is not None or ex.asked,
     )
     cal = load_calibration_file(Path(calibration))
     reader = RecordingReader(recording, cal.rig.ids, chunk_rows, import_options(export))

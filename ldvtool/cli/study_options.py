@@ -6,9 +6,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from ldvtool.cli.common import JsonOption, Output, QuietOption
+from ldvtool.cli.common import Output
 from ldvtool.cli.option_group import F, option_group
-from ldvtool.cli.options import ForceOption, SigmaNoiseOption, StudyPlotOption
+from ldvtool.cli.options import SigmaNoiseOption, StudyPlotOption
+from ldvtool.cli.output_options import OUTPUT_PARAMETERS, output
 
 
 @dataclass(frozen=True)
@@ -29,7 +30,7 @@ def _study(noise: float, plot: Path | None, force: bool, json_out: bool, quiet: 
 
         figure_path(plot)
         check_outputs([plot], force=force)
-    return Study(Output(json_out, quiet), noise, plot)
+    return Study(output(force, json_out, quiet), noise, plot)
 
 
 def study_options(command: F) -> F:
@@ -37,12 +38,6 @@ def study_options(command: F) -> F:
     where it declares its parameter ``shared`` (a :class:`Study`)."""
     return option_group(
         "shared",
-        (
-            ("noise", SigmaNoiseOption, 1.0),
-            ("plot", StudyPlotOption, None),
-            ("force", ForceOption, False),
-            ("json_out", JsonOption, False),
-            ("quiet", QuietOption, False),
-        ),
+        (("noise", SigmaNoiseOption, 1.0), ("plot", StudyPlotOption, None), *OUTPUT_PARAMETERS),
         _study,
     )(command)

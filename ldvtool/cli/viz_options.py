@@ -1,16 +1,18 @@
 """The 3-D view's options (``--rerun``, ``--rerun-addr``, ``--rerun-save``) of ``measure``,
-``replay`` and ``calibrate``, one alias each, and what the commands call to use them; the work
-is :mod:`ldvtool.plots.rerun_view` (the optional extra ``viz``)."""
+``replay`` and ``calibrate``, declared once (:func:`rerun_options`), and what the commands call
+to use them; the work is :mod:`ldvtool.plots.rerun_view` (the optional extra ``viz``)."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
 from ldvtool.cli.common import print_warnings
+from ldvtool.cli.option_group import F, option_group
 
 if TYPE_CHECKING:
     from ldvtool.plots.rerun_view import RerunLog, RerunTarget
@@ -41,18 +43,42 @@ RerunSaveOption = Annotated[
 ]
 
 
+@dataclass(frozen=True)
+class RerunRequest:
+    """The three options as given (checked by :func:`rerun_target` once ``--force`` is known)."""
+
+    rerun: bool = False
+    addr: str | None = None
+    save: Path | None = None
+
+    @property
+    def given(self) -> bool:
+        """Whether any of the three is given."""
+        return self.rerun or self.addr is not None or self.save is not None
+
+
+def rerun_options(command: F) -> F:
+    """Give a command ``--rerun``, ``--rerun-addr`` and ``--rerun-save`` where it declares its
+    parameter ``view`` (a :class:`RerunRequest`)."""
+    parameters: tuple[tuple[str, Any, Any], ...] = (
+        ("rerun", RerunOption, False),
+        ("rerun_addr", RerunAddrOption, None),
+        ("rerun_save", RerunSaveOption, None),
+    )
+
+    def build(rerun: bool, rerun_addr: str | None, rerun_save: Path | None) -> RerunRequest:
+        return RerunRequest(rerun, rerun_addr, rerun_save)
+
+    return option_group("view", parameters, build)(command)
+
+
 def rerun_target(
-    rerun: bool,
-    addr: str | None,
-    save: Path | None,
-    *,
-    force: bool,
-    inputs: Mapping[str, Any] | None = None,
+    view: RerunRequest, *, force: bool, inputs: Mapping[str, Any] | None = None
 ) -> RerunTarget | None:
     """The three options checked before any work (None when none is given)."""
     from ldvtool.plots.rerun_view import rerun_target as checked_target
 
-    return checked_target(rerun, addr, save, force=force, inputs=inputs)
+    return checked_target(view.rerun, view.addr, view.save, force=force, inputs=inputs)
 
 
 def rerun_logs(target: RerunTarget | None, cal: Any, beam_noise_mm_s: Any) -> list[RerunLog]:
