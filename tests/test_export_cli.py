@@ -3,6 +3,7 @@ UFF files replayed as recordings, through the CLI."""
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 from typing import Any
@@ -56,8 +57,9 @@ def test_replay_bag_pose_agrees_with_the_tum_file(tmp_path: Path, pattern: str) 
     rec = _recording(tmp_path, "--pattern", pattern, "--seed", "3")
     bag, tum, tw = tmp_path / "out_bag", tmp_path / "pose.tum", tmp_path / "tw.csv"
     args = ["replay", str(rec), "-c", RIG, "--bag", str(bag), "--pose-out", str(tum)]
-    res = runner.invoke(app, [*args, "-o", str(tw)])
+    res = runner.invoke(app, [*args, "-o", str(tw), "--json"])
     assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout)["bag"] == str(bag)
     want = _tum(tum)
     start_s = parse_utc_ns(START) / 1e9
     with rosbag.open_bag(bag) as reader:
@@ -122,6 +124,9 @@ def test_replay_writes_twist_and_beam_uff_files_that_replay(tmp_path: Path) -> N
         ["replay", str(rec), "-c", RIG, "-o", str(tw), "--beams-uff", str(beams)],
     )
     assert res.exit_code == 0, res.output
+    # the report names every file written
+    assert f"wrote {tw}" in res.output
+    assert f"wrote {beams} (beam velocities, UFF 58)" in res.output
     assert [s["rsp_dir"] for s in pyuff.UFF(str(tw)).read_sets()] == [4, 5, 6, 1, 2, 3]
     # the beams' file is a recording: replayed, it gives the same twists to the printed
     # precision as the recording does

@@ -115,6 +115,12 @@ class Exports:
         """Whether something is to be written."""
         return self.bag is not None or self.beams_uff is not None
 
+    def written(self) -> dict[str, str]:
+        """What the exports wrote, for the report and ``--json``: ``bag`` (the folder) and
+        ``beams_uff`` (the file), those asked for."""
+        paths = {"bag": None if self.bag is None else self.bag.path, "beams_uff": self.beams_uff}
+        return {key: str(path) for key, path in paths.items() if path is not None}
+
 
 def exports(
     request: ExportRequest, *, force: bool, inputs: Mapping[str, Any] | None = None

@@ -169,7 +169,9 @@ def replay(
     print_report(
         out, res, spec, recording, output, pose_out, plot, max_gap is None, truth or reference
     )
-    out.emit_json(res.to_dict(recording, output, pose_out, plot))
+    for what, path in ex.written().items():
+        out.print(f"wrote {path} ({'ROS 2 bag' if what == 'bag' else 'beam velocities, UFF 58'})")
+    out.emit_json({**res.to_dict(recording, output, pose_out, plot), **ex.written()})
 
 
 def _comparison_table(
