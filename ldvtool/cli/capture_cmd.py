@@ -8,7 +8,7 @@ from typing import Annotated, Literal
 
 import typer
 
-from ldvtool.cli.common import CalibrationOption, JsonOption, Output, QuietOption
+from ldvtool.cli.common import CalibrationOption, Output
 from ldvtool.cli.options import (
     BoardOption,
     SquareOption,
@@ -19,11 +19,13 @@ from ldvtool.cli.options import (
     seed_option,
     size_option,
 )
+from ldvtool.cli.output_options import print_options
 
 RESUME_HELP = "Continue the capture in DATASET, keeping what it holds."
 PREVIEW_HELP = "Show the frames with the detections in a window (where a display exists)."
 
 
+@print_options
 def capture(
     ctx: typer.Context,
     dataset: Annotated[
@@ -93,8 +95,8 @@ def capture(
     resume: Annotated[bool, typer.Option("--resume", help=RESUME_HELP)] = False,
     preview: Annotated[bool, typer.Option("--preview", help=PREVIEW_HELP)] = False,
     seed: Annotated[int, seed_option("Seed of --camera simulate.")] = 0,
-    json_out: JsonOption = False,
-    quiet: QuietOption = False,
+    *,
+    out: Output,
 ) -> None:
     """Capture the calibration images, judged frame by frame, into calibrate's dataset layout.
 
@@ -112,7 +114,6 @@ def capture(
     from ldvtool.cli.common import load_calibration_file
     from ldvtool.cli.parsing import parse_image_size
 
-    out = Output(json_out, quiet)
     b = parse_board(board, square)
     cal = load_calibration_file(calibration, min_beams=1)
     if preview and not display_available():

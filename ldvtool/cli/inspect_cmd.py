@@ -9,15 +9,9 @@ from typing import Annotated, Any
 import typer
 
 from ldvtool.cli.calibration_error_options import LikeOption, MotionScaleOption
-from ldvtool.cli.common import (
-    CalibrationOption,
-    JsonOption,
-    Output,
-    QuietOption,
-    fmt_vec,
-    load_calibration_file,
-)
+from ldvtool.cli.common import CalibrationOption, Output, fmt_vec, load_calibration_file
 from ldvtool.cli.options import noise_option, positive
+from ldvtool.cli.output_options import print_options
 from ldvtool.cli.rig_report import (
     DOF_NAMES,
     calibration_error_report,
@@ -139,6 +133,7 @@ def print_report(out: Output, report: Any, rig: Any, title: str) -> None:
         out.print(sig)
 
 
+@print_options
 def inspect(
     calibration: CalibrationOption,
     noise: Annotated[float, noise_option("1-sigma noise of each beam, mm/s.")] = 1.0,
@@ -153,8 +148,8 @@ def inspect(
     ] = 2.0,
     motion_scale: MotionScaleOption = None,
     like: LikeOption = None,
-    json_out: JsonOption = False,
-    quiet: QuietOption = False,
+    *,
+    out: Output,
 ) -> None:
     """Check whether the rig can sense 6 DOF, its conditioning (kappa) and the noise to expect.
 
@@ -170,7 +165,6 @@ def inspect(
 
     cal = load_calibration_file(Path(calibration))
     report = analyse_rig(cal.rig, noise_mm_s=noise, viewpoint_tol_mm=viewpoint_tol)
-    out = Output(json_out, quiet)
     print_report(out, report, cal.rig, f"Rig {calibration}: {report.n_beams} beams")
     for note in report.notes:
         out.warn(note)

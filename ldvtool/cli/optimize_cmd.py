@@ -8,9 +8,8 @@ from typing import Annotated, Any
 
 import typer
 
-from ldvtool.cli.common import CalibrationOption, JsonOption, Output, QuietOption, fmt_vec
+from ldvtool.cli.common import CalibrationOption, Output, fmt_vec
 from ldvtool.cli.options import (
-    ForceOption,
     Objective,
     OriginMethod,
     SigmaNoiseOption,
@@ -18,10 +17,12 @@ from ldvtool.cli.options import (
     file_option,
     seed_option,
 )
+from ldvtool.cli.output_options import output_options
 from ldvtool.cli.parsing import parse_triple
 from ldvtool.cli.rig_report import DOF_NAMES, sigma_json
 
 
+@output_options
 def optimize_origin(
     calibration: CalibrationOption,
     objective: Annotated[
@@ -102,9 +103,8 @@ def optimize_origin(
             ".png or .pdf.",
         ),
     ] = None,
-    force: ForceOption = False,
-    json_out: JsonOption = False,
-    quiet: QuietOption = False,
+    *,
+    out: Output,
 ) -> None:
     """Find the computation origin c that minimises kappa(A(c)), or the variance.
 
@@ -139,7 +139,7 @@ def optimize_origin(
 
         figure_path(plot)
     outputs = {"--out": None if dry_run else out_path, "--plot": plot}
-    check_outputs(outputs, force=force, inputs={"the calibration": calibration})
+    check_outputs(outputs, force=out.force, inputs={"the calibration": calibration})
 
     cal = load_calibration_file(Path(calibration))
     rig = cal.rig
@@ -150,7 +150,6 @@ def optimize_origin(
             f"{calibration}: this rig cannot sense 6 DOF (rank(A) = {report.rank} < 6, failed: "
             f"{failed}); moving the origin cannot change the rank"
         )
-    out = Output(json_out, quiet)
     box = Box(np.array(centre), np.array(size))
     choice = choose_origin(
         rig,

@@ -11,16 +11,11 @@ from pathlib import Path
 
 from ldvtool.cli import reference_options as ro
 from ldvtool.cli import refine_options as rf
-from ldvtool.cli.common import (
-    CalibrationOption,
-    JsonOption,
-    Output,
-    QuietOption,
-    reference_smoothing,
-)
-from ldvtool.cli.options import ForceOption
+from ldvtool.cli.common import CalibrationOption, Output, reference_smoothing
+from ldvtool.cli.output_options import output_options
 
 
+@output_options
 def refine(
     calibration: CalibrationOption,
     recording: rf.RecordingOption,
@@ -37,9 +32,8 @@ def refine(
     window: rf.WindowOption = None,
     polyorder: rf.PolyorderOption = None,
     prior: rf.PriorOption = True,
-    force: ForceOption = False,
-    json_out: JsonOption = False,
-    quiet: QuietOption = False,
+    *,
+    out: Output,
 ) -> None:
     """Refine every beam's line (4 parameters each) so that the recording matches the reference.
 
@@ -77,11 +71,10 @@ def refine(
     from ldvtool.io.calibration import check_calibration_output, save_calibration
     from ldvtool.io.recording import RecordingReader
 
-    out = Output(json_out, quiet)
     if not dry_run:  # -c itself is updated in place, atomically
         check_calibration_output(output if output is not None else calibration)
         inputs = {"the calibration": calibration, "the recording": recording}
-        check_outputs([output], force=force, inputs={**inputs, "--reference": reference})
+        check_outputs([output], force=out.force, inputs={**inputs, "--reference": reference})
     cal = load_calibration_file(calibration)
     rig = cal.rig
     reader = RecordingReader(recording, known_ids=rig.ids)

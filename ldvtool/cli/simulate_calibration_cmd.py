@@ -7,7 +7,7 @@ from typing import Annotated, Any
 
 import typer
 
-from ldvtool.cli.common import JsonOption, Output, QuietOption
+from ldvtool.cli.common import Output
 from ldvtool.cli.options import (
     BoardOption,
     SquareOption,
@@ -22,10 +22,12 @@ from ldvtool.cli.options import (
     size_option,
     workers_option,
 )
+from ldvtool.cli.output_options import print_options
 from ldvtool.cli.parsing import parse_image_size
 from ldvtool.cli.progress import progress_callback
 
 
+@print_options
 def calibration(
     output: Annotated[
         Path, output_option("Dataset folder to create (must not exist or be empty).", folder=True)
@@ -88,8 +90,8 @@ def calibration(
             "--force", help="Replace a dataset folder (one holding only what this command writes)."
         ),
     ] = False,
-    json_out: JsonOption = False,
-    quiet: QuietOption = False,
+    *,
+    out: Output,
 ) -> None:
     """Render a calibration dataset (DATASET/beam_ID/, intrinsics/, truth/) from known beams.
 
@@ -135,7 +137,6 @@ def calibration(
         seed=seed,
         settings=settings,
     )
-    out = Output(json_out, quiet)
     summary = _render(out, output, spec, workers, force)
     out.print(
         f"wrote {output}: {summary['images']} images ({intrinsic_views} camera views, "

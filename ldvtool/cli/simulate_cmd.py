@@ -13,10 +13,9 @@ from typing import Annotated, Any
 
 import typer
 
-from ldvtool.cli.common import JsonOption, Output, QuietOption
+from ldvtool.cli.common import Output
 from ldvtool.cli.options import (
     AcquisitionMode,
-    ForceOption,
     Motion,
     calibration_option,
     checked,
@@ -30,6 +29,7 @@ from ldvtool.cli.options import (
     positive,
     seed_option,
 )
+from ldvtool.cli.output_options import output_options
 from ldvtool.cli.progress import progress_callback
 from ldvtool.cli.reference_options import TrackerOption, TrackerPosesOption
 
@@ -42,6 +42,7 @@ def _zero_up(name: str, help: str, unit: str) -> Any:
     return typer.Option(name, help=help, callback=non_negative(unit))
 
 
+@output_options
 def recording(
     output: Annotated[Path, output_option("Recording to write: .csv or .h5.")],
     calibration: Annotated[
@@ -127,9 +128,8 @@ def recording(
     seed: Annotated[int, seed_option("Seed of the motion and the noise.")] = 0,
     tracker_poses: TrackerPosesOption = None,
     tracker: TrackerOption = "",
-    force: ForceOption = False,
-    json_out: JsonOption = False,
-    quiet: QuietOption = False,
+    *,
+    out: Output,
 ) -> None:
     """Write a synthetic recording of a rig watching a moving body, and the true twist.
 
@@ -150,9 +150,8 @@ def recording(
     from ldvtool.io.poses import parse_simulated_tracker, write_simulated_tracker
     from ldvtool.io.simulated import check_mode_options, check_simulation_outputs, write_simulation
 
-    out = Output(json_out, quiet)
     check_simulation_outputs(
-        output, truth, force=force, calibration=calibration, tracker_poses=tracker_poses
+        output, truth, force=out.force, calibration=calibration, tracker_poses=tracker_poses
     )
     if tracker and tracker_poses is None:
         raise OptionError("--tracker needs --tracker-poses")

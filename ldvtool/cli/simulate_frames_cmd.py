@@ -12,10 +12,9 @@ from typing import Annotated
 
 import typer
 
-from ldvtool.cli.common import JsonOption, Output, QuietOption
+from ldvtool.cli.common import Output
 from ldvtool.cli.options import (
     BoardOption,
-    ForceOption,
     FpsOption,
     Motion,
     SquareOption,
@@ -29,10 +28,12 @@ from ldvtool.cli.options import (
     seed_option,
     size_option,
 )
+from ldvtool.cli.output_options import output_options
 from ldvtool.cli.parsing import parse_image_size
 from ldvtool.cli.progress import progress_callback
 
 
+@output_options
 def frames(
     ctx: typer.Context,
     output: Annotated[
@@ -59,9 +60,8 @@ def frames(
         float, typer.Option("--scale", help="Motion amplitude factor.", callback=positive())
     ] = 1.0,
     seed: Annotated[int, seed_option("Seed of motion and image noise.")] = 0,
-    force: ForceOption = False,
-    json_out: JsonOption = False,
-    quiet: QuietOption = False,
+    *,
+    out: Output,
 ) -> None:
     """Render the calibration camera's view of a chessboard moving with a simulated motion.
 
@@ -86,12 +86,11 @@ def frames(
     from ldvtool.io.results import write_twist_table
     from ldvtool.io.tables import file_kind
 
-    out = Output(json_out, quiet)
     b = parse_board(board, square)
     if truth is not None:
         file_kind(truth)
         if not truth.resolve().is_relative_to(output.resolve()):  # else written after the frames
-            check_outputs([truth], force=force, inputs={"the calibration": calibration})
+            check_outputs([truth], force=out.force, inputs={"the calibration": calibration})
     cal_path = calibration if calibration is not None else example_rig_path()
     cal = load_calibration_file(cal_path)
     if cal.camera is not None:

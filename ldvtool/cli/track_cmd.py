@@ -13,10 +13,9 @@ from typing import Annotated, Any
 
 import typer
 
-from ldvtool.cli.common import CalibrationOption, JsonOption, Output, QuietOption
+from ldvtool.cli.common import CalibrationOption, Output
 from ldvtool.cli.options import (
     BoardOption,
-    ForceOption,
     FpsOption,
     SquareOption,
     at_least,
@@ -27,9 +26,11 @@ from ldvtool.cli.options import (
     positive,
     workers_option,
 )
+from ldvtool.cli.output_options import output_options
 from ldvtool.cli.progress import progress_callback
 
 
+@output_options
 def track(
     frames: Annotated[
         Path,
@@ -85,9 +86,8 @@ def track(
         int | None,
         workers_option("Detection processes (default: one per core).", show_default=False),
     ] = None,
-    force: ForceOption = False,
-    json_out: JsonOption = False,
-    quiet: QuietOption = False,
+    *,
+    out: Output,
 ) -> None:
     """Track the chessboard in every frame and differentiate its pose into the reference twist.
 
@@ -114,7 +114,6 @@ def track(
     from ldvtool.io.results import write_pose, write_twist_table
     from ldvtool.io.tables import file_kind
 
-    out = Output(json_out, quiet)
     b = parse_board(board, square)
     if math.ulp(abs(t0)) * fps > 1e-3:
         raise OptionError(
@@ -130,7 +129,7 @@ def track(
     if pose_out is not None and pose_out.suffix.lower() not in (".tum", ".csv"):
         raise OptionError(f"--pose-out must end in .tum or .csv, got {pose_out}")
     inputs = {"the calibration": calibration, "--intrinsics": intrinsics}
-    check_outputs({"--output": output, "--pose-out": pose_out}, force=force, inputs=inputs)
+    check_outputs({"--output": output, "--pose-out": pose_out}, force=out.force, inputs=inputs)
     cal = load_calibration_file(calibration)
     if intrinsics is not None:
         camera = load_intrinsics(intrinsics)
