@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ldvtool.calibration.board import Board
+from ldvtool.calibration.geometry import line_covariance
 from ldvtool.calibration.pipeline import calibrate_dataset
 from ldvtool.calibration.render import DatasetSpec, default_camera, write_dataset
 from ldvtool.core.calibration_error import line_covariance_from_stored
@@ -68,14 +69,16 @@ def _point_at_z(beam: Beam, z_mm: float) -> np.ndarray:
 
 def run_rig(
     rig: Rig, tag: str, args: argparse.Namespace, tmp: Path, seed0: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Normalised errors (K, 4), squared Mahalanobis distances (K,) and spot errors over their
-    sigma (M,) of ``args.datasets`` calibrations of ``rig``."""
+    sigma (M,) of ``args.datasets`` calibrations of ``rig``, and the normalised errors (K, 4)
+    with the covariance from the spots' scatter alone (isotropic, as calibrate had it before:
+    the baseline)."""
     import yaml
 
     camera = default_camera((args.width, args.width * 4 // 5))
     board = Board(9, 6, 30.0)
-    z, m2, spot_z = [], [], []
+    z, m2, spot_z, z_scatter = [], [], [], []
     for k in range(args.datasets):
         folder = tmp / f"{tag}-{k}"
         spec = DatasetSpec(
@@ -103,9 +106,16 @@ def run_rig(
             )
             z.append(zk)
             m2.append(mk)
+            used = bc.points_mm[fit.inliers]
+            zs, _ = normalised_errors(
+                Beam(bid, fit.point_mm, fit.direction),
+                line_covariance(used, fit.point_mm, fit.direction),
+                rig.beams[rig.index_of(bid)],
+            )
+            z_scatter.append(zs)
         for p in folder.rglob("*.png"):
             p.unlink()
-    return np.array(z), np.array(m2), np.array(spot_z)
+    return np.array(z), np.array(m2), np.array(spot_z), np.array(z_scatter)
 
 
 def main() -> None:
@@ -123,18 +133,19 @@ def main() -> None:
     ok = True
     with tempfile.TemporaryDirectory() as tmp:
         for n, (name, rig) in enumerate(rigs.items()):
-            z, m2, spot_z = run_rig(rig, f"r{n}", args, Path(tmp), 5000 + 1000 * n)
+            z, m2, spot_z, z_scatter = run_rig(rig, f"r{n}", args, Path(tmp), 5000 + 1000 * n)
             rms = np.sqrt(np.mean(z**2, axis=0))
+            rms_scatter = np.sqrt(np.mean(z_scatter**2, axis=0))
             print(
                 f"{name}: {args.datasets} datasets x {len(z) // args.datasets} beams, "
                 f"{args.poses} poses per beam, {args.width} px wide"
             )
-            for p, r in zip(PARAMS, rms, strict=True):
+            for p, r, r0 in zip(PARAMS, rms, rms_scatter, strict=True):
                 inside = LOW <= r <= HIGH
                 ok &= inside
                 print(
                     f"  RMS of error/sigma, {p:7s}: {r:.2f} ({'within' if inside else 'OUTSIDE'} "
-                    f"{LOW}-{HIGH})"
+                    f"{LOW}-{HIGH}); with the scatter-only covariance {r0:.2f}"
                 )
             print(f"  mean squared Mahalanobis distance / 4: {np.mean(m2) / 4:.2f}")
             print(

@@ -81,3 +81,32 @@ def test_sixteen_bit_images_work_like_eight_bit() -> None:
     pose = board_pose(detect_corners(img, BOARD).corners_px, BOARD, CAM)  # type: ignore[union-attr]
     spot16 = find_spot(img.astype(np.uint16) * 257, BOARD, pose, CAM)
     assert np.linalg.norm(spot16.pixel - truth[0]["pixel"]) < 0.3
+
+
+def test_spots_across_edges_are_found_as_well_as_inside_squares() -> None:
+    """Spots placed on edges and corners of the print (as a lab cannot avoid) against spots
+    inside squares, with the pose from the corners: about the same error, and the reported
+    1-sigma about right for both."""
+    from ldvtool.calibration.render import beam_poses
+
+    rng = np.random.default_rng(21)
+    errs: dict[str, list[float]] = {"squares": [], "edges": []}
+    norm: dict[str, list[float]] = {"squares": [], "edges": []}
+    for places in errs:
+        for k in range(8):
+            source = np.array([rng.uniform(-300, 300), rng.uniform(-300, 300), 0.0])
+            beam = Beam(1, source, np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), 1]))
+            depth = rng.uniform(1100.0, 1500.0)
+            ((R, t),) = beam_poses(CAM, BOARD, beam, [depth], rng, places=places)
+            img, truth = render_view(CAM, BOARD, View(R, t, (beam,), seed=300 + k))
+            det = detect_corners(img, BOARD)
+            assert det is not None
+            spot = find_spot(img, BOARD, board_pose(det.corners_px, BOARD, CAM), CAM)
+            e = float(np.linalg.norm(spot.pixel - truth[0]["pixel"]))
+            errs[places].append(e)
+            norm[places].append(e / np.sqrt(2.0) / spot.sigma_px)
+    rms = {p: float(np.sqrt(np.mean(np.square(v)))) for p, v in errs.items()}
+    assert rms["edges"] < 1.6 * rms["squares"] + 0.01, rms
+    assert max(errs["edges"]) < 0.2, errs
+    for p, v in norm.items():
+        assert 0.4 < float(np.sqrt(np.mean(np.square(v)))) < 2.0, (p, v)

@@ -525,7 +525,7 @@ def _fit_spot(
     def resid(p: FloatArray) -> FloatArray:
         return np.asarray(((model(p) - obs) / weights).ravel())
 
-    def solve(start: FloatArray) -> Any:
+    def solve(start: FloatArray, tol: float = 1e-8) -> Any:
         return least_squares(
             resid,
             start,
@@ -535,10 +535,13 @@ def _fit_spot(
             x_scale="jac",
             max_nfev=300,
             tr_solver="lsmr",
+            ftol=tol,
+            xtol=tol,
         )
 
-    res = solve(p0)
-    if MODEL_EDGE_PX > 0 or MODEL_SPECKLE > 0:
+    two_passes = MODEL_EDGE_PX > 0 or MODEL_SPECKLE > 0
+    res = solve(p0, 1e-4 if two_passes else 1e-8)  # the first pass only sets the weights
+    if two_passes:
         # the model's own errors, as noise: a pixel whose value moves fast with the pattern's
         # and the spot's positions (an edge lit by the spot, the rim of the saturated core)
         # depends on the blur's exact shape, and the spot's light carries speckle
