@@ -32,5 +32,6 @@ def output_options(command: F) -> F:
 
 def print_options(command: F) -> F:
     """Give a command ``--json`` and ``--quiet`` where it declares its parameter ``out`` (an
-    :class:`Output`)."""
+    :class:`Output` whose ``force`` is False: a command with a ``--force`` of its own reads
+    that parameter)."""
     return option_group("out", OUTPUT_PARAMETERS[1:], output)(command)
