@@ -10,6 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from ldvtool.cli.main import app
+from ldvtool.core.model import DOF_COLUMNS
 from ldvtool.io.examples import example_rig_path
 from ldvtool.io.results import read_twist_table
 
@@ -68,7 +69,12 @@ def test_smoother_replay_writes_sigma_columns_and_refuses_live(tmp_path: Path) -
         data = json.loads(res.stdout)
         errors[est] = data["metrics"]["errors"]["vx"]["rms_mm_s"]
         header = next(ln for ln in out.read_text().splitlines() if not ln.startswith("#"))
-        assert header.endswith("sigma_vy_mm_s,sigma_vz_mm_s")
+        columns = header.split(",")
+        # the noise's 1-sigma per DOF, then the calibration's and the total (docs/formats.md)
+        for part in ("sigma", "sigma_cal", "sigma_total"):
+            wanted = [f"{part}_{c}" for c in DOF_COLUMNS]
+            at = columns.index(wanted[0])
+            assert columns[at : at + 6] == wanted
     assert errors["smoother"] < errors["kalman"] < errors["interp"]
     res = runner.invoke(
         app, ["measure", "-c", RIG, "--fast", "--duration", "1", "--estimator", "smoother"]
