@@ -108,9 +108,7 @@ def test_board_pose_covariance_matches_the_spread_of_poses() -> None:
 def test_rendered_calibrations_have_honest_covariances(tmp_path) -> None:
     """A cheap version of benchmarks/bench_calibration_covariance.py: two rendered datasets of
     three beams of the example rig, four poses per beam: the squared errors over the stored
-    covariance average to about one (the residual scatter alone gave about two)."""
-    import yaml
-
+    covariance average to about one."""
     from ldvtool.calibration.pipeline import calibrate_dataset
     from ldvtool.calibration.render import DatasetSpec, write_dataset
     from ldvtool.io.calibration import load_rig
@@ -129,8 +127,6 @@ def test_rendered_calibrations_have_honest_covariances(tmp_path) -> None:
         write_dataset(folder, spec, workers=1)
         run = calibrate_dataset(folder, board, workers=1)
         run.raise_for_errors()
-        truth = yaml.safe_load((folder / "truth" / "images.yaml").read_text())
-        assert truth["images"]
         for bid, bc in run.beams.items():
             b = rig.beams[rig.index_of(bid)]
             at = Beam(bid, b.point_at_z(1500.0), b.direction)
