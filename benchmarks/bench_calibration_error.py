@@ -19,8 +19,9 @@
    per-row ``sigma_cal_*``/``sigma_total_*`` columns, the drift and the summary), in the same run.
    Target: the calibration's parts within 2x the replay without them.
 
-Usage: ``python benchmarks/bench_calibration_error.py [--quick]`` (``--quick``: 50 draws,
-1 M samples).
+Usage: ``python benchmarks/bench_calibration_error.py [--quick] [--draws N]
+[--only-propagation]`` (``--quick``: 50 draws, 1 M samples; ``--draws``: calibrations per rig,
+to see the sampling error of the Monte-Carlo spread shrink).
 """
 
 from __future__ import annotations
@@ -221,8 +222,15 @@ def replay_cost(n_samples: int) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer draws, a shorter recording")
+    ap.add_argument(
+        "--draws", type=int, default=None, help="calibrations drawn per rig (default 200)"
+    )
+    ap.add_argument(
+        "--only-propagation", action="store_true", help="only part 1, the Monte-Carlo check"
+    )
     args = ap.parse_args()
     n_draws, n_samples = (50, 1_000_000) if args.quick else (200, 4_000_000)
+    n_draws = args.draws or n_draws
     print(f"machine: {os.cpu_count()} CPUs (shared: timings vary between runs)")
     print("[1] Monte-Carlo check of the propagation (spread / predicted: target 0.9-1.1)")
     ratios = []
@@ -234,6 +242,8 @@ def main() -> int:
         f"  all ratios: {r.min():.3f} ... {r.max():.3f}; {np.sum(np.abs(r - 1) <= 0.1)} of "
         f"{len(r)} within 10 %"
     )
+    if args.only_propagation:
+        return 0
     print("[2] budget per beam")
     for name, rig in all_rigs:
         budget(name, rig)
