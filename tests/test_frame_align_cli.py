@@ -40,6 +40,10 @@ def test_replay_finds_the_tracker_frame_and_clock(recorded):
     rec, poses = recorded
     res = _replay(rec, "--reference", str(poses), "--json")
     assert res.exit_code == 0, res.output
+    # the pose file's own figures: its frames and rate, nothing dropped by the simulator
+    read = json.loads(res.stdout)["reference_poses"]
+    assert read["format"] == "tum" and read["dropped_frames"] == 0
+    assert read["rate_hz"] == pytest.approx(SimulatedTracker().rate_hz, rel=1e-6)
     d = json.loads(res.stdout)["reference"]
     truth = SimulatedTracker()
     T = truth.T_R_W()

@@ -571,13 +571,14 @@ def test_a_bags_stamps_count_from_the_recordings_start(tmp_path: Path) -> None:
     bag = tmp_path / "mocap"
     write_pose_bag(bag, traj)
     how = reference_how(bag, "auto", "/tf:board", None)
-    ref, meta = read_reference_option(
+    ref, meta, poses = read_reference_option(
         Output(quiet=True), bag, how, {"start_utc": format_utc_ns(START_NS)}
     )
+    assert poses["reference_poses"]["frames"] == 300
     np.testing.assert_allclose(ref.series.t_s, traj.t_s, atol=1e-9)
     assert meta["format"] == "rosbag" and meta["window_s"] == pytest.approx(0.2)
     # without a start, the stamps stay the bag's (ns since 1970)
-    ref, _ = read_reference_option(Output(quiet=True), bag, how, {})
+    ref, _, _ = read_reference_option(Output(quiet=True), bag, how, {})
     assert ref.series.t_s[0] == pytest.approx(START_NS * 1e-9 + 0.5, abs=1e-6)
 
 

@@ -137,7 +137,7 @@ def read_reference_option(
     how: dict[str, Any],
     recording_metadata: dict[str, Any],
     frame: Path | None = None,
-) -> tuple[Any, dict[str, Any]]:
+) -> tuple[Any, dict[str, Any], dict[str, Any]]:
     """``--reference`` read (:func:`ldvtool.io.poses.read_reference`) with the options of
     :func:`reference_how`: a bag's stamps counted from the recording's ``start_utc``; a line
     on a pose reference (its rate, drops and gaps) printed; a twist table without a valid row
@@ -145,8 +145,10 @@ def read_reference_option(
     put in (:func:`ldvtool.io.reference_frame.with_reference_frame`); the times shifted by
     ``--reference-shift``.
 
-    Returns the reference (a twist table or a tracker's reference) and its metadata (the
-    fit's ``window_s`` and ``polyorder`` for poses)."""
+    Returns the reference (a twist table or a tracker's reference), its metadata (the
+    fit's ``window_s`` and ``polyorder`` for poses) and, for poses, ``{"reference_poses":
+    ...}``: their source, format, frames, rate, drops, losses and gaps for ``--json``
+    (:meth:`ldvtool.core.trajectory.ReferenceTwists.to_dict`); empty for a twist table."""
     from ldvtool.cli.common import require_estimates
     from ldvtool.core.reference import shifted_reference
     from ldvtool.io.poses import read_reference
@@ -166,6 +168,6 @@ def read_reference_option(
     value = shifted_reference(with_reference_frame(loaded.value, frame), shift_s)
     if loaded.twists is None:
         require_estimates(value, path)
-    else:
-        out.print(loaded.describe())
-    return value, loaded.metadata
+        return value, loaded.metadata, {}
+    out.print(loaded.describe())
+    return value, loaded.metadata, {"reference_poses": loaded.twists.to_dict()}

@@ -83,7 +83,7 @@ def refine(
     how = ro.reference_how(
         reference, reference_format, reference_topic, reference_columns, shift_s=reference_shift
     )
-    ref, ref_meta = ro.read_reference_option(out, reference, how, meta, reference_frame)
+    ref, ref_meta, poses = ro.read_reference_option(out, reference, how, meta, reference_frame)
     stated_s, stated_order = reference_smoothing(ref_meta, reference)
     window_s = window if window is not None else stated_s
     order = polyorder if polyorder is not None else stated_order
@@ -152,4 +152,4 @@ def refine(
         out.print(f"wrote {target}")
     else:
         out.print("dry run: nothing written")
-    out.emit_json(fit.to_dict(warnings, written))
+    out.emit_json({**fit.to_dict(warnings, written), **poses})

@@ -130,7 +130,9 @@ def replay(
     cal = load_calibration_file(Path(calibration))
     reader = RecordingReader(recording, cal.rig.ids, chunk_rows, import_options(export))
     print_warnings(reader.warnings)
-    table, ref_filter = _comparison_table(out, truth, reference, like_reference, how, reader)
+    table, ref_filter, poses_json = _comparison_table(
+        out, truth, reference, like_reference, how, reader
+    )
     model = replay_error_model(out, cal, spec.covariance, truth or reference)
     writer = twist_writer(
         output, recording, calibration, cal.rig, spec.covariance, model, reference is not None
@@ -171,7 +173,7 @@ def replay(
     )
     for what, path in ex.written().items():
         out.print(f"wrote {path} ({'ROS 2 bag' if what == 'bag' else 'beam velocities, UFF 58'})")
-    out.emit_json({**res.to_dict(recording, output, pose_out, plot), **ex.written()})
+    out.emit_json({**res.to_dict(recording, output, pose_out, plot), **ex.written(), **poses_json})
 
 
 def _comparison_table(
@@ -181,23 +183,25 @@ def _comparison_table(
     like_reference: bool,
     how: Any,
     reader: Any,
-) -> tuple[Any, Any]:
-    """The truth (a twist table) or the reference (a twist table or a tracker's poses), and
-    with ``--like-reference`` its fitting window (s) and degree (None without)."""
+) -> tuple[Any, Any, dict[str, Any]]:
+    """The truth (a twist table) or the reference (a twist table or a tracker's poses), with
+    ``--like-reference`` its fitting window (s) and degree (None without), and what
+    :func:`read_reference_option` gives ``--json`` of a pose reference."""
     from ldvtool.errors import InputFileError
     from ldvtool.io.results import read_twist_table
 
+    poses: dict[str, Any] = {}
     if truth is not None:
         path = truth
         table, meta = read_twist_table(truth)
         require_estimates(table, truth)
     elif reference is not None:
         path = reference
-        table, meta = read_reference_option(out, reference, how, reader.metadata)
+        table, meta, poses = read_reference_option(out, reference, how, reader.metadata)
     else:
-        return None, None
+        return None, None, poses
     if not like_reference:
-        return table, None
+        return table, None, poses
     window_s, order = reference_smoothing(meta, path)
     if window_s == 0:
         raise InputFileError(
@@ -205,4 +209,4 @@ def _comparison_table(
             "does not state its fitting window (window_s) for --like-reference; "
             "ldvtool track writes it",
         )
-    return table, (window_s, order)
+    return table, (window_s, order), poses
