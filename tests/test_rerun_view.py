@@ -308,6 +308,15 @@ def test_a_viewer_that_cannot_be_spawned_is_a_warning(tmp_path: Path, monkeypatc
     assert "/twist/w_x_deg_s" in read_rrd(out)
 
 
+def test_measure_names_the_view_it_saved(tmp_path: Path) -> None:
+    rerun_needed()
+    out = tmp_path / "run.rrd"
+    res = runner.invoke(app, ["measure", "--fast", "--duration", "0.3", "--rerun-save", str(out)])
+    assert res.exit_code == 0, res.output
+    assert f"3-D view: {out}" in res.stdout.splitlines()
+    assert out.is_file()
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [

@@ -221,4 +221,4 @@ def measure(
         integrate_pose=not out.quiet,
         on_warning=lambda message: print_warnings([f"{source.name}: {message}"]),
     )
-    print_end(out, summary, record, output, bags)
+    print_end(out, summary, record, output, [*bags, *logs])

@@ -66,11 +66,12 @@ def print_end(
     summary: MeasureSummary,
     record: Path | None,
     output: Path | None,
-    bags: Sequence[Any] = (),
+    sinks: Sequence[Any] = (),
 ) -> None:
-    """Why the run stopped and what it wrote (the files, a line per bag of ``bags``; or the
-    ``--json`` summary); then, when no valid sample arrived or no twist was estimated, the
-    error that ends the command with status 1 (the files are kept)."""
+    """Why the run stopped and what it wrote (the files, a line per further output of
+    ``sinks`` whose ``summary()`` names one: a bag, a saved 3-D view; or the ``--json``
+    summary); then, when no valid sample arrived or no twist was estimated, the error that
+    ends the command with status 1 (the files are kept)."""
     from ldvtool.errors import SourceError
 
     if not out.json_mode:
@@ -78,8 +79,9 @@ def print_end(
         for label, path in (("samples", record), ("twists", output)):
             if path is not None and label in summary.rows_written:
                 out.print(f"{label}: {path} ({summary.rows_written[label]} rows)")
-        for bag in bags:
-            out.print(bag.summary())
+        for line in (sink.summary() for sink in sinks):
+            if line is not None:
+                out.print(line)
     out.emit_json(summary.as_dict())
     if (nothing := summary.nothing_valid() or summary.no_twist()) is not None:
         raise SourceError(nothing)

@@ -480,6 +480,10 @@ class RerunLog:
             self._stack = stack.pop_all()
         return self
 
+    def summary(self) -> str | None:
+        """``3-D view: FILE.rrd`` for the end of a run that saved one; None for a viewer only."""
+        return None if self.target.save is None else f"3-D view: {self.target.save}"
+
     def __exit__(self, kind: Any, exc: Any, tb: Any) -> None:
         stack, self._stack = self._stack, None
         if stack is None:
