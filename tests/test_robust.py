@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 from conftest import random_twist, well_conditioned_rig
@@ -185,22 +187,12 @@ def test_replay_robust_leaves_out_a_biased_beam_through_the_cli(tmp_path) -> Non
             lines[i] = ",".join(f) + "\n"
     rec.write_text("".join(lines))
 
+    def replay(out: str, *extra: str) -> Any:
+        args = ["replay", str(rec), "-c", str(cal), "-o", str(tmp_path / out), *extra]
+        return runner.invoke(app, args)
+
     def mean_errors(*extra: str) -> np.ndarray:
-        res = runner.invoke(
-            app,
-            [
-                "replay",
-                str(rec),
-                "-c",
-                str(cal),
-                "-o",
-                str(tmp_path / f"twist{len(extra)}.csv"),
-                "--truth",
-                str(truth),
-                "--json",
-                *extra,
-            ],
-        )
+        res = replay(f"twist{len(extra)}.csv", "--truth", str(truth), "--json", *extra)
         assert res.exit_code == 0, res.output
         errs = json.loads(res.stdout)["metrics"]["errors"]
         return np.array(
@@ -215,26 +207,9 @@ def test_replay_robust_leaves_out_a_biased_beam_through_the_cli(tmp_path) -> Non
     assert np.any(np.abs(mean_errors()) > 10 * sigma8 / np.sqrt(K))
     np.testing.assert_array_less(np.abs(mean_errors("--robust")), 4 * sigma8 / np.sqrt(K))
 
-    res = runner.invoke(
-        app,
-        [
-            "replay",
-            str(rec),
-            "-c",
-            str(cal),
-            "-o",
-            str(tmp_path / "k.csv"),
-            "--estimator",
-            "kalman",
-            "--robust",
-        ],
-    )
-    assert res.exit_code == 1
-    assert res.output.strip().splitlines() == [
-        "error: --robust applies to --estimator interp, not kalman"
-    ]
-    res = runner.invoke(app, ["measure", "--estimator", "kalman", "--robust", "--duration", "1"])
-    assert res.exit_code == 1
-    assert res.output.strip().splitlines() == [
-        "error: --robust applies to --estimator interp, not kalman"
-    ]
+    live = ["measure", "--estimator", "kalman", "--robust", "--duration", "1"]
+    for res in (replay("k.csv", "--estimator", "kalman", "--robust"), runner.invoke(app, live)):
+        assert res.exit_code == 1
+        assert res.output.strip().splitlines() == [
+            "error: --robust applies to --estimator interp, not kalman"
+        ]
