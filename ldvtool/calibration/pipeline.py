@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ldvtool._json import json_safe
 from ldvtool.calibration.board import Board
 from ldvtool.calibration.camera import (
     CameraModel,
@@ -128,20 +129,10 @@ class BeamCalibration:
                     self.paper.direction, self.robust.direction
                 ),
             }
-        out: dict[str, Any] = {"fit": _finite(stats)}
+        out: dict[str, Any] = {"fit": json_safe(stats)}
         if np.all(np.isfinite(fit.covariance)):
             out["covariance"] = fit.covariance.tolist()
         return out
-
-
-def _finite(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_finite(v) for v in value]
-    return value
 
 
 @dataclass

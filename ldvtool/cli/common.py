@@ -13,6 +13,7 @@ from typing import Annotated, Any
 
 import typer
 
+from ldvtool._json import json_safe
 from ldvtool.errors import LdvError
 
 CalibrationOption = Annotated[
@@ -73,27 +74,6 @@ def load_calibration_file(path: str | Path, *, min_beams: int = 6) -> Any:
     cal = load_calibration(path, min_beams=min_beams)
     print_warnings(cal.warnings)
     return cal
-
-
-def json_safe(value: Any) -> Any:
-    """Replace NaN and infinities by None, numpy values by plain ones, recursively."""
-    try:
-        import numpy as np
-    except ImportError:  # pragma: no cover
-        np = None  # type: ignore[assignment]
-    if np is not None and isinstance(value, np.ndarray):
-        return json_safe(value.tolist())
-    if np is not None and isinstance(value, np.generic):
-        return json_safe(value.item())
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {str(k): json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_safe(v) for v in value]
-    if isinstance(value, Path):
-        return str(value)
-    return value
 
 
 #: Width of tables written to a file or a pipe (rich's default there is 80 columns).

@@ -37,7 +37,7 @@ def file_metadata(
 ) -> dict[str, Any]:
     """The metadata of the recording (``kind`` ``ldvtool-recording``) or of the twist file
     (with ``start``'s ``start_utc``)."""
-    from ldvtool.cli.common import json_safe
+    from ldvtool._json import json_safe
     from ldvtool.io.provenance import provenance_entry
 
     md: dict[str, Any] = {

@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from ldvtool._json import json_safe
 from ldvtool.core.agreement import Agreement, check_agreement
 from ldvtool.core.estimators import EstimatorSpec, StreamingEstimator, build_estimator
 from ldvtool.core.metrics import Metrics, compare, fill_missing, truth_at
@@ -231,7 +232,7 @@ class ReplayResult:
             "filter": None if f is None else {"window_s": f[0], "polyorder": f[1]},
             "frame": None if self.offset.frame is None else self.offset.frame.to_dict(),
         }
-        return {"reference": _finite(reference)}
+        return {"reference": json_safe(reference)}
 
 
 def replay_recording(
@@ -406,17 +407,6 @@ def replay_recording(
             if add_metadata is not None and result.offset is not None:
                 add_metadata(result.reference_metadata())
     return result
-
-
-def _finite(value: Any) -> Any:
-    """``value`` (numbers, lists, mappings) with every float that is not finite as None."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_finite(v) for v in value]
-    return value
 
 
 def beam_noise(given: float | None, samples: BeamSamples, rig: Rig) -> FloatArray:
