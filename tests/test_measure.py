@@ -374,27 +374,27 @@ def test_live_view_renders_a_state():
     assert "latency 3.33 ms" in status_line(state)
 
 
-def test_udp_source_end_to_end_on_loopback(tmp_path):
+def test_udp_source_end_to_end_on_loopback(tmp_path, monkeypatch):
     import threading
 
-    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    probe.bind(("127.0.0.1", 0))
-    port = probe.getsockname()[1]
-    probe.close()
+    from ldvtool.acquisition.udp import UdpSource
+
+    port = _free_udp_port()
     rows = [(k / 1500.0, k % 6 + 1, 5.0 * (k % 6)) for k in range(300)]
+    bound = threading.Event()
+    open_socket = UdpSource.open
+
+    def open_and_signal(self: UdpSource) -> None:
+        open_socket(self)
+        bound.set()
+
+    # send once measure has bound the port, however slowly the command starts on a loaded
+    # machine (probing the port by binding it would race with measure's own bind)
+    monkeypatch.setattr(UdpSource, "open", open_and_signal)
 
     def send() -> None:
-        # wait until measure has bound the port (binding it here then fails), however slowly
-        # the command starts on a loaded machine
-        for _ in range(1000):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                break
-            finally:
-                s.close()
-            time.sleep(0.02)
+        if not bound.wait(120.0):
+            return
         out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         for k in range(0, 300, 50):
             out.sendto(_lines(rows[k : k + 50]).encode(), ("127.0.0.1", port))
