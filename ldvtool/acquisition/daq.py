@@ -56,14 +56,12 @@ from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.acquisition.base import Source
 from ldvtool.core.samples import BeamSamples
 from ldvtool.errors import SourceError
 from ldvtool.io.daq_config import DaqConfig
-
-FloatArray = NDArray[np.float64]
 
 #: nidaqmx error codes given their own message.
 ERROR_TIMEOUT = -200284

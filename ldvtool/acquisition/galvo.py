@@ -18,13 +18,11 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.acquisition.daq import DaqDriver, NidaqmxDriver
 from ldvtool.errors import SourceError, UnknownBeamError
 from ldvtool.io.daq_config import DaqConfig
-
-FloatArray = NDArray[np.float64]
 
 
 class BeamAim:

@@ -27,8 +27,8 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.acquisition.base import BlockChecker, Source, check_source_matches_rig
 from ldvtool.core.samples import BeamSamples, TwistSeries
 from ldvtool.core.se3 import PoseIntegrator
@@ -40,7 +40,6 @@ if TYPE_CHECKING:
     from ldvtool.core.estimators import EstimatorSpec
     from ldvtool.core.model import Rig
 
-FloatArray = NDArray[np.float64]
 
 #: Points kept per trend line of the live view.
 TREND_POINTS = 48

@@ -22,10 +22,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.calibration.camera import CameraModel, project_points
 from ldvtool.errors import OptionError
-
-FloatArray = NDArray[np.float64]
 
 #: Images larger than this (px, longest side) are searched at a reduced scale first.
 DETECT_MAX_SIDE_PX = 800

@@ -27,11 +27,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.errors import InputFileError
 from ldvtool.io.calibration import CAMERA_KEYS
 from ldvtool.io.files import decode_text, read_input_bytes
-
-FloatArray = NDArray[np.float64]
 
 #: Views whose RMS reprojection error exceeds this multiple of the median are rejected ...
 OUTLIER_VIEW_RATIO = 3.0

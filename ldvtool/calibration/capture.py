@@ -48,6 +48,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.calibration.board import Board, BoardPose, square_px
 from ldvtool.calibration.camera import CameraModel, calibrate_intrinsics
 from ldvtool.calibration.dataset import (
@@ -56,8 +57,6 @@ from ldvtool.calibration.dataset import (
 from ldvtool.calibration.geometry import LineFit, fit_line_robust
 from ldvtool.calibration.pipeline import MAX_DIRECTION_SIGMA_DEG, MIN_SPAN_MM, propagated_fit
 from ldvtool.errors import InputFileError
-
-FloatArray = NDArray[np.float64]
 
 #: The quick look searches the board on the image reduced to at most this side, px (the
 #: classic detector with its fast check, then the sector-based one).

@@ -27,12 +27,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.calibration.board import Board
 from ldvtool.calibration.camera import CameraModel
 from ldvtool.core.model import Beam, Rig
 from ldvtool.errors import OptionError, SourceError
 
-FloatArray = NDArray[np.float64]
 GrayImage = NDArray[np.uint8]
 
 #: A live camera that gives no frame for this long is an error, s.

@@ -26,6 +26,7 @@ from typing import Any, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.calibration.board import (
     Board,
     BoardPose,
@@ -40,7 +41,6 @@ from ldvtool.calibration.camera import CameraModel, pixel_rays
 from ldvtool.calibration.geometry import intersect_rays_with_board
 from ldvtool.errors import InputFileError
 
-FloatArray = NDArray[np.float64]
 R = TypeVar("R")
 
 IMAGE_EXTENSIONS = (

@@ -22,13 +22,11 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from ldvtool._arrays import BoolArray, FloatArray
 from ldvtool.core.model import as_points, as_vector3
 from ldvtool.core.se3 import perpendicular_basis
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 #: Points farther from the robust line than this many robust standard deviations are rejected.
 DEFAULT_REJECT_SIGMAS = 3.0

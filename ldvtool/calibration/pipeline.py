@@ -14,8 +14,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool._json import json_safe
 from ldvtool.calibration.board import Board
 from ldvtool.calibration.camera import (
@@ -46,8 +46,6 @@ from ldvtool.calibration.geometry import (
 )
 from ldvtool.core.model import Beam, Rig
 from ldvtool.errors import InputFileError, LdvError, OptionError
-
-FloatArray = NDArray[np.float64]
 
 #: Warn when a beam's points cover less depth than this along the beam (mm) ...
 MIN_SPAN_MM = 150.0

@@ -32,13 +32,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.calibration.board import Board, box_inside, printed_pattern, sample_footprint
 from ldvtool.calibration.camera import CameraModel, project_points
 from ldvtool.core.model import Beam, Rig
 from ldvtool.errors import InputFileError, OptionError
 from ldvtool.io.atomic import check_output_folder, staged_folder
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

@@ -28,10 +28,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.calibration.board import Board, BoardPose, printed_pattern, sample_footprint
 from ldvtool.calibration.camera import CameraModel, pixel_rays, project_points
-
-FloatArray = NDArray[np.float64]
 
 #: A blob is a spot when its smoothed significance exceeds this (noise sigmas).
 DETECT_SIGMAS = 10.0

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.calibration.board import (
     Board,
     Detection,
@@ -33,8 +34,6 @@ from ldvtool.calibration.board import (
 from ldvtool.calibration.camera import CameraModel
 from ldvtool.calibration.dataset import IMAGE_EXTENSIONS, read_image
 from ldvtool.errors import InputFileError
-
-FloatArray = NDArray[np.float64]
 
 VIDEO_EXTENSIONS = (".avi", ".mp4", ".mov", ".mkv", ".m4v", ".mpg", ".mpeg", ".wmv")
 

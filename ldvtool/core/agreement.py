@@ -31,12 +31,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from ldvtool._arrays import FloatArray
 from ldvtool.core.metrics import truth_at
 from ldvtool.core.samples import TwistSeries
-
-FloatArray = NDArray[np.float64]
 
 #: A beam's residual RMS above this many times its noise is more than noise.
 NOISE_FACTOR = 3.0

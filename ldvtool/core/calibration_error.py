@@ -51,12 +51,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from ldvtool._arrays import FloatArray
 from ldvtool.core.model import DOF_NAMES, Beam, Rig
 from ldvtool.core.se3 import perpendicular_basis
-
-FloatArray = NDArray[np.float64]
 
 #: Error parameters per beam: two direction angles (rad) and two perpendicular shifts (mm).
 PARAMS_PER_BEAM = 4

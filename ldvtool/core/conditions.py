@@ -14,8 +14,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.core.model import DOF_NAMES, Rig
 from ldvtool.core.solver import condition_number, predicted_sigma
 from ldvtool.core.viewpoints import (
@@ -26,8 +26,6 @@ from ldvtool.core.viewpoints import (
     find_meetings,
     overlapping_pairs,
 )
-
-FloatArray = NDArray[np.float64]
 
 #: Singular values below this fraction of the largest do not count towards the rank.
 RANK_RTOL = 1e-9

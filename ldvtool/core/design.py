@@ -45,6 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.core.model import Rig
 from ldvtool.core.origin import (
     Box,
@@ -56,8 +57,6 @@ from ldvtool.core.origin import (
     refine_origins_stack,
     variance_optimal_offset,
 )
-
-FloatArray = NDArray[np.float64]
 
 PATTERNS: tuple[str, ...] = ("interleaved", "grouped", "random")
 #: The paper's target distance (Sec. 2.2.2), mm.

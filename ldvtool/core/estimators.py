@@ -23,13 +23,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ldvtool._arrays import FloatArray, IntArray
 from ldvtool.core.kalman import FilterResult, FixedIntervalSmoother, KalmanSettings, TwistKalman
 from ldvtool.core.model import Rig
 from ldvtool.core.samples import BeamSamples, TwistSeries
 from ldvtool.core.streaming import InterpolationEstimator, StreamingEstimator
-
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 
 def _empty_series(origin_mm: FloatArray) -> TwistSeries:

@@ -56,6 +56,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.core.model import shift_twist
 from ldvtool.core.reference import (
     DEFAULT_POLYORDER,
@@ -67,8 +68,6 @@ from ldvtool.core.reference import (
 )
 from ldvtool.core.samples import TwistSeries
 from ldvtool.core.se3 import hat, so3_exp
-
-FloatArray = NDArray[np.float64]
 
 #: A part of ``T_R_W`` whose 1-sigma exceeds these is reported as not fixed by the motion.
 MAX_ROTATION_SIGMA_RAD = math.radians(1.0)

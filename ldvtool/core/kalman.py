@@ -60,7 +60,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-FloatArray = NDArray[np.float64]
+from ldvtool._arrays import FloatArray
 
 #: Number of twist components.
 NDOF = 6

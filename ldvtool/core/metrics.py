@@ -16,13 +16,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.core.model import DOF_NAMES
 from ldvtool.core.samples import TwistSeries
 from ldvtool.core.se3 import integrate_twists, invert, so3_log
-
-FloatArray = NDArray[np.float64]
 
 #: Names of the error rows: the six DOFs then the two norms.
 ERROR_NAMES: tuple[str, ...] = (*DOF_NAMES, "|w|", "|v|")

@@ -19,12 +19,10 @@ from functools import cached_property
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from ldvtool._arrays import FloatArray, IntArray
 from ldvtool.errors import UnknownBeamError
-
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 #: Names of the six twist components, in the order of X.
 DOF_NAMES: tuple[str, ...] = ("wx", "wy", "wz", "vx", "vy", "vz")

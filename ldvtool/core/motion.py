@@ -24,12 +24,11 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from ldvtool._arrays import FloatArray
 from ldvtool.core.model import as_vector3, shift_twist
 from ldvtool.core.se3 import se3_exp, so3_exp, so3_left_jacobian
-
-FloatArray = NDArray[np.float64]
 
 #: The paper's six patterns (Sec. 4.2), in its order: the dominant DOF of pattern 1 ... 6.
 PAPER_PATTERNS: tuple[str, ...] = ("wx", "vx", "wy", "vy", "wz", "vz")

@@ -53,9 +53,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.core.model import Rig, as_vector3
-
-FloatArray = NDArray[np.float64]
 
 #: The paper's sampling box (Sec. 3.4, Fig. 5): 1000 x 1000 x 3000 mm.
 PAPER_BOX_SIZE_MM: tuple[float, float, float] = (1000.0, 1000.0, 3000.0)

@@ -63,15 +63,12 @@ from collections.abc import Iterable, Iterator
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from ldvtool._arrays import BoolArray, FloatArray, IntArray
 from ldvtool.core.model import Rig
 from ldvtool.core.samples import BeamSamples, TwistSeries
 from ldvtool.core.solver import SubsetSolver, solve_rows
-
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
-BoolArray = NDArray[np.bool_]
 
 #: Output rows per call of the compiled pass (larger releases are split).
 RELEASE_BLOCK = 1 << 16

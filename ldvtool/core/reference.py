@@ -38,6 +38,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.core.model import shift_twist
 from ldvtool.core.samples import TwistSeries
 from ldvtool.core.se3 import se3_exp, so3_left_jacobian, so3_log
@@ -45,7 +46,6 @@ from ldvtool.core.se3 import se3_exp, so3_left_jacobian, so3_log
 if TYPE_CHECKING:
     from ldvtool.core.frame_align import FrameAlignment, TrackerReference
 
-FloatArray = NDArray[np.float64]
 
 #: Default fitting window (s) and degree of :func:`twist_from_poses`: a cubic over 0.2 s passes
 #: the velocity within 1 % up to 2.4 Hz (-3 dB at 6 Hz), as a quadratic over 0.04 s does (1 %

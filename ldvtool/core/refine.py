@@ -59,6 +59,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.core.calibration_error import PARAMS_PER_BEAM, perturbed_rig
 from ldvtool.core.model import Beam, Rig
 from ldvtool.core.se3 import perpendicular_basis
@@ -69,7 +70,6 @@ if TYPE_CHECKING:
     from ldvtool.core.refine_prior import MotionReport
     from ldvtool.core.samples import BeamSamples, TwistSeries
 
-FloatArray = NDArray[np.float64]
 
 #: When the clock offset is fitted, rows are kept only if the reference is defined this far (s)
 #: before and after them.

@@ -34,8 +34,9 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from ldvtool._arrays import FloatArray
 from ldvtool.core.model import Rig
 from ldvtool.core.samples import TwistSeries
 from ldvtool.core.se3 import perpendicular_basis, so3_exp
@@ -45,7 +46,6 @@ if TYPE_CHECKING:
     from ldvtool.core.reference import TimeOffset
     from ldvtool.core.refine import RefineResult
 
-FloatArray = NDArray[np.float64]
 
 #: Typical sizes of the frame's parameters for the optimiser: rotation (rad), translation (mm).
 FRAME_SCALE = np.array([1e-3, 1e-3, 1e-3, 1.0, 1.0, 1.0])

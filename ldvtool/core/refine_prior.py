@@ -27,8 +27,9 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from ldvtool._arrays import FloatArray
 from ldvtool.core.calibration_error import PARAMS_PER_BEAM
 from ldvtool.core.model import DOF_NAMES, Rig
 
@@ -36,7 +37,6 @@ if TYPE_CHECKING:
     from ldvtool.core.reference import TimeOffset
     from ldvtool.core.refine import RefineResult
 
-FloatArray = NDArray[np.float64]
 
 #: The motion moves the lines only if it shrinks some line parameter's 1-sigma by this ratio.
 MIN_GAIN = 1.25

@@ -50,9 +50,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-FloatArray = NDArray[np.float64]
+from ldvtool._arrays import FloatArray
 
 #: Fits at most, each whitening the residuals by their covariance at the one before.
 MAX_PASSES = 4

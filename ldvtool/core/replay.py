@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool._json import json_safe
 from ldvtool.core.agreement import Agreement, check_agreement
 from ldvtool.core.estimators import EstimatorSpec, StreamingEstimator, build_estimator
@@ -46,7 +46,6 @@ if TYPE_CHECKING:
     from ldvtool.core.calibration_error import ErrorModel, ReplayCalibration
     from ldvtool.core.frame_align import TrackerReference
 
-FloatArray = NDArray[np.float64]
 PathLike = str | os.PathLike[str]
 
 

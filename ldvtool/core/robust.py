@@ -23,10 +23,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ldvtool._arrays import BoolArray, FloatArray
 from ldvtool.core.solver import SubsetSolver, solve_rows
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 HUBER_K = 1.345
 

@@ -13,9 +13,9 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-FloatArray = NDArray[np.float64]
+from ldvtool._arrays import FloatArray
 
 #: The live pose (:class:`PoseIntegrator`) is integrated from twists averaged over windows of
 #: this length, s.

@@ -33,14 +33,12 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from ldvtool._arrays import FloatArray, IntArray
 from ldvtool.core.model import Beam, Rig
 from ldvtool.core.motion import Motion
 from ldvtool.core.samples import BeamSamples, TwistSeries
-
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 MODES = ("time-division", "simultaneous")
 #: Samples of each beam per random page (see the module docstring).

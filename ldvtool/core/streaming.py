@@ -27,15 +27,12 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from ldvtool._arrays import BoolArray, FloatArray, IntArray
 from ldvtool.core.model import Rig
 from ldvtool.core.samples import BeamSamples, TwistSeries
 from ldvtool.core.solver import solve_rows
-
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
-BoolArray = NDArray[np.bool_]
 
 
 @dataclass

@@ -37,10 +37,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ldvtool._arrays import BoolArray, FloatArray
 from ldvtool.core.samples import TwistSeries
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 #: Largest departure of a quaternion's norm from 1 that is taken as rounding (the quaternion is
 #: then normalised); beyond it the row is refused: not a rotation, or not the columns it seems.

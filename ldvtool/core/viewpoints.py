@@ -70,12 +70,10 @@ from itertools import combinations
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.core.model import Rig
 from ldvtool.core.se3 import perpendicular_basis
-
-FloatArray = NDArray[np.float64]
 
 #: Default distance (mm) within which exact lines count as meeting (a shared viewpoint).
 DEFAULT_VIEWPOINT_TOL_MM = 2.0

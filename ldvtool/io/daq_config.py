@@ -15,12 +15,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.core.model import Rig
 from ldvtool.errors import CalibrationError
-
-FloatArray = NDArray[np.float64]
 
 #: AI terminal configurations.
 TERMINALS = ("DEFAULT", "RSE", "NRSE", "DIFF", "PSEUDO_DIFF")

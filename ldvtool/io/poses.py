@@ -46,8 +46,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.core.trajectory import (
     PoseTrajectory,
     ReferenceTwists,
@@ -58,8 +58,6 @@ from ldvtool.core.trajectory import (
 )
 from ldvtool.errors import InputFileError, OptionError
 from ldvtool.io import tables
-
-FloatArray = NDArray[np.float64]
 
 #: The pose formats :func:`read_pose_trajectory` reads.
 POSE_FORMATS: tuple[str, ...] = ("tum", "pose-csv", "motive", "columns", "rosbag")

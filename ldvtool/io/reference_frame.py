@@ -22,11 +22,9 @@ import os
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.errors import InputFileError
-
-FloatArray = NDArray[np.float64]
 
 FORMAT_NAME = "ldvtool-reference-frame"
 ROTATION_KEYS = ("rotation_matrix", "quaternion_xyzw", "rotation_vector_rad")

@@ -5,11 +5,9 @@ from __future__ import annotations
 import os
 
 import numpy as np
-from numpy.typing import NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.plots.figures import POSE_LABELS, TWIST_LABELS, figure_path, pyplot, save_figure
-
-FloatArray = NDArray[np.float64]
 
 #: At most this many points per curve (longer series are decimated for drawing).
 MAX_POINTS = 20000

@@ -48,12 +48,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ldvtool._arrays import FloatArray
 from ldvtool.core.model import Rig
 from ldvtool.core.samples import BeamSamples, TwistSeries
 from ldvtool.core.se3 import PoseIntegrator, rotation_to_quaternion
 from ldvtool.errors import LdvError, OptionError
-
-FloatArray = NDArray[np.float64]
 
 #: What to install when ``rerun`` is missing.
 VIZ_EXTRA = 'pip install "ldvtool[viz]"'
