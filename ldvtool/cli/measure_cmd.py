@@ -12,15 +12,12 @@ from ldvtool.cli.common import Output, print_warnings
 from ldvtool.cli.estimator_options import MaxGapOption, estimator_options
 from ldvtool.cli.export_options import ExportRequest, export_options
 from ldvtool.cli.options import (
-    Motion,
     checked,
     given_options,
-    noise_option,
-    non_negative,
-    pattern_option,
     positive,
 )
 from ldvtool.cli.output_options import output_options
+from ldvtool.cli.sim_options import SIM_ONLY, SimRequest, sim_options
 from ldvtool.cli.viz_options import (
     RerunRequest,
     live_display,
@@ -36,6 +33,7 @@ if TYPE_CHECKING:
 @output_options
 @export_options(uff=False)
 @rerun_options
+@sim_options
 @estimator_options(live=True)
 def measure(
     ctx: typer.Context,
@@ -90,41 +88,7 @@ def measure(
     ] = None,
     spec: EstimatorSpec,
     max_gap: MaxGapOption = None,
-    fast: Annotated[
-        bool,
-        typer.Option("--fast", help="sim: run unpaced, as fast as possible (tests, benchmarks)."),
-    ] = False,
-    pattern: Annotated[
-        Motion,
-        pattern_option(
-            "sim: motion (wx, vx, wy, vy, wz, vz: the paper's patterns; rotate-z, translate-z, "
-            "static, random)."
-        ),
-    ] = "random",
-    noise: Annotated[
-        float, noise_option("sim: 1-sigma noise per beam, mm/s.", non_negative("mm/s"))
-    ] = 0.5,
-    dropout_rate: Annotated[
-        float,
-        typer.Option(
-            "--dropout-rate",
-            help="sim: speckle dropout bursts per second per beam.",
-            callback=non_negative(),
-        ),
-    ] = 0.0,
-    seed: Annotated[int, typer.Option("--seed", help="sim: seed of motion and noise.", min=0)] = 0,
-    sim_calibration: Annotated[
-        Path | None,
-        typer.Option(
-            "--sim-calibration",
-            help="sim: generate the data with this rig's beams (a calibration error); its "
-            "beam ids must match.",
-            dir_okay=False,
-        ),
-    ] = None,
-    block_ms: Annotated[
-        float, typer.Option("--block-ms", help="sim: block length, ms.", callback=positive())
-    ] = 10.0,
+    sim: SimRequest,
     timeout: Annotated[
         float,
         typer.Option(
@@ -149,7 +113,7 @@ def measure(
     --record and -o files are append-only: after a crash at most the last
     100 ms are missing.
     """
-    from ldvtool.acquisition.factory import SimOptions, open_source
+    from ldvtool.acquisition.factory import open_source
     from ldvtool.acquisition.run import LiveEstimatorBuilder, assumed_beam_noise, measure_live
     from ldvtool.cli.export_options import exports, live_bags
     from ldvtool.cli.live_view import LiveView
@@ -161,7 +125,7 @@ def measure(
     from ldvtool.io.examples import example_rig_path
 
     cal_path = Path(calibration) if calibration is not None else example_rig_path()
-    inputs = {"the calibration": cal_path, "--sim-calibration": sim_calibration}
+    inputs = {"the calibration": cal_path, "--sim-calibration": sim.calibration}
     check_outputs({"--record": record, "--output": output}, force=out.force, inputs=inputs)
     viz = rerun_target(view, force=out.force, inputs=inputs)
     ex = exports(export, force=out.force, inputs=inputs)
@@ -171,16 +135,7 @@ def measure(
         raise RigError(
             f"{cal.path}: this rig cannot sense 6 DOF (rank of A < 6); see ldvtool inspect"
         )
-    true_cal = load_calibration(sim_calibration) if sim_calibration is not None else None
-    sim_opts = SimOptions(
-        pattern=pattern,
-        noise_mm_s=noise,
-        dropout_rate_hz=dropout_rate,
-        seed=seed,
-        fast=fast,
-        block_s=block_ms / 1e3,
-        true_calibration=true_cal,
-    )
+    true_cal = load_calibration(sim.calibration) if sim.calibration is not None else None
     kind = source_spec.split(":", 1)[0].strip().lower()
     own_clock = kind in ("sim", "nidaqmx")
     source = open_source(
@@ -188,14 +143,12 @@ def measure(
         cal,
         duration_s=duration if own_clock else None,
         timeout_s=timeout or math.inf,
-        sim=sim_opts,
+        sim=sim.with_calibration(true_cal),
     )
-    # the simulator's options, which no other source reads
-    sim_only = ("fast", "pattern", "noise", "dropout_rate", "seed", "sim_calibration", "block_ms")
-    if kind != "sim" and (sim_given := given_options(ctx, sim_only)):
+    if kind != "sim" and (sim_given := given_options(ctx, SIM_ONLY)):
         print_warnings([f"{', '.join(sim_given)} apply to --source sim; ignored by {kind}"])
     sigma = assumed_beam_noise(
-        spec.beam_noise_mm_s, cal.acquisition, noise if kind == "sim" else None
+        spec.beam_noise_mm_s, cal.acquisition, sim.options.noise_mm_s if kind == "sim" else None
     )
     # without a stated rate (or --max-gap) the first samples tell it, as replay finds it in a
     # file that states none, and they check the rate a line source states
