@@ -9,41 +9,31 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 
 from ldvtool.cli.common import Output
 from ldvtool.cli.options import (
-    AcquisitionMode,
     Motion,
     calibration_option,
-    checked,
     duration_option,
     file_option,
     finite,
-    noise_option,
-    non_negative,
     output_option,
     pattern_option,
-    positive,
     seed_option,
 )
 from ldvtool.cli.output_options import output_options
 from ldvtool.cli.progress import progress_callback
 from ldvtool.cli.reference_options import TrackerOption, TrackerPosesOption
-
-
-def _rate(name: str, help: str) -> Any:
-    return typer.Option(name, help=help, callback=positive("Hz"))
-
-
-def _zero_up(name: str, help: str, unit: str) -> Any:
-    return typer.Option(name, help=help, callback=non_negative(unit))
+from ldvtool.cli.sampling_options import Sampling, sampling_options, zero_up
 
 
 @output_options
+@sampling_options
 def recording(
+    *,
     output: Annotated[Path, output_option("Recording to write: .csv or .h5.")],
     calibration: Annotated[
         Path | None,
@@ -61,51 +51,10 @@ def recording(
         Path | None,
         file_option("--truth", "Also write the true twist at every sample time (.csv or .h5)."),
     ] = None,
-    mode: Annotated[
-        AcquisitionMode | None,
-        typer.Option(
-            "--mode",
-            help="Acquisition mode (default: the calibration's acquisition.mode, else "
-            "time-division).",
-        ),
-    ] = None,
-    slot_rate: Annotated[
-        float | None,
-        _rate(
-            "--slot-rate",
-            "Time-division scanner slots per second, Hz, all beams together "
-            "(default: acquisition.slot_rate_hz, else 1500).",
-        ),
-    ] = None,
-    sample_rate: Annotated[
-        float | None,
-        _rate("--sample-rate", "Simultaneous sample instants per second, Hz (default 250)."),
-    ] = None,
-    settle: Annotated[
-        float | None, _zero_up("--settle", "Galvo settle time before each sample, s.", "s")
-    ] = None,
-    jitter: Annotated[
-        float, _zero_up("--jitter", "1-sigma timing jitter of the samples, s.", "s")
-    ] = 0.0,
-    noise: Annotated[
-        float, noise_option("1-sigma Gaussian noise per beam, mm/s.", non_negative("mm/s"))
-    ] = 0.0,
-    dropout_rate: Annotated[
-        float,
-        _zero_up("--dropout-rate", "Speckle dropout bursts per second per beam, Hz.", "Hz"),
-    ] = 0.0,
-    dropout_detected: Annotated[
-        float,
-        typer.Option(
-            "--dropout-detected",
-            help="Fraction of dropout bursts the source flags valid = 0 (the rest are "
-            "undetected spikes).",
-            callback=checked(lambda f: 0.0 <= f <= 1.0, "within [0, 1]"),
-        ),
-    ] = 1.0,
+    sampling: Sampling,
     beam_error_deg: Annotated[
         float,
-        _zero_up(
+        zero_up(
             "--beam-error-deg",
             "Calibration error: 1-sigma beam direction error, deg (the recording is "
             "made with perturbed beams; the calibration file keeps the stored ones).",
@@ -113,10 +62,10 @@ def recording(
         ),
     ] = 0.0,
     beam_error_mm: Annotated[
-        float, _zero_up("--beam-error-mm", "Calibration error: 1-sigma beam offset, mm.", "mm")
+        float, zero_up("--beam-error-mm", "Calibration error: 1-sigma beam offset, mm.", "mm")
     ] = 0.0,
     scale: Annotated[
-        float, _zero_up("--scale", "Amplitude factor of the hand-like motions.", "")
+        float, zero_up("--scale", "Amplitude factor of the hand-like motions.", "")
     ] = 1.0,
     rate: Annotated[
         float,
@@ -128,7 +77,6 @@ def recording(
     seed: Annotated[int, seed_option("Seed of the motion and the noise.")] = 0,
     tracker_poses: TrackerPosesOption = None,
     tracker: TrackerOption = "",
-    *,
     out: Output,
 ) -> None:
     """Write a synthetic recording of a rig watching a moving body, and the true twist.
@@ -159,7 +107,7 @@ def recording(
     cal_path = Path(calibration) if calibration is not None else example_rig_path()
     cal = load_calibration_file(cal_path)
     rig = cal.rig
-    check_mode_options(mode, cal.acquisition, slot_rate, sample_rate, settle)
+    check_mode_options(cal.acquisition, **sampling)
     try:
         sim = recording_simulator(
             rig,
@@ -171,14 +119,7 @@ def recording(
             speed_mm_s=speed,
             beam_error_rad=math.radians(beam_error_deg),
             beam_error_mm=beam_error_mm,
-            mode=mode,
-            slot_rate_hz=slot_rate,
-            sample_rate_hz=sample_rate,
-            settle_s=settle,
-            jitter_s=jitter,
-            noise_mm_s=noise,
-            dropout_rate_hz=dropout_rate,
-            dropout_detected=dropout_detected,
+            **sampling,
         )
     except ValueError as exc:
         hint = " (give a shorter --settle)" if "settle_s" in str(exc) else ""

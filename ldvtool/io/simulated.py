@@ -39,22 +39,30 @@ class WrittenSimulation:
 
 
 def check_mode_options(
-    given: str | None, acquisition: Any, slot_rate: Any, sample_rate: Any, settle: Any
+    acquisition: Any,
+    mode: str | None = None,
+    slot_rate_hz: Any = None,
+    sample_rate_hz: Any = None,
+    settle_s: Any = None,
+    **other: Any,
 ) -> None:
-    """Refuse timing options that do not apply to the acquisition mode (the ``given`` one,
-    else the calibration's ``acquisition`` section's): they would be ignored."""
+    """Refuse timing options that do not apply to the acquisition mode (``mode``, else the
+    calibration's ``acquisition`` section's): they would be ignored. The settings are those of
+    :class:`~ldvtool.core.simulate.AcquisitionConfig` (None: not given); ``other`` ones apply
+    to both modes."""
     from ldvtool.errors import OptionError
 
+    given = mode
     mode = given or acquisition.get("mode") or "time-division"
     from_calibration = given is None and acquisition.get("mode") is not None
     why = " (the calibration's acquisition.mode)" if from_calibration else ""
-    if mode == "time-division" and sample_rate is not None:
+    if mode == "time-division" and sample_rate_hz is not None:
         raise OptionError(
             f"--sample-rate applies to --mode simultaneous only; this recording is "
             f"time-division{why}: give --slot-rate, or --mode simultaneous"
         )
     if mode == "simultaneous":
-        for value, name in ((slot_rate, "--slot-rate"), (settle, "--settle")):
+        for value, name in ((slot_rate_hz, "--slot-rate"), (settle_s, "--settle")):
             if value is not None:
                 raise OptionError(
                     f"{name} applies to --mode time-division only; this recording is "
