@@ -16,6 +16,7 @@ from ldvtool.cli.options import (
     radius_option,
     seed_option,
     values_option,
+    viewpoints_option,
 )
 from ldvtool.cli.parsing import parse_values
 from ldvtool.cli.progress import progress_steps
@@ -43,7 +44,7 @@ def patterns(
         ),
     ] = 600.0,
     viewpoints: Annotated[
-        int, typer.Option("--viewpoints", help="Viewpoints (>= 3); point p from p mod V.", min=3)
+        int, viewpoints_option("Viewpoints (>= 3); point p from p mod V.", 3)
     ] = 3,
     distance: DistanceOption = 1500.0,
     radius: Annotated[

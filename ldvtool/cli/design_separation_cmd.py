@@ -18,6 +18,7 @@ from ldvtool.cli.options import (
     radius_option,
     seed_option,
     values_option,
+    viewpoints_option,
 )
 from ldvtool.cli.parsing import parse_values
 from ldvtool.cli.progress import progress_steps
@@ -37,9 +38,7 @@ def separation(
             "-d",
         ),
     ] = "100:1200:100",
-    viewpoints: Annotated[
-        int, typer.Option("--viewpoints", help="Viewpoints on the plane z = 0 (>= 2).", min=2)
-    ] = 3,
+    viewpoints: Annotated[int, viewpoints_option("Viewpoints on the plane z = 0 (>= 2).", 2)] = 3,
     beams_per_viewpoint: Annotated[
         int, typer.Option("--beams-per-viewpoint", help="Beams from each viewpoint.", min=1)
     ] = 2,

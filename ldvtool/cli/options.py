@@ -236,6 +236,11 @@ def radius_option(help: str) -> Any:
     return typer.Option("--radius", help=help, callback=positive("mm"))
 
 
+def viewpoints_option(help: str, minimum: int) -> Any:
+    """``--viewpoints`` of a design study: how many viewpoints, at least ``minimum``."""
+    return typer.Option("--viewpoints", help=help, min=minimum)
+
+
 def given_options(ctx: typer.Context, names: tuple[str, ...]) -> list[str]:
     """The options among ``names`` (parameter names) given on the command line or by an
     environment variable, not left at their default: their first names, in the command's order."""

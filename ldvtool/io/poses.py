@@ -43,7 +43,7 @@ import os
 import re
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 
@@ -58,6 +58,9 @@ from ldvtool.core.trajectory import (
 )
 from ldvtool.errors import InputFileError, OptionError
 from ldvtool.io import tables
+
+if TYPE_CHECKING:
+    from typing_extensions import Unpack
 
 #: The pose formats :func:`read_pose_trajectory` reads.
 POSE_FORMATS: tuple[str, ...] = ("tum", "pose-csv", "motive", "columns", "rosbag")
@@ -645,6 +648,14 @@ def _poses_of(msg: object) -> list[tuple[tuple[str, str], int, tuple[float, ...]
     return [(frames, stamp(header), values(pose.position, pose.orientation))]
 
 
+class PoseOptions(TypedDict, total=False):
+    """The keyword options of :func:`read_pose_trajectory` and :func:`read_reference`."""
+
+    topic: str | None
+    columns: ColumnSpec | None
+    epoch_ns: int | None
+
+
 def read_pose_trajectory(
     path: str | os.PathLike[str],
     format: str | None = None,
@@ -734,12 +745,7 @@ class LoadedReference:
 
 
 def read_reference(
-    path: str | os.PathLike[str],
-    format: str | None = None,
-    *,
-    topic: str | None = None,
-    columns: ColumnSpec | None = None,
-    epoch_ns: int | None = None,
+    path: str | os.PathLike[str], format: str | None = None, **options: Unpack[PoseOptions]
 ) -> LoadedReference:
     """The reference ``--reference`` names, of any format (see :func:`reference_format`).
 
@@ -747,7 +753,8 @@ def read_reference(
     read (:func:`read_pose_trajectory`) and differentiated into their spatial twists in the
     tracker's frame (:func:`ldvtool.core.trajectory.reference_twists`), handed over as a
     ``TrackerReference`` whose ``T_R_W`` is to be estimated (a known one is put in by
-    :func:`ldvtool.io.reference_frame.with_reference_frame`).
+    :func:`ldvtool.io.reference_frame.with_reference_frame`). ``options`` are those of
+    :func:`read_pose_trajectory` (:class:`PoseOptions`).
 
     Raises
     ------
@@ -761,6 +768,7 @@ def read_reference(
     from ldvtool.io.results import read_twist_table
 
     p = Path(path)
+    topic, columns = options.get("topic"), options.get("columns")
     fmt = reference_format(p, "columns" if columns is not None and not format else format)
     if fmt == "twist":
         given = [
@@ -778,7 +786,7 @@ def read_reference(
             )
         table, meta = read_twist_table(p)
         return LoadedReference(table, meta)
-    traj = read_pose_trajectory(p, fmt, topic=topic, columns=columns, epoch_ns=epoch_ns)
+    traj = read_pose_trajectory(p, fmt, **options)
     twists = reference_twists(traj)
     if not twists.ok.any():
         raise InputFileError(
