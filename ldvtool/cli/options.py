@@ -137,6 +137,12 @@ def calibration_option(help: str) -> Any:
     return typer.Option("--calibration", "-c", help=help, dir_okay=False)
 
 
+def example_rig_option(what: str) -> Any:
+    """``-c/--calibration`` whose default is the bundled example rig; ``what`` begins the help
+    ("Calibration file (rig.yaml)")."""
+    return calibration_option(f"{what}; default: the bundled example rig.")
+
+
 def output_option(help: str, *, folder: bool = False, **kwargs: Any) -> Any:
     """``-o/--output``: a file, or with ``folder`` a folder."""
     if folder:

@@ -12,8 +12,8 @@ from ldvtool.cli.options import (
     BoardOption,
     SquareOption,
     at_least,
-    calibration_option,
     checked,
+    example_rig_option,
     noise_option,
     non_negative,
     output_option,
@@ -33,10 +33,7 @@ def calibration(
         Path, output_option("Dataset folder to create (must not exist or be empty).", folder=True)
     ],
     calibration_file: Annotated[
-        Path | None,
-        calibration_option(
-            "Calibration file whose beams are rendered; default: the bundled example rig."
-        ),
+        Path | None, example_rig_option("Calibration file whose beams are rendered")
     ] = None,
     board: BoardOption = "9x6",
     square: SquareOption = 30.0,

@@ -16,8 +16,8 @@ import typer
 from ldvtool.cli.common import Output
 from ldvtool.cli.options import (
     Motion,
-    calibration_option,
     duration_option,
+    example_rig_option,
     file_option,
     finite,
     output_option,
@@ -35,10 +35,7 @@ from ldvtool.cli.sampling_options import Sampling, sampling_options, zero_up
 def recording(
     *,
     output: Annotated[Path, output_option("Recording to write: .csv or .h5.")],
-    calibration: Annotated[
-        Path | None,
-        calibration_option("Calibration file (rig.yaml); default: the bundled example rig."),
-    ] = None,
+    calibration: Annotated[Path | None, example_rig_option("Calibration file (rig.yaml)")] = None,
     pattern: Annotated[
         Motion,
         pattern_option(

@@ -18,8 +18,8 @@ from ldvtool.cli.options import (
     FpsOption,
     Motion,
     SquareOption,
-    calibration_option,
     duration_option,
+    example_rig_option,
     file_option,
     given_options,
     output_option,
@@ -40,10 +40,7 @@ def frames(
         Path, output_option("Folder for the frames (created; must be empty).", folder=True)
     ],
     calibration: Annotated[
-        Path | None,
-        calibration_option(
-            "Calibration file (its origin and camera section); default: the bundled example rig."
-        ),
+        Path | None, example_rig_option("Calibration file (its origin and camera section)")
     ] = None,
     pattern: Annotated[Motion, pattern_option("Motion, as for simulate recording.")] = "wx",
     duration: Annotated[float, duration_option("Length, s.", unit="")] = 1.0,
