@@ -380,4 +380,8 @@ def test_refine_against_tracker_poses_reports_its_frame_as_replay_does(tmp_path:
     after = np.array(list(data["holdout_rms_after"].values()))
     assert np.sum(after**2) < 0.25 * np.sum(before**2)
     details = load_calibration(out).document["provenance"]["details"]
-    assert details["reference_frame"]["rotation_matrix"] == frame["rotation_matrix"]
+    assert details["reference"]["frame"]["rotation_matrix"] == frame["rotation_matrix"]
+    recorded = details["reference"]
+    assert recorded["offset_s"] == data["reference"]["offset_s"]
+    assert recorded["offset_sigma_s"] == data["reference"]["offset_sigma_s"] > 0
+    assert set(recorded) == {"offset_s", "offset_sigma_s", "correlation", "filter", "frame"}

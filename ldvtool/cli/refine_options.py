@@ -136,13 +136,12 @@ def refinement_details(
     details: dict[str, Any] = {
         "refined_against": str(reference),
         "recording": str(recording),
-        "time_offset_s": fit.offset.offset_s,
         "window_s": window_s,
         "polyorder": order,
         "prior": res.prior_sigma is not None,
         "holdout_rms_before": res.rms_before,
         "holdout_rms_after": res.rms_after,
     }
-    if fit.offset.frame is not None:
-        details["reference_frame"] = fit.offset.frame.to_dict()
+    # the clock offset and the tracker's frame under replay's keys
+    details["reference"] = fit.offset.to_dict((window_s, order) if window_s > 0 else None)
     return details

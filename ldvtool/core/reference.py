@@ -236,6 +236,25 @@ class TimeOffset:
     segments: int
     frame: FrameAlignment | None = None
 
+    def to_dict(self, filter_: tuple[float, int] | None = None) -> dict[str, Any]:
+        """The ``reference`` object of ``--json`` and of the outputs' metadata: ``offset_s``,
+        ``offset_sigma_s``, ``correlation``, ``filter`` (``filter_``: the window, s, and the
+        degree of the fit the twists were compared through, or None) and ``frame``
+        (:meth:`~ldvtool.core.frame_align.FrameAlignment.to_dict`, None for a twist table); a
+        number that is not finite as None."""
+        from ldvtool._json import json_safe
+
+        reference = {
+            "offset_s": self.offset_s,
+            "offset_sigma_s": self.sigma_s,
+            "correlation": self.correlation,
+            "filter": None
+            if filter_ is None
+            else {"window_s": filter_[0], "polyorder": filter_[1]},
+            "frame": None if self.frame is None else self.frame.to_dict(),
+        }
+        return dict(json_safe(reference))
+
 
 def _w_on_grid(t: FloatArray, w: FloatArray, grid: FloatArray) -> FloatArray:
     """(G, D) a signal resampled on a grid (linear interpolation over valid rows)."""

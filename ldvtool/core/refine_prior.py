@@ -250,9 +250,6 @@ def motion_entries(res: RefineResult, offset: TimeOffset) -> dict[str, Any]:
             "relative": dict(zip(DOF_NAMES, m.relative.tolist(), strict=True)),
         }
     if offset.frame is not None:
-        out["reference"] = {
-            "frame": offset.frame.to_dict(),
-            "offset_s": offset.offset_s,
-            "offset_sigma_s": offset.sigma_s,
-        }
+        # the fit's window and degree are refine's own keys (window_s, polyorder)
+        out["reference"] = {k: v for k, v in offset.to_dict().items() if k != "filter"}
     return out

@@ -31,7 +31,6 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from ldvtool._arrays import FloatArray
-from ldvtool._json import json_safe
 from ldvtool.core.agreement import Agreement, check_agreement
 from ldvtool.core.estimators import EstimatorSpec, StreamingEstimator, build_estimator
 from ldvtool.core.metrics import Metrics, compare, fill_missing, truth_at
@@ -223,15 +222,7 @@ class ReplayResult:
         empty without a reference."""
         if self.offset is None:
             return {}
-        f = self.reference_filter
-        reference = {
-            "offset_s": self.offset.offset_s,
-            "offset_sigma_s": self.offset.sigma_s,
-            "correlation": self.offset.correlation,
-            "filter": None if f is None else {"window_s": f[0], "polyorder": f[1]},
-            "frame": None if self.offset.frame is None else self.offset.frame.to_dict(),
-        }
-        return {"reference": json_safe(reference)}
+        return {"reference": self.offset.to_dict(self.reference_filter)}
 
 
 def replay_recording(
