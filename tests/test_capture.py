@@ -41,7 +41,7 @@ from ldvtool.calibration.capture_camera import (
     ScriptedUser,
     SimulatedCamera,
 )
-from ldvtool.calibration.capture_session import CapturePlan, CaptureSession
+from ldvtool.calibration.capture_session import CapturePlan, CaptureSession, CaptureView
 from ldvtool.calibration.geometry import angle_between_deg
 from ldvtool.calibration.pipeline import (
     MAX_DIRECTION_SIGMA_DEG,
@@ -253,8 +253,18 @@ def test_ctrl_c_releases_the_galvo_keeps_images_and_resume_finishes(cal, tmp_pat
     assert not (root / ".capture").exists()
 
     again, driver2, sim2 = _session(cal, root, [1, 2], resume=True)
+    restored: list[tuple[int, int]] = []
+
+    class Progress(CaptureView):
+        def restoring(self, session: CaptureSession, done: int, total: int) -> None:
+            restored.append((done, total))
+
+    again.view = Progress()
     summary = again.run()
     assert summary.complete
+    # the kept images are judged again with progress: every one counted, from 0 to all
+    n = len(kept) + 2
+    assert restored == [(k, n) for k in range(n + 1)]
     assert sorted(p.name for p in (root / "beam_1").iterdir()) == kept
     assert {b for _, b, _ in sim2.shown} == {2}  # beam 1 was done: not parked again
     assert _galvo_writes(driver2) == [list(again.aim.config.scan_v[1]), [0.0, 0.0]]

@@ -116,6 +116,10 @@ class CaptureView:
         """Ask the user to aim the beam at the board; False to stop the capture."""
         return True
 
+    def restoring(self, session: CaptureSession, done: int, total: int) -> None:
+        """A resumed capture has judged ``done`` of the ``total`` images it kept (again, as
+        calibrate will); called once with ``done == total`` at the end."""
+
     def poll(self) -> str | None:
         """A key pressed since the last call (``k`` keep, ``n`` next stage, ``q`` quit)."""
         return None
@@ -307,14 +311,22 @@ class CaptureSession:
         if self.camera is None and cam_file.is_file():
             self.camera = load_intrinsics(cam_file)
             self.plan.camera_from = str(cam_file)
+        views = _images(root / "intrinsics") if self.camera is None else []
+        beam_images = {bid: _images(root / f"beam_{bid}") for bid in self.plan.beams}
+        total = len(views) + sum(len(v) for v in beam_images.values())
+        done = 0
+        if total:
+            self.view.restoring(self, done, total)
         if self.camera is None:
             st = IntrinsicsStage(self.plan.intrinsics_views)
-            for p in _images(root / "intrinsics"):
+            for p in views:
                 res = analyse_intrinsics_image(str(p), board)
                 if res.corners_px is not None and res.image_size is not None:
                     st.image_size = self.size = res.image_size
                     params = view_params(res.corners_px, board, res.image_size)
                     st.add(f"intrinsics/{p.name}", res.corners_px, params, board)
+                done += 1
+                self.view.restoring(self, done, total)
             self.intrinsics = st
             if st.done:
                 self.camera = st.camera
@@ -329,11 +341,15 @@ class CaptureSession:
             beam = rig.beams[rig.index_of(bid)]
             st_b = BeamStage(bid, beam.point_mm, beam.direction)
             if self.camera is not None:
-                for p in _images(root / f"beam_{bid}"):
+                for p in beam_images[bid]:
                     res = analyse_beam_image(str(p), bid, board, self.camera)
                     if res.ok and res.point_mm is not None:
                         st_b.add(f"beam_{bid}/{p.name}", res.point_mm, res.point_covariance_mm2)
+                    done += 1
+                    self.view.restoring(self, done, total)
             self.beams.append(st_b)
+        if done < total:  # the beams' images wait for the intrinsics
+            self.view.restoring(self, total, total)
 
     # -- running -----------------------------------------------------------------------------
 

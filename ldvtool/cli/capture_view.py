@@ -33,6 +33,8 @@ class TerminalView(CaptureView):
         self.times: list[float] = []
         self.last_kept = ""
         self.keys: list[str] = []
+        self._restoring = contextlib.ExitStack()
+        self._restore_progress: Any = None
 
     def warn(self, line: str) -> None:
         self.out.warn(line)
@@ -52,6 +54,20 @@ class TerminalView(CaptureView):
         if self.live_panel is not None:
             self.live_panel.start()
         return answer.strip().lower() != "q"
+
+    def restoring(self, session: CaptureSession, done: int, total: int) -> None:
+        from ldvtool.cli.progress import progress_callback
+
+        if done == 0:
+            label = "judging the kept images again"
+            self._restore_progress = self._restoring.enter_context(
+                progress_callback(self.out, label, "images")
+            )
+        if self._restore_progress is not None:
+            self._restore_progress(done, total)
+        if done >= total:
+            self._restoring.close()
+            self._restore_progress = None
 
     def poll(self) -> str | None:
         if self.keys:
