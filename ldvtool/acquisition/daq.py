@@ -111,6 +111,10 @@ def demultiplex_simultaneous(
 ) -> BeamSamples:
     """Turn AI samples (N channels) into beam samples, one per beam per instant.
 
+    Each instant's S samples of a channel are averaged and scaled by that beam's
+    ``scale_mm_s_per_v`` and ``sign``; a beam's sample is marked invalid where one of its S
+    samples reaches :data:`CLIP_FRACTION` of the AI range (clipped).
+
     Parameters
     ----------
     volts:

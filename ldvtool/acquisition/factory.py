@@ -62,6 +62,11 @@ def open_source(
 ) -> Source:
     """Build the source named by ``spec`` for the rig of ``cal`` (not yet opened).
 
+    ``sim`` simulates the rig (:mod:`ldvtool.acquisition.sim`), ``stdin`` and ``udp`` read the
+    line protocol (``t_s,beam,velocity_mm_s[,valid]``), ``nidaqmx`` acquires with NI's driver
+    per the calibration's ``acquisition.daq`` section (imported only then). Every source
+    yields :class:`~ldvtool.core.samples.BeamSamples` blocks once opened.
+
     Parameters
     ----------
     spec:

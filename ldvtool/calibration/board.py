@@ -41,6 +41,11 @@ CORNER_OUTLIER_RATIO = 4.0
 class Board:
     """A chessboard target.
 
+    Its frame, the board frame: the origin at the first inner corner OpenCV reports, x along a
+    row of corners, y from row to row, z = 0 on the printed face, in mm
+    (:meth:`object_points`); a pose ``(R_cam_board, t_cam_board_mm)`` maps it into the camera's
+    frame.
+
     Attributes
     ----------
     cols, rows:

@@ -40,6 +40,10 @@ MIN_POINTS_FOR_REJECTION = 4
 class LineFit:
     """A 3-D line fitted to points, with its statistics.
 
+    :func:`fit_line_robust`, :func:`fit_line_tls` and :func:`fit_line_paper` return it for a
+    beam's spots on the board (camera frame, mm); ``point_mm`` and ``direction`` are what the
+    calibration file stores for the beam.
+
     Attributes
     ----------
     method:

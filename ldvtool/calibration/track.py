@@ -441,6 +441,10 @@ MAX_BOARD_RATE_RAD_S = 20.0
 class PoseJump:
     """Two consecutive frames with a pose between which the board moved implausibly fast.
 
+    :func:`pose_jumps` finds them (faster than :data:`MAX_BOARD_SPEED_MM_S` at the board's
+    centre or :data:`MAX_BOARD_RATE_RAD_S`); ``track`` warns of them, since the twists across
+    a jump are not the motion.
+
     Attributes
     ----------
     before, after:

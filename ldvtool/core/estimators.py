@@ -318,6 +318,12 @@ def build_estimator(
 ) -> StreamingEstimator:
     """The estimator of ``spec`` for a source (interp gets the spike test in front).
 
+    ``interp`` is the paper's pipeline (every beam's value at each sample time, interpolated
+    across gaps up to ``max_gap_s``, then one solve per sample time; robust with
+    ``spec.robust``), behind :class:`DespikedEstimator` when ``spec.gate`` is finite.
+    ``kalman`` filters the twist sample by sample with ``spec``'s settings, and ``smoother``
+    adds a backward pass (replay). ``ValueError`` for ``spec.robust`` with either of them.
+
     Parameters
     ----------
     spec:

@@ -193,6 +193,8 @@ _KERNELS: dict[str, Any] | None = None
 class FilterResult:
     """Estimates at every input sample time.
 
+    What :func:`kalman_filter` returns, for the filter and for the smoother alike.
+
     Attributes
     ----------
     t_s:

@@ -204,7 +204,7 @@ def static_motion(origin_mm: ArrayLike = (0.0, 0.0, 0.0)) -> ConstantTwist:
 def _hand_terms(
     rng: np.random.Generator, amplitude: float, n_terms: int
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """(3, n_terms) random small sinusoid terms: amplitudes, 0.2-1.5 Hz, random phases."""
+    """(3, n_terms) random small sinusoid terms: amplitudes, 0.2-1.0 Hz, random phases."""
     amp = rng.normal(0.0, amplitude / np.sqrt(n_terms), (3, n_terms))
     freq = rng.uniform(0.2, 1.0, (3, n_terms))
     phase = rng.uniform(0.0, 2 * np.pi, (3, n_terms))
@@ -220,6 +220,11 @@ def paper_pattern(
     frequency_hz: float = DEFAULT_FREQUENCY_HZ,
 ) -> SmoothMotion:
     """One of the paper's six patterns: back-and-forth in ``dominant`` plus hand-like wobble.
+
+    The pose moves as sums of sinusoids: the dominant DOF's angle (rad) or displacement (mm)
+    with the full amplitude at ``frequency_hz`` and a random phase, plus smaller terms; the
+    five others with random terms of 0.2-1.0 Hz and about :data:`SECONDARY_FRACTION` of the
+    amplitude, as a board held by hand wobbles.
 
     Parameters
     ----------

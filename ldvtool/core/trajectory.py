@@ -282,6 +282,12 @@ def reference_twists(
 ) -> ReferenceTwists:
     """The spatial twists in W of a tracked body, at W's origin (see the module docstring).
 
+    One twist per frame of the nominal grid, from the local polynomial fit of the poses around
+    it (:func:`ldvtool.core.reference.twist_from_poses`, as ``track`` does); the frames a
+    tracker dropped are put back without a pose, and stretches without poses up to
+    ``max_gap_s`` are bridged. The result counts the drops, losses and bridges and lists the
+    gaps left.
+
     Parameters
     ----------
     trajectory:

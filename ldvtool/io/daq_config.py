@@ -38,6 +38,10 @@ LDV_KEYS = ("scale_mm_s_per_v", "sign", "noise_mm_s")
 class DaqConfig:
     """The validated NI DAQ configuration (:mod:`ldvtool.acquisition.daq` lists the file keys).
 
+    :meth:`from_calibration` builds it from the calibration's ``acquisition`` section and the
+    rig's beams (their scan voltages and order), reporting every problem at once; measure and
+    capture drive the NI tasks from it.
+
     Attributes
     ----------
     mode:

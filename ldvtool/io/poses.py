@@ -666,6 +666,10 @@ def read_pose_trajectory(
 ) -> PoseTrajectory:
     """A tracker's poses ``T_W_M`` from ``path`` (see the module docstring).
 
+    Whatever the file's length unit (metres in TUM and bags, the header's in Motive, the
+    stated one in a generic CSV), the translations come back in mm; rotations are read from
+    quaternions (checked to be of unit norm) or rotation vectors; lost frames are rows of NaN.
+
     Parameters
     ----------
     format:
