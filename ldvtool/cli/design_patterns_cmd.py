@@ -10,22 +10,19 @@ from typing import Annotated
 
 import typer
 
+from ldvtool.cli import study_options as st
 from ldvtool.cli.options import (
-    DistanceOption,
     positive,
-    radius_option,
     seed_option,
     values_option,
-    viewpoints_option,
 )
 from ldvtool.cli.parsing import parse_values
 from ldvtool.cli.progress import progress_steps
 from ldvtool.cli.rig_report import sigma_cells, sigma_json, sigma_table
-from ldvtool.cli.study_options import Study, study_options
 from ldvtool.errors import OptionError
 
 
-@study_options
+@st.study_options
 def patterns(
     *,
     n_patterns: Annotated[
@@ -44,11 +41,11 @@ def patterns(
         ),
     ] = 600.0,
     viewpoints: Annotated[
-        int, viewpoints_option("Viewpoints (>= 3); point p from p mod V.", 3)
+        int, st.viewpoints_option("Viewpoints (>= 3); point p from p mod V.", 3)
     ] = 3,
-    distance: DistanceOption = 1500.0,
+    distance: st.DistanceOption = 1500.0,
     radius: Annotated[
-        float, radius_option("Points are uniform in a disc of this radius, mm.")
+        float, st.radius_option("Points are uniform in a disc of this radius, mm.")
     ] = 100.0,
     thresholds: Annotated[
         str, values_option("--thresholds", "kappa thresholds for the fractions.")
@@ -63,7 +60,7 @@ def patterns(
         ),
     ] = 25,
     seed: Annotated[int, seed_option("Seed of the patterns.")] = 0,
-    shared: Study,
+    shared: st.Study,
 ) -> None:
     """The distribution of kappa over random scan patterns (paper Sec. 2.2.2).
 

@@ -11,23 +11,20 @@ from typing import Annotated
 
 import typer
 
+from ldvtool.cli import study_options as st
 from ldvtool.cli.common import fmt_vec
 from ldvtool.cli.options import (
     DesignPattern,
-    DistanceOption,
-    radius_option,
     seed_option,
     values_option,
-    viewpoints_option,
 )
 from ldvtool.cli.parsing import parse_values
 from ldvtool.cli.progress import progress_steps
 from ldvtool.cli.rig_report import sigma_cells, sigma_json, sigma_table
-from ldvtool.cli.study_options import Study, study_options
 from ldvtool.errors import OptionError
 
 
-@study_options
+@st.study_options
 def separation(
     *,
     separations: Annotated[
@@ -38,11 +35,13 @@ def separation(
             "-d",
         ),
     ] = "100:1200:100",
-    viewpoints: Annotated[int, viewpoints_option("Viewpoints on the plane z = 0 (>= 2).", 2)] = 3,
+    viewpoints: Annotated[
+        int, st.viewpoints_option("Viewpoints on the plane z = 0 (>= 2).", 2)
+    ] = 3,
     beams_per_viewpoint: Annotated[
         int, typer.Option("--beams-per-viewpoint", help="Beams from each viewpoint.", min=1)
     ] = 2,
-    distance: DistanceOption = 1500.0,
+    distance: st.DistanceOption = 1500.0,
     pattern: Annotated[
         DesignPattern,
         typer.Option(
@@ -51,9 +50,9 @@ def separation(
             "grouped (a ring, consecutive points from one viewpoint) or random (in the disc).",
         ),
     ] = "interleaved",
-    radius: Annotated[float, radius_option("Radius of the target pattern, mm.")] = 100.0,
+    radius: Annotated[float, st.radius_option("Radius of the target pattern, mm.")] = 100.0,
     seed: Annotated[int, seed_option("Seed (random pattern, origin search).")] = 0,
-    shared: Study,
+    shared: st.Study,
 ) -> None:
     """kappa against viewpoint separation d, for the paper's Fig. 2(a) layout.
 

@@ -17,7 +17,6 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Callable
-from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import typer
@@ -223,28 +222,10 @@ def workers_option(help: str, **kwargs: Any) -> Any:
     return typer.Option("--workers", help=help, callback=at_least(1), **kwargs)
 
 
-# the design studies' options
-DistanceOption = Annotated[
-    float, typer.Option("--distance", help="Target distance D, mm.", callback=positive("mm"))
-]
-
+#: ``--noise`` of the design studies and of optimize-origin.
 SigmaNoiseOption = Annotated[
     float, noise_option("1-sigma noise of each beam, mm/s, for the sigmas.")
 ]
-
-StudyPlotOption = Annotated[
-    Path | None, file_option("--plot", "Write the study's figure (.png or .pdf).")
-]
-
-
-def radius_option(help: str) -> Any:
-    """``--radius`` of a design study's target pattern, a positive number of mm."""
-    return typer.Option("--radius", help=help, callback=positive("mm"))
-
-
-def viewpoints_option(help: str, minimum: int) -> Any:
-    """``--viewpoints`` of a design study: how many viewpoints, at least ``minimum``."""
-    return typer.Option("--viewpoints", help=help, min=minimum)
 
 
 def given_options(ctx: typer.Context, names: tuple[str, ...]) -> list[str]:

@@ -1,15 +1,39 @@
 """The options the ``design`` studies share (beam noise, figure, --force, --json, --quiet),
-declared once: :func:`study_options` adds them and hands the command a :class:`Study`."""
+declared once: :func:`study_options` adds them and hands the command a :class:`Study`; and the
+layout options several studies take (``--distance``, ``--radius``, ``--viewpoints``)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated, Any
+
+import typer
 
 from ldvtool.cli.common import Output
 from ldvtool.cli.option_group import F, option_group
-from ldvtool.cli.options import SigmaNoiseOption, StudyPlotOption
+from ldvtool.cli.options import SigmaNoiseOption, file_option, positive
 from ldvtool.cli.output_options import OUTPUT_PARAMETERS, output
+
+#: ``--distance`` of the target plane, mm.
+DistanceOption = Annotated[
+    float, typer.Option("--distance", help="Target distance D, mm.", callback=positive("mm"))
+]
+
+#: ``--plot``: the study's figure.
+StudyPlotOption = Annotated[
+    Path | None, file_option("--plot", "Write the study's figure (.png or .pdf).")
+]
+
+
+def radius_option(help: str) -> Any:
+    """``--radius`` of a design study's target pattern, a positive number of mm."""
+    return typer.Option("--radius", help=help, callback=positive("mm"))
+
+
+def viewpoints_option(help: str, minimum: int) -> Any:
+    """``--viewpoints`` of a design study: how many viewpoints, at least ``minimum``."""
+    return typer.Option("--viewpoints", help=help, min=minimum)
 
 
 @dataclass(frozen=True)
