@@ -15,7 +15,8 @@ Figures measured, with their targets:
 - 100 images of 1280x1024 calibrated in < 15 s with a process pool (``--speed-only``: just this).
 
 Prints measured figures and their ratio to the target (< 1 meets it). Run:
-``.venv/bin/python benchmarks/bench_calibrate.py [--seed N] [--workers N] [--place-seeds 5]``.
+``.venv/bin/python benchmarks/bench_calibrate.py [--seed N] [--workers N] [--place-seeds 5]
+[--accuracy-only]``.
 """
 
 from __future__ import annotations
@@ -90,6 +91,9 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--speed-only", action="store_true", help="only the speed figure")
     ap.add_argument("--places-only", action="store_true", help="only the spot-places figure")
+    ap.add_argument(
+        "--accuracy-only", action="store_true", help="only the accuracy figures of --seed"
+    )
     ap.add_argument("--place-seeds", type=int, default=5, help="seeds of the spot-places figure")
     ap.add_argument("--quick", action="store_true", help="two seeds for the spot-places figure")
     args = ap.parse_args()
@@ -104,6 +108,8 @@ def main() -> None:
             return
         if not args.speed_only:
             _accuracy(Path(tmp), args, rig, cam, board)
+            if args.accuracy_only:
+                return
             _places(Path(tmp), args, rig, cam, board)
         _speed(Path(tmp), args, rig, cam, board)
 
