@@ -52,16 +52,15 @@ def check_mode_options(
     to both modes."""
     from ldvtool.errors import OptionError
 
-    given = mode
-    mode = given or acquisition.get("mode") or "time-division"
-    from_calibration = given is None and acquisition.get("mode") is not None
+    effective = mode or acquisition.get("mode") or "time-division"
+    from_calibration = mode is None and acquisition.get("mode") is not None
     why = " (the calibration's acquisition.mode)" if from_calibration else ""
-    if mode == "time-division" and sample_rate_hz is not None:
+    if effective == "time-division" and sample_rate_hz is not None:
         raise OptionError(
             f"--sample-rate applies to --mode simultaneous only; this recording is "
             f"time-division{why}: give --slot-rate, or --mode simultaneous"
         )
-    if mode == "simultaneous":
+    if effective == "simultaneous":
         for value, name in ((slot_rate_hz, "--slot-rate"), (settle_s, "--settle")):
             if value is not None:
                 raise OptionError(
