@@ -703,3 +703,31 @@ def test_live_stream_through_opencv_skips_and_logs_its_settings(tmp_path) -> Non
     assert summary["frames_judged"] + summary["frames_skipped"] == 30
     (run,) = yaml.safe_load((out / LOG_NAME).read_text())["runs"]
     assert run["camera"]["backend"] == "FFMPEG" and run["camera"]["settings"]["width"] == SIZE[0]
+
+
+@pytest.mark.parametrize("panel", [True, False])
+def test_resume_progress_on_a_terminal_with_and_without_the_live_panel(monkeypatch, panel):
+    """On a terminal the resumed capture's progress shares the screen with the live panel
+    (older rich releases allow one live display at a time): with the panel it is shown in the
+    panel, without it as a bar, closed at the end."""
+    import io
+
+    from rich.console import Console
+
+    import ldvtool.cli.progress as progress
+    from ldvtool.cli.capture_view import TerminalView
+    from ldvtool.cli.common import Output
+
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    if panel:  # older rich releases refuse a second live display (a bar) beside the panel
+        monkeypatch.setattr(progress, "progress_bars", lambda out: pytest.fail("a second display"))
+    out = Output(False, False)
+    screen = io.StringIO()
+    out.err = Console(file=screen, force_terminal=True, width=100)
+    view = TerminalView(out, live=panel, preview=False)
+    assert view.use_panel is panel
+    with view.running():
+        for done in range(4):
+            view.restoring(None, done, 3)  # type: ignore[arg-type]
+    assert "judging the kept images again" in screen.getvalue()
+    assert view._restore_progress is None  # the bar, if any, is closed

@@ -58,8 +58,11 @@ class TerminalView(CaptureView):
     def restoring(self, session: CaptureSession, done: int, total: int) -> None:
         from ldvtool.cli.progress import progress_callback
 
+        label = "judging the kept images again"
+        if self.live_panel is not None:  # the panel shows it: one live display at a time
+            self.live_panel.update(f"{label}: {done}/{total} images")
+            return
         if done == 0:
-            label = "judging the kept images again"
             self._restore_progress = self._restoring.enter_context(
                 progress_callback(self.out, label, "images")
             )
