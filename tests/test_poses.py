@@ -205,6 +205,53 @@ def test_generic_columns(tmp_path: Path, spec: str, unit_mm: float, order: str) 
     assert_same_poses(got, traj, mm=1e-6, rad=1e-9)
 
 
+@pytest.mark.parametrize(
+    ("sep", "delimiter"), [("semicolon", ";"), (";", ";"), ("tab", "\t"), ("space", "   ")]
+)
+def test_generic_columns_with_other_separators(tmp_path: Path, sep: str, delimiter: str) -> None:
+    """Semicolons (the CSV of many European locales), tabs and runs of spaces, with sep=; a
+    lost frame (empty fields) stays a frame without a pose where the fields are delimited."""
+    _, _, traj = tracker_case(7)
+    q = rotation_to_quaternion(traj.T_W_M[:, :3, :3])
+    p = traj.T_W_M[:, :3, 3] / 1000.0
+    names = ["stamp", "x", "y", "z", "qx", "qy", "qz", "qw", "note"]
+    rows = [[traj.t_s[k], *p[k], *q[k], 1.0] for k in range(len(traj))]
+    text = [delimiter.join(names)] + [delimiter.join(f"{v:.12g}" for v in r) for r in rows]
+    lost = 5
+    if delimiter != "   ":  # empty fields exist only between delimiters
+        text[1 + lost] = delimiter.join([f"{traj.t_s[lost]:.12g}", *[""] * 7, "1"])
+    path = tmp_path / "poses.txt"
+    path.write_text("\n".join(text) + "\n")
+    spec = ColumnSpec.parse(f"t=stamp,xyz=x:y:z,unit=m,qxyzw=qx:qy:qz:qw,sep={sep}")
+    got = read_pose_trajectory(path, columns=spec)
+    if delimiter != "   ":
+        assert np.isnan(got.T_W_M[lost]).all()
+        keep = np.arange(len(traj)) != lost
+        np.testing.assert_allclose(got.T_W_M[keep], traj.T_W_M[keep], atol=1e-6)
+    else:
+        assert_same_poses(got, traj, mm=1e-6, rad=1e-9)
+    # a row with a field too many is one error naming the line and the separator
+    bad = [*text[:3], text[3] + delimiter + "9", *text[4:]]
+    path.write_text("\n".join(bad) + "\n")
+    word = {"semicolon": "semicolon", ";": "semicolon", "tab": "tab", "space": "space"}[sep]
+    with pytest.raises(InputFileError, match=f"line 4: expected 9 {word}-separated values"):
+        read_pose_trajectory(path, columns=spec)
+
+
+def test_generic_columns_refuse_rows_whose_extra_and_missing_fields_balance(tmp_path) -> None:
+    """Each row is checked for its number of fields: one row with a field too many and another
+    with one too few do not pass as a table of the right size (the pose columns would shift)."""
+    head = "t,x,y,z,rx,ry,rz,note"
+    rows = [f"{k * 0.01},0,0,0,0,0,0,1" for k in range(6)]
+    rows[2] = "0.02,0,0,0,0,0,0,1,9"  # one field too many
+    rows[4] = "0.04,0,0,0,0,0,1"  # one too few
+    path = tmp_path / "poses.csv"
+    path.write_text("\n".join([head, *rows]) + "\n")
+    spec = ColumnSpec.parse("t=t,xyz=x:y:z,unit=m,rotvec=rx:ry:rz")
+    with pytest.raises(InputFileError, match="line 4: expected 8 comma-separated values, got 9"):
+        read_pose_trajectory(path, columns=spec)
+
+
 def test_column_spec_errors() -> None:
     with pytest.raises(OptionError, match="unknown key \\(did you mean `unit`\\?\\)"):
         ColumnSpec.parse("t=a,xyz=b:c:d,units=m,qxyzw=e:f:g:h")
@@ -216,6 +263,10 @@ def test_column_spec_errors() -> None:
         ColumnSpec.parse("t=a,xyz=b:c,unit=m,rotvec=e:f:g")
     with pytest.raises(OptionError, match="unit must be m, cm or mm"):
         ColumnSpec.parse("t=a,xyz=b:c:d,unit=in,rotvec=e:f:g")
+    with pytest.raises(OptionError, match=r"sep must be comma, semicolon, tab or space, got '\|'"):
+        ColumnSpec.parse("t=a,xyz=b:c:d,unit=m,rotvec=e:f:g,sep=|")
+    with pytest.raises(OptionError, match="unknown key \\(did you mean `sep`\\?\\)"):
+        ColumnSpec.parse("t=a,xyz=b:c:d,unit=m,rotvec=e:f:g,seps=tab")
 
 
 def write_tum(path: Path, rows: list[str]) -> Path:

@@ -43,7 +43,7 @@ import os
 import re
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypedDict
+from typing import TYPE_CHECKING, Any, ClassVar, TypedDict
 
 import numpy as np
 
@@ -107,6 +107,8 @@ class ColumnSpec:
         names them; or None with ``rotvec``.
     rotvec:
         The three rotation-vector columns (rad), or None with ``quaternion``.
+    delimiter:
+        What separates the fields: ``,``, ``;``, a tab, or None for runs of spaces.
     """
 
     time: str
@@ -116,15 +118,25 @@ class ColumnSpec:
     quaternion_order: str = "xyzw"
     rotvec: tuple[str, str, str] | None = None
     time_unit: str = "s"
+    delimiter: str | None = ","
 
     #: The keys of :meth:`parse`.
-    KEYS = ("t", "xyz", "unit", "qxyzw", "qwxyz", "rotvec", "time_unit")
+    KEYS = ("t", "xyz", "unit", "qxyzw", "qwxyz", "rotvec", "time_unit", "sep")
+    #: The values of ``sep=`` and the delimiters they name (None: runs of spaces).
+    SEPARATORS: ClassVar[dict[str, str | None]] = {
+        "comma": ",",
+        "semicolon": ";",
+        ";": ";",
+        "tab": "\t",
+        "space": None,
+    }
 
     @classmethod
     def parse(cls, text: str) -> ColumnSpec:
         """A spec from ``t=time,xyz=px:py:pz,unit=m,qxyzw=qx:qy:qz:qw`` (``qwxyz=`` for a
         quaternion scalar first, ``rotvec=rx:ry:rz`` for a rotation vector in rad; optional
-        ``time_unit=ms``). :class:`OptionError` naming what is wrong."""
+        ``time_unit=ms``; ``sep=semicolon``, ``tab`` or ``space`` for a file whose fields are
+        not separated by commas). :class:`OptionError` naming what is wrong."""
         from ldvtool.io.keys import unknown_key_message
 
         where = f"--reference-columns {text!r}"
@@ -158,6 +170,11 @@ class ColumnSpec:
         time_unit = items.get("time_unit", "s").lower()
         if time_unit not in TIME_UNITS_S:
             raise OptionError(f"{where}: time_unit must be s, ms, us or ns, got {time_unit!r}")
+        sep = items.get("sep", "comma").lower()
+        if sep not in cls.SEPARATORS:
+            raise OptionError(
+                f"{where}: sep must be comma, semicolon, tab or space, got {items['sep']!r}"
+            )
         rot = rotations[0]
         quaternion = names(rot, 4) if rot != "rotvec" else None
         return cls(
@@ -168,6 +185,7 @@ class ColumnSpec:
             quaternion_order="wxyz" if rot == "qwxyz" else "xyzw",
             rotvec=names("rotvec", 3) if rot == "rotvec" else None,  # type: ignore[arg-type]
             time_unit=time_unit,
+            delimiter=cls.SEPARATORS[sep],
         )
 
     def columns(self) -> list[str]:
@@ -251,7 +269,10 @@ def _is_number(text: str) -> bool:
 
 
 # -- numbers from text -----------------------------------------------------------------------
-_EMPTY_FIELD = re.compile(r"(?:(?<=,)|^)(?=,|$)", re.MULTILINE)
+def _empty_fields(delimiter: str) -> re.Pattern[str]:
+    """The empty fields of lines separated by ``delimiter`` (one character)."""
+    d = re.escape(delimiter)
+    return re.compile(rf"(?:(?<={d})|^)(?={d}|$)", re.MULTILINE)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -271,8 +292,8 @@ class _Rows:
         """(rows, len(usecols)) numbers; an empty field is NaN. One bad line:
         :class:`InputFileError` naming its line and field (:meth:`bad_line`)."""
         text = "\n".join(self.rows)
-        if self.delimiter == ",":
-            text = _EMPTY_FIELD.sub("nan", text)
+        if self.delimiter is not None:
+            text = _empty_fields(self.delimiter).sub("nan", text)
         every = list(self.usecols) == list(range(self.width))
         try:
             # every column read: loadtxt itself refuses a row of another length
@@ -286,16 +307,25 @@ class _Rows:
             )
             if arr.shape != (len(self.rows), len(self.usecols)):
                 raise ValueError("fields")
-            if not every and text.count(str(self.delimiter)) != (self.width - 1) * len(self.rows):
+            if not every and not self._widths_ok():
                 raise ValueError("fields")
         except ValueError:
             raise self.bad_line() from None
         return np.asarray(arr)
 
+    def _widths_ok(self) -> bool:
+        """Every row has :attr:`width` fields (loadtxt does not check the columns it skips)."""
+        if self.delimiter is None:
+            return all(len(row.split()) == self.width for row in self.rows)
+        d, n = self.delimiter, self.width - 1
+        return all(row.count(d) == n for row in self.rows)
+
     def bad_line(self) -> InputFileError:
         """The error of the first line with another number of fields, or a field that is not
         a number."""
-        sep = "comma-separated" if self.delimiter == "," else "space-separated"
+        sep = {",": "comma", ";": "semicolon", "\t": "tab", None: "space"}.get(
+            self.delimiter, repr(self.delimiter)
+        ) + "-separated"
         for s, ln in zip(self.rows, self.line_nos, strict=True):
             fields = s.split(self.delimiter)
             if len(fields) != self.width:
@@ -415,15 +445,16 @@ def read_tum(path: Path) -> PoseTrajectory:
 
 
 def _csv_columns(
-    path: Path, wanted: Sequence[str], hint: str
+    path: Path, wanted: Sequence[str], hint: str, delimiter: str | None = ","
 ) -> tuple[FloatArray, list[int], list[str]]:
     """The columns ``wanted`` of a CSV with one header line (after ``#`` lines), and the line
-    numbers of the rows; unknown or missing columns are one error naming them."""
+    numbers of the rows; unknown or missing columns are one error naming them. ``delimiter``
+    separates the fields (None: runs of spaces)."""
     with tables.open_csv(path) as fh:
         header, header_line = tables.read_csv_header(path, fh, {})
     if header is None:
         raise InputFileError(path, f"empty file: expected a header line {hint}")
-    names = [c.strip() for c in header.split(",")]
+    names = [c.strip() for c in header.split(delimiter)]
     tables.require_columns(
         path, wanted, names, f"line {header_line}: the header lacks column(s)",
         f" (its columns: {', '.join(names)})",
@@ -432,7 +463,8 @@ def _csv_columns(
     if not rows:
         raise InputFileError(path, "no rows after the header")
     cols = [names.index(c) for c in wanted]
-    return _Rows(path, rows, line_nos, len(names), cols, wanted, ",").numbers(), line_nos, names
+    table = _Rows(path, rows, line_nos, len(names), cols, wanted, delimiter)
+    return table.numbers(), line_nos, names
 
 
 def read_pose_csv(path: Path) -> PoseTrajectory:
@@ -448,7 +480,7 @@ def read_pose_csv(path: Path) -> PoseTrajectory:
 def read_columns(path: Path, spec: ColumnSpec) -> PoseTrajectory:
     """A CSV with the columns that ``spec`` names."""
     wanted = spec.columns()
-    a, line_nos, _ = _csv_columns(path, wanted, ",".join(wanted))
+    a, line_nos, _ = _csv_columns(path, wanted, ",".join(wanted), spec.delimiter)
     t = a[:, 0] * TIME_UNITS_S[spec.time_unit]
     p = a[:, 1:4] * LENGTH_UNITS_MM[spec.unit]
     if spec.quaternion is not None:
