@@ -17,7 +17,8 @@
 3. Cost: ``replay_recording`` of a time-division recording (interp) to an ``.h5`` twist table,
    without covariance, with the noise's covariance only, and with the calibration's parts (the
    per-row ``sigma_cal_*``/``sigma_total_*`` columns, the drift and the summary), in the same run.
-   Target: the calibration's parts within 2x the replay without them.
+   Target: with the calibration's parts, within 2x the replay with the noise's covariance only
+   (``--covariance`` before them).
 
 Usage: ``python benchmarks/bench_calibration_error.py [--quick] [--draws N]
 [--only-propagation]`` (``--quick``: 50 draws, 1 M samples; ``--draws``: calibrations per rig,
@@ -213,8 +214,9 @@ def replay_cost(n_samples: int) -> None:
                 f"no covariance {best['plain']:.2f} s,",
                 f"the noise's covariance {best['noise']:.2f} s,",
                 f"the noise's and the calibration's parts {best['both']:.2f} s:",
-                f"{best['both'] / best['noise']:.2f}x the replay with --covariance before,",
-                f"{best['both'] / best['plain']:.2f}x the replay without (target: within 2x)",
+                f"{best['both'] / best['noise']:.2f}x the replay with --covariance before",
+                "(target: within 2x);",
+                f"{best['both'] / best['plain']:.2f}x the replay without any covariance",
             ]
             print(" ".join(parts))
 
